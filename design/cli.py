@@ -1,0 +1,169 @@
+"""``loadwatch`` command line: a thin shell over :mod:`design.pipeline`.
+
+Exit codes: 0 every check passed; 1 a check failed; 2 a spec or usage error;
+3 an infeasible design or a solver failure.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from design import __version__
+from design.errors import SpecError, UsageError
+from design.spec import DesignSpec, example_names, example_text, load_spec
+
+__all__ = ["main"]
+
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INFEASIBLE = 0, 1, 2, 3
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str) -> None:  # argparse exits 2 on usage errors too
+        self.print_usage(sys.stderr)
+        self.exit(EXIT_USAGE, f"loadwatch: error: {message}\n")
+
+
+def _add_spec_arguments(p: argparse.ArgumentParser, optional: bool) -> None:
+    p.add_argument(
+        "spec",
+        nargs="?" if optional else None,
+        help="design spec (YAML)" + ("; default: the built-in paper-2dof example" if optional else ""),
+    )
+    p.add_argument("--example", metavar="NAME", help="use a built-in example: " + ", ".join(example_names()))
+
+
+def _parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="loadwatch", description="Overload fault detection design workbench.")
+    p.add_argument("--version", action="version", version=f"loadwatch {__version__}")
+    sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    c = sub.add_parser("check", help="check a design spec and report every problem")
+    _add_spec_arguments(c, optional=True)
+
+    v = sub.add_parser("validate", help="simulate every scenario and score the detectors")
+    _add_spec_arguments(v, optional=True)
+    v.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
+    v.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    e = sub.add_parser("examples", help="list the built-in example specs, or print one")
+    e.add_argument("--show", metavar="NAME", help="print the YAML of example NAME")
+    return p
+
+
+def _load(args: argparse.Namespace) -> DesignSpec:
+    if args.spec and args.example:
+        raise UsageError("give a spec file or --example, not both")
+    if args.spec:
+        return load_spec(args.spec)
+    return load_spec(example=args.example or "paper-2dof")
+
+
+def _out_dir(args: argparse.Namespace, spec: DesignSpec) -> Path:
+    out = Path(args.out) if args.out else Path("loadwatch-out") / spec.name
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out: {str(out)!r} exists and is not a directory")
+    return out
+
+
+def _fmt(value: Any, unit: str = "") -> str:
+    if value is None:
+        return "-"
+    if isinstance(value, float):
+        return f"{value * 1e3:.0f} ms" if unit == "ms" else f"{value:.3g}"
+    return str(value)
+
+
+def _print_validation(record: dict[str, Any]) -> None:
+    rows = [("scenario", "controller", "observer", "detected", "worst delay", "false alarms", "isolated", "result")]
+    for r in record["runs"]:
+        checks = {c["name"]: c for c in r["checks"]}
+        det = checks.get("events_detected")
+        iso = checks.get("isolation")
+        delay = checks.get("detection_delay_s")
+        rows.append(
+            (
+                r["scenario"],
+                r["controller"],
+                r["observer"],
+                f"{det['value']}/{det['limit']}" if det else "-",
+                _fmt(delay["value"], "ms") if delay else "-",
+                str(r["false_alarms"]),
+                f"{iso['value']}/{iso['limit']}" if iso else "-",
+                "PASS" if r["passed"] else "FAIL",
+            )
+        )
+    widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
+    for i, row in enumerate(rows):
+        print("  ".join(cell.ljust(w) for cell, w in zip(row, widths, strict=True)))
+        if i == 0:
+            print("  ".join("-" * w for w in widths))
+    print()
+    for c in record["checks"]:
+        worst = _fmt(c["worst"], "ms" if c["name"] == "detection_delay_s" else "")
+        print(f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: worst {worst}, limit {_fmt(c['limit'], 'ms' if c['name'] == 'detection_delay_s' else '')} ({c['source']})")
+    print(f"\n{'PASS' if record['passed'] else 'FAIL'}: {record['spec_name']} (spec {record['spec_sha256'][:12]})")
+
+
+def _cmd_check(args: argparse.Namespace) -> int:
+    spec = _load(args)
+    print(f"{spec.name}: valid (schema_version {spec.schema_version}, {spec.n_joints} joints, "
+          f"{len(spec.simulation.scenarios)} scenarios, sha256 {spec.sha256[:12]})")
+    return EXIT_OK
+
+
+def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from design.pipeline import validate  # heavy imports only when needed
+
+    spec = _load(args)
+    out = _out_dir(args, spec)
+    outcome = validate(
+        spec, out, show_progress=not args.quiet, command=shlex.join(["loadwatch", *argv])
+    )
+    _print_validation(outcome.record)
+    print(f"records and figures in {out}")
+    return EXIT_OK if outcome.passed else EXIT_FAILED
+
+
+def _cmd_examples(args: argparse.Namespace) -> int:
+    if args.show:
+        print(example_text(args.show), end="")
+        return EXIT_OK
+    for name in example_names():
+        spec = load_spec(example=name)
+        print(f"{name}: {' '.join(spec.description.split())}")
+    return EXIT_OK
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Entry point of the ``loadwatch`` command; returns the exit code."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    try:
+        args = _parser().parse_args(argv)
+    except SystemExit as exc:  # --help, --version, usage errors
+        return int(exc.code or 0)
+    try:
+        if args.command == "check":
+            return _cmd_check(args)
+        if args.command == "validate":
+            return _cmd_validate(args, argv)
+        if args.command == "examples":
+            return _cmd_examples(args)
+    except SpecError as exc:
+        print(f"loadwatch: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except UsageError as exc:
+        print(f"loadwatch: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as exc:
+        print(f"loadwatch: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
+        return EXIT_USAGE
+    raise AssertionError(args.command)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,130 @@
+"""Figures in the style of the paper's Figures 2-7, drawn from stored traces.
+
+Every function takes plain traces (lists or arrays keyed by signal name, as
+stored in ``traces.json``), never a live simulation, so a report can be
+redrawn from the records alone.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+__all__ = ["loads_figure", "tracking_figure", "trajectory_figure"]
+
+_OBSERVER_STYLE = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)")}
+_CONTROLLER_LABEL = {"pd": "high-gain PD", "pid": "PID"}
+_META = {"Software": None}  # no version string: same traces, same bytes
+
+
+def _save(fig: Any, path: Path) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=100, metadata=_META)
+    plt.close(fig)
+
+
+def _arr(trace: Mapping[str, Any], key: str) -> np.ndarray:
+    return np.asarray(trace[key], dtype=float)
+
+
+def _shade(ax: Any, t: np.ndarray, mask: np.ndarray, **kw: Any) -> None:
+    if mask.any():
+        ax.fill_between(t, 0, 1, where=mask, transform=ax.get_xaxis_transform(), lw=0, **kw)
+
+
+def trajectory_figure(trace: Mapping[str, Any], path: Path, title: str) -> None:
+    """Realised joint positions and velocities (the paper's Figure 2)."""
+    t = _arr(trace, "t")
+    q, qd = _arr(trace, "q"), _arr(trace, "qd")
+    n = q.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.4 * n), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        ax.plot(t, q[:, j], color="tab:blue", label="position (rad)")
+        ax.plot(t, qd[:, j], color="tab:orange", ls="--", label="velocity (rad/s)")
+        ax.axhline(0, color="0.7", lw=0.6)
+        ax.set_ylabel(f"joint {j + 1}")
+        ax.grid(alpha=0.3)
+        if j == 0:
+            ax.legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def loads_figure(
+    traces: Mapping[str, Mapping[str, Any]], path: Path, title: str, observers: Sequence[str]
+) -> None:
+    """True loads, estimates and thresholds per joint and controller (Figures 3, 5, 7).
+
+    Shaded: the joint is in the low-velocity band (unobservable); red ticks at
+    the top: the monitor's alarm.
+    """
+    controllers = list(traces)
+    first = traces[controllers[0]]
+    n = _arr(first, "tau_L").shape[1]
+    fig, axes = plt.subplots(
+        n, len(controllers), figsize=(6.2 * len(controllers), 2.6 * n), sharex=True, squeeze=False
+    )
+    for c, name in enumerate(controllers):
+        tr = traces[name]
+        t = _arr(tr, "t")
+        tau_L = _arr(tr, "tau_L")
+        for j in range(n):
+            ax = axes[j, c]
+            ax.plot(t, tau_L[:, j], color="0.6", lw=0.5, label="true load")
+            for obs in observers:
+                color, label = _OBSERVER_STYLE.get(obs, ("tab:purple", obs))
+                est = _arr(tr, f"{obs}.estimate")[:, j]
+                lim = _arr(tr, f"{obs}.limit")[:, j]
+                ax.plot(t, est, color=color, lw=1.0, label=f"{label} estimate")
+                ax.plot(t, lim, color=color, lw=0.8, ls="--", label=f"{label} threshold")
+                alarm = _arr(tr, f"{obs}.alarm")[:, j] > 0.5
+                if alarm.any():
+                    ax.plot(t[alarm], np.full(alarm.sum(), 0.97), "|", color="tab:red",
+                            transform=ax.get_xaxis_transform(), ms=4)
+            observable = _arr(tr, f"{observers[0]}.observable")[:, j] > 0.5
+            _shade(ax, t, ~observable, color="tab:orange", alpha=0.15)
+            ax.set_ylabel(f"load joint {j + 1} (Nm)")
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_title(_CONTROLLER_LABEL.get(name, name), fontsize=10)
+                if c == 0:
+                    ax.legend(loc="upper left", fontsize=7, ncol=2)
+        axes[-1, c].set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)
+
+
+def tracking_figure(traces: Mapping[str, Mapping[str, Any]], path: Path, title: str) -> None:
+    """Position tracking errors per joint, PD beside PID (Figures 4 and 6)."""
+    controllers = list(traces)
+    n = _arr(traces[controllers[0]], "err").shape[1]
+    fig, axes = plt.subplots(
+        n, len(controllers), figsize=(6.2 * len(controllers), 2.3 * n), sharex=True, squeeze=False
+    )
+    for c, name in enumerate(controllers):
+        tr = traces[name]
+        t, err = _arr(tr, "t"), _arr(tr, "err")
+        for j in range(n):
+            ax = axes[j, c]
+            ax.plot(t, err[:, j], color="tab:blue", lw=0.9)
+            ax.axhline(0, color="0.7", lw=0.6)
+            ax.ticklabel_format(axis="y", style="sci", scilimits=(-2, 2))
+            ax.set_ylabel(f"error joint {j + 1} (rad)")
+            ax.grid(alpha=0.3)
+            if j == 0:
+                ax.set_title(_CONTROLLER_LABEL.get(name, name), fontsize=10)
+        axes[-1, c].set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    _save(fig, path)

@@ -1,0 +1,356 @@
+"""Symbolic model of a planar n-link arm with load-dependent LuGre friction (CasADi).
+
+Everything the rest of the workbench needs numerically is built here once, as
+named :class:`casadi.Function` objects (``*_fun`` methods), and leaves this
+module only as compiled code or plain numbers -- never as symbols
+(:mod:`design.native` compiles them).
+
+The model is that of the paper:
+
+* eq 1, ``H(q) q'' + h(q, q') = tau - tau_F``, with ``h = C(q, q') q' + g(q)``
+  and ``C`` from the Christoffel symbols of ``H``;
+* eq 4, LuGre friction per joint, ``z' = q' - sigma0 |q'| z / g(q', tau_L)``,
+  ``tau_F = sigma0 z + sigma1 z' + Fv q'``;
+* eq 7, the Stribeck level growing with the joint load,
+  ``g(v, tau_L) = Fc + F_CL tau_L + (Fs - Fc + F_SCL tau_L) exp(-|v|/qs)``;
+* eq 6/8, the static part ``tau_FSS(v)`` and the load gain ``F_L(v)``;
+* eq 9, the closed loop under computed-torque control;
+* a collision force ``f`` at the end effector entering as ``J(q)^T f``.
+
+References
+----------
+.. [1] ICINCO 2011, "Detection of overload generated faults in robot
+   manipulators with friction", eqs 1-9.
+.. [2] M. W. Spong, S. Hutchinson, M. Vidyasagar, *Robot Modeling and
+   Control*, Wiley 2006, sec. 7.3 (Christoffel symbols) and 7.4.2 (planar
+   elbow manipulator).
+.. [3] K. J. Astrom, C. Canudas de Wit, "Revisiting the LuGre friction
+   model", IEEE Control Systems Magazine 28(6), 2008.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import casadi as ca
+import numpy as np
+
+from design.spec import DesignSpec, MismatchSpec
+
+__all__ = ["ArmModel", "ArmParameters", "model_parameters", "true_parameters"]
+
+
+@dataclass(frozen=True)
+class ArmParameters:
+    """Numeric parameters of the arm and its friction (arrays of length n)."""
+
+    length_m: np.ndarray
+    com_m: np.ndarray
+    mass_kg: np.ndarray
+    inertia_kg_m2: np.ndarray
+    gravity_m_s2: np.ndarray  # (2,) in the plane of motion
+    sigma0: np.ndarray
+    sigma1: np.ndarray
+    Fv: np.ndarray
+    Fc: np.ndarray
+    Fs: np.ndarray
+    qs: np.ndarray
+    F_CL: np.ndarray
+    F_SCL: np.ndarray
+
+    @property
+    def n(self) -> int:
+        """Number of joints."""
+        return int(self.length_m.size)
+
+
+def true_parameters(spec: DesignSpec) -> ArmParameters:
+    """The plant's parameters, exactly as the spec gives them."""
+    links = spec.robot.links
+    fr = spec.friction.joints
+    grav = spec.robot.gravity
+    g_vec = np.array([0.0, -grav.g_m_s2]) if grav.plane == "vertical" else np.zeros(2)
+
+    def arr(values: list[float]) -> np.ndarray:
+        return np.array(values, dtype=float)
+
+    return ArmParameters(
+        length_m=arr([lk.length_m for lk in links]),
+        com_m=arr([lk.com_m for lk in links]),
+        mass_kg=arr([lk.mass_kg for lk in links]),
+        inertia_kg_m2=arr([lk.inertia_kg_m2 for lk in links]),
+        gravity_m_s2=g_vec,
+        sigma0=arr([j.sigma0_Nm_rad for j in fr]),
+        sigma1=arr([j.sigma1_Nms_rad for j in fr]),
+        Fv=arr([j.Fv_Nms_rad for j in fr]),
+        Fc=arr([j.Fc_Nm for j in fr]),
+        Fs=arr([j.Fs_Nm for j in fr]),
+        qs=arr([j.qs_rad_s for j in fr]),
+        F_CL=arr([j.F_CL for j in fr]),
+        F_SCL=arr([j.F_SCL for j in fr]),
+    )
+
+
+def model_parameters(spec: DesignSpec, mismatch: MismatchSpec | None = None) -> ArmParameters:
+    """The parameters the controller and observers believe in.
+
+    Each is ``true * (1 + mismatch)`` (the paper's robustness test: inertia
+    and friction parameters 5 % low, section 4).
+    """
+    mm = spec.controller.mismatch if mismatch is None else mismatch
+    p = true_parameters(spec)
+    return replace(
+        p,
+        inertia_kg_m2=p.inertia_kg_m2 * (1 + mm.inertia),
+        mass_kg=p.mass_kg * (1 + mm.mass),
+        Fc=p.Fc * (1 + mm.friction),
+        Fs=p.Fs * (1 + mm.friction),
+        Fv=p.Fv * (1 + mm.friction),
+        F_CL=p.F_CL * (1 + mm.load_friction),
+        F_SCL=p.F_SCL * (1 + mm.load_friction),
+    )
+
+
+def _phi1(x: ca.SX) -> ca.SX:
+    """(1 - exp(-x)) / x for x >= 0, finite and accurate down to x = 0."""
+    safe = ca.fmax(x, 1e-8)
+    return ca.if_else(x > 1e-8, -ca.expm1(-safe) / safe, 1.0 - 0.5 * x)
+
+
+class ArmModel:
+    """Symbolic planar arm with LuGre friction, for one parameter set.
+
+    Parameters
+    ----------
+    params:
+        The numeric parameters (true plant or the controller's model).
+    """
+
+    def __init__(self, params: ArmParameters) -> None:
+        self.p = params
+        n = params.n
+        self.n = n
+        self.q = ca.SX.sym("q", n)
+        self.qd = ca.SX.sym("qd", n)
+        self._build_rigid_body()
+
+    # ----------------------------------------------------------- rigid body
+    def _build_rigid_body(self) -> None:
+        p, n, q, qd = self.p, self.n, self.q, self.qd
+        theta = ca.cumsum(q)  # absolute link angles in the plane
+        H = ca.SX.zeros(n, n)
+        potential = ca.SX(0)
+        joint_pos = ca.SX.zeros(2)
+        for i in range(n):
+            u = ca.vertcat(ca.cos(theta[i]), ca.sin(theta[i]))
+            com = joint_pos + p.com_m[i] * u
+            Jv = ca.jacobian(com, q)
+            Jw = ca.DM.zeros(1, n)
+            Jw[0, : i + 1] = 1.0
+            H += p.mass_kg[i] * (Jv.T @ Jv) + p.inertia_kg_m2[i] * (Jw.T @ Jw)
+            potential -= p.mass_kg[i] * ca.dot(ca.DM(p.gravity_m_s2), com)
+            joint_pos = joint_pos + p.length_m[i] * u
+        H = ca.simplify(0.5 * (H + H.T))
+        self.H = H
+        self.end_effector = joint_pos
+        self.J = ca.jacobian(joint_pos, q)
+        self.g = ca.gradient(potential, q)
+        # Christoffel symbols of the first kind (Spong et al. 2006, sec. 7.3):
+        # C_kj = sum_i 1/2 (dH_kj/dq_i + dH_ki/dq_j - dH_ij/dq_k) qd_i
+        dH = [ca.jacobian(H[:, j], q) for j in range(n)]  # dH[j][k, i] = dH_kj/dq_i
+        C = ca.SX.zeros(n, n)
+        for k in range(n):
+            for j in range(n):
+                acc = ca.SX(0)
+                for i in range(n):
+                    acc += 0.5 * (dH[j][k, i] + dH[i][k, j] - dH[j][i, k]) * qd[i]
+                C[k, j] = acc
+        self.C = C
+        self.h = C @ qd + self.g
+
+    # -------------------------------------------------------------- friction
+    def stribeck_level(self, v: ca.SX, tau_L: ca.SX) -> ca.SX:
+        """g_i(v, tau_L) of eq 4 with the load dependence of eq 7."""
+        p = self.p
+        decay = ca.exp(-ca.fabs(v) / ca.DM(p.qs))
+        return ca.DM(p.Fc) + ca.DM(p.F_CL) * tau_L + (
+            ca.DM(p.Fs - p.Fc) + ca.DM(p.F_SCL) * tau_L
+        ) * decay
+
+    def lugre(self, v: ca.SX, z: ca.SX, tau_L: ca.SX) -> tuple[ca.SX, ca.SX]:
+        """Bristle rate z' and friction torque tau_F of eq 4."""
+        p = self.p
+        zdot = v - ca.DM(p.sigma0) * ca.fabs(v) * z / self.stribeck_level(v, tau_L)
+        tau_F = ca.DM(p.sigma0) * z + ca.DM(p.sigma1) * zdot + ca.DM(p.Fv) * v
+        return zdot, tau_F
+
+    def static_friction(self, v: ca.SX) -> ca.SX:
+        """tau_FSS(v) of eq 6 (load-free static part)."""
+        p = self.p
+        level = ca.DM(p.Fc) + ca.DM(p.Fs - p.Fc) * ca.exp(-ca.fabs(v) / ca.DM(p.qs))
+        return level * ca.sign(v) + ca.DM(p.Fv) * v
+
+    def load_gain(self, v: ca.SX) -> ca.SX:
+        """Diagonal of F_L(v) of eq 8; zero at v = 0, odd in v."""
+        p = self.p
+        return (ca.DM(p.F_CL) + ca.DM(p.F_SCL) * ca.exp(-ca.fabs(v) / ca.DM(p.qs))) * ca.sign(v)
+
+    # -------------------------------------------------------------- functions
+    def inertia_fun(self) -> ca.Function:
+        """``H(q)``, eq 1."""
+        return ca.Function("H", [self.q], [self.H], ["q"], ["H"])
+
+    def coriolis_fun(self) -> ca.Function:
+        """``C(q, q')`` from the Christoffel symbols, so that ``H' - 2C`` is skew."""
+        return ca.Function("C", [self.q, self.qd], [self.C], ["q", "qd"], ["C"])
+
+    def gravity_fun(self) -> ca.Function:
+        """``g(q)``, the gradient of the potential energy."""
+        return ca.Function("g", [self.q], [self.g], ["q"], ["g"])
+
+    def bias_fun(self) -> ca.Function:
+        """``h(q, q') = C(q, q') q' + g(q)``, eq 1."""
+        return ca.Function("h", [self.q, self.qd], [self.h], ["q", "qd"], ["h"])
+
+    def jacobian_fun(self) -> ca.Function:
+        """End-effector position Jacobian ``J(q)`` (2 x n) in the plane."""
+        return ca.Function("J", [self.q], [self.J], ["q"], ["J"])
+
+    def lugre_fun(self) -> ca.Function:
+        """``(v, z, tau_L) -> (z', tau_F)``, eqs 4 and 7."""
+        v, z, tl = (ca.SX.sym(s, self.n) for s in ("v", "z", "tau_L"))
+        zdot, tau_F = self.lugre(v, z, tl)
+        return ca.Function("lugre", [v, z, tl], [zdot, tau_F], ["v", "z", "tau_L"], ["zdot", "tau_F"])
+
+    def static_friction_fun(self) -> ca.Function:
+        """``tau_FSS(v)``, eq 6."""
+        v = ca.SX.sym("v", self.n)
+        return ca.Function("tau_FSS", [v], [self.static_friction(v)], ["v"], ["tau_FSS"])
+
+    def steady_friction_fun(self) -> ca.Function:
+        """``tau_FSS(v) + F_L(v) tau_L``: the Stribeck curve under load, eqs 7-8."""
+        v, tl = ca.SX.sym("v", self.n), ca.SX.sym("tau_L", self.n)
+        out = self.static_friction(v) + self.load_gain(v) * tl
+        return ca.Function("tau_FSS_L", [v, tl], [out], ["v", "tau_L"], ["tau_F"])
+
+    def load_gain_fun(self) -> ca.Function:
+        """Diagonal of ``F_L(v)``, eq 8."""
+        v = ca.SX.sym("v", self.n)
+        return ca.Function("F_L", [v], [self.load_gain(v)], ["v"], ["F_L"])
+
+    def forward_dynamics_fun(self) -> ca.Function:
+        """``(q, q', z, tau, tau_L, f) -> (q'', z')`` of the plant, eqs 1 and 4."""
+        n = self.n
+        z, tau, tl = (ca.SX.sym(s, n) for s in ("z", "tau", "tau_L"))
+        f = ca.SX.sym("f", 2)
+        zdot, tau_F = self.lugre(self.qd, z, tl)
+        qdd = ca.solve(self.H, tau + self.J.T @ f - self.h - tau_F)
+        return ca.Function(
+            "forward_dynamics",
+            [self.q, self.qd, z, tau, tl, f],
+            [qdd, zdot],
+            ["q", "qd", "z", "tau", "tau_L", "f"],
+            ["qdd", "zdot"],
+        )
+
+    def closed_loop_fun(self) -> ca.Function:
+        """Eq 9: ``q'' = q''_d + tau_PID - H^-1 (F_L tau_L + tau_FD + d_r)``."""
+        n = self.n
+        qdd_d, tpid, tl, tfd, dr = (ca.SX.sym(s, n) for s in ("qdd_d", "tau_pid", "tau_L", "tau_FD", "d_r"))
+        FL = ca.diag(self.load_gain(self.qd))
+        qdd = qdd_d + tpid - ca.solve(self.H, FL @ tl + tfd + dr)
+        return ca.Function(
+            "closed_loop",
+            [self.q, self.qd, qdd_d, tpid, tl, tfd, dr],
+            [qdd],
+            ["q", "qd", "qdd_d", "tau_pid", "tau_L", "tau_FD", "d_r"],
+            ["qdd"],
+        )
+
+    def controller_terms_fun(self) -> ca.Function:
+        """Model terms a computed-torque controller evaluates each sample.
+
+        ``(q, q') -> (H, c, g, tau_FSS, F_L)`` with ``c = C(q, q') q'``.
+        """
+        c = self.C @ self.qd
+        return ca.Function(
+            "controller_terms",
+            [self.q, self.qd],
+            [self.H, c, self.g, self.static_friction(self.qd), self.load_gain(self.qd)],
+            ["q", "qd"],
+            ["H", "c", "g", "tau_FSS", "F_L"],
+        )
+
+    # ------------------------------------------------------------- integrator
+    def plant_substep_fun(self, h: float) -> ca.Function:
+        """One plant step of length ``h`` with the torque held (second order).
+
+        Explicit midpoint for the rigid body, and for the stiff bristle state
+        the exact solution of eq 4 at the frozen midpoint velocity ``v_m``:
+        with ``lam = sigma0 |v_m| / g`` and ``z_ss = g sgn(v_m) / sigma0``,
+
+        .. math::
+
+            z_{k+1} = z_{ss} + (z_k - z_{ss}) e^{-\\lambda h}.
+
+        The rigid-body update uses the *average* friction over the step,
+        ``sigma0 zbar + sigma1 (z_{k+1} - z_k)/h + Fv v_m`` with
+        ``zbar = z_ss + (z_k - z_ss)(1 - e^{-lam h})/(lam h)``, which is exact
+        for frozen velocity however stiff the bristles are (``lam h`` >> 1).
+        """
+        n, p = self.n, self.p
+        x = ca.SX.sym("x", 3 * n)
+        tau, tl = ca.SX.sym("tau", n), ca.SX.sym("tau_L", n)
+        f = ca.SX.sym("f", 2)
+        q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
+        dyn = self.forward_dynamics_fun()
+        a0, _ = dyn(q, v, z, tau, tl, f)
+        q_m = q + 0.5 * h * v
+        v_m = v + 0.5 * h * a0
+        g_level = self.stribeck_level(v_m, tl)
+        sigma0 = ca.DM(p.sigma0)
+        lam_h = sigma0 * ca.fabs(v_m) / g_level * h
+        z_ss = g_level * ca.sign(v_m) / sigma0
+        z_next = z_ss + (z - z_ss) * ca.exp(-lam_h)
+        z_bar = z_ss + (z - z_ss) * _phi1(lam_h)
+        friction = sigma0 * z_bar + ca.DM(p.sigma1) * (z_next - z) / h + ca.DM(p.Fv) * v_m
+        H_m = ca.substitute(self.H, self.q, q_m)
+        h_m = ca.substitute(ca.substitute(self.h, self.q, q_m), self.qd, v_m)
+        J_m = ca.substitute(self.J, self.q, q_m)
+        a_m = ca.solve(H_m, tau + J_m.T @ f - h_m - friction)
+        x_next = ca.vertcat(q + h * v_m, v + h * a_m, z_next)
+        return ca.Function(
+            "plant_substep", [x, tau, tl, f], [x_next], ["x", "tau", "tau_L", "f"], ["x_next"]
+        )
+
+    def plant_sample_fun(self, sample_time: float, substeps: int) -> ca.Function:
+        """``substeps`` plant steps over one controller sample (ZOH inputs).
+
+        Returns ``(x_next, tau_F)``, ``tau_F`` being the friction torque at the
+        start of the sample (for logging).
+        """
+        n = self.n
+        step = self.plant_substep_fun(sample_time / substeps)
+        x = ca.MX.sym("x", 3 * n)
+        tau, tl = ca.MX.sym("tau", n), ca.MX.sym("tau_L", n)
+        f = ca.MX.sym("f", 2)
+        folded = step.fold(substeps)
+        x_next = folded(x, ca.repmat(tau, 1, substeps), ca.repmat(tl, 1, substeps), ca.repmat(f, 1, substeps))
+        _, tau_F = self.lugre_fun()(x[n : 2 * n], x[2 * n :], tl)
+        return ca.Function(
+            "plant_sample",
+            [x, tau, tl, f],
+            [x_next, tau_F],
+            ["x", "tau", "tau_L", "f"],
+            ["x_next", "tau_F"],
+        )
+
+    def ode_rhs(self) -> tuple[ca.SX, ca.SX, ca.SX]:
+        """``(x, p, x')`` of the plant for an ODE integrator; ``p = [tau, tau_L, f]``."""
+        n = self.n
+        z, tau, tl = (ca.SX.sym(s, n) for s in ("z", "tau", "tau_L"))
+        f = ca.SX.sym("f", 2)
+        zdot, tau_F = self.lugre(self.qd, z, tl)
+        qdd = ca.solve(self.H, tau + self.J.T @ f - self.h - tau_F)
+        x = ca.vertcat(self.q, self.qd, z)
+        return x, ca.vertcat(tau, tl, f), ca.vertcat(self.qd, qdd, zdot)

@@ -1,0 +1,157 @@
+"""Compile CasADi functions to a shared library the simulator can call.
+
+CasADi writes C for the functions (``CodeGenerator``); the system C compiler
+turns it into a shared library, cached by the hash of the source, compiler
+and flags, so a model is compiled once per machine.  The simulator loads the
+library with :class:`sim.native.NativeFunction` -- no symbolic object crosses
+into ``sim``.  Where no compiler works, :class:`SymbolicFunction` offers the
+same buffer interface by evaluating the CasADi function itself (correct, but
+about a hundred times slower per call).
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import shutil
+import subprocess
+import sys
+import tempfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from design.errors import CompilerUnavailable
+from sim.native import NativeFunction
+
+__all__ = ["SymbolicFunction", "cache_dir", "compile_functions", "numeric_functions"]
+
+_CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+
+
+def cache_dir() -> Path:
+    """Where compiled model libraries are kept (``LOADWATCH_CACHE_DIR`` overrides)."""
+    env = os.environ.get("LOADWATCH_CACHE_DIR")
+    if env:
+        return Path(env)
+    base = os.environ.get("XDG_CACHE_HOME") or str(Path.home() / ".cache")
+    return Path(base) / "loadwatch"
+
+
+def _compiler() -> str:
+    cc = os.environ.get("CC", "cc")
+    if shutil.which(cc) is None:
+        raise CompilerUnavailable(f"C compiler {cc!r} not found (set CC)")
+    return cc
+
+
+def compile_functions(functions: Sequence[ca.Function], tag: str) -> Path:
+    """Generate C for ``functions`` and build (or reuse) a shared library.
+
+    Parameters
+    ----------
+    functions:
+        CasADi functions with dense inputs and outputs.
+    tag:
+        File-name prefix of the library; a C identifier.
+
+    Returns
+    -------
+    Path
+        The shared library; its functions keep their CasADi names.
+
+    Raises
+    ------
+    CompilerUnavailable
+        If there is no working C compiler.
+    """
+    if not tag.isidentifier():
+        raise ValueError(f"tag: expected a C identifier, got {tag!r}")
+    cc = _compiler()
+    with tempfile.TemporaryDirectory(prefix="loadwatch-cg-") as tmp:
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+            for f in functions:
+                gen.add(f)
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        source = (Path(tmp) / f"{tag}.c").read_text()
+        key = hashlib.sha256(
+            "\0".join([source, cc, " ".join(_CFLAGS), ca.__version__, sys.platform]).encode()
+        ).hexdigest()[:20]
+        target = cache_dir() / f"{tag}-{key}.so"
+        if target.is_file():
+            return target
+        target.parent.mkdir(parents=True, exist_ok=True)
+        partial = Path(tmp) / "lib.so"
+        try:
+            proc = subprocess.run(
+                [cc, *_CFLAGS, "-o", str(partial), str(Path(tmp) / f"{tag}.c"), "-lm"],
+                capture_output=True,
+                text=True,
+                check=False,
+            )
+        except OSError as exc:
+            raise CompilerUnavailable(f"could not run {cc!r}: {exc}") from exc
+        if proc.returncode != 0:
+            raise CompilerUnavailable(f"{cc} failed: {proc.stderr.strip()[:500]}")
+        # Copy next to the target, then rename: concurrent builders never see
+        # a half-written library.
+        fd, staging = tempfile.mkstemp(dir=target.parent, suffix=".so.part")
+        os.close(fd)
+        shutil.copyfile(partial, staging)
+        os.replace(staging, target)
+    return target
+
+
+class SymbolicFunction:
+    """The :class:`sim.native.NativeFunction` interface over a CasADi function.
+
+    Used only where no C compiler is available.
+    """
+
+    def __init__(self, function: ca.Function) -> None:
+        self._f = function
+        self.name = function.name()
+
+        def buf(sp: ca.Sparsity) -> np.ndarray:
+            return np.zeros(sp.size1() if sp.size2() == 1 else sp.shape, order="F")
+
+        self.inputs = [buf(function.sparsity_in(i)) for i in range(function.n_in())]
+        self.outputs = [buf(function.sparsity_out(i)) for i in range(function.n_out())]
+
+    def call(self) -> None:
+        """Evaluate with the current inputs, writing the outputs."""
+        res = self._f.call([ca.DM(a) for a in self.inputs])
+        for out, r in zip(self.outputs, res, strict=True):
+            out[...] = np.asarray(r.full()).reshape(out.shape, order="F")
+
+    def __call__(self, *args: np.ndarray) -> list[np.ndarray]:
+        """Copy ``args`` in, evaluate, return copies of the outputs."""
+        for b, a in zip(self.inputs, args, strict=True):
+            b[...] = np.asarray(a, dtype=float).reshape(b.shape, order="F")
+        self.call()
+        return [o.copy(order="F") for o in self.outputs]
+
+
+def numeric_functions(
+    functions: Sequence[ca.Function], tag: str
+) -> tuple[list[NativeFunction | SymbolicFunction], bool]:
+    """Compiled callables for ``functions``, or symbolic ones if compiling fails.
+
+    Returns
+    -------
+    (callables, compiled):
+        One callable per function, in order, and whether they are native.
+    """
+    try:
+        lib = compile_functions(functions, tag)
+    except CompilerUnavailable as exc:
+        print(f"loadwatch: warning: {exc}; using the slow symbolic evaluation", file=sys.stderr)
+        return [SymbolicFunction(f) for f in functions], False
+    return [NativeFunction(str(lib), f.name()) for f in functions], True

@@ -1,0 +1,240 @@
+"""The workbench's jobs as functions returning records: check, validate.
+
+The command line (:mod:`design.cli`) is a thin shell over these.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from design import __version__
+from design.assemble import (
+    build_controller,
+    build_monitors,
+    build_numeric_models,
+    build_scenario,
+)
+from design.figures import loads_figure, tracking_figure, trajectory_figure
+from design.progress import Progress
+from design.records import atomic_write_json
+from design.spec import ChecksSpec, DesignSpec
+from sim.closed_loop import SimResult, run_closed_loop
+from sim.metrics import evaluate_monitor
+
+__all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
+
+SIM_SCHEMA_VERSION = 1
+TRACE_STRIDE_S = 0.01  # traces for figures: one point every 10 ms
+
+
+@dataclass
+class ValidationOutcome:
+    """What :func:`validate` produced."""
+
+    record: dict[str, Any]
+    files: list[Path]
+
+    @property
+    def passed(self) -> bool:
+        """Every check of every run passed."""
+        return bool(self.record["passed"])
+
+
+def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[str, Any]]:
+    """The spec's acceptance checks on one run's metrics.
+
+    ``detection_delay_s`` is the worst observable delay over step and collision
+    events (an undetected one fails it); ramps are incipient faults whose
+    detection time is set by how fast they grow, so they count in
+    ``events_detected`` but not in the delay.
+    """
+    events = metrics["events"]
+    out: list[dict[str, Any]] = []
+    if events:
+        detected = sum(e["detected_s"] is not None for e in events)
+        out.append(
+            {"name": "events_detected", "value": detected, "limit": len(events),
+             "passed": detected == len(events), "source": "all fault events"}
+        )
+    timed = [e for e in events if e["kind"] in ("step", "collision")]
+    if timed:
+        delays = [e["observable_delay_s"] for e in timed]
+        worst = None if any(d is None for d in delays) else max(delays)
+        out.append(
+            {"name": "detection_delay_s", "value": worst, "limit": checks.max_detection_delay_s,
+             "passed": worst is not None and worst <= checks.max_detection_delay_s,
+             "source": "checks.max_detection_delay_s"}
+        )
+    out.append(
+        {"name": "false_alarms", "value": metrics["false_alarms"], "limit": checks.max_false_alarms,
+         "passed": metrics["false_alarms"] <= checks.max_false_alarms,
+         "source": "checks.max_false_alarms"}
+    )
+    if checks.require_isolation and events:
+        isolated = sum(bool(e["isolated"]) for e in events)
+        out.append(
+            {"name": "isolation", "value": isolated, "limit": len(events),
+             "passed": isolated == len(events), "source": "checks.require_isolation"}
+        )
+    return out
+
+
+def _summarise(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each check's worst value over all runs (fractions for the counting checks)."""
+    by_name: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        for c in run["checks"]:
+            by_name.setdefault(c["name"], []).append(c)
+    out = []
+    for name, cs in by_name.items():
+        limit = cs[0]["limit"]
+        if name in ("events_detected", "isolation"):
+            worst: float | None = min(c["value"] / c["limit"] for c in cs)
+            limit = 1.0
+        elif name == "detection_delay_s":
+            values = [c["value"] for c in cs]
+            worst = None if any(v is None for v in values) else max(values)
+        else:
+            worst = max(c["value"] for c in cs)
+        failed = sum(not c["passed"] for c in cs)
+        out.append({"name": name, "worst": worst, "limit": limit, "source": cs[0]["source"],
+                    "runs": len(cs), "failed_runs": failed, "passed": failed == 0})
+    return out
+
+
+def _traces(result: SimResult, stride: int) -> dict[str, Any]:
+    sl = slice(None, None, stride)
+    tr: dict[str, Any] = {
+        "t": result.t[sl],
+        "q": result.q[sl],
+        "qd": result.qd[sl],
+        "err": result.tracking_error[sl],
+        "tau_L": result.signals["tau_L"][sl],
+    }
+    for name, log in result.monitors.items():
+        tr[f"{name}.estimate"] = log.estimate[sl]
+        tr[f"{name}.limit"] = log.limit[sl]
+        tr[f"{name}.observable"] = log.observable[sl].astype(np.int8)
+        tr[f"{name}.alarm"] = log.alarm[sl].astype(np.int8)
+    return tr
+
+
+def validate(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    show_progress: bool = True,
+    command: str = "",
+) -> ValidationOutcome:
+    """Run every scenario with every controller variant and score the monitors.
+
+    Writes ``sim.json`` (the record), ``traces.json`` (decimated signals for
+    figures) and PNG figures in the style of the paper's Figures 2-7 under
+    ``out_dir/figures``.
+
+    Returns
+    -------
+    ValidationOutcome
+        The record and the files written.
+    """
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    models = build_numeric_models(spec)
+    variants = [name for name, _ in spec.controller_variants()]
+    tasks = [(s, v) for s in spec.simulation.scenarios for v in variants]
+    bar = Progress(len(tasks), "validate", enabled=show_progress)
+    ts = spec.controller.sample_time_s
+    stride = max(1, int(round(TRACE_STRIDE_S / ts)))
+    runs: list[dict[str, Any]] = []
+    traces: dict[str, dict[str, Any]] = {}
+    timing: list[dict[str, Any]] = []
+    for scen_spec, variant in tasks:
+        bar.start_task(f"{scen_spec.name} / {variant}")
+        scenario = build_scenario(spec, scen_spec)
+        monitors = build_monitors(spec)
+        t0 = time.perf_counter()
+        result = run_closed_loop(
+            models.plant,
+            build_controller(spec, variant, models.terms),
+            monitors,
+            scenario,
+            controller_name=variant,
+            progress=bar.update,
+        )
+        wall = time.perf_counter() - t0
+        timing.append({"scenario": scen_spec.name, "controller": variant, "wall_time_s": wall,
+                       "real_time_factor": spec.simulation.duration_s / wall})
+        for m in monitors:
+            metrics = evaluate_monitor(
+                result,
+                m.name,
+                recovery_s=spec.checks.recovery_s,
+                classification_window_s=spec.detector.collision_window_s,
+            )
+            checks = evaluate_checks(metrics, spec.checks)
+            runs.append(
+                {"scenario": scen_spec.name, "controller": variant, "observer": m.name,
+                 **metrics, "checks": checks, "passed": all(c["passed"] for c in checks)}
+            )
+        traces[f"{scen_spec.name}/{variant}"] = _traces(result, stride)
+        verdict = "ok" if all(r["passed"] for r in runs[-len(monitors):]) else "FAIL"
+        bar.finish_task(verdict)
+
+    observers = [m.name for m in build_monitors(spec)]
+    figures = _draw_figures(spec, traces, variants, observers, out_dir)
+    summary = _summarise(runs)
+    record = {
+        "schema_version": SIM_SCHEMA_VERSION,
+        "kind": "loadwatch.sim",
+        "package_version": __version__,
+        "spec_name": spec.name,
+        "spec_sha256": spec.sha256,
+        "sample_time_s": ts,
+        "plant_step_s": spec.simulation.plant_step_s,
+        "duration_s": spec.simulation.duration_s,
+        "compiled_model": models.compiled,
+        "observers": observers,
+        "controllers": variants,
+        "runs": runs,
+        "checks": summary,
+        "passed": all(r["passed"] for r in runs),
+        "figures": [str(p.relative_to(out_dir)) for p in figures],
+        "traces": "traces.json",
+        "footer": {"command": command, "timing": timing,
+                   "wall_time_s": time.perf_counter() - start},
+    }
+    atomic_write_json(
+        out_dir / "traces.json", {"stride_s": stride * ts, "runs": traces}, digits=4, compact=True
+    )
+    atomic_write_json(out_dir / "sim.json", record)
+    return ValidationOutcome(record, [out_dir / "sim.json", out_dir / "traces.json", *figures])
+
+
+def _draw_figures(
+    spec: DesignSpec,
+    traces: dict[str, dict[str, Any]],
+    variants: list[str],
+    observers: list[str],
+    out_dir: Path,
+) -> list[Path]:
+    fig_dir = out_dir / "figures"
+    files: list[Path] = []
+    first = spec.simulation.scenarios[0].name
+    path = fig_dir / f"trajectories-{first}.png"
+    trajectory_figure(traces[f"{first}/{variants[0]}"], path, f"{spec.name}: realised joint trajectories ({first})")
+    files.append(path)
+    for scen in spec.simulation.scenarios:
+        by_ctrl = {v: traces[f"{scen.name}/{v}"] for v in variants}
+        path = fig_dir / f"loads-{scen.name}.png"
+        loads_figure(by_ctrl, path, f"{spec.name} / {scen.name}: joint loads, estimates, thresholds", observers)
+        files.append(path)
+        path = fig_dir / f"tracking-{scen.name}.png"
+        tracking_figure(by_ctrl, path, f"{spec.name} / {scen.name}: position tracking errors")
+        files.append(path)
+    return files

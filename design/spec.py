@@ -1,0 +1,635 @@
+"""The design spec (YAML, ``schema_version: 1``) as a tree of frozen dataclasses.
+
+A spec describes one design problem end to end: the robot (a planar serial arm
+of revolute links), its joint friction (LuGre with the load-dependent Coulomb
+and static levels of eq 7), the computed-torque controller of eq 2 together
+with the model error the controller and observers carry, the disturbance
+observer of eq 14 with its low-velocity band, the overload detector of
+eq 10, the simulation scenarios and the acceptance checks.
+
+:func:`load_spec` reads a file (or a built-in example by name) with
+``yaml.safe_load`` and returns a :class:`DesignSpec`, or raises
+:class:`~design.errors.SpecError` listing *every* problem found, each with its
+dotted path, the value received and what was expected.
+
+Equation numbers refer to the ICINCO 2011 paper "Detection of overload
+generated faults in robot manipulators with friction" (see ``docs/method.md``).
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from design.errors import Problem, SpecError
+from design.schema import (
+    INVALID,
+    Collector,
+    build,
+    flag,
+    integer,
+    number,
+    section,
+    sections,
+    text,
+    to_mapping,
+    variant,
+    vector,
+)
+
+SCHEMA_VERSION = 1
+MAX_JOINTS = 6
+
+_frozen = dataclass(frozen=True, kw_only=True, slots=True)
+
+
+# --------------------------------------------------------------------------- robot
+@_frozen
+class LinkSpec:
+    """One rigid link of the planar arm (joint i drives link i)."""
+
+    length_m: float = number(unit="m", gt=0, le=100, doc="joint axis to next joint axis")
+    com_m: float = number(unit="m", ge=0, le=100, doc="joint axis to the link's centre of mass")
+    mass_kg: float = number(unit="kg", gt=0, le=1e4)
+    inertia_kg_m2: float = number(unit="kg m^2", gt=0, le=1e4, doc="about the centre of mass, z")
+
+
+@_frozen
+class GravitySpec:
+    """Where gravity acts relative to the plane of motion.
+
+    ``horizontal``: the arm moves in a horizontal plane, gravity does no work.
+    ``vertical``: gravity lies in the plane of motion along -y, with q = 0
+    pointing along +x (so link 1 hangs down at q1 = -pi/2).
+    """
+
+    plane: str = text(choices=("horizontal", "vertical"))
+    g_m_s2: float = number(unit="m/s^2", ge=0, le=100, default=9.81)
+
+
+@_frozen
+class RobotSpec:
+    """Planar serial arm of revolute joints (eq 1)."""
+
+    links: tuple[LinkSpec, ...] = sections(LinkSpec, min_length=1)
+    gravity: GravitySpec = section(GravitySpec)
+
+
+# ------------------------------------------------------------------------ friction
+@_frozen
+class JointFrictionSpec:
+    """LuGre friction of one joint (eq 4) with load-dependent levels (eq 7)."""
+
+    sigma0_Nm_rad: float = number(unit="Nm/rad", gt=0, le=1e9, doc="bristle stiffness")
+    sigma1_Nms_rad: float = number(unit="Nm s/rad", ge=0, le=1e7, doc="bristle damping")
+    Fv_Nms_rad: float = number(unit="Nm s/rad", ge=0, le=1e4, doc="viscous coefficient")
+    Fc_Nm: float = number(unit="Nm", gt=0, le=1e4, doc="Coulomb level")
+    Fs_Nm: float = number(unit="Nm", gt=0, le=1e4, doc="static (breakaway) level")
+    qs_rad_s: float = number(unit="rad/s", gt=0, le=100, doc="Stribeck velocity")
+    F_CL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Coulomb level per unit joint load")
+    F_SCL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Stribeck excess per unit joint load")
+
+
+@_frozen
+class FrictionSpec:
+    """Per-joint friction, one entry per link."""
+
+    joints: tuple[JointFrictionSpec, ...] = sections(JointFrictionSpec, min_length=1)
+
+
+# ---------------------------------------------------------------------- controller
+@_frozen
+class PDGains:
+    """tau_PID = K_P e + K_D e' (eq 2), per joint."""
+
+    kp_1_s2: tuple[float, ...] = vector(unit="1/s^2", gt=0, le=1e8)
+    kd_1_s: tuple[float, ...] = vector(unit="1/s", gt=0, le=1e5)
+
+
+@_frozen
+class PIDGains:
+    """tau_PID = K_P e + K_D e' + K_I int(e) (eq 2), per joint."""
+
+    kp_1_s2: tuple[float, ...] = vector(unit="1/s^2", gt=0, le=1e8)
+    kd_1_s: tuple[float, ...] = vector(unit="1/s", gt=0, le=1e5)
+    ki_1_s3: tuple[float, ...] = vector(unit="1/s^3", gt=0, le=1e11)
+
+
+@_frozen
+class ControllerGains:
+    """Linear parts of the computed-torque law; each present variant is simulated."""
+
+    pd: PDGains | None = section(PDGains, default=None)
+    pid: PIDGains | None = section(PIDGains, default=None)
+
+
+@_frozen
+class MismatchSpec:
+    """Relative error of the model the controller and observers use.
+
+    Each model parameter is ``true * (1 + value)``: ``-0.05`` is 5 % low.
+    """
+
+    inertia: float = number(gt=-0.5, lt=0.5, default=0.0, doc="link inertias Izz")
+    mass: float = number(gt=-0.5, lt=0.5, default=0.0, doc="link masses")
+    friction: float = number(gt=-0.5, lt=0.5, default=0.0, doc="Fc, Fs and Fv")
+    load_friction: float = number(gt=-0.5, lt=0.5, default=0.0, doc="F_CL and F_SCL")
+
+
+@_frozen
+class ControllerSpec:
+    """Computed-torque control (eq 2) at a fixed sample time with zero-order hold."""
+
+    law: str = text(choices=("computed_torque",), default="computed_torque")
+    sample_time_s: float = number(unit="s", gt=0, le=1.0)
+    gains: ControllerGains = section(ControllerGains)
+    mismatch: MismatchSpec = section(MismatchSpec, default=MismatchSpec())
+
+
+# ----------------------------------------------------------------------- observers
+@_frozen
+class DOBSpec:
+    """Disturbance observer of eq 14, first-order filters k_d per joint."""
+
+    kd_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=1e5)
+
+
+@_frozen
+class BandSpec:
+    """Low-velocity band where F_L(q') ~ 0 and the load cannot be observed.
+
+    A joint enters the band when ``|q'| < enter`` and leaves it only after
+    ``|q'| > exit`` has held for ``exit_dwell_s`` (hysteresis plus dwell, so a
+    one-sample excursion does not release a wrong estimate).
+    """
+
+    enter_rad_s: tuple[float, ...] = vector(unit="rad/s", ge=0, le=100)
+    exit_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=100)
+    exit_dwell_s: float = number(unit="s", ge=0, le=10)
+
+
+@_frozen
+class ObserversSpec:
+    """Load observers run beside the controller."""
+
+    dob: DOBSpec = section(DOBSpec)
+    band: BandSpec = section(BandSpec)
+
+
+# ------------------------------------------------------------------------ detector
+@_frozen
+class ConstantThreshold:
+    """tau_Lmax,i constant (eq 10)."""
+
+    kind: str = text(choices=("constant",))
+    tau_Lmax_Nm: tuple[float, ...] = vector(unit="Nm", gt=0, le=1e6)
+
+
+@_frozen
+class MismatchBounds:
+    """Magnitude bounds of the relative model errors, for the envelope rule."""
+
+    inertia: float = number(ge=0, lt=0.5, default=0.0)
+    mass: float = number(ge=0, lt=0.5, default=0.0)
+    friction: float = number(ge=0, lt=0.5, default=0.0)
+    load_friction: float = number(ge=0, lt=0.5, default=0.0)
+
+
+@_frozen
+class EnvelopeThreshold:
+    """State-dependent tau_Lmax,i(q, q', tau) of eq 10 from the mismatch bounds.
+
+    ``tau_Lmax,i = base_i + b_i(q, q', q''_d)`` where ``b_i`` bounds the load
+    bias that the model error leaves in the estimate (see
+    :class:`observers.detector.EnvelopeThreshold`).
+    """
+
+    kind: str = text(choices=("envelope",))
+    base_Nm: tuple[float, ...] = vector(unit="Nm", gt=0, le=1e6)
+    bounds: MismatchBounds = section(MismatchBounds)
+
+
+@_frozen
+class DetectorSpec:
+    """Overload decision of eq 10 with hysteresis and persistence."""
+
+    threshold: ConstantThreshold | EnvelopeThreshold = variant(
+        {"constant": ConstantThreshold, "envelope": EnvelopeThreshold}
+    )
+    release_ratio: float = number(gt=0, le=1, default=0.9, doc="alarm clears below ratio*limit")
+    persistence_s: float = number(unit="s", ge=0, le=10, default=0.0)
+    collision_window_s: float = number(unit="s", ge=0, le=10, default=0.02)
+
+
+# ---------------------------------------------------------------------- simulation
+@_frozen
+class PhaseSpec:
+    """Move the desired velocity to ``to_rad_s`` over ``duration_s`` (raised cosine)."""
+
+    duration_s: float = number(unit="s", gt=0, le=1e5)
+    to_rad_s: float = number(unit="rad/s", ge=-100, le=100)
+
+
+@_frozen
+class JointTrajectorySpec:
+    """Desired motion of one joint: start angle and velocity phases."""
+
+    q0_rad: float = number(unit="rad", ge=-100, le=100)
+    phases: tuple[PhaseSpec, ...] = sections(PhaseSpec, min_length=1)
+
+
+@_frozen
+class TrajectorySpec:
+    """Desired trajectories q_d(t), one per joint."""
+
+    joints: tuple[JointTrajectorySpec, ...] = sections(JointTrajectorySpec, min_length=1)
+
+
+@_frozen
+class LoadSpec:
+    """True joint loads tau_L: constants plus white noise, held per sample."""
+
+    nominal_Nm: tuple[float, ...] = vector(unit="Nm", ge=0, le=1e6)
+    noise_std_Nm: tuple[float, ...] = vector(unit="Nm", ge=0, le=1e6)
+
+
+@_frozen
+class MeasurementNoiseSpec:
+    """White Gaussian noise on the measured joint positions and velocities."""
+
+    position_std_rad: float = number(unit="rad", ge=0, le=1)
+    velocity_std_rad_s: float = number(unit="rad/s", ge=0, le=10)
+
+
+@_frozen
+class StepFault:
+    """Overload: the load of ``joint`` rises by ``magnitude`` (1.0 = +100 %)."""
+
+    kind: str = text(choices=("step",))
+    joint: int = integer(ge=1, le=MAX_JOINTS)
+    start_s: float = number(unit="s", ge=0, le=1e5)
+    end_s: float = number(unit="s", gt=0, le=1e5)
+    magnitude: float = number(gt=0, le=100, doc="relative to the nominal load")
+
+
+@_frozen
+class RampFault:
+    """Incipient overload rising linearly to ``magnitude`` over ``rise_s``."""
+
+    kind: str = text(choices=("ramp",))
+    joint: int = integer(ge=1, le=MAX_JOINTS)
+    start_s: float = number(unit="s", ge=0, le=1e5)
+    end_s: float = number(unit="s", gt=0, le=1e5)
+    rise_s: float = number(unit="s", gt=0, le=1e5)
+    magnitude: float = number(gt=0, le=100)
+
+
+@_frozen
+class CollisionFault:
+    """A force at the end effector, entering the joints as J(q)^T f."""
+
+    kind: str = text(choices=("collision",))
+    start_s: float = number(unit="s", ge=0, le=1e5)
+    end_s: float = number(unit="s", gt=0, le=1e5)
+    force_N: tuple[float, ...] = vector(unit="N", ge=-1e6, le=1e6, length=2)
+
+
+Fault = StepFault | RampFault | CollisionFault
+
+
+@_frozen
+class ScenarioSpec:
+    """One simulated situation; each is run with every controller variant."""
+
+    name: str = text()
+    description: str = text(default="")
+    faults: tuple[Fault, ...] = variant(
+        {"step": StepFault, "ramp": RampFault, "collision": CollisionFault}, many=True
+    )
+
+
+@_frozen
+class SimulationSpec:
+    """Closed-loop simulation: sampled controller, finer plant steps, seeded noise."""
+
+    duration_s: float = number(unit="s", gt=0, le=3600)
+    plant_step_s: float = number(unit="s", gt=0, le=1.0)
+    seed: int = integer(ge=0, le=2**63 - 1)
+    trajectory: TrajectorySpec = section(TrajectorySpec)
+    loads: LoadSpec = section(LoadSpec)
+    measurement_noise: MeasurementNoiseSpec = section(MeasurementNoiseSpec)
+    scenarios: tuple[ScenarioSpec, ...] = sections(ScenarioSpec, min_length=1)
+
+
+# -------------------------------------------------------------------------- checks
+@_frozen
+class ChecksSpec:
+    """Acceptance criteria evaluated on every run."""
+
+    max_detection_delay_s: float = number(unit="s", gt=0, le=1e4)
+    max_false_alarms: int = integer(ge=0, le=10**6)
+    require_isolation: bool = flag(default=True)
+    recovery_s: float = number(
+        unit="s", ge=0, le=1e4, default=0.5, doc="after a fault ends, alarms still belong to it"
+    )
+
+
+@_frozen
+class DesignSpec:
+    """A complete Loadwatch design problem."""
+
+    schema_version: int = integer(ge=1, le=1)
+    name: str = text()
+    description: str = text(default="")
+    robot: RobotSpec = section(RobotSpec)
+    friction: FrictionSpec = section(FrictionSpec)
+    controller: ControllerSpec = section(ControllerSpec)
+    observers: ObserversSpec = section(ObserversSpec)
+    detector: DetectorSpec = section(DetectorSpec)
+    simulation: SimulationSpec = section(SimulationSpec)
+    checks: ChecksSpec = section(ChecksSpec)
+
+    @property
+    def n_joints(self) -> int:
+        """Number of joints (= links)."""
+        return len(self.robot.links)
+
+    def to_mapping(self) -> dict[str, Any]:
+        """Canonical plain-data form (round-trips through :func:`spec_from_mapping`)."""
+        return to_mapping(self)
+
+    @property
+    def sha256(self) -> str:
+        """SHA-256 of the canonical JSON form; stamped into every record."""
+        canonical = json.dumps(self.to_mapping(), sort_keys=True, separators=(",", ":"))
+        return hashlib.sha256(canonical.encode()).hexdigest()
+
+    def controller_variants(self) -> list[tuple[str, PDGains | PIDGains]]:
+        """The configured controller variants, PD first."""
+        out: list[tuple[str, PDGains | PIDGains]] = []
+        if self.controller.gains.pd is not None:
+            out.append(("pd", self.controller.gains.pd))
+        if self.controller.gains.pid is not None:
+            out.append(("pid", self.controller.gains.pid))
+        return out
+
+
+# ------------------------------------------------------------------ semantic rules
+def _is_multiple(big: float, small: float) -> bool:
+    ratio = big / small
+    return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
+
+
+def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
+    n = spec.n_joints
+    if n > MAX_JOINTS:
+        out.add("robot.links", f"{n} links", f"at most {MAX_JOINTS} links")
+
+    def per_joint(path: str, values: tuple[Any, ...]) -> None:
+        if len(values) != n:
+            out.add(path, list(values), f"one entry per joint ({n}, from robot.links)")
+
+    for i, link in enumerate(spec.robot.links):
+        if link.com_m > link.length_m:
+            out.add(
+                f"robot.links[{i}].com_m",
+                link.com_m,
+                f"a centre of mass on the link, <= length_m = {link.length_m:g} m",
+            )
+    per_joint("friction.joints", spec.friction.joints)
+    for i, jf in enumerate(spec.friction.joints):
+        if jf.Fs_Nm < jf.Fc_Nm:
+            out.add(
+                f"friction.joints[{i}].Fs_Nm",
+                jf.Fs_Nm,
+                f"a static level >= Fc_Nm = {jf.Fc_Nm:g} Nm (Stribeck, eq 4)",
+            )
+
+    ctrl = spec.controller
+    if ctrl.gains.pd is None and ctrl.gains.pid is None:
+        out.add("controller.gains", {}, "at least one of 'pd', 'pid'")
+    if ctrl.gains.pd is not None:
+        per_joint("controller.gains.pd.kp_1_s2", ctrl.gains.pd.kp_1_s2)
+        per_joint("controller.gains.pd.kd_1_s", ctrl.gains.pd.kd_1_s)
+    if ctrl.gains.pid is not None:
+        g = ctrl.gains.pid
+        for name in ("kp_1_s2", "kd_1_s", "ki_1_s3"):
+            per_joint(f"controller.gains.pid.{name}", getattr(g, name))
+        for i, (kp, kd, ki) in enumerate(zip(g.kp_1_s2, g.kd_1_s, g.ki_1_s3, strict=False)):
+            # Routh-Hurwitz for s^3 + kd s^2 + kp s + ki (eq 2: stable roots).
+            if not kd * kp > ki:
+                out.add(
+                    f"controller.gains.pid.ki_1_s3[{i}]",
+                    ki,
+                    f"ki < kd*kp = {kd * kp:g} so that s^3 + kd s^2 + kp s + ki is Hurwitz",
+                )
+
+    obs = spec.observers
+    per_joint("observers.dob.kd_rad_s", obs.dob.kd_rad_s)
+    per_joint("observers.band.enter_rad_s", obs.band.enter_rad_s)
+    per_joint("observers.band.exit_rad_s", obs.band.exit_rad_s)
+    for i, (lo, hi) in enumerate(zip(obs.band.enter_rad_s, obs.band.exit_rad_s, strict=False)):
+        if not hi > lo:
+            out.add(
+                f"observers.band.exit_rad_s[{i}]",
+                hi,
+                f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)",
+            )
+    thr = spec.detector.threshold
+    if isinstance(thr, ConstantThreshold):
+        per_joint("detector.threshold.tau_Lmax_Nm", thr.tau_Lmax_Nm)
+    else:
+        per_joint("detector.threshold.base_Nm", thr.base_Nm)
+
+    sim = spec.simulation
+    ts = ctrl.sample_time_s
+    if sim.plant_step_s > ts or not _is_multiple(ts, sim.plant_step_s):
+        out.add(
+            "simulation.plant_step_s",
+            sim.plant_step_s,
+            f"a step that divides controller.sample_time_s = {ts:g} s into a whole number",
+        )
+    if not _is_multiple(sim.duration_s, ts):
+        out.add(
+            "simulation.duration_s",
+            sim.duration_s,
+            f"a whole number of controller samples ({ts:g} s)",
+        )
+    elif sim.duration_s / ts > 2e7:
+        out.add("simulation.duration_s", sim.duration_s, "at most 2e7 controller samples")
+    per_joint("simulation.trajectory.joints", sim.trajectory.joints)
+    per_joint("simulation.loads.nominal_Nm", sim.loads.nominal_Nm)
+    per_joint("simulation.loads.noise_std_Nm", sim.loads.noise_std_Nm)
+
+    names: set[str] = set()
+    for s_i, scen in enumerate(sim.scenarios):
+        base = f"simulation.scenarios[{s_i}]"
+        if scen.name in names:
+            out.add(f"{base}.name", scen.name, "a name not used by another scenario")
+        names.add(scen.name)
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", scen.name):
+            out.add(f"{base}.name", scen.name, "letters, digits, '-', '_' or '.' (a file name)")
+        for f_i, fault in enumerate(scen.faults):
+            fp = f"{base}.faults[{f_i}]"
+            if not fault.end_s > fault.start_s:
+                out.add(f"{fp}.end_s", fault.end_s, f"a time after start_s = {fault.start_s:g} s")
+            if fault.end_s > sim.duration_s:
+                out.add(
+                    f"{fp}.end_s",
+                    fault.end_s,
+                    f"a time within simulation.duration_s = {sim.duration_s:g} s",
+                )
+            if isinstance(fault, (StepFault, RampFault)) and fault.joint > n:
+                out.add(f"{fp}.joint", fault.joint, f"a joint number 1..{n}")
+            if isinstance(fault, CollisionFault) and n < 1:
+                out.add(fp, "collision", "a robot with links")
+
+
+# --------------------------------------------------------------------------- loading
+class _Loader(yaml.SafeLoader):
+    """SafeLoader that reads ``1e5`` as a float (YAML 1.2), not as a string."""
+
+
+_FLOAT_RE = re.compile(
+    r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+    |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+    |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+    |[-+]?\.(?:inf|Inf|INF)
+    |\.(?:nan|NaN|NAN))$""",
+    re.X,
+)
+_Loader.add_implicit_resolver("tag:yaml.org,2002:float", _FLOAT_RE, list("-+0123456789."))
+
+
+def example_names() -> list[str]:
+    """Names of the built-in example specs."""
+    root = resources.files("design") / "examples"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".yaml"))
+
+
+def example_text(name: str) -> str:
+    if name not in example_names():
+        raise SpecError(
+            [Problem("example", repr(name), "one of " + ", ".join(example_names()))],
+            source="example",
+        )
+    return (resources.files("design") / "examples" / f"{name}.yaml").read_text()
+
+
+def _parse_yaml(text_: str, source: str) -> Any:
+    try:
+        return yaml.load(text_, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else "document"
+        reason = getattr(exc, "problem", None) or str(exc).splitlines()[0]
+        raise SpecError([Problem(where, "malformed YAML", f"valid YAML ({reason})")], source)
+
+
+def _merge(base: Any, override: Any) -> Any:
+    """Override ``base`` key by key; lists, scalars and a changed ``kind`` replace."""
+    if (
+        isinstance(base, Mapping)
+        and isinstance(override, Mapping)
+        and base.get("kind") == override.get("kind")
+    ):
+        merged = dict(base)
+        for key, value in override.items():
+            merged[key] = _merge(base[key], value) if key in base else copy.deepcopy(value)
+        return merged
+    return copy.deepcopy(override)
+
+
+def _resolve_extends(data: Any, source: str, here: Path | None, seen: tuple[str, ...]) -> Any:
+    """Apply ``extends: NAME_OR_PATH``: the parent's mapping, overridden key by key."""
+    if not isinstance(data, Mapping) or "extends" not in data:
+        return data
+    parent = data["extends"]
+    if not isinstance(parent, str) or not parent.strip():
+        raise SpecError(
+            [Problem("extends", repr(parent), "a built-in example name or a spec path")], source
+        )
+    if parent in seen:
+        raise SpecError(
+            [Problem("extends", repr(parent), "no cycle (" + " -> ".join(seen + (parent,)) + ")")],
+            source,
+        )
+    if parent in example_names() and not (here and (here / parent).is_file()):
+        parent_text, parent_dir = example_text(parent), None
+    else:
+        path = (here / parent) if here else Path(parent)
+        if not path.is_file():
+            raise SpecError(
+                [Problem("extends", repr(parent), "a built-in example or an existing file")],
+                source,
+            )
+        parent_text, parent_dir = path.read_text(), path.parent
+    parent_data = _resolve_extends(
+        _parse_yaml(parent_text, parent), parent, parent_dir, seen + (parent,)
+    )
+    child = {k: v for k, v in data.items() if k != "extends"}
+    return _merge(parent_data, child)
+
+
+def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
+    """Validate a plain mapping and build the :class:`DesignSpec`.
+
+    Raises
+    ------
+    SpecError
+        With every structural and semantic problem found.
+    """
+    out = Collector()
+    if isinstance(data, Mapping) and data.get("schema_version", SCHEMA_VERSION) != SCHEMA_VERSION:
+        out.add("schema_version", data.get("schema_version"), f"{SCHEMA_VERSION}")
+        raise SpecError(out.problems, source)
+    spec = build(DesignSpec, data, "", out)
+    if spec is INVALID:
+        raise SpecError(out.problems, source)
+    _semantic_checks(spec, out)
+    if out.problems:
+        raise SpecError(out.problems, source)
+    return spec
+
+
+def load_spec(path: str | Path | None = None, *, example: str | None = None) -> DesignSpec:
+    """Load a spec file, or a built-in example by name.
+
+    Parameters
+    ----------
+    path:
+        A YAML file.  Exactly one of ``path`` and ``example`` is given.
+    example:
+        Name of a built-in example (see :func:`example_names`).
+
+    Raises
+    ------
+    SpecError
+        If the file is missing or malformed, or the spec is invalid.
+    """
+    if (path is None) == (example is None):
+        raise SpecError([Problem("arguments", "path and example", "exactly one of them")])
+    if example is not None:
+        source, text_, here = example, example_text(example), None
+    else:
+        p = Path(path)  # type: ignore[arg-type]
+        source = str(p)
+        if not p.is_file():
+            raise SpecError([Problem("file", repr(source), "an existing YAML file")], source)
+        try:
+            text_ = p.read_text(encoding="utf-8")
+        except (OSError, UnicodeDecodeError) as exc:
+            raise SpecError([Problem("file", repr(source), f"a readable UTF-8 file ({exc})")])
+        here = p.parent
+    data = _resolve_extends(_parse_yaml(text_, source), source, here, (source,))
+    return spec_from_mapping(data, source)
+

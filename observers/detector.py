@@ -1,0 +1,248 @@
+"""Overload decision of eq 10, isolation to joints, collision classification.
+
+Eq 10 raises ``f_OL,i = 1`` when ``|tauhat_L,i| > tau_Lmax,i(q, q', tau)``.
+The threshold may be constant (:class:`ConstantThreshold`) or depend on the
+state (:class:`EnvelopeThreshold`, which bounds the load bias that the model
+error leaves in the estimate).  :class:`OverloadDetector` adds what a robot
+needs around the comparison: persistence before an alarm, hysteresis before
+it clears, a held decision while the joint cannot be observed, and a
+classification of each incident as a single-joint overload or a collision.
+"""
+
+from __future__ import annotations
+
+import enum
+import math
+
+import numpy as np
+
+from observers.core import BoolArray, ControllerSample, FloatArray, as_vector
+
+__all__ = [
+    "ConstantThreshold",
+    "EnvelopeThreshold",
+    "Incident",
+    "JointStatus",
+    "OverloadDetector",
+]
+
+
+class JointStatus(enum.IntEnum):
+    """What a joint's monitor can say about it."""
+
+    NORMAL = 0
+    OVERLOAD = 1
+    UNOBSERVABLE = 2
+
+
+class Incident(enum.IntEnum):
+    """Classification of the current incident (alarms grouped in time)."""
+
+    NONE = 0
+    OVERLOAD = 1
+    COLLISION = 2
+
+
+class ConstantThreshold:
+    """``tau_Lmax,i`` constant (eq 10)."""
+
+    def __init__(self, tau_Lmax_Nm: object) -> None:
+        n = np.asarray(tau_Lmax_Nm, dtype=float).size
+        self.value = as_vector(tau_Lmax_Nm, n, "tau_Lmax_Nm")
+        if np.any(self.value <= 0):
+            raise ValueError(f"tau_Lmax_Nm: expected > 0, got {self.value.tolist()}")
+
+    def reset(self) -> None:
+        """Stateless; present for a uniform interface."""
+
+    def limits(
+        self, sample: ControllerSample, load_gain: FloatArray, observable: BoolArray
+    ) -> FloatArray:
+        """The thresholds for this sample."""
+        return self.value
+
+
+class EnvelopeThreshold:
+    """State-dependent ``tau_Lmax,i(q, q', tau)`` from bounds on the model error.
+
+    With relative errors bounded by ``eps_H`` (inertia and mass), ``eps_m``
+    (mass), ``eps_F`` (static friction) and ``eps_L`` (load coefficients), the
+    bias the model error leaves in ``F_L^-1 H tau_PID`` (eq 12) is, to first
+    order in the errors,
+
+    .. math::
+
+        b_i \\le \\frac{\\epsilon_H \\big(|H|\\,|\\ddot q_d| + |C\\dot q|\\big)_i
+                 + \\epsilon_m |g_i(q)| + \\epsilon_F |\\tau_{FSS,i}(\\dot q)|}
+                {|F_{L,i}(\\dot q)|},
+
+    e.g. a 5 % mass error in a vertical plane reads as a load bias of about
+    ``0.05 g_i(q) / F_L,i`` whose sign flips with the direction of motion.
+    The estimate is a low-pass of the raw signal, so the bound is passed
+    through the same first-order filter (a filter with a non-negative impulse
+    response maps a bound on ``|b|`` to a bound on its output) and held in the
+    band like the estimate.  The threshold is then
+
+    .. math::
+
+        \\tau_{L\\max,i} = \\frac{\\text{base}_i}{1 - \\epsilon_L} + \\bar b_i.
+
+    Parameters
+    ----------
+    base_Nm:
+        Largest healthy load per joint, noise included.
+    inertia, mass, friction, load_friction:
+        Bounds on the magnitudes of the relative model errors.
+    filter_alpha:
+        Per-sample filter gain of the estimator (``1 - exp(-k_d T_s)``).
+    """
+
+    def __init__(
+        self,
+        base_Nm: object,
+        *,
+        inertia: float,
+        mass: float,
+        friction: float,
+        load_friction: float,
+        filter_alpha: object,
+    ) -> None:
+        n = np.asarray(base_Nm, dtype=float).size
+        self.base = as_vector(base_Nm, n, "base_Nm")
+        self.alpha = as_vector(filter_alpha, n, "filter_alpha")
+        bounds = {"inertia": inertia, "mass": mass, "friction": friction, "load_friction": load_friction}
+        for name, value in bounds.items():
+            if not (math.isfinite(value) and 0 <= value < 0.5):
+                raise ValueError(f"{name}: expected a bound in [0, 0.5), got {value!r}")
+        if np.any(self.base <= 0) or np.any((self.alpha <= 0) | (self.alpha > 1)):
+            raise ValueError("EnvelopeThreshold: expected base > 0 and 0 < filter_alpha <= 1")
+        self.eps_inertial = max(inertia, mass)
+        self.eps_mass = mass
+        self.eps_friction = friction
+        self.floor = self.base / (1.0 - load_friction)
+        self.bias = np.zeros(n)
+        self._value = self.floor.copy()
+
+    def reset(self) -> None:
+        """Forget the filtered bias."""
+        self.bias[:] = 0.0
+        self._value[:] = self.floor
+
+    def limits(
+        self, sample: ControllerSample, load_gain: FloatArray, observable: BoolArray
+    ) -> FloatArray:
+        """The thresholds for this sample (call once per sample)."""
+        inertial = np.abs(sample.inertia) @ np.abs(sample.qdd_d) + np.abs(sample.coriolis)
+        numer = (
+            self.eps_inertial * inertial
+            + self.eps_mass * np.abs(sample.gravity)
+            + self.eps_friction * np.abs(sample.static_friction)
+        )
+        mag = np.abs(load_gain)
+        ok = observable & (mag > 0.0)
+        raw = np.divide(numer, mag, out=np.zeros_like(numer), where=ok)
+        self.bias += np.where(ok, self.alpha * (raw - self.bias), 0.0)
+        np.add(self.floor, self.bias, out=self._value)
+        return self._value
+
+
+class OverloadDetector:
+    """Eq 10 per joint, with persistence, hysteresis, band hold and classification.
+
+    An alarm rises on joint ``i`` when ``|tauhat_L,i| > tau_Lmax,i`` has held
+    for ``persistence_samples`` observable samples, and clears when
+    ``|tauhat_L,i| < release_ratio * tau_Lmax,i``.  While a joint is
+    unobservable its decision is held and its status is ``UNOBSERVABLE``,
+    never a stale ``NORMAL``.
+
+    Alarms that rise within ``collision_window_samples`` of each other form
+    one incident.  An incident is a ``COLLISION`` when it involves several
+    joints (the paper's remark: ``J(q)^T f`` loads more than one joint) or
+    when, at any time while it lasts, an alarmed estimate is below the
+    *negative* threshold: load-dependent friction always opposes the motion,
+    so a negative apparent load is a torque that does work on the joint,
+    i.e. an external force.  Otherwise it is an ``OVERLOAD`` of the alarmed
+    joint.  A collision that loads one joint only, against its motion, is
+    indistinguishable from that joint's overload and is reported as one.
+
+    Parameters
+    ----------
+    n:
+        Number of joints.
+    release_ratio:
+        Hysteresis, ``0 < release_ratio <= 1``.
+    persistence_samples:
+        Samples over the threshold before an alarm (>= 1).
+    collision_window_samples:
+        Window grouping alarms into one incident (>= 0).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        *,
+        release_ratio: float = 0.9,
+        persistence_samples: int = 1,
+        collision_window_samples: int = 20,
+    ) -> None:
+        if not (0 < release_ratio <= 1):
+            raise ValueError(f"release_ratio: expected in (0, 1], got {release_ratio!r}")
+        if persistence_samples < 1 or collision_window_samples < 0:
+            raise ValueError("expected persistence_samples >= 1 and collision_window_samples >= 0")
+        self.n = int(n)
+        self.release_ratio = float(release_ratio)
+        self.persistence = int(persistence_samples)
+        self.window = int(collision_window_samples)
+        self.alarm = np.zeros(self.n, dtype=bool)
+        self.status = np.full(self.n, JointStatus.UNOBSERVABLE, dtype=np.int8)
+        self.incident = Incident.NONE
+        self._run = np.zeros(self.n, dtype=np.int64)
+        self._incident_joints = np.zeros(self.n, dtype=bool)
+        self._incident_external = False
+        self._incident_age = 0
+
+    def reset(self) -> None:
+        """Clear every alarm and incident."""
+        self.alarm[:] = False
+        self.status[:] = JointStatus.UNOBSERVABLE
+        self.incident = Incident.NONE
+        self._run[:] = 0
+        self._incident_joints[:] = False
+        self._incident_external = False
+        self._incident_age = 0
+
+    def update(self, estimate: FloatArray, limits: FloatArray, observable: BoolArray) -> BoolArray:
+        """Advance one sample; returns the per-joint alarms (eq 10)."""
+        magnitude = np.abs(estimate)
+        over = observable & (magnitude > limits)
+        self._run = np.where(over, self._run + 1, np.where(observable, 0, self._run))
+        rising = ~self.alarm & (self._run >= self.persistence)
+        clearing = self.alarm & observable & (magnitude < self.release_ratio * limits)
+        self.alarm = (self.alarm | rising) & ~clearing
+        self.status = np.where(
+            observable,
+            np.where(self.alarm, JointStatus.OVERLOAD, JointStatus.NORMAL),
+            JointStatus.UNOBSERVABLE,
+        ).astype(np.int8)
+        self._classify(rising, estimate, limits)
+        return self.alarm
+
+    def _classify(self, rising: BoolArray, estimate: FloatArray, limits: FloatArray) -> None:
+        if rising.any():
+            if self.incident == Incident.NONE or self._incident_age > self.window:
+                self._incident_joints[:] = False
+                self._incident_external = False
+                self._incident_age = 0
+            self._incident_joints |= rising
+        elif not self.alarm.any():
+            self.incident = Incident.NONE
+            self._incident_joints[:] = False
+            self._incident_external = False
+            self._incident_age += 1
+            return
+        # Friction cannot make the apparent load negative: at any time during
+        # an incident, an alarmed joint below -limit means an external force.
+        self._incident_external |= bool(np.any(self.alarm & (estimate < -limits)))
+        several = int(self._incident_joints.sum()) >= 2
+        self.incident = Incident.COLLISION if several or self._incident_external else Incident.OVERLOAD
+        self._incident_age += 1

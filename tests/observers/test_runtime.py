@@ -1,0 +1,243 @@
+"""Runtime pieces (numpy only): band, load gain, DOB, thresholds, detector."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from observers import (
+    ConstantThreshold,
+    ControllerSample,
+    DisturbanceObserver,
+    EnvelopeThreshold,
+    Incident,
+    JointStatus,
+    LoadGain,
+    LoadMonitor,
+    LowVelocityBand,
+    OverloadDetector,
+)
+
+TS = 1e-3
+
+
+def _band(n: int = 1, dwell: int = 3) -> LowVelocityBand:
+    return LowVelocityBand([0.05] * n, [0.1] * n, dwell)
+
+
+# ----------------------------------------------------------------- band
+def test_band_starts_unobservable_and_needs_dwell_to_leave():
+    band = _band(dwell=3)
+    assert not band.update(np.array([0.0]))[0]
+    # Above exit for 2 samples: still in the band; the 3rd releases it.
+    assert not band.update(np.array([0.2]))[0]
+    assert not band.update(np.array([0.2]))[0]
+    assert band.update(np.array([0.2]))[0]
+
+
+def test_band_single_sample_excursion_does_not_release():
+    band = _band(dwell=3)
+    for v in [0.2, 0.2, 0.07, 0.2, 0.2]:  # the dip between enter and exit resets the run
+        assert not band.update(np.array([v]))[0]
+    assert band.update(np.array([0.2]))[0]
+
+
+def test_band_hysteresis_between_enter_and_exit():
+    band = _band(dwell=1)
+    assert band.update(np.array([0.2]))[0]
+    # Between enter (0.05) and exit (0.1) an observable joint stays observable...
+    assert band.update(np.array([0.07]))[0]
+    # ...and falls into the band at once below enter, for either sign.
+    assert not band.update(np.array([-0.04]))[0]
+    # Between enter and exit an unobservable joint stays unobservable.
+    assert not band.update(np.array([-0.07]))[0]
+
+
+def test_band_non_finite_speed_is_unobservable():
+    band = _band(n=2, dwell=1)
+    band.update(np.array([0.5, 0.5]))
+    obs = band.update(np.array([np.nan, 0.5]))
+    assert obs.tolist() == [False, True]
+
+
+def test_band_rejects_bad_parameters():
+    with pytest.raises(ValueError, match="exit > enter"):
+        LowVelocityBand([0.1], [0.1], 1)
+    with pytest.raises(ValueError, match="dwell_samples"):
+        LowVelocityBand([0.05], [0.1], 0)
+    assert LowVelocityBand.from_seconds([0.05], [0.1], 0.02, 1e-3).dwell == 20
+
+
+# ------------------------------------------------------------ load gain
+def test_load_gain_is_odd_and_zero_at_standstill():
+    gain = LoadGain([0.15, 0.1], [0.05, 0.02], [0.02, 0.05])
+    v = np.array([0.3, -0.01])
+    expected = np.array([(0.15 + 0.05 * np.exp(-0.3 / 0.02)), -(0.1 + 0.02 * np.exp(-0.01 / 0.05))])
+    np.testing.assert_allclose(gain(v), expected, rtol=1e-15)
+    np.testing.assert_allclose(gain(-v), -expected, rtol=1e-15)
+    assert gain(np.zeros(2)).tolist() == [0.0, 0.0]
+    with pytest.raises(ValueError, match="qs"):
+        LoadGain([0.1], [0.0], [0.0])
+
+
+# ------------------------------------------------------------------ DOB
+def _dob(kd: float = 25.0, dwell: int = 1) -> DisturbanceObserver:
+    return DisturbanceObserver([kd], TS, LoadGain([0.15], [0.05], [0.02]), _band(dwell=dwell))
+
+
+def _sample(qdot: float, inertia: float, tau_pid: float) -> ControllerSample:
+    s = ControllerSample(1)
+    s.qdot[:] = qdot
+    s.inertia[:] = inertia
+    s.tau_pid[:] = tau_pid
+    return s
+
+
+def test_dob_matches_exact_discretisation_of_eq14():
+    """Step response of the ZOH-discretised first-order filter, in closed form."""
+    dob = _dob(kd=25.0, dwell=1)
+    v = 1.0
+    F_L = 0.15 + 0.05 * np.exp(-v / 0.02)
+    s = _sample(v, 2.0, 1.5)
+    raw = 2.0 * 1.5 / F_L  # F_L^-1 H tau_PID, eq 12
+    est = [dob.step(s)[0] for _ in range(200)]
+    k = np.arange(1, 201)
+    expected = raw * (1.0 - np.exp(-25.0 * TS * k))
+    np.testing.assert_allclose(est, expected, rtol=1e-12)
+
+
+def test_dob_reads_the_same_load_in_both_directions():
+    a, b = _dob(), _dob()
+    for _ in range(3000):
+        ea = a.step(_sample(0.5, 3.0, 1.0))[0]
+        eb = b.step(_sample(-0.5, 3.0, -1.0))[0]
+    assert ea == pytest.approx(eb, rel=1e-12)
+    assert ea > 0
+
+
+def test_dob_holds_estimate_in_the_band():
+    dob = _dob()
+    for _ in range(500):
+        dob.step(_sample(0.5, 3.0, 1.0))
+    held = dob.estimate.copy()
+    for _ in range(100):  # standing still with a large PID output
+        dob.step(_sample(0.0, 3.0, 50.0))
+    np.testing.assert_array_equal(dob.estimate, held)
+    assert not dob.observable[0]
+
+
+def test_dob_validates_its_parameters():
+    with pytest.raises(ValueError, match="kd_rad_s"):
+        DisturbanceObserver([0.0], TS, LoadGain([0.1], [0.0], [0.1]), _band())
+    with pytest.raises(ValueError, match=r"kd_rad_s: expected shape \(1,\)"):
+        DisturbanceObserver([1.0, 2.0], TS, LoadGain([0.1], [0.0], [0.1]), _band())
+    with pytest.raises(ValueError, match="sample_time_s"):
+        DisturbanceObserver([1.0], -1.0, LoadGain([0.1], [0.0], [0.1]), _band())
+
+
+# ------------------------------------------------------------ thresholds
+def test_envelope_threshold_converges_to_its_steady_state():
+    """Only a mass bound and gravity: limit -> base/(1-eps_L) + eps_m |g| / |F_L|."""
+    alpha = 1.0 - np.exp(-25.0 * TS)
+    thr = EnvelopeThreshold([10.0], inertia=0.0, mass=0.05, friction=0.0, load_friction=0.05,
+                            filter_alpha=[alpha])
+    s = ControllerSample(1)
+    s.gravity[:] = 40.0
+    F_L = np.array([-0.2])  # the bound uses |F_L|
+    for _ in range(2000):
+        lim = thr.limits(s, F_L, np.array([True]))
+    assert lim[0] == pytest.approx(10.0 / 0.95 + 0.05 * 40.0 / 0.2, rel=1e-9)
+    # In the band the bound is held even if F_L vanishes.
+    held = lim.copy()
+    lim = thr.limits(s, np.array([0.0]), np.array([False]))
+    np.testing.assert_array_equal(lim, held)
+
+
+def test_envelope_threshold_inertial_and_friction_terms():
+    thr = EnvelopeThreshold([1.0, 1.0], inertia=0.05, mass=0.02, friction=0.1, load_friction=0.0,
+                            filter_alpha=[1.0, 1.0])  # alpha = 1: no filtering
+    s = ControllerSample(2)
+    s.inertia[:] = [[4.0, -1.0], [-1.0, 2.0]]
+    s.qdd_d[:] = [1.0, -2.0]
+    s.coriolis[:] = [0.5, -0.25]
+    s.gravity[:] = [3.0, -1.0]
+    s.static_friction[:] = [-2.0, 1.0]
+    lim = thr.limits(s, np.array([0.1, -0.2]), np.array([True, True]))
+    eps_h = 0.05  # max(inertia, mass)
+    inertial = np.array([4 * 1 + 1 * 2 + 0.5, 1 * 1 + 2 * 2 + 0.25])
+    numer = eps_h * inertial + 0.02 * np.array([3.0, 1.0]) + 0.1 * np.array([2.0, 1.0])
+    np.testing.assert_allclose(lim, 1.0 + numer / np.array([0.1, 0.2]), rtol=1e-12)
+
+
+# -------------------------------------------------------------- detector
+def _run(det: OverloadDetector, est, lim, obs):
+    return det.update(np.asarray(est, float), np.asarray(lim, float), np.asarray(obs, bool))
+
+
+def test_detector_persistence_and_release():
+    det = OverloadDetector(1, release_ratio=0.9, persistence_samples=3)
+    for _ in range(2):
+        assert not _run(det, [12.0], [10.0], [True])[0]
+    assert _run(det, [12.0], [10.0], [True])[0]  # third sample over the limit
+    assert _run(det, [9.5], [10.0], [True])[0]  # hysteresis: 9.5 > 0.9 * 10
+    assert not _run(det, [8.9], [10.0], [True])[0]
+    assert det.status[0] == JointStatus.NORMAL
+
+
+def test_detector_holds_and_reports_unobservable():
+    det = OverloadDetector(1, persistence_samples=1)
+    assert _run(det, [12.0], [10.0], [True])[0]
+    # Standing still: the decision is held, the status says unobservable.
+    assert _run(det, [0.0], [10.0], [False])[0]
+    assert det.status[0] == JointStatus.UNOBSERVABLE
+    det.reset()
+    assert not _run(det, [0.0], [10.0], [False])[0]
+    assert det.status[0] == JointStatus.UNOBSERVABLE  # never a stale NORMAL
+
+
+def test_detector_classifies_incidents():
+    det = OverloadDetector(2, persistence_samples=1, collision_window_samples=5)
+    _run(det, [12.0, 1.0], [10.0, 10.0], [True, True])
+    assert det.incident == Incident.OVERLOAD
+    for _ in range(3):
+        _run(det, [12.0, 1.0], [10.0, 10.0], [True, True])
+    _run(det, [12.0, 11.0], [10.0, 10.0], [True, True])  # joint 2 within the window
+    assert det.incident == Incident.COLLISION
+    for _ in range(2):
+        _run(det, [1.0, 1.0], [10.0, 10.0], [True, True])
+    assert det.incident == Incident.NONE
+    # A second joint rising after the window is a new, single-joint incident.
+    _run(det, [12.0, 1.0], [10.0, 10.0], [True, True])
+    for _ in range(10):
+        _run(det, [12.0, 1.0], [10.0, 10.0], [True, True])
+    _run(det, [12.0, 12.0], [10.0, 10.0], [True, True])
+    assert det.incident == Incident.OVERLOAD
+
+
+def test_negative_apparent_load_is_an_external_force():
+    det = OverloadDetector(2, persistence_samples=1)
+    _run(det, [-15.0, 1.0], [10.0, 10.0], [True, True])
+    assert det.alarm.tolist() == [True, False]
+    assert det.incident == Incident.COLLISION
+
+
+def test_monitor_composes_estimator_threshold_detector():
+    dob = _dob(dwell=1)
+    mon = LoadMonitor("dob", dob, ConstantThreshold([15.0]), OverloadDetector(1, persistence_samples=1))
+    s = _sample(1.0, 2.0, 1.5)  # raw estimate 20 Nm > 15
+    alarms = [bool(mon.step(s)[0]) for _ in range(200)]
+    first = alarms.index(True)
+    # First-order response crosses 15/20 of its final value at -ln(1 - 0.75)/kd.
+    assert first + 1 == int(np.ceil(-np.log(0.25) / (25.0 * TS)))
+    np.testing.assert_array_equal(mon.limits, [15.0])
+
+
+def test_negative_crossing_upgrades_an_ongoing_incident():
+    """A joint-2 alarm, then joint 1 pushed below -limit after the window closed."""
+    det = OverloadDetector(2, persistence_samples=1, collision_window_samples=3)
+    _run(det, [1.0, 12.0], [10.0, 10.0], [True, True])
+    for _ in range(10):
+        _run(det, [1.0, 12.0], [10.0, 10.0], [True, True])
+    assert det.incident == Incident.OVERLOAD
+    _run(det, [-11.0, 12.0], [10.0, 10.0], [True, True])
+    assert det.incident == Incident.COLLISION
