@@ -51,10 +51,24 @@ class Collector:
 
     def __init__(self) -> None:
         self.problems: list[Problem] = []
+        self.structural = 0  # problems that leave a value unusable
 
-    def add(self, path: str, received: Any, expected: str) -> None:
+    def add(self, path: str, received: Any, expected: str, *, semantic: bool = False) -> None:
+        """Record a problem; ``semantic`` ones leave the value built (and checkable)."""
         shown = received if isinstance(received, str) and received == _ABSENT else _show(received)
         self.problems.append(Problem(path or "<top level>", shown, expected))
+        if not semantic:
+            self.structural += 1
+
+
+class _Semantic:
+    """A view of a :class:`Collector` whose problems do not invalidate values."""
+
+    def __init__(self, out: Collector) -> None:
+        self._out = out
+
+    def add(self, path: str, received: Any, expected: str) -> None:
+        self._out.add(path, received, expected, semantic=True)
 
 
 def _show(value: Any) -> str:
@@ -92,9 +106,15 @@ def integer(
     return _field("integer", default, ge=ge, le=le, doc=doc)
 
 
-def text(*, choices: tuple[str, ...] | None = None, default: Any = MISSING, doc: str = "") -> Any:
-    """A string, optionally one of ``choices``."""
-    return _field("text", default, choices=choices, doc=doc)
+def text(
+    *,
+    choices: tuple[str, ...] | None = None,
+    allow_empty: bool = False,
+    default: Any = MISSING,
+    doc: str = "",
+) -> Any:
+    """A string, optionally one of ``choices``; empty only if ``allow_empty``."""
+    return _field("text", default, choices=choices, allow_empty=allow_empty, doc=doc)
 
 
 def flag(*, default: Any = MISSING, doc: str = "") -> Any:
@@ -204,7 +224,11 @@ def _check_number(value: Any, path: str, meta: Mapping[str, Any], out: Collector
     if isinstance(value, bool) or not isinstance(value, (int, float)):
         out.add(path, value, expected)
         return INVALID
-    value = float(value)
+    try:
+        value = float(value)
+    except OverflowError:
+        out.add(path, value, expected)
+        return INVALID
     if not math.isfinite(value):
         out.add(path, value, expected)
         return INVALID
@@ -235,7 +259,7 @@ def _parse(value: Any, path: str, meta: Mapping[str, Any], out: Collector) -> An
             return INVALID
         return value
     if kind == "text":
-        if not isinstance(value, str) or not value.strip():
+        if not isinstance(value, str) or (not value.strip() and not meta.get("allow_empty")):
             out.add(path, value, describe(meta) if meta.get("choices") else "a non-empty string")
             return INVALID
         if meta.get("choices") and value not in meta["choices"]:
@@ -284,7 +308,7 @@ def _variant_one(value: Any, path: str, meta: Mapping[str, Any], out: Collector)
         out.add(path, value, describe({**meta, "many": False}))
         return INVALID
     kind = value.get("kind", _ABSENT)
-    if kind not in choices:
+    if not isinstance(kind, str) or kind not in choices:
         out.add(_join(path, "kind"), kind, "one of " + ", ".join(repr(k) for k in choices))
         return INVALID
     return build(choices[kind], value, path, out)
@@ -294,7 +318,8 @@ def build(cls: type, data: Any, path: str, out: Collector) -> Any:
     """Parse ``data`` into dataclass ``cls``; return :data:`INVALID` on any problem.
 
     Unknown keys, missing required keys and every value problem below this
-    level are recorded in ``out``.
+    level are recorded in ``out``.  A class may define ``check(self, path,
+    out)`` for rules that involve several of its own fields.
     """
     if not isinstance(data, Mapping):
         out.add(path, data, describe({"kind": "section", "cls": cls}))
@@ -308,7 +333,7 @@ def build(cls: type, data: Any, path: str, out: Collector) -> Any:
                 f"no such field here; allowed: {', '.join(known)}",
             )
     kwargs: dict[str, Any] = {}
-    failed = len(out.problems)
+    failed = out.structural
     for name, f in known.items():
         sub = _join(path, name)
         if name not in data:
@@ -322,9 +347,15 @@ def build(cls: type, data: Any, path: str, out: Collector) -> Any:
             kwargs[name] = None
             continue
         kwargs[name] = _parse(value, sub, f.metadata, out)
-    if len(out.problems) > failed:
+    if out.structural > failed:
         return INVALID
-    return cls(**kwargs)
+    obj = cls(**kwargs)
+    check = getattr(obj, "check", None)
+    if check is not None:
+        # Rules local to one section run as soon as it is built, so they are
+        # reported together with structural problems elsewhere in the spec.
+        check(path, _Semantic(out))
+    return obj
 
 
 def to_mapping(obj: Any) -> Any:

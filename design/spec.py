@@ -62,6 +62,15 @@ class LinkSpec:
     mass_kg: float = number(unit="kg", gt=0, le=1e4)
     inertia_kg_m2: float = number(unit="kg m^2", gt=0, le=1e4, doc="about the centre of mass, z")
 
+    def check(self, path: str, out: Collector) -> None:
+        """The centre of mass lies on the link."""
+        if self.com_m > self.length_m:
+            out.add(
+                f"{path}.com_m",
+                self.com_m,
+                f"a centre of mass on the link, <= length_m = {self.length_m:g} m",
+            )
+
 
 @_frozen
 class GravitySpec:
@@ -98,6 +107,15 @@ class JointFrictionSpec:
     F_CL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Coulomb level per unit joint load")
     F_SCL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Stribeck excess per unit joint load")
 
+    def check(self, path: str, out: Collector) -> None:
+        """Breakaway is at least the Coulomb level (eq 4: Fs >= Fc)."""
+        if self.Fs_Nm < self.Fc_Nm:
+            out.add(
+                f"{path}.Fs_Nm",
+                self.Fs_Nm,
+                f"a static level >= Fc_Nm = {self.Fc_Nm:g} Nm (Stribeck, eq 4)",
+            )
+
 
 @_frozen
 class FrictionSpec:
@@ -123,6 +141,16 @@ class PIDGains:
     kd_1_s: tuple[float, ...] = vector(unit="1/s", gt=0, le=1e5)
     ki_1_s3: tuple[float, ...] = vector(unit="1/s^3", gt=0, le=1e11)
 
+    def check(self, path: str, out: Collector) -> None:
+        """Routh-Hurwitz for s^3 + kd s^2 + kp s + ki (eq 2: stable roots)."""
+        for i, (kp, kd, ki) in enumerate(zip(self.kp_1_s2, self.kd_1_s, self.ki_1_s3, strict=False)):
+            if not kd * kp > ki:
+                out.add(
+                    f"{path}.ki_1_s3[{i}]",
+                    ki,
+                    f"ki < kd*kp = {kd * kp:g} so that s^3 + kd s^2 + kp s + ki is Hurwitz",
+                )
+
 
 @_frozen
 class ControllerGains:
@@ -130,6 +158,11 @@ class ControllerGains:
 
     pd: PDGains | None = section(PDGains, default=None)
     pid: PIDGains | None = section(PIDGains, default=None)
+
+    def check(self, path: str, out: Collector) -> None:
+        """At least one controller variant."""
+        if self.pd is None and self.pid is None:
+            out.add(path, {}, "at least one of 'pd', 'pid'")
 
 
 @_frozen
@@ -175,6 +208,16 @@ class BandSpec:
     enter_rad_s: tuple[float, ...] = vector(unit="rad/s", ge=0, le=100)
     exit_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=100)
     exit_dwell_s: float = number(unit="s", ge=0, le=10)
+
+    def check(self, path: str, out: Collector) -> None:
+        """Hysteresis: every exit speed above its enter speed."""
+        for i, (lo, hi) in enumerate(zip(self.enter_rad_s, self.exit_rad_s, strict=False)):
+            if not hi > lo:
+                out.add(
+                    f"{path}.exit_rad_s[{i}]",
+                    hi,
+                    f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)",
+                )
 
 
 @_frozen
@@ -270,6 +313,11 @@ class MeasurementNoiseSpec:
     velocity_std_rad_s: float = number(unit="rad/s", ge=0, le=10)
 
 
+def _check_interval(fault: Any, path: str, out: Collector) -> None:
+    if not fault.end_s > fault.start_s:
+        out.add(f"{path}.end_s", fault.end_s, f"a time after start_s = {fault.start_s:g} s")
+
+
 @_frozen
 class StepFault:
     """Overload: the load of ``joint`` rises by ``magnitude`` (1.0 = +100 %)."""
@@ -279,6 +327,10 @@ class StepFault:
     start_s: float = number(unit="s", ge=0, le=1e5)
     end_s: float = number(unit="s", gt=0, le=1e5)
     magnitude: float = number(gt=0, le=100, doc="relative to the nominal load")
+
+    def check(self, path: str, out: Collector) -> None:
+        """A fault ends after it starts."""
+        _check_interval(self, path, out)
 
 
 @_frozen
@@ -292,6 +344,10 @@ class RampFault:
     rise_s: float = number(unit="s", gt=0, le=1e5)
     magnitude: float = number(gt=0, le=100)
 
+    def check(self, path: str, out: Collector) -> None:
+        """A fault ends after it starts."""
+        _check_interval(self, path, out)
+
 
 @_frozen
 class CollisionFault:
@@ -302,6 +358,10 @@ class CollisionFault:
     end_s: float = number(unit="s", gt=0, le=1e5)
     force_N: tuple[float, ...] = vector(unit="N", ge=-1e6, le=1e6, length=2)
 
+    def check(self, path: str, out: Collector) -> None:
+        """A fault ends after it starts."""
+        _check_interval(self, path, out)
+
 
 Fault = StepFault | RampFault | CollisionFault
 
@@ -311,10 +371,15 @@ class ScenarioSpec:
     """One simulated situation; each is run with every controller variant."""
 
     name: str = text()
-    description: str = text(default="")
+    description: str = text(allow_empty=True, default="")
     faults: tuple[Fault, ...] = variant(
         {"step": StepFault, "ramp": RampFault, "collision": CollisionFault}, many=True
     )
+
+    def check(self, path: str, out: Collector) -> None:
+        """Scenario names become file names."""
+        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
+            out.add(f"{path}.name", self.name, "letters, digits, '-', '_' or '.' (a file name)")
 
 
 @_frozen
@@ -349,7 +414,7 @@ class DesignSpec:
 
     schema_version: int = integer(ge=1, le=1)
     name: str = text()
-    description: str = text(default="")
+    description: str = text(allow_empty=True, default="")
     robot: RobotSpec = section(RobotSpec)
     friction: FrictionSpec = section(FrictionSpec)
     controller: ControllerSpec = section(ControllerSpec)
@@ -398,25 +463,9 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
         if len(values) != n:
             out.add(path, list(values), f"one entry per joint ({n}, from robot.links)")
 
-    for i, link in enumerate(spec.robot.links):
-        if link.com_m > link.length_m:
-            out.add(
-                f"robot.links[{i}].com_m",
-                link.com_m,
-                f"a centre of mass on the link, <= length_m = {link.length_m:g} m",
-            )
     per_joint("friction.joints", spec.friction.joints)
-    for i, jf in enumerate(spec.friction.joints):
-        if jf.Fs_Nm < jf.Fc_Nm:
-            out.add(
-                f"friction.joints[{i}].Fs_Nm",
-                jf.Fs_Nm,
-                f"a static level >= Fc_Nm = {jf.Fc_Nm:g} Nm (Stribeck, eq 4)",
-            )
 
     ctrl = spec.controller
-    if ctrl.gains.pd is None and ctrl.gains.pid is None:
-        out.add("controller.gains", {}, "at least one of 'pd', 'pid'")
     if ctrl.gains.pd is not None:
         per_joint("controller.gains.pd.kp_1_s2", ctrl.gains.pd.kp_1_s2)
         per_joint("controller.gains.pd.kd_1_s", ctrl.gains.pd.kd_1_s)
@@ -424,26 +473,11 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
         g = ctrl.gains.pid
         for name in ("kp_1_s2", "kd_1_s", "ki_1_s3"):
             per_joint(f"controller.gains.pid.{name}", getattr(g, name))
-        for i, (kp, kd, ki) in enumerate(zip(g.kp_1_s2, g.kd_1_s, g.ki_1_s3, strict=False)):
-            # Routh-Hurwitz for s^3 + kd s^2 + kp s + ki (eq 2: stable roots).
-            if not kd * kp > ki:
-                out.add(
-                    f"controller.gains.pid.ki_1_s3[{i}]",
-                    ki,
-                    f"ki < kd*kp = {kd * kp:g} so that s^3 + kd s^2 + kp s + ki is Hurwitz",
-                )
 
     obs = spec.observers
     per_joint("observers.dob.kd_rad_s", obs.dob.kd_rad_s)
     per_joint("observers.band.enter_rad_s", obs.band.enter_rad_s)
     per_joint("observers.band.exit_rad_s", obs.band.exit_rad_s)
-    for i, (lo, hi) in enumerate(zip(obs.band.enter_rad_s, obs.band.exit_rad_s, strict=False)):
-        if not hi > lo:
-            out.add(
-                f"observers.band.exit_rad_s[{i}]",
-                hi,
-                f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)",
-            )
     thr = spec.detector.threshold
     if isinstance(thr, ConstantThreshold):
         per_joint("detector.threshold.tau_Lmax_Nm", thr.tau_Lmax_Nm)
@@ -476,12 +510,8 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
         if scen.name in names:
             out.add(f"{base}.name", scen.name, "a name not used by another scenario")
         names.add(scen.name)
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", scen.name):
-            out.add(f"{base}.name", scen.name, "letters, digits, '-', '_' or '.' (a file name)")
         for f_i, fault in enumerate(scen.faults):
             fp = f"{base}.faults[{f_i}]"
-            if not fault.end_s > fault.start_s:
-                out.add(f"{fp}.end_s", fault.end_s, f"a time after start_s = {fault.start_s:g} s")
             if fault.end_s > sim.duration_s:
                 out.add(
                     f"{fp}.end_s",
@@ -490,8 +520,6 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
                 )
             if isinstance(fault, (StepFault, RampFault)) and fault.joint > n:
                 out.add(f"{fp}.joint", fault.joint, f"a joint number 1..{n}")
-            if isinstance(fault, CollisionFault) and n < 1:
-                out.add(fp, "collision", "a robot with links")
 
 
 # --------------------------------------------------------------------------- loading
@@ -549,8 +577,14 @@ def _merge(base: Any, override: Any) -> Any:
     return copy.deepcopy(override)
 
 
-def _resolve_extends(data: Any, source: str, here: Path | None, seen: tuple[str, ...]) -> Any:
-    """Apply ``extends: NAME_OR_PATH``: the parent's mapping, overridden key by key."""
+def _resolve_extends(
+    data: Any, source: str, here: Path | None, seen: tuple[tuple[str, str], ...]
+) -> Any:
+    """Apply ``extends: NAME_OR_PATH``: the parent's mapping, overridden key by key.
+
+    ``seen`` holds ``(identity, name as written)`` of the chain so far; a file's
+    identity is its resolved path, a built-in example's its name.
+    """
     if not isinstance(data, Mapping) or "extends" not in data:
         return data
     parent = data["extends"]
@@ -558,23 +592,22 @@ def _resolve_extends(data: Any, source: str, here: Path | None, seen: tuple[str,
         raise SpecError(
             [Problem("extends", repr(parent), "a built-in example name or a spec path")], source
         )
-    if parent in seen:
-        raise SpecError(
-            [Problem("extends", repr(parent), "no cycle (" + " -> ".join(seen + (parent,)) + ")")],
-            source,
-        )
-    if parent in example_names() and not (here and (here / parent).is_file()):
-        parent_text, parent_dir = example_text(parent), None
+    path = (here / parent) if here else Path(parent)
+    if path.is_file():
+        identity, parent_text, parent_dir = str(path.resolve()), None, path.parent
+    elif parent in example_names():
+        identity, parent_text, parent_dir = f"example:{parent}", example_text(parent), None
     else:
-        path = (here / parent) if here else Path(parent)
-        if not path.is_file():
-            raise SpecError(
-                [Problem("extends", repr(parent), "a built-in example or an existing file")],
-                source,
-            )
-        parent_text, parent_dir = path.read_text(), path.parent
+        raise SpecError(
+            [Problem("extends", repr(parent), "a built-in example or an existing file")], source
+        )
+    if identity in (i for i, _ in seen):
+        chain = " -> ".join([name for _, name in seen] + [parent])
+        raise SpecError([Problem("extends", repr(parent), f"no cycle ({chain})")], source)
+    if parent_text is None:
+        parent_text = path.read_text(encoding="utf-8")
     parent_data = _resolve_extends(
-        _parse_yaml(parent_text, parent), parent, parent_dir, seen + (parent,)
+        _parse_yaml(parent_text, parent), parent, parent_dir, seen + ((identity, parent),)
     )
     child = {k: v for k, v in data.items() if k != "extends"}
     return _merge(parent_data, child)
@@ -595,7 +628,7 @@ def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
     spec = build(DesignSpec, data, "", out)
     if spec is INVALID:
         raise SpecError(out.problems, source)
-    _semantic_checks(spec, out)
+    _semantic_checks(spec, out)  # cross-section rules, once every section is built
     if out.problems:
         raise SpecError(out.problems, source)
     return spec
@@ -620,6 +653,7 @@ def load_spec(path: str | Path | None = None, *, example: str | None = None) -> 
         raise SpecError([Problem("arguments", "path and example", "exactly one of them")])
     if example is not None:
         source, text_, here = example, example_text(example), None
+        identity = f"example:{example}"
     else:
         p = Path(path)  # type: ignore[arg-type]
         source = str(p)
@@ -630,6 +664,7 @@ def load_spec(path: str | Path | None = None, *, example: str | None = None) -> 
         except (OSError, UnicodeDecodeError) as exc:
             raise SpecError([Problem("file", repr(source), f"a readable UTF-8 file ({exc})")])
         here = p.parent
-    data = _resolve_extends(_parse_yaml(text_, source), source, here, (source,))
+        identity = str(p.resolve())
+    data = _resolve_extends(_parse_yaml(text_, source), source, here, ((identity, source),))
     return spec_from_mapping(data, source)
 

@@ -1,0 +1,1039 @@
+"""Tests of the design spec: loading, validation messages, ``extends`` and ``loadwatch check``."""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import dataclasses
+import io
+import math
+import re
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+import pytest
+import yaml
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from design.cli import main
+from design.errors import Problem, SpecError
+from design.spec import (
+    CollisionFault,
+    ConstantThreshold,
+    DesignSpec,
+    EnvelopeThreshold,
+    PIDGains,
+    RampFault,
+    StepFault,
+    example_names,
+    example_text,
+    load_spec,
+    spec_from_mapping,
+)
+
+PAPER = "paper-2dof"
+VERTICAL = "paper-2dof-vertical-mass"
+
+Token = str | int
+
+
+# --------------------------------------------------------------------------- helpers
+def _base() -> dict[str, Any]:
+    """The paper-2dof document as plain data (a fresh copy each call)."""
+    return copy.deepcopy(_BASE)
+
+
+_BASE: dict[str, Any] = load_spec(example=PAPER).to_mapping()
+
+
+def _raw(name: str) -> dict[str, Any]:
+    """An example's YAML read by PyYAML's own safe loader (YAML 1.1: ``1.0e5`` stays a string)."""
+    return yaml.safe_load(example_text(name))
+
+
+def _dotted(tokens: tuple[Token, ...]) -> str:
+    out = ""
+    for tok in tokens:
+        if isinstance(tok, int):
+            out += f"[{tok}]"
+        else:
+            out = f"{out}.{tok}" if out else tok
+    return out
+
+
+def _tokens(path: str) -> tuple[Token, ...]:
+    parts = re.findall(r"\[\d+\]|[^.\[\]]+", path)
+    return tuple(int(t[1:-1]) if t.startswith("[") else t for t in parts)
+
+
+def _get(doc: Any, tokens: tuple[Token, ...]) -> Any:
+    for tok in tokens:
+        doc = doc[tok]
+    return doc
+
+
+def _set(doc: Any, tokens: tuple[Token, ...], value: Any) -> None:
+    _get(doc, tokens[:-1])[tokens[-1]] = value
+
+
+def _delete(doc: Any, tokens: tuple[Token, ...]) -> None:
+    del _get(doc, tokens[:-1])[tokens[-1]]
+
+
+def _with(tokens: tuple[Token, ...], value: Any) -> dict[str, Any]:
+    doc = _base()
+    _set(doc, tokens, value)
+    return doc
+
+
+def _problems(mapping: Any) -> list[Problem]:
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(mapping)
+    return info.value.problems
+
+
+def _write(path: Path, mapping: Any) -> Path:
+    path.write_text(yaml.safe_dump(mapping, sort_keys=False))
+    return path
+
+
+def _run_check(argv: list[str]) -> tuple[int, str, str]:
+    out, err = io.StringIO(), io.StringIO()
+    with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+        rc = main(argv)
+    return rc, out.getvalue(), err.getvalue()
+
+
+def _first_replaced(old: str, new: str, name: str = PAPER) -> str:
+    text = example_text(name)
+    assert old in text
+    return text.replace(old, new, 1)
+
+
+# --------------------------------------------------------------- 1. examples, round trip
+def test_example_names_lists_both_builtins():
+    assert example_names() == [PAPER, VERTICAL]
+
+
+@pytest.mark.parametrize("name", [PAPER, VERTICAL])
+def test_example_loads_and_round_trips_through_mapping(name):
+    spec = load_spec(example=name)
+    assert isinstance(spec, DesignSpec)
+    assert spec.name == name
+    assert spec.schema_version == 1
+    assert spec.n_joints == 2
+    assert [s.name for s in spec.simulation.scenarios] == [
+        s["name"] for s in _raw(PAPER)["simulation"]["scenarios"]
+    ]
+    again = spec_from_mapping(spec.to_mapping())
+    assert again == spec
+    assert again.sha256 == spec.sha256
+
+
+@pytest.mark.parametrize("name", [PAPER, VERTICAL])
+def test_example_round_trips_through_yaml_file(name, tmp_path):
+    spec = load_spec(example=name)
+    path = _write(tmp_path / "copy.yaml", spec.to_mapping())
+    assert load_spec(path) == spec
+
+
+def test_paper_example_values():
+    spec = load_spec(example=PAPER)
+    assert spec.robot.gravity.plane == "horizontal"
+    assert spec.robot.links[0].mass_kg == 5.0
+    assert spec.friction.joints[0].sigma0_Nm_rad == 1.0e5
+    assert isinstance(_raw(PAPER)["friction"]["joints"][0]["sigma0_Nm_rad"], str)
+    assert spec.controller.sample_time_s == 0.001
+    assert spec.controller.gains.pid == PIDGains(
+        **{k: tuple(v) for k, v in _raw(PAPER)["controller"]["gains"]["pid"].items()}
+    )
+    assert spec.controller.mismatch.inertia == -0.05
+    assert spec.controller.mismatch.mass == 0.0
+    assert spec.observers.dob.kd_rad_s == (25.0, 25.0)
+    assert isinstance(spec.detector.threshold, ConstantThreshold)
+    raw_threshold = _raw(PAPER)["detector"]["threshold"]
+    assert list(spec.detector.threshold.tau_Lmax_Nm) == raw_threshold["tau_Lmax_Nm"]
+    assert spec.simulation.plant_step_s == 1.0e-4
+    assert spec.simulation.seed == 2011
+    assert spec.simulation.duration_s == 15.0
+    faults = spec.simulation.scenarios[0].faults
+    assert [type(f) for f in faults] == [StepFault] * 4
+    assert [(f.joint, f.start_s) for f in faults] == [(1, 2.0), (2, 6.0), (1, 10.0), (2, 10.0)]
+    assert isinstance(spec.simulation.scenarios[3].faults[0], RampFault)
+    collision = spec.simulation.scenarios[4].faults[0]
+    assert isinstance(collision, CollisionFault)
+    raw = _raw(PAPER)["simulation"]["scenarios"][4]["faults"][0]
+    assert collision.force_N == tuple(raw["force_N"])
+    assert (collision.start_s, collision.end_s) == (raw["start_s"], raw["end_s"])
+    assert [n for n, _ in spec.controller_variants()] == ["pd", "pid"]
+
+
+def test_spec_is_frozen():
+    spec = load_spec(example=PAPER)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.name = "other"  # type: ignore[misc]
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        spec.robot.links[0].mass_kg = 1.0  # type: ignore[misc]
+
+
+def test_sha256_is_hex_and_tracks_content():
+    a = load_spec(example=PAPER)
+    b = load_spec(example=PAPER)
+    assert re.fullmatch(r"[0-9a-f]{64}", a.sha256)
+    assert a is not b and a == b
+    assert a.sha256 == b.sha256
+    mass = _BASE["robot"]["links"][0]["mass_kg"]
+    changed = spec_from_mapping(_with(("robot", "links", 0, "mass_kg"), mass + 1e-6))
+    assert changed != a
+    assert re.fullmatch(r"[0-9a-f]{64}", changed.sha256)
+    assert changed.sha256 != a.sha256
+    assert load_spec(example=VERTICAL).sha256 != a.sha256
+
+
+def test_sha256_ignores_key_order_of_the_input():
+    doc = _base()
+    reordered = dict(reversed(list(doc.items())))
+    reordered["robot"] = dict(reversed(list(doc["robot"].items())))
+    assert list(reordered) != list(doc)
+    assert spec_from_mapping(reordered).sha256 == spec_from_mapping(doc).sha256
+
+
+def test_vertical_example_inherits_from_paper():
+    paper = load_spec(example=PAPER)
+    vert = load_spec(example=VERTICAL)
+    assert vert.friction == paper.friction
+    assert vert.robot.links == paper.robot.links
+    assert vert.controller.gains == paper.controller.gains
+    assert vert.controller.sample_time_s == paper.controller.sample_time_s
+    assert vert.observers == paper.observers
+    assert vert.simulation.scenarios == paper.simulation.scenarios
+    assert vert.simulation.measurement_noise == paper.simulation.measurement_noise
+    assert vert.simulation.duration_s == 15.0
+    assert vert.checks == paper.checks
+    assert vert.detector.release_ratio == paper.detector.release_ratio
+
+
+def test_vertical_example_overrides_paper():
+    paper = load_spec(example=PAPER)
+    vert = load_spec(example=VERTICAL)
+    assert vert.name == VERTICAL
+    assert vert.description != paper.description
+    assert vert.robot.gravity.plane == "vertical"
+    assert vert.robot.gravity.g_m_s2 == 9.81
+    assert vert.controller.mismatch.mass == -0.05
+    assert paper.controller.mismatch.mass == 0.0
+    raw = _raw(VERTICAL)
+    thr = vert.detector.threshold
+    assert isinstance(thr, EnvelopeThreshold)
+    assert not hasattr(thr, "tau_Lmax_Nm")
+    assert list(thr.base_Nm) == raw["detector"]["threshold"]["base_Nm"]
+    assert dataclasses.asdict(thr.bounds) == raw["detector"]["threshold"]["bounds"]
+    q0 = [j.q0_rad for j in vert.simulation.trajectory.joints]
+    assert q0 == [j["q0_rad"] for j in raw["simulation"]["trajectory"]["joints"]]
+    assert q0 != [j.q0_rad for j in paper.simulation.trajectory.joints]
+    assert list(vert.simulation.loads.nominal_Nm) == raw["simulation"]["loads"]["nominal_Nm"]
+    assert vert.simulation.loads != paper.simulation.loads
+
+
+def test_round_trip_of_spec_with_defaulted_descriptions():
+    doc = _base()
+    del doc["description"]
+    del doc["simulation"]["scenarios"][0]["description"]
+    spec = spec_from_mapping(doc)
+    assert spec.description == ""
+    assert spec.simulation.scenarios[0].description == ""
+    assert spec_from_mapping(spec.to_mapping()) == spec
+
+
+# ------------------------------------------------------------------- 2. error paths
+def _at(*tokens: Token) -> Any:
+    """A value read from the base document when the case is built."""
+    return lambda doc: _get(doc, tokens)
+
+
+def _vec(tokens: tuple[Token, ...], index: int, item: Any) -> Any:
+    """The base vector at ``tokens`` with entry ``index`` replaced by ``item(doc)``."""
+
+    def make(doc: dict[str, Any]) -> list[Any]:
+        values = list(_get(doc, tokens))
+        values[index] = item(doc)
+        return values
+
+    return make
+
+
+_LINK0 = ("robot", "links", 0)
+_FAULT = ("simulation", "scenarios", 0, "faults")
+_COLLISION = ("simulation", "scenarios", 4, "faults", 0)
+_KI = ("controller", "gains", "pid", "ki_1_s3")
+_EXIT = ("observers", "band", "exit_rad_s")
+_DOB = ("observers", "dob", "kd_rad_s")
+
+# (id, tokens, value or value(doc), dotted path, received repr or None for the repr found at path)
+_BAD_VALUES: list[tuple[str, tuple[Token, ...], Any, str, str | None]] = [
+    ("unknown-key-top", ("colour",), "red", "colour", "'red'"),
+    ("unknown-key-nested", _LINK0 + ("colour",), "red", "robot.links[0].colour", "'red'"),
+    ("string-for-number", _LINK0 + ("mass_kg",), "heavy", "robot.links[0].mass_kg", "'heavy'"),
+    ("bool-for-number", _LINK0 + ("mass_kg",), True, "robot.links[0].mass_kg", "True"),
+    ("bool-for-integer", ("simulation", "seed"), True, "simulation.seed", "True"),
+    ("float-for-integer", ("simulation", "seed"), 2011.0, "simulation.seed", "2011.0"),
+    ("list-for-mapping", ("robot", "gravity"), [1, 2], "robot.gravity", "[1, 2]"),
+    ("number-for-string", ("name",), 7, "name", "7"),
+    ("number-for-flag", ("checks", "require_isolation"), 1, "checks.require_isolation", "1"),
+    ("bad-choice", ("robot", "gravity", "plane"), "diagonal", "robot.gravity.plane", "'diagonal'"),
+    ("negative-mass", _LINK0 + ("mass_kg",), -5.0, "robot.links[0].mass_kg", "-5.0"),
+    ("zero-mass", ("robot", "links", 1, "mass_kg"), 0.0, "robot.links[1].mass_kg", "0.0"),
+    ("nan", _LINK0 + ("mass_kg",), float("nan"), "robot.links[0].mass_kg", "nan"),
+    ("inf", ("friction", "joints", 0, "Fc_Nm"), float("inf"), "friction.joints[0].Fc_Nm", "inf"),
+    ("minus-inf", ("simulation", "trajectory", "joints", 0, "q0_rad"), float("-inf"),
+     "simulation.trajectory.joints[0].q0_rad", "-inf"),
+    ("nan-in-vector", _DOB + (1,), float("nan"), "observers.dob.kd_rad_s[1]", "nan"),
+    ("huge", _LINK0 + ("inertia_kg_m2",), 1e300, "robot.links[0].inertia_kg_m2", "1e+300"),
+    ("mismatch-at-bound", ("controller", "mismatch", "mass"), -0.5,
+     "controller.mismatch.mass", "-0.5"),
+    ("fs-below-fc", ("friction", "joints", 1, "Fs_Nm"),
+     lambda d: d["friction"]["joints"][1]["Fc_Nm"] * 0.75, "friction.joints[1].Fs_Nm", None),
+    ("com-beyond-link", _LINK0 + ("com_m",),
+     lambda d: d["robot"]["links"][0]["length_m"] * 1.5, "robot.links[0].com_m", None),
+    ("dob-kd-zero", _DOB, _vec(_DOB, 1, lambda d: 0.0), "observers.dob.kd_rad_s[1]", "0.0"),
+    ("dob-kd-negative", _DOB, _vec(_DOB, 0, lambda d: -1.0), "observers.dob.kd_rad_s[0]", "-1.0"),
+    ("vector-wrong-length", _DOB, [25.0, 25.0, 25.0],
+     "observers.dob.kd_rad_s", "[25.0, 25.0, 25.0]"),
+    ("loads-wrong-length", ("simulation", "loads", "nominal_Nm"), [20.0],
+     "simulation.loads.nominal_Nm", "[20.0]"),
+    ("empty-vector", ("simulation", "loads", "noise_std_Nm"), [],
+     "simulation.loads.noise_std_Nm", "[]"),
+    ("collision-force-length", _COLLISION + ("force_N",), [1.0, 2.0, 3.0],
+     "simulation.scenarios[4].faults[0].force_N", "[1.0, 2.0, 3.0]"),
+    ("pid-routh-hurwitz-equal", _KI,
+     _vec(_KI, 1, lambda d: d["controller"]["gains"]["pid"]["kd_1_s"][1]
+          * d["controller"]["gains"]["pid"]["kp_1_s2"][1]),
+     "controller.gains.pid.ki_1_s3[1]", None),
+    ("pid-routh-hurwitz-above", _KI,
+     _vec(_KI, 0, lambda d: 2.0 * d["controller"]["gains"]["pid"]["kd_1_s"][0]
+          * d["controller"]["gains"]["pid"]["kp_1_s2"][0]),
+     "controller.gains.pid.ki_1_s3[0]", None),
+    ("band-exit-equal-enter", _EXIT, _vec(_EXIT, 1, _at("observers", "band", "enter_rad_s", 1)),
+     "observers.band.exit_rad_s[1]", None),
+    ("band-exit-below-enter", _EXIT,
+     _vec(_EXIT, 0, lambda d: d["observers"]["band"]["enter_rad_s"][0] / 2),
+     "observers.band.exit_rad_s[0]", None),
+    ("fault-joint-out-of-range", _FAULT + (1, "joint"), 3,
+     "simulation.scenarios[0].faults[1].joint", "3"),
+    ("fault-joint-zero", _FAULT + (1, "joint"), 0, "simulation.scenarios[0].faults[1].joint", "0"),
+    ("fault-end-after-duration", _FAULT + (0, "end_s"),
+     lambda d: d["simulation"]["duration_s"] + 1.0,
+     "simulation.scenarios[0].faults[0].end_s", None),
+    ("fault-end-equals-start", _FAULT + (0, "end_s"), _at(*_FAULT, 0, "start_s"),
+     "simulation.scenarios[0].faults[0].end_s", None),
+    ("fault-end-before-start", ("simulation", "scenarios", 3, "faults", 0, "end_s"),
+     lambda d: d["simulation"]["scenarios"][3]["faults"][0]["start_s"] * 0.5,
+     "simulation.scenarios[3].faults[0].end_s", None),
+    ("duplicate-scenario-name", ("simulation", "scenarios", 1, "name"),
+     _at("simulation", "scenarios", 0, "name"), "simulation.scenarios[1].name", None),
+    ("scenario-name-not-a-file-name", ("simulation", "scenarios", 1, "name"), "a b/c",
+     "simulation.scenarios[1].name", "'a b/c'"),
+    ("unknown-fault-kind", _FAULT + (0, "kind"), "jam",
+     "simulation.scenarios[0].faults[0].kind", "'jam'"),
+    ("unknown-threshold-kind", ("detector", "threshold", "kind"), "adaptive",
+     "detector.threshold.kind", "'adaptive'"),
+    ("no-controller-gains", ("controller", "gains"), {}, "controller.gains", "{}"),
+    ("no-scenarios", ("simulation", "scenarios"), [], "simulation.scenarios", "[]"),
+    ("schema-version-2", ("schema_version",), 2, "schema_version", "2"),
+]
+
+
+@pytest.mark.parametrize(
+    ("tokens", "value", "path", "received"),
+    [pytest.param(*case[1:], id=case[0]) for case in _BAD_VALUES],
+)
+def test_invalid_value_is_reported_with_path_and_value(tokens, value, path, received):
+    if callable(value):
+        value = value(_base())
+    doc = _with(tokens, value)
+    if received is None:
+        received = repr(_get(doc, _tokens(path)))
+    expected = f"  - {path}: got {received}; expected "
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        spec_from_mapping(doc)
+    assert [(p.path, p.received) for p in info.value.problems] == [(path, received)]
+    assert str(info.value).startswith("spec: 1 problem(s)\n")
+
+
+@pytest.mark.parametrize(
+    ("sample", "plant", "duration", "path", "received"),
+    [
+        (1e-3, 3e-4, 15.0, "simulation.plant_step_s", "0.0003"),
+        (1e-3, 2e-3, 15.0, "simulation.plant_step_s", "0.002"),
+        (1e-3, 1.5e-4, 15.0, "simulation.plant_step_s", "0.00015"),
+        (1e-3, 1e-4, 15.0005, "simulation.duration_s", "15.0005"),
+        (2e-3, 1e-4, 15.001, "simulation.duration_s", "15.001"),
+        (1e-4, 1e-4, 3000.0, "simulation.duration_s", "3000.0"),
+    ],
+)
+def test_timing_rules(sample, plant, duration, path, received):
+    doc = _with(("controller", "sample_time_s"), sample)
+    doc["simulation"]["plant_step_s"] = plant
+    doc["simulation"]["duration_s"] = duration
+    expected = f"  - {path}: got {received}; expected "
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        spec_from_mapping(doc)
+    assert [(p.path, p.received) for p in info.value.problems] == [(path, received)]
+
+
+@pytest.mark.parametrize(
+    ("sample", "plant", "duration"),
+    [
+        (1e-3, 1e-4, 15.0),
+        (1e-3, 1e-3, 15.0),
+        (1e-3, 2.5e-4, 15.0),
+        (2e-3, 5e-4, 15.002),
+        (1e-4, 1e-5, 1000.0),
+    ],
+)
+def test_timing_rules_accept_whole_ratios(sample, plant, duration):
+    doc = _with(("controller", "sample_time_s"), sample)
+    doc["simulation"]["plant_step_s"] = plant
+    doc["simulation"]["duration_s"] = duration
+    spec = spec_from_mapping(doc)
+    assert spec.controller.sample_time_s == sample
+    assert spec.simulation.plant_step_s == plant
+    assert spec.simulation.duration_s == duration
+
+
+def test_routh_hurwitz_boundary_just_below_is_accepted():
+    doc = _base()
+    doc["controller"]["gains"]["pid"] = {
+        "kp_1_s2": [2700.0, 2700.0],
+        "kd_1_s": [90.0, 90.0],
+        "ki_1_s3": [27000.0, 242999.0],
+    }
+    assert spec_from_mapping(doc).controller.gains.pid.ki_1_s3 == (27000.0, 242999.0)
+    doc["controller"]["gains"]["pid"]["ki_1_s3"] = [27000.0, 243000.0]
+    expected = (
+        "  - controller.gains.pid.ki_1_s3[1]: got 243000.0; "
+        "expected ki < kd*kp = 243000 so that s^3 + kd s^2 + kp s + ki is Hurwitz"
+    )
+    with pytest.raises(SpecError, match=re.escape(expected)):
+        spec_from_mapping(doc)
+
+
+@pytest.mark.parametrize(
+    ("tokens", "path"),
+    [
+        (_LINK0 + ("mass_kg",), "robot.links[0].mass_kg"),
+        (("robot",), "robot"),
+        (("name",), "name"),
+        (("schema_version",), "schema_version"),
+        (_FAULT + (2, "joint"), "simulation.scenarios[0].faults[2].joint"),
+        (_FAULT + (2, "kind"), "simulation.scenarios[0].faults[2].kind"),
+        (("detector", "threshold", "tau_Lmax_Nm"), "detector.threshold.tau_Lmax_Nm"),
+    ],
+)
+def test_missing_required_field(tokens, path):
+    doc = _base()
+    _delete(doc, tokens)
+    with pytest.raises(SpecError, match=re.escape(f"  - {path}: got <missing>; expected ")) as info:
+        spec_from_mapping(doc)
+    assert [(p.path, p.received) for p in info.value.problems] == [(path, "<missing>")]
+
+
+def test_missing_optional_fields_take_defaults():
+    doc = _base()
+    del doc["robot"]["gravity"]["g_m_s2"]
+    del doc["controller"]["mismatch"]
+    del doc["detector"]["release_ratio"]
+    del doc["checks"]["require_isolation"]
+    del doc["controller"]["gains"]["pd"]
+    spec = spec_from_mapping(doc)
+    assert spec.robot.gravity.g_m_s2 == 9.81
+    assert spec.controller.mismatch.inertia == 0.0
+    assert spec.detector.release_ratio == 0.9
+    assert spec.checks.require_isolation is True
+    assert spec.controller.gains.pd is None
+    assert [n for n, _ in spec.controller_variants()] == ["pid"]
+
+
+def test_top_level_not_a_mapping():
+    problems = _problems([1, 2])
+    assert [(p.path, p.received) for p in problems] == [("<top level>", "[1, 2]")]
+
+
+def test_schema_version_2_is_the_only_problem_reported():
+    doc = _with(("schema_version",), 2)
+    doc["robot"]["links"][0]["mass_kg"] = -1.0
+    problems = _problems(doc)
+    assert problems == [Problem("schema_version", "2", "1")]
+
+
+@pytest.mark.parametrize(
+    ("tokens", "value", "path"),
+    [
+        pytest.param(_LINK0 + ("mass_kg",), 10**400, "robot.links[0].mass_kg", id="number"),
+        pytest.param(_DOB + (0,), 10**400, "observers.dob.kd_rad_s[0]", id="vector-item"),
+    ],
+)
+def test_integer_too_large_for_a_float_is_a_spec_error(tokens, value, path):
+    with pytest.raises(SpecError, match=re.escape(f"  - {path}: got ")) as info:
+        spec_from_mapping(_with(tokens, value))
+    assert [p.path for p in info.value.problems] == [path]
+
+
+@pytest.mark.parametrize("value", [["constant"], {"a": 1}], ids=["list", "dict"])
+@pytest.mark.parametrize(
+    ("tokens", "path"),
+    [
+        pytest.param(("detector", "threshold", "kind"), "detector.threshold.kind", id="threshold"),
+        pytest.param(_FAULT + (0, "kind"), "simulation.scenarios[0].faults[0].kind", id="fault"),
+    ],
+)
+def test_unhashable_variant_kind_is_a_spec_error(tokens, value, path):
+    with pytest.raises(SpecError, match=re.escape(f"  - {path}: got {value!r}")) as info:
+        spec_from_mapping(_with(tokens, value))
+    assert [p.path for p in info.value.problems] == [path]
+
+
+# -------------------------------------------------------------- errors from YAML files
+@pytest.mark.parametrize(
+    ("literal", "received"),
+    [
+        (".nan", "nan"),
+        (".NaN", "nan"),
+        (".inf", "inf"),
+        ("-.inf", "-inf"),
+        ("+.inf", "inf"),
+        ("true", "True"),
+        ("false", "False"),
+        ("'5.0'", "'5.0'"),
+        ("[5.0]", "[5.0]"),
+        ("null", "None"),
+    ],
+)
+def test_yaml_literal_for_a_number_is_refused(literal, received, tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text(_first_replaced("mass_kg: 5.0", f"mass_kg: {literal}"))
+    expected = f"  - robot.links[0].mass_kg: got {received}; expected a finite number"
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        load_spec(path)
+    found = [(p.path, p.received) for p in info.value.problems]
+    assert found == [("robot.links[0].mass_kg", received)]
+    assert info.value.source == str(path)
+
+
+@pytest.mark.parametrize(
+    ("text", "where"),
+    [("a: [1, 2\nb: 3\n", "line 2, column 2"), ("a: b: c\n", "line 1, column 5")],
+)
+def test_malformed_yaml_names_line_and_column(text, where, tmp_path):
+    path = tmp_path / "broken.yaml"
+    path.write_text(text)
+    expected = f"  - {where}: got malformed YAML; expected valid YAML ("
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        load_spec(path)
+    assert [(p.path, p.received) for p in info.value.problems] == [(where, "malformed YAML")]
+
+
+def test_nonexistent_file(tmp_path):
+    path = tmp_path / "absent.yaml"
+    expected = f"  - file: got {str(path)!r}; expected an existing YAML file"
+    with pytest.raises(SpecError, match=re.escape(expected)):
+        load_spec(path)
+
+
+def test_directory_is_not_a_spec_file(tmp_path):
+    with pytest.raises(SpecError, match=re.escape(f"  - file: got {str(tmp_path)!r}")):
+        load_spec(tmp_path)
+
+
+def test_unknown_example_name():
+    expected = "  - example: got 'nope'; expected one of paper-2dof, paper-2dof-vertical-mass"
+    with pytest.raises(SpecError, match=re.escape(expected)):
+        load_spec(example="nope")
+
+
+def test_path_and_example_together_are_refused(tmp_path):
+    expected = r"  - arguments: got path and example; expected exactly one"
+    with pytest.raises(SpecError, match=expected):
+        load_spec(tmp_path / "x.yaml", example=PAPER)
+    with pytest.raises(SpecError, match=r"  - arguments: "):
+        load_spec()
+
+
+def test_extends_missing_parent(tmp_path):
+    path = tmp_path / "child.yaml"
+    path.write_text("schema_version: 1\nextends: no-such-parent\nname: child\n")
+    expected = "  - extends: got 'no-such-parent'; expected a built-in example or an existing file"
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        load_spec(path)
+    assert [p.path for p in info.value.problems] == ["extends"]
+
+
+@pytest.mark.parametrize(("value", "shown"), [(5, "5"), ("' '", "' '")])
+def test_extends_not_a_name(value, shown, tmp_path):
+    path = tmp_path / "child.yaml"
+    path.write_text(f"extends: {value}\nname: child\n")
+    with pytest.raises(SpecError, match=re.escape(f"  - extends: got {shown}; expected ")):
+        load_spec(path)
+
+
+def test_extends_cycle_between_two_files(tmp_path):
+    (tmp_path / "a.yaml").write_text("extends: b.yaml\nname: a\n")
+    (tmp_path / "b.yaml").write_text("extends: a.yaml\nname: b\n")
+    expected = r"  - extends: got '[ab]\.yaml'; expected no cycle \("
+    with pytest.raises(SpecError, match=expected) as info:
+        load_spec(tmp_path / "a.yaml")
+    assert [p.path for p in info.value.problems] == ["extends"]
+
+
+def test_extends_self_is_a_cycle(tmp_path):
+    (tmp_path / "a.yaml").write_text("extends: a.yaml\nname: a\n")
+    with pytest.raises(SpecError, match=r"  - extends: got 'a\.yaml'; expected no cycle"):
+        load_spec(tmp_path / "a.yaml")
+
+
+def test_extends_builtin_example_from_a_file(tmp_path):
+    path = tmp_path / "child.yaml"
+    path.write_text(
+        "schema_version: 1\nextends: paper-2dof\nname: child\nchecks: {max_false_alarms: 3}\n"
+    )
+    child = load_spec(path)
+    paper = load_spec(example=PAPER)
+    expected = dataclasses.replace(
+        paper, name="child", checks=dataclasses.replace(paper.checks, max_false_alarms=3)
+    )
+    assert child == expected
+    assert child.checks.max_detection_delay_s == 0.1
+
+
+def test_extends_relative_file_and_kind_change_replaces(tmp_path):
+    (tmp_path / "base.yaml").write_text(example_text(PAPER))
+    sub = tmp_path / "sub"
+    sub.mkdir()
+    (sub / "child.yaml").write_text(
+        "extends: ../base.yaml\nname: child\n"
+        "detector:\n  threshold: {kind: envelope, base_Nm: [40.0, 20.0], bounds: {mass: 0.1}}\n"
+    )
+    child = load_spec(sub / "child.yaml")
+    thr = child.detector.threshold
+    assert isinstance(thr, EnvelopeThreshold)
+    assert thr.base_Nm == (40.0, 20.0)
+    assert thr.bounds.mass == 0.1 and thr.bounds.inertia == 0.0
+    assert child.detector.persistence_s == 0.003
+    assert child.friction == load_spec(example=PAPER).friction
+
+
+def test_extends_invalid_child_override_reports_child_path(tmp_path):
+    path = tmp_path / "child.yaml"
+    path.write_text("extends: paper-2dof\nname: child\nrobot: {gravity: {plane: sideways}}\n")
+    expected = "  - robot.gravity.plane: got 'sideways'; expected one of 'horizontal', 'vertical'"
+    with pytest.raises(SpecError, match=re.escape(expected)) as info:
+        load_spec(path)
+    assert [p.path for p in info.value.problems] == ["robot.gravity.plane"]
+
+
+def test_extends_chain_through_distinct_files_with_same_relative_name(tmp_path):
+    (tmp_path / "sub" / "sub").mkdir(parents=True)
+    (tmp_path / "sub" / "sub" / "x.yaml").write_text(example_text(PAPER))
+    (tmp_path / "sub" / "x.yaml").write_text("extends: sub/x.yaml\nname: middle\n")
+    (tmp_path / "top.yaml").write_text("extends: sub/x.yaml\nname: top\n")
+    spec = load_spec(tmp_path / "top.yaml")
+    assert spec.name == "top"
+    assert spec.friction == load_spec(example=PAPER).friction
+
+
+# ----------------------------------------------------------- 3. all problems at once
+def test_structural_and_semantic_problems_reported_together():
+    doc = _base()
+    doc["robot"]["links"][0]["mass_kg"] = -5.0
+    doc["robot"]["links"][0]["colour"] = "red"
+    doc["friction"]["joints"][1].update(Fc_Nm=2.0, Fs_Nm=1.5)
+    problems = _problems(doc)
+    paths = {p.path for p in problems}
+    assert len(problems) >= 3
+    assert paths >= {
+        "robot.links[0].mass_kg",
+        "robot.links[0].colour",
+        "friction.joints[1].Fs_Nm",
+    }
+
+
+def test_several_structural_problems_reported_together():
+    doc = _base()
+    doc["robot"]["links"][0]["mass_kg"] = -5.0
+    doc["robot"]["links"][1]["colour"] = "red"
+    doc["simulation"]["seed"] = "lucky"
+    del doc["checks"]["max_false_alarms"]
+    doc["observers"]["dob"]["kd_rad_s"] = [25.0, float("nan")]
+    problems = _problems(doc)
+    assert sorted((p.path, p.received) for p in problems) == [
+        ("checks.max_false_alarms", "<missing>"),
+        ("observers.dob.kd_rad_s[1]", "nan"),
+        ("robot.links[0].mass_kg", "-5.0"),
+        ("robot.links[1].colour", "'red'"),
+        ("simulation.seed", "'lucky'"),
+    ]
+
+
+def test_several_semantic_problems_reported_together():
+    doc = _base()
+    doc["friction"]["joints"][0].update(Fc_Nm=3.0, Fs_Nm=2.0)
+    doc["controller"]["sample_time_s"] = 1e-3
+    doc["simulation"]["plant_step_s"] = 3e-4
+    name = doc["simulation"]["scenarios"][1]["name"]
+    doc["simulation"]["scenarios"][2]["name"] = name
+    doc["observers"]["band"]["enter_rad_s"] = [0.05, 0.05]
+    doc["observers"]["band"]["exit_rad_s"] = [0.05, 0.10]
+    doc["simulation"]["scenarios"][0]["faults"][3]["joint"] = 4
+    problems = _problems(doc)
+    assert sorted((p.path, p.received) for p in problems) == [
+        ("friction.joints[0].Fs_Nm", "2.0"),
+        ("observers.band.exit_rad_s[0]", "0.05"),
+        ("simulation.plant_step_s", "0.0003"),
+        ("simulation.scenarios[0].faults[3].joint", "4"),
+        ("simulation.scenarios[2].name", repr(name)),
+    ]
+    with pytest.raises(SpecError, match=r"^spec: 5 problem\(s\)\n"):
+        spec_from_mapping(doc)
+
+
+# -------------------------------------------------------------- 4. YAML 1.2 floats
+@pytest.mark.parametrize(
+    ("old", "new", "path", "value"),
+    [
+        ("sigma0_Nm_rad: 1.0e5", "sigma0_Nm_rad: 1e5", "friction.joints[0].sigma0_Nm_rad", 1e5),
+        ("sigma1_Nms_rad: 300.0", "sigma1_Nms_rad: 3E2",
+         "friction.joints[0].sigma1_Nms_rad", 300.0),
+        ("plant_step_s: 1.0e-4", "plant_step_s: 1e-4", "simulation.plant_step_s", 1e-4),
+        ("q0_rad: 0.5", "q0_rad: -5e-1", "simulation.trajectory.joints[1].q0_rad", -0.5),
+        ("position_std_rad: 2.0e-6", "position_std_rad: +2e-6",
+         "simulation.measurement_noise.position_std_rad", 2e-6),
+    ],
+)
+def test_exponent_without_dot_is_a_number(old, new, path, value, tmp_path):
+    spec_path = tmp_path / "spec.yaml"
+    spec_path.write_text(_first_replaced(old, new))
+    got = _get(load_spec(spec_path).to_mapping(), _tokens(path))
+    assert isinstance(got, float)
+    assert got == value
+
+
+def test_quoted_exponent_stays_a_string(tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text(_first_replaced("sigma0_Nm_rad: 1.0e5", "sigma0_Nm_rad: '1e5'"))
+    expected = "  - friction.joints[0].sigma0_Nm_rad: got '1e5'; expected a finite number"
+    with pytest.raises(SpecError, match=re.escape(expected)):
+        load_spec(path)
+
+
+def test_project_loader_leaves_yaml_safe_load_unchanged():
+    load_spec(example=PAPER)
+    assert yaml.safe_load("x: 1e5") == {"x": "1e5"}
+    assert yaml.safe_load("x: 1.0e+5") == {"x": 1e5}
+
+
+# ----------------------------------------------------------------------------- 5. CLI
+def test_cli_check_valid_file(tmp_path, capsys):
+    path = _write(tmp_path / "spec.yaml", _base())
+    assert main(["check", str(path)]) == 0
+    out, err = capsys.readouterr()
+    sha = load_spec(example=PAPER).sha256
+    n = len(_BASE["simulation"]["scenarios"])
+    assert out == (
+        f"paper-2dof: valid (schema_version 1, 2 joints, {n} scenarios, sha256 {sha[:12]})\n"
+    )
+    assert err == ""
+
+
+def test_cli_check_invalid_file(tmp_path, capsys):
+    doc = _with(("robot", "links", 1, "mass_kg"), -2.0)
+    path = _write(tmp_path / "spec.yaml", doc)
+    assert main(["check", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == ""
+    assert err.startswith(f"loadwatch: {path}: 1 problem(s)\n")
+    assert (
+        "  - robot.links[1].mass_kg: got -2.0; expected a finite number > 0 and <= 10000 kg\n"
+    ) in err
+    assert "Traceback" not in out + err
+
+
+@pytest.mark.parametrize(
+    ("text", "needle"),
+    [
+        ("a: [1, 2\nb: 3\n", "  - line 2, column 2: got malformed YAML"),
+        ("- 1\n- 2\n", "  - <top level>: got [1, 2]"),
+    ],
+)
+def test_cli_check_unusable_file(text, needle, tmp_path, capsys):
+    path = tmp_path / "spec.yaml"
+    path.write_text(text)
+    assert main(["check", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert needle in err
+    assert "Traceback" not in out + err
+
+
+def test_cli_check_missing_file(tmp_path, capsys):
+    path = tmp_path / "absent.yaml"
+    assert main(["check", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert f"  - file: got {str(path)!r}" in err
+    assert out == ""
+    assert "Traceback" not in out + err
+
+
+def test_cli_check_unknown_example(capsys):
+    assert main(["check", "--example", "nope"]) == 2
+    out, err = capsys.readouterr()
+    assert "  - example: got 'nope'; expected one of paper-2dof, paper-2dof-vertical-mass" in err
+    assert out == ""
+    assert "Traceback" not in out + err
+
+
+@pytest.mark.parametrize(
+    ("argv", "name"), [(["check"], PAPER), (["check", "--example", VERTICAL], VERTICAL)]
+)
+def test_cli_check_builtin(argv, name, capsys):
+    assert main(argv) == 0
+    out, err = capsys.readouterr()
+    n = len(_BASE["simulation"]["scenarios"])
+    assert out.startswith(f"{name}: valid (schema_version 1, 2 joints, {n} scenarios, sha256 ")
+    assert load_spec(example=name).sha256[:12] in out
+    assert err == ""
+
+
+@pytest.mark.parametrize(
+    ("argv", "needle"),
+    [
+        (
+            ["check", "spec.yaml", "--example", PAPER],
+            "loadwatch: error: give a spec file or --example, not both",
+        ),
+        (["check", "a.yaml", "b.yaml"], "loadwatch: error: unrecognized arguments: b.yaml"),
+        ([], "loadwatch: error: the following arguments are required: command"),
+    ],
+)
+def test_cli_usage_errors(argv, needle, capsys):
+    assert main(argv) == 2
+    out, err = capsys.readouterr()
+    assert needle in err
+    assert "Traceback" not in out + err
+
+
+def _tree(root: Path) -> dict[str, bytes]:
+    return {
+        str(p.relative_to(root)): p.read_bytes() if p.is_file() else b"<dir>"
+        for p in root.rglob("*")
+    }
+
+
+def test_cli_check_writes_no_files(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    _write(tmp_path / "good.yaml", _base())
+    _write(tmp_path / "bad.yaml", _with(("simulation", "seed"), -1))
+    before = _tree(tmp_path)
+    assert sorted(before) == ["bad.yaml", "good.yaml"]
+    assert main(["check", "good.yaml"]) == 0
+    assert main(["check", "bad.yaml"]) == 2
+    assert main(["check"]) == 0
+    assert main(["check", "--example", VERTICAL]) == 0
+    assert _tree(tmp_path) == before
+    out, err = capsys.readouterr()
+    assert out.count(": valid (") == 3
+    assert "  - simulation.seed: got -1; expected an integer >= 0" in err
+
+
+# ------------------------------------------------------------------ 6. property tests
+def _nodes(doc: Any, tokens: tuple[Token, ...] = ()) -> list[tuple[tuple[Token, ...], Any]]:
+    found = [(tokens, doc)]
+    if isinstance(doc, dict):
+        for key, value in doc.items():
+            found += _nodes(value, tokens + (key,))
+    elif isinstance(doc, list):
+        for i, value in enumerate(doc):
+            found += _nodes(value, tokens + (i,))
+    return found
+
+
+def _field_at(doc: Any, tokens: tuple[Token, ...]) -> dataclasses.Field:
+    """The schema field that governs the node at ``tokens`` (a vector's field for its items)."""
+    cls: Any = DesignSpec
+    node = doc
+    field = None
+    i = 0
+    while i < len(tokens):
+        field = {f.name: f for f in dataclasses.fields(cls)}[tokens[i]]
+        node = node[tokens[i]]
+        i += 1
+        meta = field.metadata
+        kind = meta["kind"]
+        if kind in ("sections", "vector") or (kind == "variant" and meta["many"]):
+            if i < len(tokens):
+                node = node[tokens[i]]
+                i += 1
+        if kind in ("section", "sections"):
+            cls = meta["cls"]
+        elif kind == "variant" and isinstance(node, Mapping):
+            cls = meta["choices"][node["kind"]]
+    assert field is not None
+    return field
+
+
+def _required(field: dataclasses.Field) -> bool:
+    return field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
+
+
+def _within(field: dataclasses.Field, value: float) -> bool:
+    m = field.metadata
+    return (
+        (m.get("gt") is None or value > m["gt"])
+        and (m.get("ge") is None or value >= m["ge"])
+        and (m.get("lt") is None or value < m["lt"])
+        and (m.get("le") is None or value <= m["le"])
+    )
+
+
+_ALL = _nodes(_BASE)
+_NUMERIC = [t for t, v in _ALL if isinstance(v, (int, float)) and not isinstance(v, bool)]
+_STRINGS = [t for t, v in _ALL if isinstance(v, str)]
+_CHOICES = [t for t in _STRINGS if _field_at(_BASE, t).metadata.get("choices")]
+_TEXTS = [t for t in _STRINGS if t not in _CHOICES]
+_FLAGS = [t for t, v in _ALL if isinstance(v, bool)]
+_MAPPINGS = [t for t, v in _ALL if isinstance(v, dict)]
+_DELETABLE = [
+    t for t, _ in _ALL if t and isinstance(t[-1], str) and _required(_field_at(_BASE, t))
+]
+
+_NUMERIC_BAD: list[Any] = [
+    "abc", [1.0], {"a": 1.0}, None, True, False,
+    float("nan"), float("inf"), float("-inf"), 1e300,
+]
+_STRING_BAD: list[Any] = [1.5, 7, ["a"], {"a": "b"}, True, None, 1e300]
+_FLAG_BAD: list[Any] = [1, 0, "yes", None, ["true"], float("nan")]
+
+
+def test_property_node_sets_cover_the_document():
+    assert ("robot", "links", 0, "mass_kg") in _NUMERIC
+    assert ("observers", "dob", "kd_rad_s", 1) in _NUMERIC
+    assert ("simulation", "scenarios", 0, "faults", 1, "joint") in _NUMERIC
+    assert ("detector", "threshold", "kind") in _STRINGS
+    assert _FLAGS == [("checks", "require_isolation")]
+    assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind"}
+    assert {t[-1] for t in _TEXTS} == {"name", "description"}
+    assert () in _MAPPINGS
+    assert ("simulation", "scenarios", 0, "faults", 1, "kind") in _DELETABLE
+    assert ("controller", "gains", "pd") not in _DELETABLE
+    assert ("controller", "mismatch") not in _DELETABLE
+    assert ("description",) not in _DELETABLE
+    assert ("friction",) in _DELETABLE
+    assert ("controller", "mismatch", "friction") not in _DELETABLE
+    assert len(_NUMERIC) > 100
+
+
+def test_every_number_field_has_a_finite_upper_bound():
+    for tokens in _NUMERIC:
+        field = _field_at(_BASE, tokens)
+        if field.metadata["kind"] == "integer":
+            continue
+        m = field.metadata
+        upper = m["le"] if m.get("le") is not None else m.get("lt")
+        assert upper is not None and upper <= 1e11, _dotted(tokens)
+        assert not _within(field, 1e300), _dotted(tokens)
+
+
+def test_base_document_passes_check_after_yaml_dump(tmp_path):
+    path = _write(tmp_path / "spec.yaml", _BASE)
+    rc, out, err = _run_check(["check", str(path)])
+    assert (rc, err) == (0, "")
+    assert out.startswith("paper-2dof: valid (")
+
+
+@st.composite
+def _mutations(draw: st.DrawFn) -> tuple[str, tuple[Token, ...], Any]:
+    op = draw(st.sampled_from(["numeric", "choice", "text", "flag", "add", "delete"]))
+    if op == "numeric":
+        return op, draw(st.sampled_from(_NUMERIC)), draw(st.sampled_from(_NUMERIC_BAD))
+    if op == "choice":
+        return op, draw(st.sampled_from(_CHOICES)), draw(st.sampled_from(_STRING_BAD + ["bogus"]))
+    if op == "text":
+        return op, draw(st.sampled_from(_TEXTS)), draw(st.sampled_from(_STRING_BAD))
+    if op == "flag":
+        return op, draw(st.sampled_from(_FLAGS)), draw(st.sampled_from(_FLAG_BAD))
+    if op == "add":
+        return op, draw(st.sampled_from(_MAPPINGS)), draw(st.sampled_from([1, "x", None, [1]]))
+    return op, draw(st.sampled_from(_DELETABLE)), None
+
+
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(_mutations())
+def test_property_any_invalid_mutation_is_reported_at_its_path(mutation):
+    op, tokens, value = mutation
+    doc = _base()
+    if op == "add":
+        _get(doc, tokens)["zz_unknown"] = value
+        path = _dotted(tokens + ("zz_unknown",))
+    elif op == "delete":
+        _delete(doc, tokens)
+        path = _dotted(tokens)
+    else:
+        _set(doc, tokens, value)
+        path = _dotted(tokens)
+    with tempfile.TemporaryDirectory() as tmp:
+        spec_path = _write(Path(tmp) / "spec.yaml", doc)
+        rc, out, err = _run_check(["check", str(spec_path)])
+    assert rc == 2, (op, path, value, out)
+    assert f"\n  - {path}: got " in err, (op, path, value, err)
+    if op == "delete":
+        assert f"\n  - {path}: got <missing>; expected " in err
+    assert "Traceback" not in out + err
+    assert out == ""
+
+
+@st.composite
+def _negative_leaf(draw: st.DrawFn) -> tuple[tuple[Token, ...], float | int]:
+    tokens = draw(st.sampled_from(_NUMERIC))
+    if _field_at(_BASE, tokens).metadata["kind"] == "integer":
+        return tokens, draw(st.integers(min_value=-10**6, max_value=-1))
+    value = draw(
+        st.one_of(
+            st.floats(min_value=-1e6, max_value=-1e-6, allow_nan=False),
+            st.sampled_from([-0.25, -0.5, -1.0, -100.0, -100.5]),
+        )
+    )
+    return tokens, value
+
+
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(_negative_leaf())
+def test_property_negative_number_is_accepted_exactly_within_bounds(case):
+    tokens, value = case
+    doc = _base()
+    _set(doc, tokens, value)
+    path = _dotted(tokens)
+    with tempfile.TemporaryDirectory() as tmp:
+        spec_path = _write(Path(tmp) / "spec.yaml", doc)
+        rc, out, err = _run_check(["check", str(spec_path)])
+    assert rc in (0, 2)
+    assert "Traceback" not in out + err
+    field = _field_at(_BASE, tokens)
+    accepted = _within(field, value)
+    assert rc == (0 if accepted else 2), (path, value, err)
+    if rc == 2:
+        assert f"\n  - {path}: got {value!r}; expected " in err, (path, value, err)
+    else:
+        assert err == ""
+        spec = spec_from_mapping(doc)
+        assert math.isclose(_get(spec.to_mapping(), tokens), value)
