@@ -8,6 +8,7 @@ compiled callables, numpy arrays and plain parameters.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 
@@ -25,6 +26,7 @@ from observers import (
     LoadMonitor,
     LowVelocityBand,
     OverloadDetector,
+    PIObserver,
 )
 from sim.closed_loop import CompiledPlant, Scenario
 from sim.controller import ComputedTorqueController, ModelTerms
@@ -120,13 +122,24 @@ def build_detector(spec: DesignSpec) -> OverloadDetector:
     )
 
 
-def build_monitors(spec: DesignSpec) -> list[LoadMonitor]:
-    """The load monitors the spec asks for (the DOB of eq 14)."""
+def build_monitors(spec: DesignSpec, gains: dict[str, Any] | None = None) -> list[LoadMonitor]:
+    """The load monitors: the DOB of eq 14, and the PI observer of eq 11 if ``gains`` are given.
+
+    The PI observer's envelope threshold (if any) filters the bias bound at the
+    observer's fastest allowed rate, twice the pole-disk radius: its estimate
+    follows a bias change at least that fast.
+    """
     ts = spec.controller.sample_time_s
     dob = DisturbanceObserver(
         spec.observers.dob.kd_rad_s, ts, observer_load_gain(spec), build_band(spec)
     )
-    return [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec))]
+    monitors = [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec))]
+    if gains is not None:
+        pi = PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=ts)
+        rate = 2.0 * (spec.lmi.pole_disk_radius_rad_s if spec.lmi else 1.0 / ts)
+        alpha = np.full(spec.n_joints, 1.0 - np.exp(-rate * ts))
+        monitors.append(LoadMonitor("pi", pi, build_threshold(spec, alpha), build_detector(spec)))
+    return monitors
 
 
 def _fault(f: object) -> Fault:

@@ -15,6 +15,7 @@ from typing import Any
 
 from design import __version__
 from design.errors import SpecError, UsageError
+from observers.pi import ArtifactError
 from design.spec import DesignSpec, example_names, example_text, load_spec
 
 __all__ = ["main"]
@@ -45,9 +46,17 @@ def _parser() -> argparse.ArgumentParser:
     c = sub.add_parser("check", help="check a design spec and report every problem")
     _add_spec_arguments(c, optional=True)
 
+    y = sub.add_parser("synthesize", help="LMI synthesis of the gain-scheduled PI observer")
+    _add_spec_arguments(y, optional=True)
+    y.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
+    y.add_argument("--workers", type=int, metavar="N", help="solver processes (default: the spec's)")
+    y.add_argument("--quiet", action="store_true", help="no progress bar")
+
     v = sub.add_parser("validate", help="simulate every scenario and score the detectors")
     _add_spec_arguments(v, optional=True)
     v.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
+    v.add_argument("--gains", metavar="FILE",
+                   help="PI observer gains (default: DIR/gains.json if present)")
     v.add_argument("--quiet", action="store_true", help="no progress bar")
 
     e = sub.add_parser("examples", help="list the built-in example specs, or print one")
@@ -116,15 +125,69 @@ def _cmd_check(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
-def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from design.pipeline import validate  # heavy imports only when needed
+def _print_synthesis(record: dict[str, Any]) -> None:
+    summ = record["summary"]
+    st = summ["statuses"]
+    rng = summ["objective_range_Nm"]
+    rows = [
+        ("cells", str(summ["cells"])),
+        ("distinct LMI problems", str(summ["unique_problems"])),
+        ("verified", str(st.get("verified", 0))),
+        ("infeasible", str(st.get("infeasible", 0))),
+        ("solver errors", str(st.get("solver_error", 0))),
+        ("failed verification", str(st.get("failed_verification", 0))),
+        (f"{record['options']['formulation']} objective", "-" if rng is None else f"{rng[0]:.3g} - {rng[1]:.3g} Nm"),
+        ("wall time", f"{record['footer']['wall_time_s']:.1f} s on {record['footer']['workers']} process(es)"),
+    ]
+    width = max(len(r[0]) for r in rows)
+    for name, value in rows:
+        print(f"{name.ljust(width)}  {value}")
+    for c in record["cells"]:
+        if c["status"] != "verified":
+            print(f"  {c['key']}: {c['status']}: {c['diagnosis']}")
+
+
+def _cmd_synthesize(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from design.pipeline import synthesize_design
 
     spec = _load(args)
     out = _out_dir(args, spec)
+    if args.workers is not None and args.workers < 0:
+        raise UsageError(f"--workers: got {args.workers}; expected 0 (one per core) or more")
+    outcome = synthesize_design(
+        spec, out, workers=args.workers, show_progress=not args.quiet,
+        command=shlex.join(["loadwatch", *argv]),
+    )
+    _print_synthesis(outcome.record)
+    print(f"gains and design record in {out}")
+    return EXIT_OK if outcome.feasible else EXIT_INFEASIBLE
+
+
+def _print_comparison(record: dict[str, Any]) -> None:
+    comp = record.get("observer_comparison") or []
+    if len(comp) < 2:
+        return
+    print()
+    print("observer  median delay  max delay  estimate noise (Nm, per joint)  false alarms")
+    for c in comp:
+        med = "-" if c["median_detection_delay_s"] is None else f"{1e3 * c['median_detection_delay_s']:.0f} ms"
+        mx = "-" if c["max_detection_delay_s"] is None else f"{1e3 * c['max_detection_delay_s']:.0f} ms"
+        noise = ", ".join(f"{v:.3g}" for v in c["estimate_noise_std_Nm"])
+        print(f"{c['observer']:<8}  {med:<12}  {mx:<9}  {noise:<30}  {c['false_alarms']}")
+
+
+def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from design.pipeline import find_gains, validate  # heavy imports only when needed
+
+    spec = _load(args)
+    out = _out_dir(args, spec)
+    gains = find_gains(out, Path(args.gains) if args.gains else None)
     outcome = validate(
-        spec, out, show_progress=not args.quiet, command=shlex.join(["loadwatch", *argv])
+        spec, out, gains=gains, show_progress=not args.quiet,
+        command=shlex.join(["loadwatch", *argv]),
     )
     _print_validation(outcome.record)
+    _print_comparison(outcome.record)
     print(f"records and figures in {out}")
     return EXIT_OK if outcome.passed else EXIT_FAILED
 
@@ -149,6 +212,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "check":
             return _cmd_check(args)
+        if args.command == "synthesize":
+            return _cmd_synthesize(args, argv)
         if args.command == "validate":
             return _cmd_validate(args, argv)
         if args.command == "examples":
@@ -156,7 +221,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SpecError as exc:
         print(f"loadwatch: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except UsageError as exc:
+    except (UsageError, ArtifactError) as exc:
         print(f"loadwatch: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:

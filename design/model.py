@@ -345,6 +345,52 @@ class ArmModel:
             ["x_next", "tau_F"],
         )
 
+    def lpv_fun(self) -> ca.Function:
+        """The augmented model of eq 11: ``(q, q') -> (A, B, C)``.
+
+        ``x = (q, q', tau_L)``, ``A = [[0, I, 0], [0, 0, -H(q)^-1 F_L(q')],
+        [0, 0, 0]]``, ``B = [0; I; 0]``, ``C = [[I, 0, 0], [0, I, 0]]``, with
+        ``u = q''_d + tau_PID`` and ``y = (q, q')``.
+        """
+        n = self.n
+        eye, zero = ca.DM.eye(n), ca.DM.zeros(n, n)
+        coupling = -ca.solve(self.H, ca.diag(self.load_gain(self.qd)))
+        A = ca.vertcat(
+            ca.horzcat(zero, eye, zero),
+            ca.horzcat(zero, zero, coupling),
+            ca.horzcat(zero, zero, zero),
+        )
+        B = ca.DM(np.vstack([np.zeros((n, n)), np.eye(n), np.zeros((n, n))]))
+        C = ca.DM(np.hstack([np.eye(2 * n), np.zeros((2 * n, n))]))
+        return ca.Function("lpv", [self.q, self.qd], [A, B, C], ["q", "qd"], ["A", "B", "C"])
+
+    def inertia_affine_terms(self) -> tuple[np.ndarray, list[np.ndarray]]:
+        """``H(q) = H_0 + sum_k cos(q_{k+2}) H_k`` for the arms where that holds.
+
+        For a planar arm H depends on the relative angles only through
+        cosines; for two links it is affine in ``cos q2`` (Spong et al. 2006,
+        sec. 7.4.2), which makes ``adj(H)`` affine as well.  The decomposition
+        is read off numerically and checked at random configurations.
+
+        Raises
+        ------
+        NotImplementedError
+            For arms whose ``H`` is not affine in ``cos q2`` alone (n >= 3).
+        """
+        H = self.inertia_fun()
+        if self.n != 2:
+            raise NotImplementedError(
+                f"structure-preserving LPV polytopes are implemented for 2 links, not {self.n}"
+            )
+        h0 = np.array(H([0.0, np.pi / 2]))
+        h1 = np.array(H([0.0, 0.0])) - h0
+        rng = np.random.default_rng(0)
+        for q in rng.uniform(-np.pi, np.pi, size=(8, 2)):
+            err = np.abs(np.array(H(q)) - (h0 + np.cos(q[1]) * h1)).max()
+            if err > 1e-9 * (1 + np.abs(h0).max()):
+                raise NotImplementedError("H(q) is not affine in cos(q2) for this arm")
+        return h0, [h1]
+
     def ode_rhs(self) -> tuple[ca.SX, ca.SX, ca.SX]:
         """``(x, p, x')`` of the plant for an ODE integrator; ``p = [tau, tau_L, f]``."""
         n = self.n

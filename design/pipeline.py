@@ -14,6 +14,10 @@ from typing import Any
 import numpy as np
 
 from design import __version__
+from design.errors import UsageError
+from design.export import design_record, write_design
+from design.synthesis import SynthesisResult, synthesize
+from observers import load_gains
 from design.assemble import (
     build_controller,
     build_monitors,
@@ -27,7 +31,15 @@ from design.spec import ChecksSpec, DesignSpec
 from sim.closed_loop import SimResult, run_closed_loop
 from sim.metrics import evaluate_monitor
 
-__all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
+__all__ = [
+    "SIM_SCHEMA_VERSION",
+    "SynthesisOutcome",
+    "ValidationOutcome",
+    "evaluate_checks",
+    "find_gains",
+    "synthesize_design",
+    "validate",
+]
 
 SIM_SCHEMA_VERSION = 1
 TRACE_STRIDE_S = 0.01  # traces for figures: one point every 10 ms
@@ -125,18 +137,91 @@ def _traces(result: SimResult, stride: int) -> dict[str, Any]:
     return tr
 
 
+@dataclass
+class SynthesisOutcome:
+    """What :func:`synthesize_design` produced."""
+
+    result: SynthesisResult
+    record: dict[str, Any]
+    files: list[Path]
+
+    @property
+    def feasible(self) -> bool:
+        """Every cell verified."""
+        return self.result.feasible
+
+
+def synthesize_design(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    workers: int | None = None,
+    show_progress: bool = True,
+    command: str = "",
+) -> SynthesisOutcome:
+    """Synthesise and verify the PI observer of every cell; write gains and record.
+
+    Writes ``gains.json`` (verified cells only, exact floats) and
+    ``design.json`` (every cell, with its diagnosis) atomically.
+    """
+    if spec.scheduling is None or spec.lmi is None:
+        raise UsageError(
+            f"{spec.name}: synthesis needs the spec's 'scheduling' and 'lmi' sections"
+        )
+    bar = Progress(1, "synthesize", enabled=show_progress)
+    bar.start_task("LMIs over the cells")
+    result = synthesize(spec, workers=workers, progress=bar.update)
+    bar.finish_task(f"{sum(c.exported for c in result.cells)}/{len(result.cells)} verified")
+    files = write_design(result, Path(out_dir), command)
+    record = design_record(result, command)
+    return SynthesisOutcome(result, record, files)
+
+
+def find_gains(out_dir: Path, gains: Path | None) -> dict[str, Any] | None:
+    """The gains to validate: ``gains`` if given, else ``out_dir/gains.json`` if present."""
+    path = gains if gains is not None else Path(out_dir) / "gains.json"
+    if gains is None and not path.is_file():
+        return None
+    return load_gains(path)
+
+
+def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per observer: median delay of step events, median estimate noise, false alarms."""
+    out = []
+    for name in sorted({r["observer"] for r in runs}):
+        mine = [r for r in runs if r["observer"] == name]
+        delays = [e["observable_delay_s"] for r in mine for e in r["events"]
+                  if e["kind"] == "step" and e["observable_delay_s"] is not None]
+        noise = np.array([[np.nan if v is None else v for v in r["estimate_noise_std_Nm"]]
+                          for r in mine], dtype=float)
+        out.append(
+            {
+                "observer": name,
+                "median_detection_delay_s": float(np.median(delays)) if delays else None,
+                "max_detection_delay_s": float(np.max(delays)) if delays else None,
+                "estimate_noise_std_Nm": [float(v) for v in np.nanmedian(noise, axis=0)],
+                "false_alarms": int(sum(r["false_alarms"] for r in mine)),
+                "events": sum(len(r["events"]) for r in mine),
+                "isolated": sum(bool(e["isolated"]) for r in mine for e in r["events"]),
+            }
+        )
+    return out
+
+
 def validate(
     spec: DesignSpec,
     out_dir: Path,
     *,
+    gains: dict[str, Any] | None = None,
     show_progress: bool = True,
     command: str = "",
 ) -> ValidationOutcome:
     """Run every scenario with every controller variant and score the monitors.
 
-    Writes ``sim.json`` (the record), ``traces.json`` (decimated signals for
-    figures) and PNG figures in the style of the paper's Figures 2-7 under
-    ``out_dir/figures``.
+    The DOB always runs; the PI observer runs beside it when ``gains`` are
+    given.  Writes ``sim.json`` (the record), ``traces.json`` (decimated
+    signals for figures) and PNG figures in the style of the paper's
+    Figures 2-7 under ``out_dir/figures``.
 
     Returns
     -------
@@ -145,6 +230,8 @@ def validate(
     """
     out_dir = Path(out_dir)
     start = time.perf_counter()
+    if gains is not None:
+        build_monitors(spec, gains)  # refuse a mismatched gains file before simulating
     models = build_numeric_models(spec)
     variants = [name for name, _ in spec.controller_variants()]
     tasks = [(s, v) for s in spec.simulation.scenarios for v in variants]
@@ -157,7 +244,7 @@ def validate(
     for scen_spec, variant in tasks:
         bar.start_task(f"{scen_spec.name} / {variant}")
         scenario = build_scenario(spec, scen_spec)
-        monitors = build_monitors(spec)
+        monitors = build_monitors(spec, gains)
         t0 = time.perf_counter()
         result = run_closed_loop(
             models.plant,
@@ -186,7 +273,7 @@ def validate(
         verdict = "ok" if all(r["passed"] for r in runs[-len(monitors):]) else "FAIL"
         bar.finish_task(verdict)
 
-    observers = [m.name for m in build_monitors(spec)]
+    observers = [m.name for m in build_monitors(spec, gains)]
     figures = _draw_figures(spec, traces, variants, observers, out_dir)
     summary = _summarise(runs)
     record = {
@@ -203,6 +290,8 @@ def validate(
         "controllers": variants,
         "runs": runs,
         "checks": summary,
+        "observer_comparison": _observer_comparison(runs),
+        "gains_spec_sha256": None if gains is None else gains.get("spec_sha256"),
         "passed": all(r["passed"] for r in runs),
         "figures": [str(p.relative_to(out_dir)) for p in figures],
         "traces": "traces.json",

@@ -395,6 +395,90 @@ class SimulationSpec:
     scenarios: tuple[ScenarioSpec, ...] = sections(ScenarioSpec, min_length=1)
 
 
+# ------------------------------------------------------------ scheduling and LMIs
+@_frozen
+class ConfigurationAxis:
+    """Breakpoints of one joint angle that H(q) depends on (wrapped to [-pi, pi])."""
+
+    joint: int = integer(ge=2, le=MAX_JOINTS)
+    breakpoints_rad: tuple[float, ...] = vector(unit="rad", ge=-3.1415926536, le=3.1415926536,
+                                                min_length=2)
+
+    def check(self, path: str, out: Collector) -> None:
+        """Strictly increasing breakpoints."""
+        _check_increasing(self.breakpoints_rad, f"{path}.breakpoints_rad", out)
+
+
+@_frozen
+class SpeedAxis:
+    """Speed magnitudes of one joint; the first is the band's enter speed."""
+
+    joint: int = integer(ge=1, le=MAX_JOINTS)
+    breakpoints_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=100, min_length=2)
+
+    def check(self, path: str, out: Collector) -> None:
+        """Strictly increasing breakpoints."""
+        _check_increasing(self.breakpoints_rad_s, f"{path}.breakpoints_rad_s", out)
+
+
+def _check_increasing(values: tuple[float, ...], path: str, out: Collector) -> None:
+    for i in range(1, len(values)):
+        if not values[i] > values[i - 1]:
+            out.add(f"{path}[{i}]", values[i], f"a value > {values[i - 1]:g} (strictly increasing)")
+
+
+@_frozen
+class SchedulingSpec:
+    """Partition of the scheduling variables rho = (q_2..q_n, q'_1..q'_n) into cells.
+
+    The PI observer's gains are scheduled over cells (section 3.1: "partitioning
+    the state space corresponding to H and F_L").  Speeds below the first
+    breakpoint are the low-velocity band, excluded from synthesis.
+    """
+
+    configuration: tuple[ConfigurationAxis, ...] = sections(ConfigurationAxis)
+    speed: tuple[SpeedAxis, ...] = sections(SpeedAxis, min_length=1)
+    max_acceleration_rad_s2: tuple[float, ...] = vector(unit="rad/s^2", ge=0, le=1e4)
+    hysteresis: float = number(ge=0, lt=0.5, default=0.02, doc="fraction of a cell's width")
+
+
+@_frozen
+class ModelErrorBounds:
+    """Magnitude bounds of the relative model errors the observer must tolerate."""
+
+    inertia: float = number(ge=0, lt=0.5)
+    mass: float = number(ge=0, lt=0.5)
+    friction: float = number(ge=0, lt=0.5)
+    load_friction: float = number(ge=0, lt=0.5)
+
+
+@_frozen
+class LMISpec:
+    """Options of the PI-observer synthesis (eq 11) by LMIs."""
+
+    formulation: str = text(choices=("hinf", "mean_square"), default="hinf")
+    decay_rate_rad_s: float = number(unit="rad/s", gt=0, le=1e4)
+    pole_disk_radius_rad_s: float = number(unit="rad/s", gt=0, le=1e5)
+    lyapunov: str = text(choices=("per_cell", "common"), default="per_cell")
+    margin: float = number(gt=0, le=1e-2, default=1e-6, doc="every '< 0' is '<= -margin'")
+    model_error_bounds: ModelErrorBounds = section(ModelErrorBounds)
+    process_noise_weight: float = number(
+        ge=0, le=100, default=1.0,
+        doc="scales the cell's model-error level in the performance channel",
+    )
+    solver: str = text(choices=("CLARABEL",), default="CLARABEL")
+    workers: int = integer(ge=0, le=256, default=0, doc="processes; 0 = one per core")
+
+    def check(self, path: str, out: Collector) -> None:
+        """The decay rate fits in the pole disk (centre -r, radius r)."""
+        if not self.decay_rate_rad_s < 2 * self.pole_disk_radius_rad_s:
+            out.add(
+                f"{path}.decay_rate_rad_s",
+                self.decay_rate_rad_s,
+                f"< 2 * pole_disk_radius_rad_s = {2 * self.pole_disk_radius_rad_s:g} rad/s",
+            )
+
+
 # -------------------------------------------------------------------------- checks
 @_frozen
 class ChecksSpec:
@@ -422,6 +506,8 @@ class DesignSpec:
     detector: DetectorSpec = section(DetectorSpec)
     simulation: SimulationSpec = section(SimulationSpec)
     checks: ChecksSpec = section(ChecksSpec)
+    scheduling: SchedulingSpec | None = section(SchedulingSpec, default=None)
+    lmi: LMISpec | None = section(LMISpec, default=None)
 
     @property
     def n_joints(self) -> int:
@@ -520,6 +606,52 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
                 )
             if isinstance(fault, (StepFault, RampFault)) and fault.joint > n:
                 out.add(f"{fp}.joint", fault.joint, f"a joint number 1..{n}")
+
+    if spec.scheduling is not None:
+        _check_scheduling(spec, out)
+    if spec.lmi is not None and 2 * spec.lmi.pole_disk_radius_rad_s * ts > 1.0:
+        out.add(
+            "lmi.pole_disk_radius_rad_s",
+            spec.lmi.pole_disk_radius_rad_s,
+            f"<= 1 / (2 controller.sample_time_s) = {0.5 / ts:g} rad/s, so the "
+            "discretised observer stays well inside the unit circle",
+        )
+
+
+def _check_scheduling(spec: DesignSpec, out: Collector) -> None:
+    sch = spec.scheduling
+    assert sch is not None
+    n = spec.n_joints
+    config_joints = [a.joint for a in sch.configuration]
+    if config_joints != list(range(2, n + 1)):
+        out.add(
+            "scheduling.configuration",
+            [f"joint {j}" for j in config_joints],
+            f"one axis per joint 2..{n}, in order (H(q) depends on those angles)",
+        )
+    speed_joints = [a.joint for a in sch.speed]
+    if speed_joints != list(range(1, n + 1)):
+        out.add(
+            "scheduling.speed",
+            [f"joint {j}" for j in speed_joints],
+            f"one axis per joint 1..{n}, in order (F_L depends on every velocity)",
+        )
+    else:
+        enter = spec.observers.band.enter_rad_s
+        for i, axis in enumerate(sch.speed):
+            if i < len(enter) and abs(axis.breakpoints_rad_s[0] - enter[i]) > 1e-12:
+                out.add(
+                    f"scheduling.speed[{i}].breakpoints_rad_s[0]",
+                    axis.breakpoints_rad_s[0],
+                    f"the band's enter speed observers.band.enter_rad_s[{i}] = {enter[i]:g} rad/s "
+                    "(cells start where the band ends)",
+                )
+    if len(sch.max_acceleration_rad_s2) != n:
+        out.add(
+            "scheduling.max_acceleration_rad_s2",
+            list(sch.max_acceleration_rad_s2),
+            f"one entry per joint ({n}, from robot.links)",
+        )
 
 
 # --------------------------------------------------------------------------- loading

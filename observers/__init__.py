@@ -6,7 +6,9 @@ disturbance observer of eq 14 (:class:`DisturbanceObserver`), the overload
 decision of eq 10 with isolation and collision classification
 (:class:`OverloadDetector` with :class:`ConstantThreshold` or the
 state-dependent :class:`EnvelopeThreshold`), and the low-velocity band where
-the load cannot be observed (:class:`LowVelocityBand`).
+the load cannot be observed (:class:`LowVelocityBand`), and the
+gain-scheduled PI observer of eq 11 (:class:`PIObserver`), which runs the
+certified gains of a ``gains.json`` written by ``loadwatch synthesize``.
 """
 
 from observers.core import ControllerSample, LoadGain, LowVelocityBand
@@ -19,8 +21,10 @@ from observers.detector import (
 )
 from observers.dob import DisturbanceObserver
 from observers.monitor import LoadEstimator, LoadMonitor
+from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = [
+    "ArtifactError",
     "ConstantThreshold",
     "ControllerSample",
     "DisturbanceObserver",
@@ -32,4 +36,6 @@ __all__ = [
     "LoadMonitor",
     "LowVelocityBand",
     "OverloadDetector",
+    "PIObserver",
+    "load_gains",
 ]

@@ -72,14 +72,21 @@ def _fault_windows(result: SimResult, recovery_s: float) -> np.ndarray:
 
 
 def _pooled_segment_std(values: np.ndarray, mask: np.ndarray) -> float | None:
-    """Standard deviation within contiguous runs of ``mask`` (each run's own mean)."""
+    """Standard deviation about each contiguous run's own straight line.
+
+    A linear trend per run is removed first: in a vertical plane the
+    gravity-model bias drifts with the configuration during a
+    constant-velocity phase, and that drift is not noise.
+    """
     edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
     sq, count = 0.0, 0
     for a, b in zip(edges[::2], edges[1::2], strict=True):
-        if b - a >= 2:
+        if b - a >= 3:
             seg = values[a:b]
-            sq += float(np.sum((seg - seg.mean()) ** 2))
-            count += b - a - 1
+            x = np.arange(seg.size, dtype=float)
+            slope, intercept = np.polyfit(x, seg, 1)
+            sq += float(np.sum((seg - (slope * x + intercept)) ** 2))
+            count += b - a - 2
     return float(np.sqrt(sq / count)) if count else None
 
 

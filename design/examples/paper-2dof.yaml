@@ -77,6 +77,46 @@ detector:
   persistence_s: 0.003        # 3 samples over the threshold before an alarm
   collision_window_s: 0.02    # alarms within 20 ms form one incident
 
+scheduling:
+  # Gain scheduling of the PI observer (section 3.1: partition by H and F_L).
+  # H depends on q2 only (through cos q2): eight 45 deg cells.  F_L is nearly
+  # constant above the band (qs = 0.02 rad/s) but the model error grows with
+  # speed, so two speed ranges per joint and sign.  Cells start at the band's
+  # enter speed; 1.5 rad/s leaves room above the 1 rad/s reference.
+  configuration:
+    - {joint: 2, breakpoints_rad: [-3.14159265359, -2.35619449019, -1.57079632679,
+                                   -0.785398163397, 0.0, 0.785398163397,
+                                   1.57079632679, 2.35619449019, 3.14159265359]}
+  speed:
+    - {joint: 1, breakpoints_rad_s: [0.05, 0.5, 1.5]}
+    - {joint: 2, breakpoints_rad_s: [0.05, 0.5, 1.5]}
+  max_acceleration_rad_s2: [2.0, 2.0]   # the references peak at 1.9 rad/s^2
+  hysteresis: 0.02                      # 2 % of a cell's width at its borders
+
+lmi:
+  # Mean-square (Ito) design: minimise the load-estimate error variance from
+  # white measurement noise and the cell's model-error intensity, with every
+  # error pole faster than 40 rad/s (the DOB's is 25 rad/s: earlier
+  # detection) and inside the disk |s + 100| < 100 (finite gains, benign at
+  # 1 kHz: |s| T <= 0.2).  Measured on this spec: the H-infinity design with
+  # the same pole region is 3-4 x noisier for the same speed, since it
+  # guards the worst case rather than the variance.
+  formulation: mean_square
+  decay_rate_rad_s: 40.0
+  pole_disk_radius_rad_s: 100.0
+  lyapunov: per_cell
+  margin: 1.0e-6
+  # The observer tolerates 5 % error in every parameter group, mass included.
+  model_error_bounds: {inertia: 0.05, mass: 0.05, friction: 0.05, load_friction: 0.05}
+  # The model error is mostly a slowly varying bias, which no observer can
+  # tell from a load (its steady-state effect is F_L^-1 nu whatever the
+  # gains); counted at full weight as white noise it would only buy
+  # bandwidth and noise.  A small weight keeps its velocity dependence in the
+  # design (the paper's state-dependent noise) without that.
+  process_noise_weight: 0.02
+  solver: CLARABEL
+  workers: 0
+
 simulation:
   duration_s: 15.0            # paper
   plant_step_s: 1.0e-4        # 10 plant steps per controller sample

@@ -1,0 +1,245 @@
+"""Write a synthesis result: ``gains.json`` for the runtime, ``design.json`` as the record.
+
+``gains.json`` carries only verified cells, with floats written exactly
+(``repr`` round trip), so the runtime reproduces the design bit for bit.
+Both files are written atomically (temporary file, then rename).
+"""
+
+from __future__ import annotations
+
+import platform
+from pathlib import Path
+from typing import Any
+
+import clarabel
+import cvxpy
+import numpy as np
+
+from design import __version__
+from design.records import atomic_write_json
+from design.schema import to_mapping
+from design.lmi import chain_matrices
+from design.synthesis import CellDesign, SynthesisResult
+from observers.pi import GAINS_SCHEMA_VERSION
+
+__all__ = ["DESIGN_SCHEMA_VERSION", "design_record", "gains_record", "write_design"]
+
+DESIGN_SCHEMA_VERSION = 1
+
+
+def _solver_versions() -> dict[str, str]:
+    return {"name": "CLARABEL", "clarabel": getattr(clarabel, "__version__", "unknown"),
+            "cvxpy": cvxpy.__version__}
+
+
+def _cell_common(d: CellDesign) -> dict[str, Any]:
+    c = d.cell
+    return {
+        "index": c.index,
+        "key": c.key(),
+        "observable": [j + 1 for j in c.observable],
+        "config_index": list(c.config_index),
+        "config_rad": [list(iv) for iv in c.config],
+        "speed": [
+            {"joint": j + 1, "sign": s, "index": i, "range_rad_s": [lo, hi]}
+            for j, (s, lo, hi), i in zip(c.observable, c.speed, c.speed_index, strict=True)
+        ],
+        "status": d.status,
+    }
+
+
+def _step_matrix(d: CellDesign) -> np.ndarray:
+    disc = d.discrete
+    return np.hstack([disc["transition"], disc["B_d"], disc["L_d"]])
+
+
+def gains_record(result: SynthesisResult) -> dict[str, Any]:
+    """The runtime's gains file (verified cells only)."""
+    spec = result.spec
+    lpv = result.lpv
+    assert spec.scheduling is not None and spec.lmi is not None
+    band = spec.observers.band
+    cells = []
+    for d in result.cells:
+        if not d.exported:
+            continue
+        rec = _cell_common(d)
+        rec.update(
+            {
+                "objective_Nm": d.objective,
+                "step_matrix": _step_matrix(d).tolist(),
+                "gain_torque_coordinates": d.gain.tolist(),
+                "margins": {
+                    "lmi_max_eig": d.verification["lmi_max_eig"],
+                    "P_min_eig": d.verification["P_min_eig"],
+                    "spectral_radius": d.verification["spectral_radius"],
+                    "contraction_with_rate": d.verification["contraction_with_rate"],
+                },
+                "rate_bound_1_s": d.polytope.rate_bound,
+                "solver": {
+                    "status": d.solution.status,
+                    "iterations": d.solution.iterations,
+                    "solve_time_s": d.solution.solve_time_s,
+                    "shared_with": d.shared_with,
+                },
+            }
+        )
+        cells.append(rec)
+    return {
+        "schema_version": GAINS_SCHEMA_VERSION,
+        "kind": "loadwatch.gains",
+        "spec_name": spec.name,
+        "spec_sha256": spec.sha256,
+        "package_version": __version__,
+        "sample_time_s": spec.controller.sample_time_s,
+        "n_joints": spec.n_joints,
+        "formulation": spec.lmi.formulation,
+        "observer": {
+            "load_gain": {"F_CL": lpv.F_CL.tolist(), "F_SCL": lpv.F_SCL.tolist(),
+                          "qs_rad_s": lpv.qs.tolist()},
+            "schedule_floor_rad_s": lpv.schedule_floor.tolist(),
+            "band": {"enter_rad_s": list(band.enter_rad_s), "exit_rad_s": list(band.exit_rad_s),
+                     "exit_dwell_s": band.exit_dwell_s},
+        },
+        "partition": {
+            "configuration": [{"joint": j + 2, "breakpoints_rad": list(bp)}
+                              for j, bp in enumerate(result.partition.config_breakpoints)],
+            "speed": [{"joint": j + 1, "breakpoints_rad_s": list(bp)}
+                      for j, bp in enumerate(result.partition.speed_breakpoints)],
+            "hysteresis": result.partition.hysteresis,
+        },
+        "solver": _solver_versions(),
+        "cells": cells,
+    }
+
+
+def _switching_certificates(result: SynthesisResult) -> list[dict[str, Any]]:
+    """Which stability certificate holds where (the design record's statement)."""
+    assert result.spec.lmi is not None
+    common = result.spec.lmi.lyapunov == "common"
+    out = [
+        {
+            "cells": "each cell",
+            "certificate": "robust exponential stability in torque coordinates: one Lyapunov "
+            "matrix for every state in the cell, with the decay rate kept while the "
+            "coordinates turn at up to the cell's rate bound (||M' M^-1|| <= delta)",
+        },
+        {
+            "cells": "cells with the same observable joints and velocity signs",
+            "certificate": (
+                "one Lyapunov matrix per group (lyapunov: common): quadratic stability under "
+                "arbitrary switching between the group's cells (the torque coordinates are "
+                "continuous across their borders)"
+                if common
+                else "per-cell Lyapunov matrices only: switching between neighbours is not "
+                "certified, it is slowed by the lookup hysteresis "
+                f"({100 * result.partition.hysteresis:g} % of a cell's width)"
+            ),
+        },
+        {
+            "cells": "across a velocity reversal",
+            "certificate": "none: F_L changes sign through the low-velocity band, where the "
+            "load estimate is held and the torque coordinates are undefined; no common "
+            "Lyapunov matrix exists across the sign change",
+        },
+    ]
+    return out
+
+
+def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
+    """The full design record (every cell, exported or not)."""
+    spec = result.spec
+    assert spec.lmi is not None and spec.scheduling is not None
+    cells = []
+    for d in result.cells:
+        rec = _cell_common(d)
+        poly = d.polytope
+        rec.update(
+            {
+                "objective_Nm": d.objective,
+                "diagnosis": d.diagnosis,
+                "polytope": {
+                    "theta_inv_det_H": list(poly.theta),
+                    "cos_q2": list(poly.cos_q2),
+                    "load_gain": [list(r) for r in poly.load_gain],
+                    "vertices": len(poly.vertex_params),
+                    "model_error_level_Nm": poly.nu.tolist(),
+                },
+                "solver": {
+                    "status": d.solution.status,
+                    "iterations": d.solution.iterations,
+                    "solve_time_s": d.solution.solve_time_s,
+                    "wall_time_s": d.solution.wall_time_s,
+                    "shared_with": d.shared_with,
+                },
+                "verification": d.verification,
+                "scaling": d.scaling,
+            }
+        )
+        if d.exported:
+            cl = np.linalg.eigvals(_continuous_closed_loop(d))
+            rec["poles_continuous_rad_s"] = [[float(z.real), float(z.imag)] for z in cl]
+            zd = np.linalg.eigvals(d.discrete["transition"])
+            rec["poles_discrete"] = [[float(z.real), float(z.imag)] for z in zd]
+            rec["rate_bound_1_s"] = poly.rate_bound
+        cells.append(rec)
+    statuses: dict[str, int] = {}
+    for d in result.cells:
+        statuses[d.status] = statuses.get(d.status, 0) + 1
+    objectives = [d.objective for d in result.cells if d.exported and d.objective is not None]
+    return {
+        "schema_version": DESIGN_SCHEMA_VERSION,
+        "kind": "loadwatch.design",
+        "package_version": __version__,
+        "spec_name": spec.name,
+        "spec_sha256": spec.sha256,
+        "sample_time_s": spec.controller.sample_time_s,
+        "options": {
+            "formulation": spec.lmi.formulation,
+            "decay_rate_rad_s": spec.lmi.decay_rate_rad_s,
+            "pole_disk_radius_rad_s": spec.lmi.pole_disk_radius_rad_s,
+            "lyapunov": spec.lmi.lyapunov,
+            "margin": spec.lmi.margin,
+            "model_error_bounds": to_mapping(spec.lmi.model_error_bounds),
+        },
+        "model": {
+            "n_joints": spec.n_joints,
+            "scheduling_variables": [f"q{j + 2}" for j in range(spec.n_joints - 1)]
+            + [f"qd{j + 1}" for j in range(spec.n_joints)],
+            "A": "[[0, I, 0], [0, 0, -H(q)^-1 F_L(q')], [0, 0, 0]] (eq 11)",
+            "torque_coordinates": "xi = (e_q, e_v, M e_tau~), M = H^-1 diag(F_L,s, 1_band), "
+            "F_L,s = F_L(max(|q'|, 5 qs)): the error chain is the same in every cell",
+            "polytope": "H^-1 F_L = (1/det H) adj(H0 + cos(q2) H1) diag(F_L): "
+            "multi-affine in (1/det H, cos q2, |F_L,i|); noise input and output map "
+            "likewise in (1/det H, cos q2) and (cos q2, 1/|F_L,s,i|)",
+        },
+        "summary": {
+            "cells": len(result.cells),
+            "statuses": statuses,
+            "unique_problems": result.unique_problems,
+            "objective_range_Nm": [min(objectives), max(objectives)] if objectives else None,
+            "all_verified": result.feasible,
+        },
+        "switching_certificates": _switching_certificates(result),
+        "solver": _solver_versions(),
+        "cells": cells,
+        "footer": {"command": command, "wall_time_s": result.wall_time_s,
+                   "workers": result.workers, "python": platform.python_version()},
+    }
+
+
+def _continuous_closed_loop(d: CellDesign) -> np.ndarray:
+    """``A - L~ C`` of the torque-coordinate chain (the cell's error poles)."""
+    n = d.lmi.n
+    A, _, C, _ = chain_matrices(n)
+    return A - d.gain @ C
+
+
+def write_design(result: SynthesisResult, out_dir: Path, command: str = "") -> list[Path]:
+    """Write ``gains.json`` (exact floats) and ``design.json``; returns the paths."""
+    out_dir = Path(out_dir)
+    gains_path = out_dir / "gains.json"
+    design_path = out_dir / "design.json"
+    atomic_write_json(gains_path, gains_record(result), digits=None)
+    atomic_write_json(design_path, design_record(result, command), digits=8)
+    return [gains_path, design_path]

@@ -1,0 +1,300 @@
+"""LMIs of the PI observer for one cell, built once and re-solved (cvxpy, Clarabel).
+
+The observer of eq 11 estimates ``x = (q, q', tau~)``, ``tau~`` the loads of
+the observable joints and the torque disturbances of the joints in the band,
+with ``x_hat' = A(rho) x_hat + B u + L(rho) (y - C x_hat)``.  Its corrections
+act in torque coordinates, ``xi = T(rho) e = (e_q, e_v, M(rho) e_tau~)``,
+``M = H^-1 diag(F_L,o, 1_b)`` evaluated at the measured state, with one gain
+``L~`` per cell: ``L(rho) = T(rho)^-1 L~``.  The error dynamics are then
+
+.. math::
+
+    \\dot\\xi = (\\mathcal A - \\tilde L C + E \\Delta(t) E^T)\\,\\xi
+              + B_w(\\rho) w - \\tilde L D n,
+    \\qquad
+    \\mathcal A = \\begin{bmatrix} 0 & I & 0\\\\ 0 & 0 & -I\\\\ 0 & 0 & 0\\end{bmatrix},
+
+where ``Delta = M' M^-1`` (``||Delta|| <= delta``, the cell's rate bound)
+comes from the coordinates turning as the state moves, ``w`` is the
+normalised model error entering through ``B_w = [0; H^-1 diag(nu); 0]`` and
+``n`` the normalised measurement noise.  The performance output is the load
+error ``e_tau = [M^-1]_o xi_tau``.  ``B_w`` and ``M^-1`` vary over the cell:
+their polytopes (adj/det parametrisation, :mod:`design.lpv`) enter through
+their vertices.  With ``Y = P L~`` every constraint is linear:
+
+* pole disk, centre ``-r``, radius ``r`` (Chilali & Gahinet 1996):
+  ``[[-r P, r P + P A_cl], [*, -r P]] <= -margin I``;
+* robust decay ``alpha`` for ``||Delta|| <= delta`` (S-procedure, ``eps > 0``):
+  ``[[He(P A_cl) + 2 alpha P + eps delta^2 E E^T, P E], [*, -eps I]] <= -margin I``;
+* ``formulation: hinf`` -- bounded-real lemma at every vertex ``v``:
+  ``[[He(P A_cl) + 2 alpha P, P B_w,v, -Y D, C_z,v^T], [*, -g I, 0, 0],
+  [*, *, -g I, 0], [*, *, *, -g I]] <= -margin I``, minimise ``g``, the
+  H-infinity gain from model error and measurement noise to ``e_tau``;
+* ``formulation: mean_square`` -- the stationary mean-square error of the Ito
+  system ``d xi = A_cl xi dt + [B_w, -L~ D] dbeta`` (white noise of the
+  per-sample densities): ``[[He(P A_cl) + 2 alpha P, P B_w,v, -Y D], [*, -I, 0],
+  [*, *, -I]] <= -margin I`` at the ``B_w`` vertices and
+  ``[[W, C_z,v], [C_z,v^T, P]] >= 0`` at the ``C_z`` vertices bound
+  ``E|e_tau|^2 <= trace W`` (``P^-1`` bounds the covariance); minimise
+  ``trace W``.  The model error's intensity is state-multiplicative in the
+  sense of Gershon, Shaked & Yaesh (2005, ch. 2) -- proportional to the
+  speed; inside a cell the speed is bounded, so ``B_w`` carries the cell's
+  largest intensity.
+
+The gains are *isotropic*, ``P = p (x) I``, ``Y = y (x) I``: the same
+correction per joint in torque coordinates, so a load step on one joint
+leaves the other joints' estimates untouched (isolation by construction, up
+to the slow turning ``Delta``).  Time is scaled by ``r`` and states by
+``kappa diag(1, r, r^2)`` before solving.
+
+References
+----------
+.. [1] M. Chilali, P. Gahinet, "H-infinity design with pole placement
+   constraints: an LMI approach", IEEE TAC 41(3), 1996.
+.. [2] E. Gershon, U. Shaked, I. Yaesh, *H-infinity Control and Estimation of
+   State-multiplicative Linear Systems*, Springer 2005.
+.. [3] S. Boyd, L. El Ghaoui, E. Feron, V. Balakrishnan, *Linear Matrix
+   Inequalities in System and Control Theory*, SIAM 1994, sec. 5.1 and 6.3.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+
+import cvxpy as cp
+import numpy as np
+
+__all__ = ["LMIData", "LMISolution", "ObserverLMI", "chain_matrices", "problem_for"]
+
+
+def chain_matrices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``A``, ``B`` (input u), ``C`` and ``E`` of the torque-coordinate chain."""
+    A = np.zeros((3 * n, 3 * n))
+    A[:n, n : 2 * n] = np.eye(n)
+    A[n : 2 * n, 2 * n :] = -np.eye(n)
+    B = np.zeros((3 * n, n))
+    B[n : 2 * n] = np.eye(n)
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    E = np.zeros((3 * n, n))
+    E[2 * n :] = np.eye(n)
+    return A, B, C, E
+
+
+@dataclass(frozen=True)
+class LMIData:
+    """One cell's problem data in scaled coordinates.
+
+    Attributes
+    ----------
+    noise_input:
+        ``H^-1 diag(nu)`` block of ``B_w`` per vertex, ``(V, n, n)``.
+    output:
+        ``C_z`` acting on ``xi_tau`` per vertex, ``(V, k, n)``.
+    measurement:
+        Diagonal of ``D`` (position then velocity channels), ``(2n,)``.
+    alpha:
+        Scaled decay rate ``alpha / r``.
+    rate:
+        Scaled rate bound ``delta / r``.
+    margin:
+        Every strict inequality holds with this margin.
+    """
+
+    noise_input: np.ndarray
+    output: np.ndarray
+    measurement: np.ndarray
+    alpha: float
+    rate: float
+    margin: float
+
+    @property
+    def n(self) -> int:
+        """Joints."""
+        return int(self.noise_input.shape[1])
+
+    @property
+    def k(self) -> int:
+        """Observable joints (rows of the performance output)."""
+        return int(self.output.shape[1])
+
+    def unique_inputs(self) -> np.ndarray:
+        """Distinct ``B_w`` vertices (they depend on fewer parameters)."""
+        return _unique(self.noise_input)
+
+    def unique_outputs(self) -> np.ndarray:
+        """Distinct ``C_z`` vertices."""
+        return _unique(self.output)
+
+
+def _unique(stack: np.ndarray) -> np.ndarray:
+    keep: list[np.ndarray] = []
+    for m in stack:
+        if not any(np.array_equal(m, u) for u in keep):
+            keep.append(m)
+    return np.array(keep)
+
+
+@dataclass(frozen=True)
+class LMISolution:
+    """Solver outcome for one cell (scaled coordinates)."""
+
+    status: str
+    P: np.ndarray | None
+    Y: np.ndarray | None
+    eps: float | None
+    objective: float | None
+    iterations: int | None
+    solve_time_s: float
+    wall_time_s: float
+
+
+def _sym(M: cp.Expression) -> cp.Expression:
+    return 0.5 * (M + M.T)
+
+
+class ObserverLMI:
+    """The parametrised problem for cells of one structure.
+
+    Parameters
+    ----------
+    n:
+        Joints.
+    k:
+        Observable joints.
+    n_inputs, n_outputs:
+        Vertices of ``B_w`` and of ``C_z`` (for ``hinf``: of the pairs, equal).
+    formulation:
+        ``"hinf"`` or ``"mean_square"``.
+    """
+
+    def __init__(self, n: int, k: int, n_inputs: int, n_outputs: int, formulation: str) -> None:
+        self.n, self.k, self.formulation = n, k, formulation
+        self.n_inputs, self.n_outputs = n_inputs, n_outputs
+        nx = 3 * n
+        I_n = np.eye(n)
+        A, _, C, E = chain_matrices(n)
+        p = cp.Variable((3, 3), symmetric=True, name="p")
+        y = cp.Variable((3, 2), name="y")
+        eps = cp.Variable(nonneg=True, name="eps")
+        P = cp.kron(p, I_n)
+        Y = cp.kron(y, I_n)
+        self.p, self.y, self.eps, self.P, self.Y = p, y, eps, P, Y
+        self.Bw = [cp.Parameter((n, n), name=f"Bw{v}") for v in range(n_inputs)]
+        self.Cz = [cp.Parameter((k, n), name=f"Cz{v}") for v in range(n_outputs)]
+        self.d = cp.Parameter(2 * n, nonneg=True, name="d")
+        self.alpha = cp.Parameter(nonneg=True, name="alpha")
+        self.rate2 = cp.Parameter(nonneg=True, name="rate_squared")
+        self.margin = cp.Parameter(nonneg=True, name="margin")
+        D = cp.diag(self.d)
+        m = self.margin
+        PA = P @ A - Y @ C
+        decay = PA + PA.T + 2 * self.alpha * P
+        zeros = np.zeros
+        cons: list[cp.Constraint] = []
+        # Pole disk (centre -1, radius 1 in scaled time); also makes P > margin I.
+        disk = cp.bmat([[-P, P + PA], [P.T + PA.T, -P]])
+        cons.append(_sym(disk) + m * np.eye(2 * nx) << 0)
+        # Robust decay under the turning of the torque coordinates.
+        PE = P @ E
+        robust = cp.bmat([[decay + self.rate2 * eps * (E @ E.T), PE], [PE.T, -eps * I_n]])
+        cons.append(_sym(robust) + m * np.eye(nx + n) << 0)
+
+        def bw(v: int) -> cp.Expression:
+            return cp.vstack([zeros((n, n)), self.Bw[v], zeros((n, n))])
+
+        def cz(v: int) -> cp.Expression:
+            return cp.hstack([zeros((k, 2 * n)), self.Cz[v]])
+
+        if formulation == "hinf":
+            g = cp.Variable(nonneg=True, name="gamma")
+            self.gamma = g
+            for v in range(n_inputs):
+                PB = P @ bw(v)
+                M = cp.bmat(
+                    [
+                        [decay, PB, -Y @ D, cz(v).T],
+                        [PB.T, -g * I_n, zeros((n, 2 * n)), zeros((n, k))],
+                        [(-Y @ D).T, zeros((2 * n, n)), -g * np.eye(2 * n), zeros((2 * n, k))],
+                        [cz(v), zeros((k, n)), zeros((k, 2 * n)), -g * np.eye(k)],
+                    ]
+                )
+                cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
+            objective = g
+        else:
+            W = cp.Variable((k, k), symmetric=True, name="W")
+            self.W = W
+            for v in range(n_inputs):
+                PB = P @ bw(v)
+                M = cp.bmat(
+                    [
+                        [decay, PB, -Y @ D],
+                        [PB.T, -I_n, zeros((n, 2 * n))],
+                        [(-Y @ D).T, zeros((2 * n, n)), -np.eye(2 * n)],
+                    ]
+                )
+                cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
+            for v in range(n_outputs):
+                cons.append(_sym(cp.bmat([[W, cz(v)], [cz(v).T, P]])) >> 0)
+            objective = cp.trace(W)
+        self.constraints = cons
+        self.problem = cp.Problem(cp.Minimize(objective), cons)
+
+    def solve(self, data: LMIData) -> LMISolution:
+        """Set the cell's data and solve with Clarabel."""
+        t0 = time.perf_counter()
+        if self.formulation == "hinf":
+            inputs, outputs = data.noise_input, data.output
+        else:
+            inputs, outputs = data.unique_inputs(), data.unique_outputs()
+        for v in range(self.n_inputs):
+            self.Bw[v].value = inputs[v]
+        for v in range(self.n_outputs):
+            self.Cz[v].value = outputs[v]
+        self.d.value = data.measurement
+        self.alpha.value = data.alpha
+        self.rate2.value = data.rate**2
+        self.margin.value = data.margin
+        try:
+            with warnings.catch_warnings():
+                # "optimal_inaccurate" is a status here, judged by the verification.
+                warnings.simplefilter("ignore", UserWarning)
+                self.problem.solve(solver=cp.CLARABEL)
+            status = self.problem.status
+        except cp.error.SolverError:
+            status = "solver_error"
+        stats = self.problem.solver_stats
+        ok = status in ("optimal", "optimal_inaccurate") and self.p.value is not None
+        objective = None
+        if ok:
+            objective = float(
+                self.gamma.value
+                if self.formulation == "hinf"
+                else np.sqrt(max(float(np.trace(self.W.value)), 0.0))
+            )
+        return LMISolution(
+            status=status,
+            P=np.array(self.P.value) if ok else None,
+            Y=np.array(self.Y.value) if ok else None,
+            eps=float(self.eps.value) if ok else None,
+            objective=objective,
+            iterations=None if stats is None else stats.num_iters,
+            solve_time_s=float(stats.solve_time) if stats is not None and stats.solve_time else 0.0,
+            wall_time_s=time.perf_counter() - t0,
+        )
+
+
+_CACHE: dict[tuple[int, int, int, int, str], ObserverLMI] = {}
+
+
+def problem_for(data: LMIData, formulation: str) -> ObserverLMI:
+    """The process-wide cached problem for ``data``'s structure (built on first use)."""
+    if formulation == "hinf":
+        n_in = n_out = len(data.noise_input)
+    else:
+        n_in, n_out = len(data.unique_inputs()), len(data.unique_outputs())
+    key = (data.n, data.k, n_in, n_out, formulation)
+    if key not in _CACHE:
+        _CACHE[key] = ObserverLMI(data.n, data.k, n_in, n_out, formulation)
+    return _CACHE[key]

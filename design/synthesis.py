@@ -1,0 +1,419 @@
+"""Gain-scheduled PI observers of eq 11: one certified gain per cell.
+
+For every cell of the partition (:mod:`design.lpv`) the LMIs of
+:mod:`design.lmi` are solved over the cell's polytopes, the gain is mapped back
+from scaled torque coordinates, discretised at the controller's sample time
+and verified independently of the solver (:mod:`design.verify`).  Cells whose
+numeric problems coincide (mirror symmetry in ``q2``, velocity signs) are
+solved once.  Cells are solved in parallel processes, each solver and BLAS
+single-threaded.  With ``lyapunov: common`` the cells of each group (same
+observable joints and velocity signs) share one Lyapunov matrix, which
+certifies switching between them.
+
+An infeasible cell is a result with a diagnosis, never an exception.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from design.lmi import LMIData, LMISolution, chain_matrices, problem_for
+from design.lpv import (
+    Cell,
+    CellPolytope,
+    LPVData,
+    Partition,
+    build_lpv_data,
+    build_partition,
+    cell_polytope,
+)
+from design.spec import DesignSpec
+
+__all__ = ["CellDesign", "SynthesisResult", "cell_lmi_data", "discretise_chain", "synthesize"]
+
+
+@dataclass
+class CellDesign:
+    """Everything known about one cell after synthesis and verification."""
+
+    cell: Cell
+    polytope: CellPolytope
+    status: str  # "verified", "infeasible", "failed_verification", "solver_error", "pending"
+    lmi: LMIData
+    scaling: dict[str, Any]
+    solution: LMISolution | None = None
+    gain: np.ndarray | None = None  # L~ in torque coordinates (3n x 2n)
+    discrete: dict[str, np.ndarray] = field(default_factory=dict)
+    objective: float | None = None  # gamma or RMS bound, Nm
+    verification: dict[str, Any] = field(default_factory=dict)
+    diagnosis: str = ""
+    shared_with: int | None = None  # the cell whose solve this one reuses
+
+    @property
+    def exported(self) -> bool:
+        """Only verified cells leave the design."""
+        return self.status == "verified"
+
+
+@dataclass
+class SynthesisResult:
+    """All cells, with the options and timings of the run."""
+
+    spec: DesignSpec
+    partition: Partition
+    lpv: LPVData
+    cells: list[CellDesign]
+    wall_time_s: float
+    unique_problems: int
+    workers: int
+
+    @property
+    def feasible(self) -> bool:
+        """Every cell verified."""
+        return all(c.exported for c in self.cells)
+
+
+# ------------------------------------------------------------------ scaling
+def _scales(spec: DesignSpec) -> tuple[float, float]:
+    assert spec.lmi is not None
+    w0 = spec.lmi.pole_disk_radius_rad_s
+    noise = spec.simulation.measurement_noise
+    kappa = max(noise.position_std_rad, noise.velocity_std_rad_s / w0)
+    return w0, (kappa if kappa > 0 else 1e-6)
+
+
+def cell_lmi_data(spec: DesignSpec, poly: CellPolytope) -> tuple[LMIData, dict[str, Any]]:
+    """Scaled LMI data of one cell and the scales to undo.
+
+    Time is scaled by ``w0 = r`` (the pole disk's radius) and the error states
+    by ``kappa diag(1, w0, w0^2)`` with ``kappa`` the larger of the position
+    noise and the velocity noise over ``w0``, so the noise weights are O(1);
+    the load error is reported in units of ``z0`` Nm (``z0`` the largest entry
+    of the scaled output map), so the objective is O(1) in every cell.
+    """
+    lmi = spec.lmi
+    assert lmi is not None
+    obs = list(poly.cell.observable)
+    n = poly.noise_input.shape[1]
+    w0, kappa = _scales(spec)
+    ts = spec.controller.sample_time_s
+    noise = spec.simulation.measurement_noise
+    noise_scale = lmi.process_noise_weight / (kappa * w0**2)
+    meas = np.concatenate(
+        [np.full(n, noise.position_std_rad / kappa),
+         np.full(n, noise.velocity_std_rad_s / (kappa * w0))]
+    )
+    if lmi.formulation == "mean_square":
+        # White noise of per-sample RMS sigma has density sigma^2 T; time scaled by w0.
+        density = math.sqrt(ts * w0)
+        meas = meas * density
+        noise_scale *= density
+    output = poly.output_map[:, obs, :] * (kappa * w0**2)
+    z0 = float(np.abs(output).max())
+    data = LMIData(
+        noise_input=poly.noise_input * noise_scale,
+        output=output / z0,
+        measurement=meas,
+        alpha=lmi.decay_rate_rad_s / w0,
+        rate=poly.rate_bound / w0,
+        margin=lmi.margin,
+    )
+    assert spec.scheduling is not None
+    scales = {"time_scale_rad_s": w0, "state_scale": kappa, "output_scale_Nm": z0,
+              "formulation": lmi.formulation, "sample_time_s": ts,
+              "max_acceleration_rad_s2": list(spec.scheduling.max_acceleration_rad_s2),
+              "band_exit_rad_s": list(spec.observers.band.exit_rad_s)}
+    return data, scales
+
+
+def lmi_digest(data: LMIData, formulation: str) -> str:
+    """Hash of a cell's LMI problem: equal digests have the same solution.
+
+    ``C_z`` enters only through ``C_z^T C_z`` up to a congruence with
+    ``diag(I, .., -I)``, so its sign is factored out: cells of opposite
+    velocity signs share one solve.
+    """
+    h = hashlib.sha256(formulation.encode())
+    cz = np.array([c.T @ c for c in data.output])
+    for arr in (data.noise_input, cz, data.measurement):
+        h.update(np.round(np.asarray(arr, dtype=float), 12).tobytes())
+    h.update(np.array([data.alpha, data.rate, data.margin]).round(15).tobytes())
+    return h.hexdigest()[:20]
+
+
+def unscale_gain(Y: np.ndarray, P: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
+    """``L~`` in (unscaled) torque coordinates from the solver's ``Y = P L_s``."""
+    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
+    L_s = np.linalg.solve(P, Y)
+    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
+    return w0 * (D[:, None] * L_s) / Sy[None, :]
+
+
+def scale_gain(L: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
+    """Inverse of :func:`unscale_gain` (the solver's ``L_s`` from ``L~``)."""
+    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
+    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
+    return (L * Sy[None, :]) / (w0 * D[:, None])
+
+
+def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
+    """Discrete predictor observer in torque coordinates at sample time ``ts``.
+
+    With ``A_d = exp(A T)`` and ``Gamma = int_0^T exp(A s) ds`` (Van Loan) of the
+    chain, ``xi+ = (A_d - Gamma L C) xi + Gamma B u + Gamma L y``: its error
+    dynamics on the sampled chain are exactly ``A_d - Gamma L C``.
+    """
+    A, B, C, _ = chain_matrices(n)
+    nx = 3 * n
+    aug = np.zeros((2 * nx, 2 * nx))
+    aug[:nx, :nx] = A
+    aug[:nx, nx:] = np.eye(nx)
+    ex = expm(aug * ts)
+    A_d, Gamma = ex[:nx, :nx], ex[:nx, nx:]
+    L_d = Gamma @ L
+    return {"transition": A_d - L_d @ C, "B_d": Gamma @ B, "L_d": L_d}
+
+
+# ------------------------------------------------------------------ solving
+def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
+    data, formulation = args
+    return problem_for(data, formulation).solve(data)
+
+
+def _init_worker() -> None:
+    # The pool supplies the parallelism; every solver and BLAS runs one thread.
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
+        os.environ[var] = "1"
+
+
+def _solve_all(
+    payloads: list[tuple[LMIData, str]],
+    n_workers: int,
+    progress: Callable[[int, int], None] | None,
+) -> list[LMISolution]:
+    if n_workers == 1:
+        _init_worker()
+        out = []
+        for i, p in enumerate(payloads):
+            out.append(_solve_payload(p))
+            if progress:
+                progress(i + 1, len(payloads))
+        return out
+    out = []
+    with ProcessPoolExecutor(max_workers=n_workers, initializer=_init_worker) as pool:
+        chunk = max(1, len(payloads) // (4 * n_workers))
+        for i, sol in enumerate(pool.map(_solve_payload, payloads, chunksize=chunk)):
+            out.append(sol)
+            if progress:
+                progress(i + 1, len(payloads))
+    return out
+
+
+def synthesize(
+    spec: DesignSpec,
+    *,
+    workers: int | None = None,
+    progress: Callable[[int, int], None] | None = None,
+) -> SynthesisResult:
+    """Solve, discretise and verify the PI observer of every cell.
+
+    Parameters
+    ----------
+    spec:
+        A spec with ``scheduling`` and ``lmi`` sections.
+    workers:
+        Processes (default: ``spec.lmi.workers``; 0 = one per core).
+    progress:
+        Called as ``progress(done, total)`` over the distinct problems.
+    """
+    if spec.scheduling is None or spec.lmi is None:
+        raise ValueError("synthesis needs the spec's 'scheduling' and 'lmi' sections")
+    start = time.perf_counter()
+    lpv = build_lpv_data(spec)
+    partition = build_partition(spec)
+    formulation = spec.lmi.formulation
+    designs: list[CellDesign] = []
+    for cell in partition.cells:
+        poly = cell_polytope(spec, lpv, cell)
+        data, scales = cell_lmi_data(spec, poly)
+        designs.append(CellDesign(cell, poly, "pending", data, scales))
+    for d in designs:
+        d.diagnosis = unobservable_diagnosis(d)
+        if d.diagnosis:
+            d.status = "infeasible"
+    if spec.lmi.lyapunov == "common":
+        from design.common import solve_groups  # grouped problems, one P per group
+
+        n_workers = 1
+        unique = solve_groups(spec, lpv, [d for d in designs if d.status == "pending"], progress)
+    else:
+        keys: dict[str, int] = {}
+        payloads: list[tuple[LMIData, str]] = []
+        owner: dict[str, int] = {}
+        for d in designs:
+            if d.status != "pending":
+                continue
+            key = lmi_digest(d.lmi, formulation)
+            if key not in keys:
+                keys[key] = len(payloads)
+                payloads.append((d.lmi, formulation))
+                owner[key] = d.cell.index
+            else:
+                d.shared_with = owner[key]
+        n_workers = workers if workers is not None else spec.lmi.workers
+        n_workers = max(1, min(n_workers or (os.cpu_count() or 1), max(1, len(payloads))))
+        solutions = _solve_all(payloads, n_workers, progress)
+        for d in designs:
+            if d.status == "pending":
+                d.solution = solutions[keys[lmi_digest(d.lmi, formulation)]]
+        unique = len(payloads)
+    for d in designs:
+        if d.status == "pending":
+            finish_cell(spec, lpv, d)
+    retried: dict[str, CellDesign] = {}
+    for d in designs:
+        failed = d.status in ("failed_verification", "solver_error") and d.solution is not None
+        if failed and d.solution.status in ("optimal_inaccurate", "solver_error") and spec.lmi.lyapunov == "per_cell":
+            key = lmi_digest(d.lmi, formulation)
+            if key in retried:
+                _adopt(spec, lpv, d, retried[key])
+            else:
+                _retry_with_larger_margin(spec, lpv, d)
+                retried[key] = d
+    return SynthesisResult(
+        spec=spec,
+        partition=partition,
+        lpv=lpv,
+        cells=designs,
+        wall_time_s=time.perf_counter() - start,
+        unique_problems=unique,
+        workers=n_workers,
+    )
+
+
+def unobservable_diagnosis(d: CellDesign) -> str:
+    """Why a cell cannot be observed at all, or ``""``.
+
+    Outside the band ``|F_L,i| >= F_CL,i``; if ``F_CL`` and the Stribeck
+    excess both vanish over the cell, joint i's load has no effect on the
+    motion (eq 8) and no observer can estimate it.
+    """
+    reasons = []
+    for j, (f_lo, _) in zip(d.cell.observable, d.polytope.load_gain, strict=True):
+        if not f_lo > 1e-12:
+            reasons.append(
+                f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed -- its load has no "
+                "effect on the motion there (eq 8), so (A, C) is not observable"
+            )
+    return "; ".join(reasons)
+
+
+def finish_cell(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> None:
+    """Unscale, discretise and verify a solved cell (sets its status)."""
+    from design.verify import verify_cell  # numpy-only checks
+
+    assert spec.lmi is not None
+    sol = d.solution
+    if sol is None or sol.status not in ("optimal", "optimal_inaccurate") or sol.P is None:
+        status = "solver_error" if sol is None or sol.status == "solver_error" else "infeasible"
+        d.status = status
+        d.diagnosis = diagnose_infeasible(spec, d)
+        return
+    n = spec.n_joints
+    d.gain = unscale_gain(sol.Y, sol.P, n, d.scaling)
+    d.discrete = discretise_chain(n, d.gain, spec.controller.sample_time_s)
+    d.verification = verify_cell(d, lpv, formulation=spec.lmi.formulation, seed=d.cell.index)
+    certified = d.verification.get("certified_objective")
+    d.objective = None if certified is None else certified * d.scaling["output_scale_Nm"]
+    d.status = "verified" if d.verification["passed"] else "failed_verification"
+    if not d.verification["passed"]:
+        d.diagnosis = "; ".join(d.verification["failures"])
+    elif sol.status == "optimal_inaccurate":
+        d.diagnosis = "solver reported optimal_inaccurate; the independent verification passed"
+
+
+def _adopt(spec: DesignSpec, lpv: LPVData, d: CellDesign, solved: CellDesign) -> None:
+    d.solution = solved.solution
+    d.shared_with = solved.cell.index
+    finish_cell(spec, lpv, d)
+    d.diagnosis = solved.diagnosis
+
+
+def _retry_with_larger_margin(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> None:
+    """Re-solve an inaccurate or failed cell asking for 10x the margin; verify at the spec's.
+
+    An interior-point solver that stops short of its tolerances may return
+    LMIs that hold with less slack than asked, or break down near the edge of
+    feasibility.  Asking for more slack and checking for the original amount
+    is sound: the exported certificate is still checked against the spec's
+    margin.
+    """
+    assert spec.lmi is not None
+    wider = replace(d.lmi, margin=10 * d.lmi.margin)
+    first = d.diagnosis
+    d.solution = problem_for(wider, spec.lmi.formulation).solve(wider)
+    d.shared_with = None
+    finish_cell(spec, lpv, d)
+    note = f"re-solved with 10x margin after: {first}"
+    d.diagnosis = note if not d.diagnosis else f"{note}; then: {d.diagnosis}"
+
+
+def diagnose_infeasible(spec: DesignSpec, d: CellDesign) -> str:
+    """Which constraint makes the cell infeasible.
+
+    The pole disk and the robust decay do not depend on the vertices (the
+    chain is the same in every cell): they are tried alone first.  If they
+    are feasible, each performance vertex is tried alone; a vertex that fails
+    alone is named with its parameters.  Otherwise the vertices together are
+    what fails.
+    """
+    assert spec.lmi is not None
+    formulation = spec.lmi.formulation
+    data = d.lmi
+    status = d.solution.status if d.solution is not None else "not solved"
+    # Decay and disk alone: zero noise and output.
+    bare = replace(
+        data,
+        noise_input=np.zeros_like(data.noise_input[:1]),
+        output=np.zeros_like(data.output[:1]),
+    )
+    sol = problem_for(bare, formulation).solve(bare)
+    if sol.status not in ("optimal", "optimal_inaccurate"):
+        return (
+            f"pole disk |s + r| < r and decay rate {spec.lmi.decay_rate_rad_s:g} rad/s cannot "
+            f"hold together with the cell's rate bound {d.polytope.rate_bound:.3g} 1/s "
+            f"(solver: {sol.status}); widen the disk or lower the decay rate"
+        )
+    bad = []
+    for v in range(len(data.noise_input)):
+        single = replace(data, noise_input=data.noise_input[v : v + 1], output=data.output[v : v + 1])
+        sv = problem_for(single, formulation).solve(single)
+        if sv.status not in ("optimal", "optimal_inaccurate"):
+            params = ", ".join(f"{x:.4g}" for x in d.polytope.vertex_params[v])
+            bad.append(f"vertex {v} (1/det H, cos q2, |F_L|: {params}): {sv.status}")
+    if bad:
+        return "performance LMI infeasible at " + "; ".join(bad[:4]) + (
+            f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
+        )
+    if status == "solver_error":
+        return (
+            "the solver broke down numerically on the full cell although the pole region and "
+            "every vertex alone are feasible: the cell is near the edge of feasibility -- "
+            "widen the pole region or split the cell"
+        )
+    return (
+        f"the pole region and every vertex alone are feasible, but no common Lyapunov matrix "
+        f"covers all {len(data.noise_input)} vertices (solver: {status}): split the cell"
+    )

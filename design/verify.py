@@ -1,0 +1,280 @@
+"""Independent verification of every exported gain (numpy only, no solver).
+
+For a cell's exported gain ``L~`` (torque coordinates) the checks are
+re-derived from the gain and the certificate, not taken from the solver:
+
+1. the LMIs of :mod:`design.lmi` rebuilt in numpy from ``P``, ``eps`` and the
+   *exported* gain (rescaled, ``Y = P L_s``) hold with at least half the
+   margin at every vertex; the certified objective is recomputed from ``P``;
+2. the discretised error dynamics of the runtime at the sample time have
+   spectral radius < 1; in the observer's own coordinates, at every vertex
+   and at random interior points of the cell, ``T(rho)^-1 Phi T(rho)`` is
+   rebuilt from the coupling there and checked as well;
+3. one sample of the coordinates turning at the cell's rate bound keeps the
+   error contracting: with ``P_d`` the discrete Lyapunov matrix of
+   ``Phi / g`` (``g = (1 + rho(Phi)) / 2``, scaled states), for which
+   ``||Phi||_Pd < g``, require ``||Phi||_Pd + delta T ||E E^T Phi||_Pd < 1``;
+4. random interior points of the cell lie in the polytopes the LMIs used
+   (coupling, noise input, output map), and their rate ``||M' M^-1||`` under
+   random admissible motion stays below the bound.
+
+A cell that fails any check is reported with the reason and never exported.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
+    from design.lpv import LPVData
+    from design.synthesis import CellDesign
+
+__all__ = ["p_norm", "rebuild_lmis", "spectral_radius", "verify_cell"]
+
+RADIUS_LIMIT = 1.0 - 1e-9
+
+
+def spectral_radius(M: np.ndarray) -> float:
+    """Largest eigenvalue magnitude."""
+    return float(np.max(np.abs(np.linalg.eigvals(M))))
+
+
+def p_norm(M: np.ndarray, P: np.ndarray) -> float:
+    """Induced norm ``||P^1/2 M P^-1/2||_2``."""
+    w, V = np.linalg.eigh(P)
+    root = (V * np.sqrt(w)) @ V.T
+    inv_root = (V / np.sqrt(w)) @ V.T
+    return float(np.linalg.norm(root @ M @ inv_root, 2))
+
+
+def discrete_lyapunov(Phi: np.ndarray, tol: float = 1e-13, max_doublings: int = 60) -> np.ndarray:
+    """``P`` with ``Phi^T P Phi - P = -I`` (Smith's doubling; ``Phi`` must be Schur)."""
+    P = np.eye(Phi.shape[0])
+    A = Phi.copy()
+    for _ in range(max_doublings):
+        step = A.T @ P @ A
+        P = P + step
+        A = A @ A
+        if np.abs(step).max() <= tol * np.abs(P).max():
+            break
+    return P
+
+
+def _chain(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    A = np.zeros((3 * n, 3 * n))
+    A[:n, n : 2 * n] = np.eye(n)
+    A[n : 2 * n, 2 * n :] = -np.eye(n)
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    E = np.zeros((3 * n, n))
+    E[2 * n :] = np.eye(n)
+    return A, C, E
+
+
+def _scaled_gain(d: CellDesign) -> np.ndarray:
+    n = d.lmi.n
+    w0, kappa = d.scaling["time_scale_rad_s"], d.scaling["state_scale"]
+    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
+    return (d.gain * Sy[None, :]) / (w0 * D[:, None])
+
+
+def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
+    """Largest eigenvalue of every rebuilt LMI family (all must be <= -margin/2)."""
+    data = d.lmi
+    P, eps = d.solution.P, d.solution.eps
+    n, k = data.n, data.k
+    nx = 3 * n
+    A, C, E = _chain(n)
+    Y = P @ _scaled_gain(d)
+    PA = P @ A - Y @ C
+    decay = PA + PA.T + 2 * data.alpha * P
+    D = np.diag(data.measurement)
+    out: dict[str, float] = {}
+    disk = np.block([[-P, P + PA], [P.T + PA.T, -P]])
+    out["pole_disk"] = float(np.linalg.eigvalsh(0.5 * (disk + disk.T)).max())
+    robust = np.block([[decay + data.rate**2 * eps * (E @ E.T), P @ E], [(P @ E).T, -eps * np.eye(n)]])
+    out["robust_decay"] = float(np.linalg.eigvalsh(0.5 * (robust + robust.T)).max())
+    perf = -math.inf
+    g = d.solution.objective
+    for v in range(len(data.noise_input)):
+        Bw = np.zeros((nx, n))
+        Bw[n : 2 * n] = data.noise_input[v]
+        Cz = np.hstack([np.zeros((k, 2 * n)), data.output[v]])
+        PB = P @ Bw
+        if formulation == "hinf":
+            M = np.block(
+                [
+                    [decay, PB, -Y @ D, Cz.T],
+                    [PB.T, -g * np.eye(n), np.zeros((n, 2 * n)), np.zeros((n, k))],
+                    [(-Y @ D).T, np.zeros((2 * n, n)), -g * np.eye(2 * n), np.zeros((2 * n, k))],
+                    [Cz, np.zeros((k, n)), np.zeros((k, 2 * n)), -g * np.eye(k)],
+                ]
+            )
+        else:
+            M = np.block(
+                [
+                    [decay, PB, -Y @ D],
+                    [PB.T, -np.eye(n), np.zeros((n, 2 * n))],
+                    [(-Y @ D).T, np.zeros((2 * n, n)), -np.eye(2 * n)],
+                ]
+            )
+        perf = max(perf, float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()))
+    out["performance"] = perf
+    out["P_min_eig"] = float(np.linalg.eigvalsh(P).min())
+    if formulation == "mean_square":
+        # E|e_tau|^2 <= max_v trace(C_z,v P^-1 C_z,v^T): the bound P itself certifies.
+        bound = max(
+            float(np.trace(np.hstack([np.zeros((k, 2 * n)), Cz]) @ np.linalg.solve(
+                P, np.hstack([np.zeros((k, 2 * n)), Cz]).T)))
+            for Cz in data.output
+        )
+        out["certified_objective"] = math.sqrt(max(bound, 0.0))
+    else:
+        out["certified_objective"] = float(g)
+    return out
+
+
+def _in_polytope(point: np.ndarray, lows: np.ndarray, highs: np.ndarray,
+                 vertex_params: np.ndarray, vertices: np.ndarray, actual: np.ndarray) -> bool:
+    """Multilinear weights of ``point`` reproduce ``actual`` from the vertices."""
+    span = np.where(highs > lows, highs - lows, 1.0)
+    u = (point - lows) / span
+    if np.any(u < -1e-9) or np.any(u > 1 + 1e-9):
+        return False
+    u = np.clip(u, 0.0, 1.0)
+    weights = np.ones(len(vertex_params))
+    for v, params in enumerate(vertex_params):
+        for dim in range(point.size):
+            if highs[dim] > lows[dim]:
+                weights[v] *= u[dim] if params[dim] == highs[dim] else 1.0 - u[dim]
+            else:
+                weights[v] *= 0.5
+    weights /= weights.sum()
+    combo = np.tensordot(weights, vertices, axes=1)
+    return bool(np.allclose(combo, actual, rtol=1e-8, atol=1e-12 * max(1.0, np.abs(actual).max())))
+
+
+def verify_cell(
+    d: CellDesign, lpv: LPVData, *, formulation: str, seed: int, samples: int = 32
+) -> dict[str, Any]:
+    """All checks for one cell; ``passed`` and the ``failures`` found.
+
+    Parameters
+    ----------
+    d:
+        The cell with its exported gain, discrete matrices and certificate.
+    lpv:
+        The observers' model (couplings at interior points).
+    formulation:
+        ``"hinf"`` or ``"mean_square"``: which performance LMI to rebuild.
+    seed:
+        Seed of the interior sample points.
+    samples:
+        Number of interior points.
+    """
+    margin = d.lmi.margin
+    failures: list[str] = []
+    if d.gain is None or not np.all(np.isfinite(d.gain)):
+        return {"passed": False, "failures": ["gain is missing or not finite"]}
+    lmis = rebuild_lmis(d, formulation)
+    for name in ("pole_disk", "robust_decay", "performance"):
+        if lmis[name] > -0.5 * margin:
+            failures.append(f"{name} LMI: largest eigenvalue {lmis[name]:.3e} > -margin/2")
+    if lmis["P_min_eig"] < 0.5 * margin:
+        failures.append(f"P not positive definite with margin (min eig {lmis['P_min_eig']:.3e})")
+    n = lpv.n
+    ts = d.scaling["sample_time_s"]
+    Phi = d.discrete["transition"]
+    radius = spectral_radius(Phi)
+    if radius >= RADIUS_LIMIT:
+        failures.append(f"discrete error dynamics unstable (radius {radius:.12f})")
+    # Contraction with one sample of turning coordinates, in a Lyapunov norm
+    # of Phi itself (scaled states; the continuous certificate's norm is not
+    # Phi's): ||Phi||_Pd < g by construction, the turning must fit in 1 - g.
+    _, _, E = _chain(n)
+    contraction = math.inf
+    if radius < RADIUS_LIMIT:
+        w0 = d.scaling["time_scale_rad_s"]
+        D = np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+        Phi_s = Phi * D[None, :] / D[:, None]
+        P_d = discrete_lyapunov(Phi_s / (0.5 * (1.0 + radius)))
+        contraction = p_norm(Phi_s, P_d) + d.polytope.rate_bound * ts * p_norm(E @ E.T @ Phi_s, P_d)
+    if contraction >= 1.0:
+        failures.append(f"one sample of turning coordinates is not contracting ({contraction:.9f})")
+    cell = d.cell
+    obs = list(cell.observable)
+    poly = d.polytope
+    lows = np.array([poly.theta[0], poly.cos_q2[0], *[g[0] for g in poly.load_gain]])
+    highs = np.array([poly.theta[1], poly.cos_q2[1], *[g[1] for g in poly.load_gain]])
+    inv_lows = np.array([poly.theta[0], poly.cos_q2[0], *[1 / g[1] for g in poly.scheduled_gain]])
+    inv_highs = np.array([poly.theta[1], poly.cos_q2[1], *[1 / g[0] for g in poly.scheduled_gain]])
+    inv_params = poly.output_params
+    rng = np.random.default_rng(seed)
+    radii, outside, too_fast = [], 0, 0
+    vertex_radii = []
+    for Mv in poly.coupling:
+        T = np.eye(3 * n)
+        T[2 * n :, 2 * n :] = Mv
+        vertex_radii.append(spectral_radius(np.linalg.solve(T, Phi @ T)))
+    a_max = np.asarray(d.scaling["max_acceleration_rad_s2"], dtype=float)
+    band_exit = np.asarray(d.scaling["band_exit_rad_s"], dtype=float)
+    for _ in range(samples):
+        q2 = rng.uniform(*cell.config[0]) if cell.config else 0.0
+        qd = np.zeros(n)
+        for j, (s, lo, hi) in zip(obs, cell.speed, strict=True):
+            qd[j] = s * rng.uniform(lo, hi)
+        c = math.cos(q2)
+        H = lpv.inertia(c)
+        M_true = lpv.coupling(q2, qd, cell.observable)
+        M = lpv.coupling(q2, qd, cell.observable, scheduled=True)
+        f = lpv.load_gain_magnitude(qd)[obs]
+        fs = lpv.scheduled_gain_magnitude(qd)[obs]
+        point = np.concatenate([[1.0 / np.linalg.det(H), c], f])
+        inv_point = np.concatenate([[1.0 / np.linalg.det(H), c], 1.0 / fs])
+        B = np.linalg.solve(H, np.diag(poly.nu))
+        ok = (
+            _in_polytope(point, lows, highs, poly.vertex_params, poly.coupling, M_true)
+            and _in_polytope(point, lows, highs, poly.vertex_params, poly.noise_input, B)
+            and _in_polytope(inv_point, inv_lows, inv_highs, inv_params, poly.output_map,
+                             np.linalg.inv(M))
+        )
+        outside += not ok
+        T = np.eye(3 * n)
+        T[2 * n :, 2 * n :] = M
+        radii.append(spectral_radius(np.linalg.solve(T, Phi @ T)))
+        # Rate of the coordinates under a random admissible motion: q2' is the
+        # joint-2 speed (a band joint moves at most at its exit speed), q'' is
+        # bounded by the spec's accelerations.
+        speed = qd.copy()
+        for j in range(n):
+            if j not in obs:
+                speed[j] = rng.uniform(-1, 1) * band_exit[j]
+        a_dir = rng.uniform(-1, 1, n) * a_max
+        h = 1e-7
+        q2b = q2 + h * (speed[1] if n > 1 else 0.0)
+        qdb = qd + h * np.where(np.isin(np.arange(n), obs), a_dir, 0.0)
+        Mb = lpv.coupling(q2b, qdb, cell.observable, scheduled=True)
+        rate = np.linalg.norm((Mb - M) / h @ np.linalg.inv(M), 2)
+        too_fast += rate > poly.rate_bound
+    if outside:
+        failures.append(f"{outside} of {samples} interior points fall outside the cell's polytopes")
+    if too_fast:
+        failures.append(f"{too_fast} of {samples} interior motions turn faster than the rate bound")
+    if max(radii + vertex_radii) >= RADIUS_LIMIT:
+        failures.append("error dynamics in the observer's coordinates unstable at a vertex or inside")
+    return {
+        "passed": not failures,
+        "failures": failures,
+        "lmi_max_eig": {k: lmis[k] for k in ("pole_disk", "robust_decay", "performance")},
+        "P_min_eig": lmis["P_min_eig"],
+        "spectral_radius": radius,
+        "spectral_radius_vertices_max": max(vertex_radii),
+        "spectral_radius_interior_max": max(radii),
+        "contraction_with_rate": contraction,
+        "interior_samples": samples,
+        "margin": margin,
+        "certified_objective": lmis["certified_objective"],
+    }
