@@ -165,7 +165,7 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
                     "vertices": len(poly.vertex_params),
                     "model_error_level_Nm": poly.nu.tolist(),
                 },
-                "solver": {
+                "solver": None if d.solution is None else {
                     "status": d.solution.status,
                     "iterations": d.solution.iterations,
                     "solve_time_s": d.solution.solve_time_s,

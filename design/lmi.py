@@ -62,11 +62,25 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from typing import Any
 
 import cvxpy as cp
 import numpy as np
 
-__all__ = ["LMIData", "LMISolution", "ObserverLMI", "chain_matrices", "problem_for"]
+__all__ = [
+    "GenericSolution",
+    "LMIData",
+    "LMISolution",
+    "ObserverLMI",
+    "chain_matrices",
+    "disk_lmi",
+    "hinf_lmi",
+    "mean_square_lmi",
+    "mean_square_output",
+    "observer_lmi",
+    "problem_for",
+    "unobservable_modes",
+]
 
 
 def chain_matrices(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
@@ -154,6 +168,48 @@ def _sym(M: cp.Expression) -> cp.Expression:
     return 0.5 * (M + M.T)
 
 
+def disk_lmi(P: cp.Expression, PA: cp.Expression, margin: Any) -> cp.Constraint:
+    """Eigenvalues of ``A_cl`` in ``|s + 1| < 1`` (scaled): ``[[-P, P + PA], [*, -P]] < 0``."""
+    nx = P.shape[0]
+    disk = cp.bmat([[-P, P + PA], [P.T + PA.T, -P]])
+    return _sym(disk) + margin * np.eye(2 * nx) << 0
+
+
+def hinf_lmi(decay: cp.Expression, PB: Any, YD: cp.Expression, Cz: Any, g: cp.Expression,
+             margin: Any) -> cp.Constraint:
+    """Bounded-real lemma: H-infinity gain from ``[w; n]`` to ``z`` below ``g`` (with decay)."""
+    nw, nn, nz = PB.shape[1], YD.shape[1], Cz.shape[0]
+    z = np.zeros
+    M = cp.bmat(
+        [
+            [decay, PB, -YD, Cz.T],
+            [PB.T, -g * np.eye(nw), z((nw, nn)), z((nw, nz))],
+            [-YD.T, z((nn, nw)), -g * np.eye(nn), z((nn, nz))],
+            [Cz, z((nz, nw)), z((nz, nn)), -g * np.eye(nz)],
+        ]
+    )
+    return _sym(M) + margin * np.eye(M.shape[0]) << 0
+
+
+def mean_square_lmi(decay: cp.Expression, PB: Any, YD: cp.Expression, margin: Any) -> cp.Constraint:
+    """``P^-1`` bounds the stationary covariance under unit white noise ``[w; n]``."""
+    nw, nn = PB.shape[1], YD.shape[1]
+    z = np.zeros
+    M = cp.bmat(
+        [
+            [decay, PB, -YD],
+            [PB.T, -np.eye(nw), z((nw, nn))],
+            [-YD.T, z((nn, nw)), -np.eye(nn)],
+        ]
+    )
+    return _sym(M) + margin * np.eye(M.shape[0]) << 0
+
+
+def mean_square_output(W: cp.Expression, Cz: Any, P: cp.Expression) -> cp.Constraint:
+    """``W >= C_z P^-1 C_z^T``, so ``E|z|^2 <= trace W``."""
+    return _sym(cp.bmat([[W, Cz], [Cz.T, P]])) >> 0
+
+
 class ObserverLMI:
     """The parametrised problem for cells of one structure.
 
@@ -194,8 +250,7 @@ class ObserverLMI:
         zeros = np.zeros
         cons: list[cp.Constraint] = []
         # Pole disk (centre -1, radius 1 in scaled time); also makes P > margin I.
-        disk = cp.bmat([[-P, P + PA], [P.T + PA.T, -P]])
-        cons.append(_sym(disk) + m * np.eye(2 * nx) << 0)
+        cons.append(disk_lmi(P, PA, m))
         # Robust decay under the turning of the torque coordinates.
         PE = P @ E
         robust = cp.bmat([[decay + self.rate2 * eps * (E @ E.T), PE], [PE.T, -eps * I_n]])
@@ -211,32 +266,15 @@ class ObserverLMI:
             g = cp.Variable(nonneg=True, name="gamma")
             self.gamma = g
             for v in range(n_inputs):
-                PB = P @ bw(v)
-                M = cp.bmat(
-                    [
-                        [decay, PB, -Y @ D, cz(v).T],
-                        [PB.T, -g * I_n, zeros((n, 2 * n)), zeros((n, k))],
-                        [(-Y @ D).T, zeros((2 * n, n)), -g * np.eye(2 * n), zeros((2 * n, k))],
-                        [cz(v), zeros((k, n)), zeros((k, 2 * n)), -g * np.eye(k)],
-                    ]
-                )
-                cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
+                cons.append(hinf_lmi(decay, P @ bw(v), Y @ D, cz(v), g, m))
             objective = g
         else:
             W = cp.Variable((k, k), symmetric=True, name="W")
             self.W = W
             for v in range(n_inputs):
-                PB = P @ bw(v)
-                M = cp.bmat(
-                    [
-                        [decay, PB, -Y @ D],
-                        [PB.T, -I_n, zeros((n, 2 * n))],
-                        [(-Y @ D).T, zeros((2 * n, n)), -np.eye(2 * n)],
-                    ]
-                )
-                cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
+                cons.append(mean_square_lmi(decay, P @ bw(v), Y @ D, m))
             for v in range(n_outputs):
-                cons.append(_sym(cp.bmat([[W, cz(v)], [cz(v).T, P]])) >> 0)
+                cons.append(mean_square_output(W, cz(v), P))
             objective = cp.trace(W)
         self.constraints = cons
         self.problem = cp.Problem(cp.Minimize(objective), cons)
@@ -298,3 +336,100 @@ def problem_for(data: LMIData, formulation: str) -> ObserverLMI:
     if key not in _CACHE:
         _CACHE[key] = ObserverLMI(data.n, data.k, n_in, n_out, formulation)
     return _CACHE[key]
+
+
+# ------------------------------------------------------------------ any (A, C)
+@dataclass(frozen=True)
+class GenericSolution:
+    """Outcome of :func:`observer_lmi`."""
+
+    status: str
+    L: np.ndarray | None
+    P: np.ndarray | None
+    objective: float | None
+    diagnosis: str
+
+
+def unobservable_modes(A: np.ndarray, C: np.ndarray, alpha: float, tol: float = 1e-9) -> list[complex]:
+    """Eigenvalues of ``A`` with real part >= -alpha that ``C`` cannot see (PBH test)."""
+    modes = []
+    nx = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if lam.real >= -alpha - tol:
+            s = np.linalg.svd(np.vstack([A - lam * np.eye(nx), C]), compute_uv=False)
+            if s.min() <= tol * max(1.0, float(s.max())):
+                modes.append(complex(lam))
+    return modes
+
+
+def observer_lmi(
+    A: np.ndarray,
+    C: np.ndarray,
+    *,
+    Bw: np.ndarray,
+    Cz: np.ndarray,
+    D: np.ndarray,
+    alpha: float,
+    disk_radius: float,
+    formulation: str = "hinf",
+    margin: float = 1e-7,
+) -> GenericSolution:
+    """Observer gain ``L`` for one LTI model ``x' = A x + Bw w``, ``y = C x + D n``.
+
+    The same constraints as the cells' problems (:func:`disk_lmi`,
+    :func:`hinf_lmi`, :func:`mean_square_lmi`, :func:`mean_square_output`) with a
+    free ``P``, time scaled by ``disk_radius``.  Infeasible is a status; the
+    diagnosis names unobservable modes that the decay rate cannot move.
+    """
+    r = float(disk_radius)
+    nx, ny = A.shape[0], C.shape[0]
+    As, Bs = A / r, Bw / r
+    P = cp.Variable((nx, nx), symmetric=True)
+    Y = cp.Variable((nx, ny))
+    PA = P @ As - Y @ C
+    decay = PA + PA.T + 2 * (alpha / r) * P
+    cons = [disk_lmi(P, PA, margin)]
+    if formulation == "hinf":
+        # L2 gains do not change with the time scale: w enters through Bw / r,
+        # n through L_s D with L_s = L / r.
+        g = cp.Variable(nonneg=True)
+        cons.append(hinf_lmi(decay, P @ Bs, Y @ D, Cz, g, margin))
+        objective: cp.Expression = g
+    else:
+        W = cp.Variable((Cz.shape[0], Cz.shape[0]), symmetric=True)
+        # Unit-density white noise in t is density-r noise in tau = r t:
+        # dx = (A_s - L_s C) x dtau + Bw/sqrt(r) dbeta_w - L_s D sqrt(r) dbeta_n.
+        cons.append(mean_square_lmi(decay, P @ (Bw / np.sqrt(r)), Y @ (D * np.sqrt(r)), margin))
+        cons.append(mean_square_output(W, Cz, P))
+        objective = cp.trace(W)
+    prob = cp.Problem(cp.Minimize(objective), cons)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)
+        try:
+            prob.solve(solver=cp.CLARABEL)
+            status = prob.status
+        except cp.error.SolverError:
+            status = "solver_error"
+    if status in ("optimal", "optimal_inaccurate") and P.value is not None:
+        # Accept only what checks out in numpy: P > 0 and the closed-loop poles
+        # in the region (an inaccurate solution may be neither).
+        Pv = np.array(P.value)
+        L = r * np.linalg.solve(Pv, Y.value)
+        poles = np.linalg.eigvals(A - L @ C)
+        if (
+            np.linalg.eigvalsh(0.5 * (Pv + Pv.T)).min() > 0
+            and np.all(poles.real < -alpha * (1 - 1e-9))
+            and np.all(np.abs(poles + r) < r)
+        ):
+            value = float(g.value) if formulation == "hinf" else float(
+                np.sqrt(max(np.trace(W.value), 0.0)))
+            return GenericSolution(status, L, Pv, value, "")
+        status = f"{status} (rejected: the returned P and L do not satisfy the constraints)"
+    modes = unobservable_modes(A, C, alpha)
+    diagnosis = (
+        f"unobservable mode(s) {', '.join(f'{m.real:.4g}{m.imag:+.4g}j' for m in modes)} of (A, C) "
+        f"cannot be moved left of -{alpha:g} rad/s"
+        if modes
+        else f"solver status {status}"
+    )
+    return GenericSolution(status, None, None, None, diagnosis)

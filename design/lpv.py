@@ -339,6 +339,7 @@ def cell_polytope(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellPolytope:
     )
     signs = tuple(s for s, _, _ in cell.speed)
     nu = _model_error_level(spec, lpv, cell)
+    observable = all(lo > 0 for lo, _ in fs_ranges)
     vparams, oparams, couplings, inputs, outputs = [], [], [], [], []
     axes = [theta, (c_lo, c_hi), *f_ranges]
     corners = itertools.product(*[(a, b) for a, b in axes])
@@ -354,9 +355,15 @@ def cell_polytope(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellPolytope:
         inputs.append(th * adj @ np.diag(nu))
         # The corners of an f-box are those of its 1/f-box: M_s^-1 =
         # diag(1/F~_s) H(c) is multi-affine in (c, 1/f) with these vertices.
-        outputs.append(np.diag(1.0 / Fs) @ lpv.inertia(c))
         vparams.append(combo)
-        oparams.append((th, c, *[1.0 / g for g in sched[2:]]))
+        if observable:
+            outputs.append(np.diag(1.0 / Fs) @ lpv.inertia(c))
+            oparams.append((th, c, *[1.0 / g for g in sched[2:]]))
+        else:
+            # F_L = 0 (no load dependence) leaves the map undefined; the
+            # synthesis reports the cell unobservable before using it.
+            outputs.append(np.full((n, n), np.nan))
+            oparams.append((th, c, *[math.nan for _ in sched[2:]]))
     c_mid = 0.5 * (c_lo + c_hi)
     f_mid = np.ones(n)
     f_mid[obs] = np.array(signs) * np.array([0.5 * (a + b) for a, b in fs_ranges])
@@ -375,7 +382,7 @@ def cell_polytope(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellPolytope:
         output_map=np.array(outputs),
         reference=reference,
         nu=nu,
-        rate_bound=_rate_bound(spec, lpv, cell, (c_lo, c_hi), fs_ranges),
+        rate_bound=_rate_bound(spec, lpv, cell, (c_lo, c_hi), fs_ranges) if observable else math.inf,
     )
 
 

@@ -49,7 +49,7 @@ class CellDesign:
     cell: Cell
     polytope: CellPolytope
     status: str  # "verified", "infeasible", "failed_verification", "solver_error", "pending"
-    lmi: LMIData
+    lmi: LMIData | None  # None where the cell is unobservable
     scaling: dict[str, Any]
     solution: LMISolution | None = None
     gain: np.ndarray | None = None  # L~ in torque coordinates (3n x 2n)
@@ -247,17 +247,17 @@ def synthesize(
     designs: list[CellDesign] = []
     for cell in partition.cells:
         poly = cell_polytope(spec, lpv, cell)
+        reason = unobservable_diagnosis(poly)
+        if reason:
+            designs.append(CellDesign(cell, poly, "infeasible", None, {}, diagnosis=reason))
+            continue
         data, scales = cell_lmi_data(spec, poly)
         designs.append(CellDesign(cell, poly, "pending", data, scales))
-    for d in designs:
-        d.diagnosis = unobservable_diagnosis(d)
-        if d.diagnosis:
-            d.status = "infeasible"
     if spec.lmi.lyapunov == "common":
         from design.common import solve_groups  # grouped problems, one P per group
 
         n_workers = 1
-        unique = solve_groups(spec, lpv, [d for d in designs if d.status == "pending"], progress)
+        unique = solve_groups(spec, [d for d in designs if d.status == "pending"], progress)
     else:
         keys: dict[str, int] = {}
         payloads: list[tuple[LMIData, str]] = []
@@ -303,7 +303,7 @@ def synthesize(
     )
 
 
-def unobservable_diagnosis(d: CellDesign) -> str:
+def unobservable_diagnosis(poly: CellPolytope) -> str:
     """Why a cell cannot be observed at all, or ``""``.
 
     Outside the band ``|F_L,i| >= F_CL,i``; if ``F_CL`` and the Stribeck
@@ -311,7 +311,7 @@ def unobservable_diagnosis(d: CellDesign) -> str:
     motion (eq 8) and no observer can estimate it.
     """
     reasons = []
-    for j, (f_lo, _) in zip(d.cell.observable, d.polytope.load_gain, strict=True):
+    for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):
         if not f_lo > 1e-12:
             reasons.append(
                 f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed -- its load has no "

@@ -6,13 +6,10 @@ each with the compiled plant).
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 import pytest
 
 from design.assemble import build_controller, build_monitors, build_numeric_models, build_scenario
-from design.cli import main
 from design.model import ArmModel, model_parameters, true_parameters
 from design.reference import reference_closed_loop
 from design.spec import load_spec
@@ -63,27 +60,17 @@ def test_integrator_matches_cvodes_reference(setups, example):
     assert dq <= 5e-6
 
 
-@pytest.fixture(scope="module")
-def validated(tmp_path_factory):
-    """``loadwatch validate`` once per example, as a user runs it."""
-    records = {}
-    for name in EXAMPLES:
-        out = tmp_path_factory.mktemp(name)
-        code = main(["validate", "--example", name, "--out", str(out), "--quiet"])
-        records[name] = (code, out, json.loads((out / "sim.json").read_text()))
-    return records
-
-
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES)
-def test_validate_passes_the_paper_acceptance(validated, example):
-    code, out, rec = validated[example]
+def test_validate_passes_the_paper_acceptance(cli_runs, example):
+    syn_code, code, out, rec = cli_runs[example]
+    assert syn_code == 0
     assert code == 0 and rec["passed"] is True
+    assert rec["observers"] == ["dob", "pi"]
     assert rec["schema_version"] == 1 and len(rec["spec_sha256"]) == 64
-    runs = {(r["scenario"], r["controller"]): r for r in rec["runs"]}
+    runs = {(r["scenario"], r["controller"]): r for r in rec["runs"] if r["observer"] == "dob"}
     for ctrl in ("pd", "pid"):
         run = runs[("paper-overloads", ctrl)]
-        assert run["observer"] == "dob"
         events = run["events"]
         assert [(e["joint"], e["onset_s"]) for e in events] == [(1, 2.0), (2, 6.0), (1, 10.0), (2, 10.0)]
         for e in events:
@@ -99,6 +86,14 @@ def test_validate_passes_the_paper_acceptance(validated, example):
     for fig in rec["figures"]:
         assert (out / fig).stat().st_size > 10_000  # a drawn PNG, not an empty file
     assert any("loads-paper-overloads" in f for f in rec["figures"])
+    # The PI observer (eq 11) beside the DOB: every event detected and isolated,
+    # no false alarm, detected earlier, and its estimate not noisier than 1.5 x.
+    comp = {c["observer"]: c for c in rec["observer_comparison"]}
+    pi, dob = comp["pi"], comp["dob"]
+    assert pi["false_alarms"] == 0 and pi["isolated"] == pi["events"] > 0
+    assert pi["median_detection_delay_s"] < dob["median_detection_delay_s"]
+    for pi_noise, dob_noise in zip(pi["estimate_noise_std_Nm"], dob["estimate_noise_std_Nm"], strict=True):
+        assert 0 < pi_noise < 1.5 * dob_noise
 
 
 @pytest.mark.slow

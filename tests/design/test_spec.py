@@ -921,7 +921,7 @@ def test_property_node_sets_cover_the_document():
     assert ("simulation", "scenarios", 0, "faults", 1, "joint") in _NUMERIC
     assert ("detector", "threshold", "kind") in _STRINGS
     assert _FLAGS == [("checks", "require_isolation")]
-    assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind"}
+    assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind", "formulation", "lyapunov", "solver"}
     assert {t[-1] for t in _TEXTS} == {"name", "description"}
     assert () in _MAPPINGS
     assert ("simulation", "scenarios", 0, "faults", 1, "kind") in _DELETABLE
@@ -1030,6 +1030,12 @@ def test_property_negative_number_is_accepted_exactly_within_bounds(case):
     assert "Traceback" not in out + err
     field = _field_at(_BASE, tokens)
     accepted = _within(field, value)
+    # Breakpoints must also increase; inside its own bounds a breakpoint may
+    # still be refused, and then only for that reason.
+    relational = "breakpoints" in path
+    if relational and accepted and rc == 2:
+        assert "strictly increasing" in err, (path, value, err)
+        return
     assert rc == (0 if accepted else 2), (path, value, err)
     if rc == 2:
         assert f"\n  - {path}: got {value!r}; expected " in err, (path, value, err)

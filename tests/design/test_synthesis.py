@@ -1,0 +1,311 @@
+"""LMI synthesis of the PI observer: optima, diagnoses, polytopes, certificates, export."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+
+import numpy as np
+import pytest
+from scipy.linalg import expm
+
+from design.export import gains_record
+from design.lmi import observer_lmi
+from design.lpv import build_lpv_data, build_partition, cell_polytope
+from design.spec import load_spec, spec_from_mapping
+from design.synthesis import discretise_chain, synthesize
+from design.verify import verify_cell
+from observers import ArtifactError, ControllerSample, PIObserver, load_gains
+
+# ------------------------------------------------------------ analytic optima
+R, B, C_OUT = 50.0, 2.0, 3.0
+
+
+def test_hinf_scalar_observer_reaches_its_analytic_optimum():
+    """e' = -l e + b w, z = c e: ||T||_inf = |bc| / l on the alpha-shifted system.
+
+    With the decay alpha inside the bounded-real block the LMI bounds the
+    gain of the shifted system, |bc| / (l - alpha); the pole disk |s + r| < r
+    caps l at 2r, so the optimum is |bc| / (2r - alpha).  Clarabel tol 1e-8
+    and margin 1e-7 -> rtol 1e-5.
+    """
+    for alpha in (0.0, 1.0, 10.0):
+        sol = observer_lmi(np.zeros((1, 1)), np.eye(1), Bw=np.array([[B]]), Cz=np.array([[C_OUT]]),
+                           D=np.zeros((1, 1)), alpha=alpha, disk_radius=R, formulation="hinf")
+        assert sol.status == "optimal"
+        assert sol.objective == pytest.approx(B * C_OUT / (2 * R - alpha), rel=1e-5)
+        assert sol.L[0, 0] == pytest.approx(2 * R, rel=1e-5)
+
+
+def test_mean_square_scalar_observer_reaches_its_analytic_optimum():
+    """e' = -l e + b w - l sigma n (unit white noises), with decay alpha in the bound.
+
+    The covariance bound of the alpha-shifted system is
+    J(l) = (b^2 + l^2 sigma^2) / (2 (l - alpha)), minimised at
+    l* = alpha + sqrt(alpha^2 + b^2 / sigma^2) (the Kalman gain b/sigma at
+    alpha = 0, where J* = b sigma).
+    """
+    b, sigma = 4.0, 0.5
+    for alpha in (0.0, 0.1, 1.0):
+        sol = observer_lmi(np.zeros((1, 1)), np.eye(1), Bw=np.array([[b]]), Cz=np.eye(1),
+                           D=np.array([[sigma]]), alpha=alpha, disk_radius=R,
+                           formulation="mean_square")
+        l_opt = alpha + math.sqrt(alpha**2 + b**2 / sigma**2)
+        J_opt = (b**2 + l_opt**2 * sigma**2) / (2 * (l_opt - alpha))
+        assert sol.status == "optimal"
+        assert sol.L[0, 0] == pytest.approx(l_opt, rel=1e-4)
+        assert sol.objective**2 == pytest.approx(J_opt, rel=1e-5)
+
+
+def test_unobservable_pair_is_infeasible_with_a_diagnosis():
+    # Two integrators, only the first measured: the second mode stays at 0.
+    sol = observer_lmi(np.zeros((2, 2)), np.array([[1.0, 0.0]]), Bw=np.eye(2), Cz=np.eye(2),
+                       D=np.zeros((1, 1)), alpha=1.0, disk_radius=R)
+    assert sol.L is None and sol.objective is None
+    assert not sol.status.startswith("optimal") or "rejected" in sol.status
+    assert "unobservable mode(s) 0+0j" in sol.diagnosis
+    # The observable half alone is fine: the diagnosis is about the pair.
+    ok = observer_lmi(np.zeros((1, 1)), np.eye(1), Bw=np.eye(1), Cz=np.eye(1),
+                      D=np.zeros((1, 1)), alpha=1.0, disk_radius=R)
+    assert ok.L is not None and ok.diagnosis == ""
+
+
+def _spec_with(mutate) -> object:
+    m = copy.deepcopy(load_spec(example="paper-2dof").to_mapping())
+    mutate(m)
+    return spec_from_mapping(m)
+
+
+def test_joint_without_load_dependence_is_diagnosed_unobservable(tmp_path):
+    """F_CL = F_SCL = 0 on joint 2: its load never reaches the motion (eq 8)."""
+    from design.cli import main
+
+    def no_load_friction(m):
+        m["friction"]["joints"][1]["F_CL"] = 0.0
+        m["friction"]["joints"][1]["F_SCL"] = 0.0
+
+    spec = _spec_with(no_load_friction)
+    result = synthesize(spec, workers=1)
+    with_joint2 = [c for c in result.cells if 1 in c.cell.observable]
+    without = [c for c in result.cells if 1 not in c.cell.observable]
+    assert with_joint2 and all(c.status == "infeasible" for c in with_joint2)
+    assert all("joint 2" in c.diagnosis and "not observable" in c.diagnosis for c in with_joint2)
+    assert all(c.status == "verified" for c in without)
+    path = tmp_path / "spec.yaml"
+    import yaml
+
+    path.write_text(yaml.safe_dump(spec.to_mapping()))
+    assert main(["synthesize", str(path), "--out", str(tmp_path / "out"), "--quiet", "--workers", "1"]) == 3
+    record = json.loads((tmp_path / "out" / "design.json").read_text())
+    assert record["summary"]["statuses"]["infeasible"] == len(with_joint2)
+    gains = json.loads((tmp_path / "out" / "gains.json").read_text())
+    assert len(gains["cells"]) == len(without)  # infeasible cells are never exported
+
+
+# ------------------------------------------------------------ polytopes
+def test_polytopes_contain_every_state_of_their_cell():
+    """Dense sampling: the coupling H^-1 F_L (eq 11), the noise input and the
+    output map at random states lie in the convex hull of the cell's vertices
+    (the multilinear weights reproduce them), in every cell of paper-2dof."""
+    spec = load_spec(example="paper-2dof")
+    lpv = build_lpv_data(spec)
+    rng = np.random.default_rng(11)
+    for cell in build_partition(spec).cells:
+        poly = cell_polytope(spec, lpv, cell)
+        for _ in range(40):
+            q2 = rng.uniform(*cell.config[0])
+            qd = np.zeros(2)
+            for j, (s, lo, hi) in zip(cell.observable, cell.speed, strict=True):
+                qd[j] = s * rng.uniform(lo, hi)
+            assert poly.contains(q2, qd, lpv), cell.key()
+    # Entry-wise interval bounds on H^-1 would admit singular matrices; the
+    # adj/det vertices are all genuine couplings: non-singular, sign-definite.
+    for cell in build_partition(spec).cells[:16]:
+        poly = cell_polytope(spec, lpv, cell)
+        dets = [np.linalg.det(M) for M in poly.coupling]
+        assert min(abs(d) for d in dets) > 1e-4
+        assert len({np.sign(d) for d in dets}) == 1
+
+
+def test_cells_start_where_the_band_ends():
+    spec = load_spec(example="paper-2dof")
+    part = build_partition(spec)
+    assert len(part.cells) == 192  # 8 q2 cells x (16 + 4 + 4) speed cells
+    lows = {lo for c in part.cells for _, lo, _ in c.speed}
+    assert min(lows) == spec.observers.band.enter_rad_s[0]
+
+
+# ------------------------------------------------------------ certificates
+def test_every_paper_cell_is_verified(paper_design):
+    assert paper_design.feasible
+    assert len(paper_design.cells) == 192
+    # Symmetries: mirror in q2 and velocity signs leave 48 distinct problems.
+    assert paper_design.unique_problems == 48
+    for d in paper_design.cells:
+        v = d.verification
+        assert v["spectral_radius"] < 1.0
+        assert max(v["lmi_max_eig"].values()) <= -0.5 * d.lmi.margin
+        assert v["contraction_with_rate"] < 1.0
+
+
+def test_verification_catches_a_corrupted_gain(paper_design):
+    d = copy.copy(paper_design.cells[0])
+    lpv = paper_design.lpv
+    assert verify_cell(d, lpv, formulation="mean_square", seed=0)["passed"]
+    # A 30 % error in one velocity-to-load gain: the rebuilt LMIs must fail.
+    corrupted = d.gain.copy()
+    corrupted[4, 2] *= 1.3
+    d.gain = corrupted
+    d.discrete = discretise_chain(2, corrupted, 1e-3)
+    report = verify_cell(d, lpv, formulation="mean_square", seed=0)
+    assert not report["passed"]
+    assert any("LMI" in f for f in report["failures"])
+    # A gain that destabilises the discrete loop is caught by the radius check.
+    d.gain = paper_design.cells[0].gain * -1.0
+    d.discrete = discretise_chain(2, d.gain, 1e-3)
+    report = verify_cell(d, lpv, formulation="mean_square", seed=0)
+    assert not report["passed"]
+    assert any("unstable" in f for f in report["failures"])
+
+
+# ------------------------------------------------------------ export and runtime
+def test_gains_json_round_trip_is_bit_exact(paper_design, tmp_path):
+    from design.export import write_design
+
+    write_design(paper_design, tmp_path)
+    text = (tmp_path / "gains.json").read_text()
+    loaded = load_gains(tmp_path / "gains.json")
+    record = gains_record(paper_design)
+    assert json.dumps(loaded, sort_keys=True, indent=1) + "\n" == text
+    for a, b in zip(loaded["cells"], record["cells"], strict=True):
+        assert np.array_equal(np.array(a["step_matrix"]), np.array(b["step_matrix"]))
+        assert np.array(a["step_matrix"]).dtype == np.float64
+
+
+def test_gains_alone_reproduce_the_design_time_error_dynamics(paper_design, tmp_path):
+    """From gains.json only: A_d - L_d C rebuilt from the exported continuous
+    gain (exact chain exponential, independent of the design code) equals the
+    exported step matrix, and matches the design-time matrices bit for bit."""
+    from design.export import write_design
+
+    write_design(paper_design, tmp_path)
+    gains = load_gains(tmp_path / "gains.json")
+    n, ts = gains["n_joints"], gains["sample_time_s"]
+    I, Z = np.eye(n), np.zeros((n, n))
+    A = np.block([[Z, I, Z], [Z, Z, -I], [Z, Z, Z]])
+    Bu = np.vstack([Z, I, Z])
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    design = {d.cell.index: d for d in paper_design.cells}
+    for rec in gains["cells"]:
+        L = np.array(rec["gain_torque_coordinates"])
+        G = np.array(rec["step_matrix"])
+        # Exact for the nilpotent chain: exp(A T) = I + A T + A^2 T^2 / 2.
+        A_d = np.eye(3 * n) + A * ts + A @ A * ts**2 / 2
+        Gamma = np.eye(3 * n) * ts + A * ts**2 / 2 + A @ A * ts**3 / 6
+        np.testing.assert_allclose(G[:, : 3 * n], A_d - Gamma @ L @ C, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(G[:, 3 * n : 4 * n], Gamma @ Bu, rtol=1e-12, atol=1e-18)
+        d = design[rec["index"]]
+        assert np.array_equal(G[:, : 3 * n], d.discrete["transition"])
+        assert np.max(np.abs(np.linalg.eigvals(G[:, : 3 * n]))) < 1.0
+    np.testing.assert_allclose(expm(A * ts), A_d, rtol=1e-15, atol=1e-18)
+
+
+def _sample(q, qd, u, H) -> ControllerSample:
+    s = ControllerSample(2)
+    s.q[:], s.qdot[:], s.u[:], s.inertia[:] = q, qd, u, H
+    return s
+
+
+def _chain_plant(gains, q0, qd, tau, steps, jump=None):
+    """A plant that is exactly the observers' model: constant speeds, H(q2)
+    from the runtime's own lpv data, loads tau (a step on joint 1 at `jump`)."""
+    spec = load_spec(example="paper-2dof")
+    lpv = build_lpv_data(spec)
+    obs = PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=1e-3)
+    q = np.array(q0, float)
+    v = np.array(qd, float)
+    tau = np.array(tau, float)
+    out = []
+    for k in range(steps):
+        if jump is not None and k == jump:
+            tau = tau + np.array([20.0, 0.0])
+        H = lpv.inertia(math.cos(q[1]))
+        M = np.linalg.solve(H, np.diag(lpv.scheduled_gain_magnitude(v) * np.sign(v)))
+        u = M @ tau  # commanded acceleration that keeps the speeds constant
+        out.append(obs.step(_sample(q, v, u, H)).copy())
+        q = q + 1e-3 * v
+    return np.array(out), obs
+
+
+def test_pi_observer_converges_on_its_own_model(paper_design):
+    gains = gains_record(paper_design)
+    est, obs = _chain_plant(gains, [0.0, 0.3], [0.8, 0.6], [20.0, 10.0], 1500)
+    np.testing.assert_allclose(est[-1], [20.0, 10.0], rtol=1e-6)
+    assert obs.valid and obs.in_range and obs.has_gain
+
+
+def test_load_step_on_joint_1_leaves_joint_2_estimate_alone(paper_design):
+    """Isolation by construction: in torque coordinates the error of a load
+    step on joint 1 evolves on joint 1's channel only.  What leaks is due to
+    the coordinates turning while q2 moves (H(q2) changes), so it shrinks with
+    the joint-2 speed."""
+    gains = gains_record(paper_design)
+    leaks = []
+    for v2 in (0.6, 0.15):
+        est, _ = _chain_plant(gains, [0.0, 0.3], [0.8, v2], [20.0, 10.0], 2500, jump=1500)
+        assert est[-1, 0] == pytest.approx(40.0, rel=1e-6)
+        leaks.append(np.abs(est[1500:, 1] - 10.0).max())
+    # A 20 Nm step on joint 1 moves joint 2 by < 0.25 % of it (threshold margin: 5 Nm).
+    assert leaks[0] < 0.05
+    assert leaks[1] < 0.5 * leaks[0]
+
+
+def test_pi_runtime_refuses_mismatched_gains(paper_design):
+    gains = gains_record(paper_design)
+    spec = load_spec(example="paper-2dof")
+    with pytest.raises(ArtifactError, match="designed for spec"):
+        PIObserver(gains, expected_spec_sha256="0" * 64)
+    with pytest.raises(ArtifactError, match="sample time"):
+        PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=2e-3)
+    bad = dict(gains, schema_version=2)
+    with pytest.raises(ArtifactError, match="schema_version 2"):
+        PIObserver(bad)
+    broken = copy.deepcopy(gains)
+    broken["cells"][0]["step_matrix"][0][0] = float("nan")
+    with pytest.raises(ArtifactError, match="non-finite"):
+        PIObserver(broken)
+
+
+def test_pi_runtime_flags_bad_inputs_and_out_of_partition_states(paper_design):
+    gains = gains_record(paper_design)
+    obs = PIObserver(gains)
+    H = np.array([[10.0, 3.0], [3.0, 2.2]])
+    for _ in range(30):
+        obs.step(_sample([0.0, 0.3], [0.8, 0.6], [0.0, 0.0], H))
+    held = obs.estimate.copy()
+    obs.step(_sample([0.0, np.nan], [0.8, 0.6], [0.0, 0.0], H))
+    assert not obs.valid
+    np.testing.assert_array_equal(obs.estimate, held)
+    obs.step(_sample([0.0, 0.3], [3.0, 0.6], [0.0, 0.0], H))  # 3 rad/s > 1.5 rad/s
+    assert obs.valid and not obs.in_range
+
+
+def test_cell_lookup_has_hysteresis(paper_design):
+    """q2 dithering across a breakpoint by less than the hysteresis keeps the cell."""
+    gains = gains_record(paper_design)
+    obs = PIObserver(gains)
+    H = np.array([[10.0, 3.0], [3.0, 2.2]])
+    bp = math.pi / 4
+    width = math.pi / 4
+    for _ in range(30):
+        obs.step(_sample([0.0, bp - 0.1], [0.8, 0.6], [0.0, 0.0], H))
+    first = obs.cell
+    cells = set()
+    for k in range(200):
+        q2 = bp + (0.5 if k % 2 else -0.5) * 0.02 * width  # +-1 % of the width
+        obs.step(_sample([0.0, q2], [0.8, 0.6], [0.0, 0.0], H))
+        cells.add(obs.cell)
+    assert cells == {first}
+    obs.step(_sample([0.0, bp + 0.05 * width], [0.8, 0.6], [0.0, 0.0], H))
+    assert obs.cell != first
