@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from design.model import ArmModel, model_parameters, true_parameters
+from design.model import ArmModel, model_parameters, parameter_vector, true_parameters
 from design.native import numeric_functions
 from design.spec import ConstantThreshold as ConstantThresholdSpec
 from design.spec import DesignSpec, PIDGains, ScenarioSpec
@@ -58,16 +58,21 @@ class NumericModels:
 
 
 def build_numeric_models(spec: DesignSpec) -> NumericModels:
-    """Compile the plant's one-sample function and the controller's model terms."""
+    """Compile the plant's one-sample function and the controller's model terms.
+
+    The plant is parametric in :data:`design.model.PLANT_PARAMETERS` and set to
+    the spec's true values; a campaign sets a new draw per run.
+    """
     ts = spec.controller.sample_time_s
     substeps = int(round(ts / spec.simulation.plant_step_s))
-    plant_model = ArmModel(true_parameters(spec))
+    truth = true_parameters(spec)
     ctrl_model = ArmModel(model_parameters(spec))
     (plant_fn, terms_fn), compiled = numeric_functions(
-        [plant_model.plant_sample_fun(ts, substeps), ctrl_model.controller_terms_fun()],
+        [ArmModel.parametric(truth).plant_sample_fun(ts, substeps), ctrl_model.controller_terms_fun()],
         tag=f"loadwatch_{spec.sha256[:12]}",
     )
-    return NumericModels(CompiledPlant(plant_fn, spec.n_joints), terms_fn, compiled)
+    plant = CompiledPlant(plant_fn, spec.n_joints, parameters=parameter_vector(truth))
+    return NumericModels(plant, terms_fn, compiled)
 
 
 def build_controller(spec: DesignSpec, variant: str, terms: ModelTerms) -> ComputedTorqueController:

@@ -38,6 +38,12 @@ def _add_spec_arguments(p: argparse.ArgumentParser, optional: bool) -> None:
     p.add_argument("--example", metavar="NAME", help="use a built-in example: " + ", ".join(example_names()))
 
 
+def _add_campaign_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--workers", type=int, metavar="N", help="processes (0 = one per core)")
+    p.add_argument("--dask-scheduler", metavar="ADDRESS", help="run the campaign on a Dask cluster")
+    p.add_argument("--resume", action="store_true", help="complete an interrupted campaign")
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="loadwatch", description="Overload fault detection design workbench.")
     p.add_argument("--version", action="version", version=f"loadwatch {__version__}")
@@ -57,7 +63,18 @@ def _parser() -> argparse.ArgumentParser:
     v.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
     v.add_argument("--gains", metavar="FILE",
                    help="PI observer gains (default: DIR/gains.json if present)")
+    v.add_argument("--campaign", action="store_true", help="then run the spec's Monte Carlo campaign")
+    _add_campaign_arguments(v)
     v.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    r = sub.add_parser("run", help="check, synthesize, validate, campaign and report, in that order")
+    _add_spec_arguments(r, optional=True)
+    r.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
+    _add_campaign_arguments(r)
+    r.add_argument("--quiet", action="store_true", help="no progress bar")
+
+    rep = sub.add_parser("report", help="render DIR/report.html and DIR/report.md from the records")
+    rep.add_argument("dir", metavar="DIR", help="a directory with design.json, sim.json or campaign.json")
 
     e = sub.add_parser("examples", help="list the built-in example specs, or print one")
     e.add_argument("--show", metavar="NAME", help="print the YAML of example NAME")
@@ -176,11 +193,34 @@ def _print_comparison(record: dict[str, Any]) -> None:
         print(f"{c['observer']:<8}  {med:<12}  {mx:<9}  {noise:<30}  {c['false_alarms']}")
 
 
+def _check_workers(args: argparse.Namespace) -> None:
+    if getattr(args, "workers", None) is not None and args.workers < 0:
+        raise UsageError(f"--workers: got {args.workers}; expected 0 (one per core) or more")
+
+
+def _print_campaign(record: dict[str, Any]) -> None:
+    print(f"\ncampaign: {record['runs']} runs ({record['healthy_runs']} healthy), "
+          f"false-alarm target {record['false_alarm_target']:g}")
+    for name, o in sorted(record["observers"].items()):
+        td = o["threshold_design"]
+        scales = ", ".join("-" if s is None else f"{s:.3g}" for s in td["scale_per_joint"])
+        kinds = "; ".join(f"{k}: detected {v['detection_rate']:.2f}, isolated {v['isolation_rate']:.2f}"
+                          for k, v in sorted(td["by_kind"].items()))
+        print(f"  {name}: threshold scale per joint {scales}; {kinds}")
+    if "dominance" in record:
+        d = record["dominance"]
+        print("  PI ROC dominates the DOB's" if d["dominates"]
+              else f"  PI ROC below the DOB's at false-alarm rates {d['false_alarm_levels_where_not']}")
+
+
 def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from design.pipeline import find_gains, validate  # heavy imports only when needed
+    from design.pipeline import campaign_stage, find_gains, validate  # heavy imports only when needed
 
     spec = _load(args)
     out = _out_dir(args, spec)
+    _check_workers(args)
+    if args.campaign and spec.campaign is None:
+        raise UsageError(f"--campaign: {spec.name} has no 'campaign' section")
     gains = find_gains(out, Path(args.gains) if args.gains else None)
     outcome = validate(
         spec, out, gains=gains, show_progress=not args.quiet,
@@ -188,8 +228,43 @@ def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     )
     _print_validation(outcome.record)
     _print_comparison(outcome.record)
+    if args.campaign:
+        camp = campaign_stage(spec, out, gains=gains, workers=args.workers or 0,
+                              dask_scheduler=args.dask_scheduler, resume=args.resume,
+                              show_progress=not args.quiet)
+        if camp.completed == camp.total:
+            _print_campaign(camp.record)
     print(f"records and figures in {out}")
     return EXIT_OK if outcome.passed else EXIT_FAILED
+
+
+def _cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from design.pipeline import run_all
+
+    spec = _load(args)
+    out = _out_dir(args, spec)
+    _check_workers(args)
+    outcome = run_all(
+        spec, out, workers=args.workers, dask_scheduler=args.dask_scheduler, resume=args.resume,
+        show_progress=not args.quiet, command=shlex.join(["loadwatch", *argv]),
+    )
+    for stage, state in outcome.stages.items():
+        print(f"{stage:<10}  {state}")
+    verdict = {EXIT_OK: "PASS", EXIT_FAILED: "FAIL (a check failed)",
+               EXIT_INFEASIBLE: "FAIL (infeasible design)"}[outcome.exit_code]
+    print(f"{verdict}: {spec.name}; report in {out / 'report.html'}")
+    return outcome.exit_code
+
+
+def _cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from design.report import write_report
+
+    run_dir = Path(args.dir)
+    if not run_dir.is_dir():
+        raise UsageError(f"{str(run_dir)!r} is not a directory")
+    report, files = write_report(run_dir, command=shlex.join(["loadwatch", *argv]))
+    print(f"{'PASS' if report.passed else 'FAIL'}: {files[0]} and {files[1]} ({len(report.figures)} figures)")
+    return EXIT_OK
 
 
 def _cmd_examples(args: argparse.Namespace) -> int:
@@ -216,12 +291,19 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_synthesize(args, argv)
         if args.command == "validate":
             return _cmd_validate(args, argv)
+        if args.command == "run":
+            return _cmd_run(args, argv)
+        if args.command == "report":
+            return _cmd_report(args, argv)
         if args.command == "examples":
             return _cmd_examples(args)
     except SpecError as exc:
         print(f"loadwatch: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except (UsageError, ArtifactError) as exc:
+        print(f"loadwatch: error: {exc}", file=sys.stderr)
+        return EXIT_USAGE
+    except FileNotFoundError as exc:
         print(f"loadwatch: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except OSError as exc:

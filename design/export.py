@@ -193,6 +193,7 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
         "package_version": __version__,
         "spec_name": spec.name,
         "spec_sha256": spec.sha256,
+        "spec": spec.to_mapping(),
         "sample_time_s": spec.controller.sample_time_s,
         "options": {
             "formulation": spec.lmi.formulation,

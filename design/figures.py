@@ -24,9 +24,11 @@ _CONTROLLER_LABEL = {"pd": "high-gain PD", "pid": "PID"}
 _META = {"Software": None}  # no version string: same traces, same bytes
 
 
-def _save(fig: Any, path: Path) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=100, metadata=_META)
+def _save(fig: Any, target: Path | Any) -> None:
+    """Write a PNG to a path or a binary file object, with fixed metadata."""
+    if isinstance(target, Path):
+        target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, format="png", dpi=100, metadata=_META)
     plt.close(fig)
 
 

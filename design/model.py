@@ -37,7 +37,20 @@ import numpy as np
 
 from design.spec import DesignSpec, MismatchSpec
 
-__all__ = ["ArmModel", "ArmParameters", "model_parameters", "true_parameters"]
+__all__ = [
+    "PLANT_PARAMETERS",
+    "ArmModel",
+    "ArmParameters",
+    "model_parameters",
+    "parameter_vector",
+    "true_parameters",
+    "with_parameter_vector",
+]
+
+# Parameters a compiled plant takes as an input (so Monte Carlo runs can draw
+# a new true plant without recompiling); lengths, centres of mass, bristle
+# dynamics, Stribeck velocities and gravity stay fixed.
+PLANT_PARAMETERS = ("mass_kg", "inertia_kg_m2", "Fc", "Fs", "Fv", "F_CL", "F_SCL")
 
 
 @dataclass(frozen=True)
@@ -60,8 +73,24 @@ class ArmParameters:
 
     @property
     def n(self) -> int:
-        """Number of joints."""
-        return int(self.length_m.size)
+        """Number of joints (lengths are always numeric)."""
+        return int(np.asarray(self.length_m).size)
+
+
+def parameter_vector(params: ArmParameters) -> np.ndarray:
+    """The :data:`PLANT_PARAMETERS` of ``params``, stacked (length 7 n)."""
+    return np.concatenate([np.asarray(getattr(params, name), dtype=float) for name in PLANT_PARAMETERS])
+
+
+def with_parameter_vector(params: ArmParameters, vector: object) -> ArmParameters:
+    """``params`` with the :data:`PLANT_PARAMETERS` taken from ``vector`` (numbers or SX)."""
+    n = params.n
+    return replace(params, **{name: vector[i * n : (i + 1) * n] for i, name in enumerate(PLANT_PARAMETERS)})
+
+
+def _const(x: object) -> ca.SX | ca.DM:
+    """A CasADi constant for numbers, the expression itself for symbols."""
+    return x if isinstance(x, (ca.SX, ca.MX)) else ca.DM(x)
 
 
 def true_parameters(spec: DesignSpec) -> ArmParameters:
@@ -126,8 +155,12 @@ class ArmModel:
         The numeric parameters (true plant or the controller's model).
     """
 
-    def __init__(self, params: ArmParameters) -> None:
+    def __init__(self, params: ArmParameters, parameter_input: ca.SX | None = None) -> None:
         self.p = params
+        # Symbols the parameters depend on (a parametric plant): appended as a
+        # last input to the functions that need them.
+        self._extra = [] if parameter_input is None else [parameter_input]
+        self._extra_names = [] if parameter_input is None else ["p"]
         n = params.n
         self.n = n
         self.q = ca.SX.sym("q", n)
@@ -172,28 +205,28 @@ class ArmModel:
     def stribeck_level(self, v: ca.SX, tau_L: ca.SX) -> ca.SX:
         """g_i(v, tau_L) of eq 4 with the load dependence of eq 7."""
         p = self.p
-        decay = ca.exp(-ca.fabs(v) / ca.DM(p.qs))
-        return ca.DM(p.Fc) + ca.DM(p.F_CL) * tau_L + (
-            ca.DM(p.Fs - p.Fc) + ca.DM(p.F_SCL) * tau_L
+        decay = ca.exp(-ca.fabs(v) / _const(p.qs))
+        return _const(p.Fc) + _const(p.F_CL) * tau_L + (
+            (_const(p.Fs) - _const(p.Fc)) + _const(p.F_SCL) * tau_L
         ) * decay
 
     def lugre(self, v: ca.SX, z: ca.SX, tau_L: ca.SX) -> tuple[ca.SX, ca.SX]:
         """Bristle rate z' and friction torque tau_F of eq 4."""
         p = self.p
-        zdot = v - ca.DM(p.sigma0) * ca.fabs(v) * z / self.stribeck_level(v, tau_L)
-        tau_F = ca.DM(p.sigma0) * z + ca.DM(p.sigma1) * zdot + ca.DM(p.Fv) * v
+        zdot = v - _const(p.sigma0) * ca.fabs(v) * z / self.stribeck_level(v, tau_L)
+        tau_F = _const(p.sigma0) * z + _const(p.sigma1) * zdot + _const(p.Fv) * v
         return zdot, tau_F
 
     def static_friction(self, v: ca.SX) -> ca.SX:
         """tau_FSS(v) of eq 6 (load-free static part)."""
         p = self.p
-        level = ca.DM(p.Fc) + ca.DM(p.Fs - p.Fc) * ca.exp(-ca.fabs(v) / ca.DM(p.qs))
-        return level * ca.sign(v) + ca.DM(p.Fv) * v
+        level = _const(p.Fc) + (_const(p.Fs) - _const(p.Fc)) * ca.exp(-ca.fabs(v) / _const(p.qs))
+        return level * ca.sign(v) + _const(p.Fv) * v
 
     def load_gain(self, v: ca.SX) -> ca.SX:
         """Diagonal of F_L(v) of eq 8; zero at v = 0, odd in v."""
         p = self.p
-        return (ca.DM(p.F_CL) + ca.DM(p.F_SCL) * ca.exp(-ca.fabs(v) / ca.DM(p.qs))) * ca.sign(v)
+        return (_const(p.F_CL) + _const(p.F_SCL) * ca.exp(-ca.fabs(v) / _const(p.qs))) * ca.sign(v)
 
     # -------------------------------------------------------------- functions
     def inertia_fun(self) -> ca.Function:
@@ -220,7 +253,10 @@ class ArmModel:
         """``(v, z, tau_L) -> (z', tau_F)``, eqs 4 and 7."""
         v, z, tl = (ca.SX.sym(s, self.n) for s in ("v", "z", "tau_L"))
         zdot, tau_F = self.lugre(v, z, tl)
-        return ca.Function("lugre", [v, z, tl], [zdot, tau_F], ["v", "z", "tau_L"], ["zdot", "tau_F"])
+        return ca.Function(
+            "lugre", [v, z, tl, *self._extra], [zdot, tau_F],
+            ["v", "z", "tau_L", *self._extra_names], ["zdot", "tau_F"],
+        )
 
     def static_friction_fun(self) -> ca.Function:
         """``tau_FSS(v)``, eq 6."""
@@ -303,47 +339,68 @@ class ArmModel:
         tau, tl = ca.SX.sym("tau", n), ca.SX.sym("tau_L", n)
         f = ca.SX.sym("f", 2)
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
-        dyn = self.forward_dynamics_fun()
-        a0, _ = dyn(q, v, z, tau, tl, f)
+
+        def rigid(qq: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+            H_ = ca.substitute(self.H, self.q, qq)
+            h_ = ca.substitute(ca.substitute(self.h, self.q, qq), self.qd, vv)
+            return H_, h_, ca.substitute(self.J, self.q, qq)
+
+        H0, h0, J0 = rigid(q, v)
+        _, F0 = self.lugre(v, z, tl)
+        a0 = ca.solve(H0, tau + J0.T @ f - h0 - F0)
         q_m = q + 0.5 * h * v
         v_m = v + 0.5 * h * a0
         g_level = self.stribeck_level(v_m, tl)
-        sigma0 = ca.DM(p.sigma0)
+        sigma0 = _const(p.sigma0)
         lam_h = sigma0 * ca.fabs(v_m) / g_level * h
         z_ss = g_level * ca.sign(v_m) / sigma0
         z_next = z_ss + (z - z_ss) * ca.exp(-lam_h)
         z_bar = z_ss + (z - z_ss) * _phi1(lam_h)
-        friction = sigma0 * z_bar + ca.DM(p.sigma1) * (z_next - z) / h + ca.DM(p.Fv) * v_m
-        H_m = ca.substitute(self.H, self.q, q_m)
-        h_m = ca.substitute(ca.substitute(self.h, self.q, q_m), self.qd, v_m)
-        J_m = ca.substitute(self.J, self.q, q_m)
+        friction = sigma0 * z_bar + _const(p.sigma1) * (z_next - z) / h + _const(p.Fv) * v_m
+        H_m, h_m, J_m = rigid(q_m, v_m)
         a_m = ca.solve(H_m, tau + J_m.T @ f - h_m - friction)
         x_next = ca.vertcat(q + h * v_m, v + h * a_m, z_next)
         return ca.Function(
-            "plant_substep", [x, tau, tl, f], [x_next], ["x", "tau", "tau_L", "f"], ["x_next"]
+            "plant_substep", [x, tau, tl, f, *self._extra], [x_next],
+            ["x", "tau", "tau_L", "f", *self._extra_names], ["x_next"],
         )
 
     def plant_sample_fun(self, sample_time: float, substeps: int) -> ca.Function:
         """``substeps`` plant steps over one controller sample (ZOH inputs).
 
         Returns ``(x_next, tau_F)``, ``tau_F`` being the friction torque at the
-        start of the sample (for logging).
+        start of the sample (for logging).  A parametric model takes its
+        parameter vector ``p`` as a fifth input.
         """
         n = self.n
         step = self.plant_substep_fun(sample_time / substeps)
         x = ca.MX.sym("x", 3 * n)
         tau, tl = ca.MX.sym("tau", n), ca.MX.sym("tau_L", n)
         f = ca.MX.sym("f", 2)
+        extra = [ca.MX.sym("p", e.numel()) for e in self._extra]
         folded = step.fold(substeps)
-        x_next = folded(x, ca.repmat(tau, 1, substeps), ca.repmat(tl, 1, substeps), ca.repmat(f, 1, substeps))
-        _, tau_F = self.lugre_fun()(x[n : 2 * n], x[2 * n :], tl)
+        x_next = folded(
+            x, ca.repmat(tau, 1, substeps), ca.repmat(tl, 1, substeps), ca.repmat(f, 1, substeps),
+            *[ca.repmat(e, 1, substeps) for e in extra],
+        )
+        _, tau_F = self.lugre_fun()(x[n : 2 * n], x[2 * n :], tl, *extra)
         return ca.Function(
             "plant_sample",
-            [x, tau, tl, f],
+            [x, tau, tl, f, *extra],
             [x_next, tau_F],
-            ["x", "tau", "tau_L", "f"],
+            ["x", "tau", "tau_L", "f", *self._extra_names],
             ["x_next", "tau_F"],
         )
+
+    @staticmethod
+    def parametric(base: ArmParameters) -> ArmModel:
+        """The model with the :data:`PLANT_PARAMETERS` as a symbolic input ``p``.
+
+        Its :meth:`plant_sample_fun` then serves every draw of a Monte Carlo
+        campaign from one compiled function.
+        """
+        p_sym = ca.SX.sym("p", len(PLANT_PARAMETERS) * base.n)
+        return ArmModel(with_parameter_vector(base, p_sym), parameter_input=p_sym)
 
     def lpv_fun(self) -> ca.Function:
         """The augmented model of eq 11: ``(q, q') -> (A, B, C)``.

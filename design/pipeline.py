@@ -32,7 +32,10 @@ from sim.closed_loop import SimResult, run_closed_loop
 from sim.metrics import evaluate_monitor
 
 __all__ = [
+    "RunOutcome",
     "SIM_SCHEMA_VERSION",
+    "campaign_stage",
+    "run_all",
     "SynthesisOutcome",
     "ValidationOutcome",
     "evaluate_checks",
@@ -282,6 +285,7 @@ def validate(
         "package_version": __version__,
         "spec_name": spec.name,
         "spec_sha256": spec.sha256,
+        "spec": spec.to_mapping(),
         "sample_time_s": ts,
         "plant_step_s": spec.simulation.plant_step_s,
         "duration_s": spec.simulation.duration_s,
@@ -327,3 +331,96 @@ def _draw_figures(
         tracking_figure(by_ctrl, path, f"{spec.name} / {scen.name}: position tracking errors")
         files.append(path)
     return files
+
+
+def campaign_stage(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any] | None,
+    workers: int = 0,
+    dask_scheduler: str | None = None,
+    resume: bool = False,
+    show_progress: bool = True,
+) -> Any:
+    """Run the spec's Monte Carlo campaign with a progress bar (see :mod:`design.campaign`)."""
+    from design.campaign import run_campaign
+
+    assert spec.campaign is not None
+    bar = Progress(1, "campaign", enabled=show_progress)
+    bar.start_task(f"{spec.campaign.runs} runs")
+    outcome = run_campaign(
+        spec, out_dir, gains=gains, workers=workers, dask_scheduler=dask_scheduler,
+        resume=resume, progress=bar.update,
+    )
+    bar.finish_task(f"{outcome.completed}/{outcome.total} runs")
+    return outcome
+
+
+@dataclass
+class RunOutcome:
+    """What :func:`run_all` produced, stage by stage."""
+
+    exit_code: int
+    stages: dict[str, str]
+    files: list[Path]
+
+
+def run_all(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    workers: int | None = None,
+    dask_scheduler: str | None = None,
+    resume: bool = False,
+    show_progress: bool = True,
+    command: str = "",
+) -> RunOutcome:
+    """Check, synthesize, validate, campaign, report -- in that order.
+
+    A stage that fails does not stop the next ones that can still run: a
+    design with infeasible cells is validated with the gains it has (the
+    runtime holds where a cell has none), and the report explains what
+    happened.  Exit code: 3 if the design is infeasible, else 1 if a check
+    failed, else 0.
+    """
+    from design.report import write_report
+
+    out_dir = Path(out_dir)
+    files: list[Path] = []
+    stages: dict[str, str] = {"check": "valid"}
+    gains = None
+    infeasible = False
+    if spec.scheduling is not None and spec.lmi is not None:
+        syn = synthesize_design(spec, out_dir, workers=workers, show_progress=show_progress,
+                                command=command)
+        files += syn.files
+        infeasible = not syn.feasible
+        stages["synthesize"] = "all cells verified" if syn.feasible else "infeasible cells"
+        gains = find_gains(out_dir, None)
+        if gains is not None and not gains["cells"]:
+            gains = None
+    else:
+        stages["synthesize"] = "skipped (no scheduling/lmi sections)"
+    val = validate(spec, out_dir, gains=gains, show_progress=show_progress, command=command)
+    files += val.files
+    stages["validate"] = "passed" if val.passed else "failed"
+    campaign_ok = True
+    if spec.campaign is not None:
+        camp = campaign_stage(spec, out_dir, gains=gains, workers=workers or 0,
+                              dask_scheduler=dask_scheduler, resume=resume,
+                              show_progress=show_progress)
+        files += camp.files
+        designed = all(
+            s is not None for o in camp.record["observers"].values()
+            for s in o["threshold_design"]["scale_per_joint"]
+        )
+        campaign_ok = designed
+        stages["campaign"] = f"{camp.completed} runs" + ("" if designed else ", no threshold meets the target")
+    else:
+        stages["campaign"] = "skipped (no campaign section)"
+    _, report_files = write_report(out_dir, command=command)
+    files += report_files
+    stages["report"] = str(out_dir / "report.html")
+    code = 3 if infeasible else (0 if val.passed and campaign_ok else 1)
+    return RunOutcome(code, stages, files)

@@ -479,6 +479,84 @@ class LMISpec:
             )
 
 
+# ------------------------------------------------------------------- campaigns
+@_frozen
+class Interval:
+    """A closed range ``[lo, hi]`` a campaign draws uniformly from."""
+
+    lo: float = number(ge=-1e6, le=1e6)
+    hi: float = number(ge=-1e6, le=1e6)
+
+    def check(self, path: str, out: Collector) -> None:
+        """``lo <= hi``."""
+        if not self.hi >= self.lo:
+            out.add(f"{path}.hi", self.hi, f"a value >= lo = {self.lo:g}")
+
+
+@_frozen
+class FaultMix:
+    """Probabilities of the fault kinds drawn in a campaign's faulty runs."""
+
+    step: float = number(ge=0, le=1)
+    ramp: float = number(ge=0, le=1)
+    collision: float = number(ge=0, le=1)
+
+    def check(self, path: str, out: Collector) -> None:
+        """The probabilities sum to one."""
+        total = self.step + self.ramp + self.collision
+        if abs(total - 1.0) > 1e-9:
+            out.add(path, {"step": self.step, "ramp": self.ramp, "collision": self.collision},
+                    f"probabilities summing to 1 (they sum to {total:g})")
+
+
+@_frozen
+class CampaignFaults:
+    """How a campaign draws the fault of a faulty run."""
+
+    kinds: FaultMix = section(FaultMix)
+    magnitude: Interval = section(Interval, doc="relative overload (1.0 = +100 %)")
+    onset_s: Interval = section(Interval, doc="includes standstill and acceleration phases")
+    duration_s: Interval = section(Interval)
+    ramp_rise_s: Interval = section(Interval)
+    collision_force_N: Interval = section(Interval, doc="magnitude; the direction is uniform")
+
+
+@_frozen
+class ThresholdGrid:
+    """Threshold scales (x the spec's tau_Lmax rule) for ROC curves and design."""
+
+    min: float = number(gt=0, le=100)
+    max: float = number(gt=0, le=100)
+    count: int = integer(ge=2, le=1000)
+
+    def check(self, path: str, out: Collector) -> None:
+        """``min < max``."""
+        if not self.max > self.min:
+            out.add(f"{path}.max", self.max, f"a scale > min = {self.min:g}")
+
+
+@_frozen
+class CampaignSpec:
+    """Monte Carlo validation: plants, loads, noise and faults drawn per run.
+
+    The controller and observers keep the design model; each run draws a true
+    plant with ``model = true * (1 + eps)``, ``|eps| <= plant_error_bounds``.
+    """
+
+    runs: int = integer(ge=1, le=10**6)
+    seed: int = integer(ge=0, le=2**63 - 1)
+    controller: str = text(choices=("pd", "pid"), default="pd")
+    duration_s: float | None = number(unit="s", gt=0, le=3600, default=None)
+    healthy_fraction: float = number(ge=0, le=1)
+    plant_error_bounds: ModelErrorBounds = section(ModelErrorBounds)
+    load_scale: Interval = section(Interval)
+    load_noise_scale: Interval = section(Interval)
+    measurement_noise_scale: Interval = section(Interval)
+    faults: CampaignFaults = section(CampaignFaults)
+    false_alarm_target: float = number(ge=0, lt=1, doc="per healthy run and joint")
+    threshold_scales: ThresholdGrid = section(ThresholdGrid)
+
+
 # -------------------------------------------------------------------------- checks
 @_frozen
 class ChecksSpec:
@@ -508,6 +586,7 @@ class DesignSpec:
     checks: ChecksSpec = section(ChecksSpec)
     scheduling: SchedulingSpec | None = section(SchedulingSpec, default=None)
     lmi: LMISpec | None = section(LMISpec, default=None)
+    campaign: CampaignSpec | None = section(CampaignSpec, default=None)
 
     @property
     def n_joints(self) -> int:
@@ -609,6 +688,8 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
 
     if spec.scheduling is not None:
         _check_scheduling(spec, out)
+    if spec.campaign is not None:
+        _check_campaign(spec, out)
     if spec.lmi is not None and 2 * spec.lmi.pole_disk_radius_rad_s * ts > 1.0:
         out.add(
             "lmi.pole_disk_radius_rad_s",
@@ -616,6 +697,29 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
             f"<= 1 / (2 controller.sample_time_s) = {0.5 / ts:g} rad/s, so the "
             "discretised observer stays well inside the unit circle",
         )
+
+
+def _check_campaign(spec: DesignSpec, out: Collector) -> None:
+    camp = spec.campaign
+    assert camp is not None
+    if camp.controller not in dict(spec.controller_variants()):
+        out.add("campaign.controller", camp.controller, "a variant present in controller.gains")
+    duration = camp.duration_s if camp.duration_s is not None else spec.simulation.duration_s
+    ts = spec.controller.sample_time_s
+    if camp.duration_s is not None and not _is_multiple(camp.duration_s, ts):
+        out.add("campaign.duration_s", camp.duration_s, f"a whole number of controller samples ({ts:g} s)")
+    f = camp.faults
+    if f.onset_s.lo < 0 or f.onset_s.hi + f.duration_s.hi > duration:
+        out.add("campaign.faults.onset_s", {"lo": f.onset_s.lo, "hi": f.onset_s.hi},
+                f"onsets >= 0 whose faults (up to {f.duration_s.hi:g} s) end within {duration:g} s")
+    for name in ("magnitude", "duration_s", "ramp_rise_s", "collision_force_N"):
+        iv = getattr(f, name)
+        if iv.lo <= 0:
+            out.add(f"campaign.faults.{name}.lo", iv.lo, "a value > 0")
+    for name in ("load_scale", "load_noise_scale", "measurement_noise_scale"):
+        iv = getattr(camp, name)
+        if iv.lo < 0:
+            out.add(f"campaign.{name}.lo", iv.lo, "a scale >= 0")
 
 
 def _check_scheduling(spec: DesignSpec, out: Collector) -> None:

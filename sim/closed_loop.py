@@ -50,18 +50,35 @@ class CompiledPlant:
     ----------
     sample_function:
         Buffers interface (:class:`sim.native.NativeFunction`) with inputs
-        ``[x, tau, tau_L, f]`` and outputs ``[x_next, tau_F]``.
+        ``[x, tau, tau_L, f]`` and outputs ``[x_next, tau_F]``; a fifth input
+        is the plant's parameter vector (see :meth:`set_parameters`).
     n:
         Number of joints.
+    parameters:
+        Initial parameter vector for a parametric function.
     """
 
-    def __init__(self, sample_function: object, n: int) -> None:
+    def __init__(self, sample_function: object, n: int, parameters: FloatArray | None = None) -> None:
         self._f = sample_function
         self.n = int(n)
-        self._x, self._tau, self._tl, self._force = sample_function.inputs  # type: ignore[attr-defined]
+        inputs = sample_function.inputs  # type: ignore[attr-defined]
+        self._x, self._tau, self._tl, self._force = inputs[:4]
+        self._p = inputs[4] if len(inputs) > 4 else None
         self._x_next, self._tau_F = sample_function.outputs  # type: ignore[attr-defined]
         if self._x.shape != (3 * n,):
             raise ValueError(f"plant state: expected shape ({3 * n},), got {self._x.shape}")
+        if parameters is not None:
+            self.set_parameters(parameters)
+        self.default_parameters = None if self._p is None else self._p.copy()
+
+    def set_parameters(self, parameters: FloatArray) -> None:
+        """Set the true plant's parameters (a parametric function only)."""
+        if self._p is None:
+            raise ValueError("this plant function takes no parameters")
+        values = np.asarray(parameters, dtype=float)
+        if values.shape != self._p.shape or not np.all(np.isfinite(values)):
+            raise ValueError(f"plant parameters: expected {self._p.shape} finite values")
+        self._p[:] = values
 
     def initial_state(self, q0: FloatArray, qdot0: FloatArray) -> FloatArray:
         """``[q0, qdot0, 0]``: bristles unloaded."""

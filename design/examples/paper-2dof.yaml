@@ -187,6 +187,29 @@ simulation:
       faults:
         - {kind: collision, start_s: 7.0, end_s: 7.3, force_N: [42.4, 42.4]}
 
+campaign:
+  # Monte Carlo validation: 200 runs of the 15 s trajectory; each draws a true
+  # plant within 5 % of the design model per parameter group, loads and noise
+  # levels, and in 70 % of the runs one fault.  Onsets from 0.2 s to 12 s fall
+  # at standstill, in acceleration and at constant speed.
+  runs: 200
+  seed: 99
+  controller: pd
+  healthy_fraction: 0.3
+  plant_error_bounds: {inertia: 0.05, mass: 0.05, friction: 0.05, load_friction: 0.05}
+  load_scale: {lo: 0.8, hi: 1.2}
+  load_noise_scale: {lo: 0.5, hi: 1.5}
+  measurement_noise_scale: {lo: 0.5, hi: 2.0}
+  faults:
+    kinds: {step: 0.5, ramp: 0.25, collision: 0.25}
+    magnitude: {lo: 0.1, hi: 2.0}       # 10 % to 200 % overload
+    onset_s: {lo: 0.2, hi: 12.0}
+    duration_s: {lo: 1.0, hi: 3.0}
+    ramp_rise_s: {lo: 0.5, hi: 2.0}
+    collision_force_N: {lo: 20.0, hi: 80.0}
+  false_alarm_target: 0.01              # per healthy run and joint
+  threshold_scales: {min: 0.5, max: 3.0, count: 51}
+
 checks:
   max_detection_delay_s: 0.1  # issue acceptance: detected within 100 ms of onset
   max_false_alarms: 0

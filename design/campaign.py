@@ -1,0 +1,568 @@
+"""Monte Carlo validation campaigns: ROC curves, delay distributions, threshold design.
+
+Each run draws a true plant around the design model, loads, noise levels and
+(in a faulty run) one fault -- a step or ramp overload of a random joint, or a
+collision force in a random direction -- from ``SeedSequence(seed,
+spawn_key=(run,))``, so a run's result depends on its index alone: any number
+of workers, a Dask cluster, or a resumed campaign give the same records.
+
+Per run and observer only what threshold curves need is kept.  With
+``r_i(k) = |tauhat_L,i(k)| / tau_Lmax,i(k)`` the estimate in units of the
+spec's threshold rule, and ``r_p`` its minimum over the detector's persistence
+window (an alarm at threshold scale ``s`` rises when ``r_p > s``):
+
+* healthy runs: the peak of ``r_p`` per joint over observable samples -- a
+  false alarm at scale ``s`` if the peak exceeds ``s``;
+* faulty runs: for every scale of the grid, the detection delay (first
+  observable sample after the onset with ``r_p > s`` on a faulted joint) and
+  whether no other joint exceeded ``s`` before it (isolation).
+
+Runs are appended to ``campaign-runs.jsonl`` as they finish (the first line
+identifies the campaign); ``resume`` completes an interrupted campaign.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from design import __version__
+from design.assemble import (
+    NumericModels,
+    build_controller,
+    build_monitors,
+    build_numeric_models,
+    build_trajectory,
+    samples,
+)
+from design.errors import UsageError
+from design.model import PLANT_PARAMETERS, model_parameters, parameter_vector
+from design.records import atomic_write_bytes, atomic_write_json
+from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
+from sim.closed_loop import Scenario, run_closed_loop
+from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
+
+__all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
+
+CAMPAIGN_SCHEMA_VERSION = 1
+RUNS_FILE = "campaign-runs.jsonl"
+_GROUPS = {"inertia": ("inertia_kg_m2",), "mass": ("mass_kg",), "friction": ("Fc", "Fs", "Fv"),
+           "load_friction": ("F_CL", "F_SCL")}
+
+
+def _campaign(spec: DesignSpec) -> CampaignSpec:
+    if spec.campaign is None:
+        raise UsageError(f"{spec.name}: the spec has no 'campaign' section")
+    return spec.campaign
+
+
+def scales(camp: CampaignSpec) -> np.ndarray:
+    """The threshold-scale grid."""
+    g = camp.threshold_scales
+    return np.linspace(g.min, g.max, g.count)
+
+
+def campaign_id(spec: DesignSpec, gains: dict[str, Any] | None) -> str:
+    """Identity of a campaign: spec (campaign section included) and gains."""
+    h = hashlib.sha256(spec.sha256.encode())
+    if gains is not None:
+        h.update(json.dumps(gains, sort_keys=True).encode())
+    return h.hexdigest()[:20]
+
+
+# ---------------------------------------------------------------- one run
+@dataclass(frozen=True)
+class RunDraw:
+    """What a run draws."""
+
+    index: int
+    healthy: bool
+    plant_error: dict[str, float]
+    load_scale: float
+    load_noise_scale: float
+    measurement_noise_scale: float
+    fault: dict[str, Any] | None
+
+
+def draw_run(spec: DesignSpec, index: int) -> RunDraw:
+    """The draws of run ``index`` (deterministic in the campaign seed and the index)."""
+    camp = _campaign(spec)
+    rng = np.random.default_rng(np.random.SeedSequence(camp.seed, spawn_key=(index,)))
+    b = camp.plant_error_bounds
+    errors = {g: float(rng.uniform(-getattr(b, g), getattr(b, g))) for g in _GROUPS}
+
+    def u(iv: Any) -> float:
+        return float(rng.uniform(iv.lo, iv.hi))
+
+    load, noise, meas = u(camp.load_scale), u(camp.load_noise_scale), u(camp.measurement_noise_scale)
+    healthy = bool(rng.uniform() < camp.healthy_fraction)
+    fault = None
+    f = camp.faults
+    kinds = ["step", "ramp", "collision"]
+    probs = [f.kinds.step, f.kinds.ramp, f.kinds.collision]
+    kind = kinds[int(rng.choice(3, p=probs))]
+    onset, duration = u(f.onset_s), u(f.duration_s)
+    joint = int(rng.integers(1, spec.n_joints + 1))
+    magnitude, rise = u(f.magnitude), u(f.ramp_rise_s)
+    force, angle = u(f.collision_force_N), float(rng.uniform(-math.pi, math.pi))
+    if not healthy:
+        fault = {"kind": kind, "start_s": onset, "end_s": onset + duration}
+        if kind == "collision":
+            fault["force_N"] = [force * math.cos(angle), force * math.sin(angle)]
+        else:
+            fault.update({"joint": joint, "magnitude": magnitude})
+            if kind == "ramp":
+                fault["rise_s"] = min(rise, duration)
+    return RunDraw(index, healthy, errors, load, noise, meas, fault)
+
+
+def _fault_object(fault: dict[str, Any] | None) -> tuple[Fault, ...]:
+    if fault is None:
+        return ()
+    if fault["kind"] == "step":
+        return (StepFault(fault["joint"], fault["start_s"], fault["end_s"], fault["magnitude"]),)
+    if fault["kind"] == "ramp":
+        return (RampFault(fault["joint"], fault["start_s"], fault["end_s"], fault["rise_s"],
+                          fault["magnitude"]),)
+    return (CollisionFault(fault["start_s"], fault["end_s"], tuple(fault["force_N"])),)
+
+
+def true_parameters_of(spec: DesignSpec, errors: dict[str, float]) -> np.ndarray:
+    """The run's plant parameter vector: ``true = model / (1 + eps)`` per group."""
+    model = model_parameters(spec)
+    overrides = {}
+    for group, names in _GROUPS.items():
+        for name in names:
+            overrides[name] = np.asarray(getattr(model, name)) / (1.0 + errors[group])
+    return parameter_vector(replace(model, **overrides))
+
+
+def _sustained(ratio: np.ndarray, p: int) -> np.ndarray:
+    """Minimum of each column over the last ``p`` samples (the persistence window)."""
+    if p <= 1:
+        return ratio
+    out = ratio.copy()
+    for lag in range(1, p):
+        out[lag:] = np.minimum(out[lag:], ratio[:-lag])
+        out[:lag] = np.minimum(out[:lag], 0.0)
+    return out
+
+
+def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] | None,
+                 index: int) -> dict[str, Any]:
+    """Simulate run ``index`` and keep its threshold-curve statistics."""
+    camp = _campaign(spec)
+    t0 = time.perf_counter()
+    draw = draw_run(spec, index)
+    sim = spec.simulation
+    duration = camp.duration_s if camp.duration_s is not None else sim.duration_s
+    ts = spec.controller.sample_time_s
+    scenario = Scenario(
+        name=f"campaign-{index}",
+        duration_s=duration,
+        sample_time_s=ts,
+        trajectory=build_trajectory(spec),
+        nominal_load_Nm=np.array(sim.loads.nominal_Nm) * draw.load_scale,
+        load_noise_std_Nm=np.array(sim.loads.noise_std_Nm) * draw.load_noise_scale,
+        position_noise_std_rad=sim.measurement_noise.position_std_rad * draw.measurement_noise_scale,
+        velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s * draw.measurement_noise_scale,
+        faults=_fault_object(draw.fault),
+        seed=int(np.random.SeedSequence(camp.seed, spawn_key=(index, 1)).generate_state(1)[0]),
+    )
+    models.plant.set_parameters(true_parameters_of(spec, draw.plant_error))
+    monitors = build_monitors(spec, gains)
+    result = run_closed_loop(models.plant, build_controller(spec, camp.controller, models.terms),
+                             monitors, scenario)
+    models.plant.set_parameters(models.plant.default_parameters)
+    grid = scales(camp)
+    persistence = samples(spec.detector.persistence_s, ts) if spec.detector.persistence_s > 0 else 1
+    t = result.t
+    n = spec.n_joints
+    recovery = spec.checks.recovery_s
+    observers: dict[str, Any] = {}
+    for name, log in result.monitors.items():
+        ratio = np.abs(log.estimate) / log.limit
+        ratio = np.where(log.observable, ratio, 0.0)
+        r_p = _sustained(ratio, persistence)
+        rec: dict[str, Any] = {}
+        if draw.fault is None:
+            rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
+        else:
+            fault = scenario.faults[0]
+            onset = int(np.searchsorted(t, fault.start_s - 1e-12))
+            stop = min(t.size, int(np.searchsorted(t, fault.end_s + recovery - 1e-12)))
+            joints = list(affected_joints(fault, n))
+            others = [j for j in range(n) if j not in joints]
+            window = r_p[onset:stop]
+            faulty = np.maximum.accumulate(window[:, joints].max(axis=1))
+            detect = np.searchsorted(faulty, grid, side="right")  # first index with max > s
+            delays: list[float | None] = []
+            isolated: list[bool] = []
+            if others:
+                other_max = np.maximum.accumulate(window[:, others].max(axis=1))
+            for s, k in zip(grid, detect, strict=True):
+                if k >= window.shape[0]:
+                    delays.append(None)
+                    isolated.append(False)
+                    continue
+                delays.append(float(t[onset + k] - fault.start_s))
+                if isinstance(fault, CollisionFault):
+                    # A collision is isolated when it loads several joints at once.
+                    isolated.append(bool((window[k] > s).sum() >= 2))
+                else:
+                    isolated.append(not others or bool(other_max[k] <= s))
+            rec["delay_s"] = delays
+            rec["isolated"] = isolated
+            pre = r_p[:onset]
+            rec["fa_peak_before_onset"] = [float(v) for v in (pre.max(axis=0) if pre.size else np.zeros(n))]
+        observers[name] = rec
+    return {
+        "index": index,
+        "healthy": draw.healthy,
+        "plant_error": draw.plant_error,
+        "load_scale": draw.load_scale,
+        "load_noise_scale": draw.load_noise_scale,
+        "measurement_noise_scale": draw.measurement_noise_scale,
+        "fault": draw.fault,
+        "observers": observers,
+        "wall_time_s": time.perf_counter() - t0,
+    }
+
+
+# ---------------------------------------------------------------- workers
+_WORKER: dict[str, Any] = {}
+
+
+def _limit_threads() -> None:
+    for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[var] = "1"
+    try:
+        from threadpoolctl import threadpool_limits
+
+        # Small-matrix loops under threaded BLAS slow down many times over.
+        _WORKER["limits"] = threadpool_limits(limits=1)
+    except ImportError:
+        pass
+
+
+def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
+    _limit_threads()
+    spec = spec_from_mapping(spec_mapping)
+    _WORKER.update(spec=spec, gains=gains, models=build_numeric_models(spec))
+
+
+def _worker_run(index: int) -> dict[str, Any]:
+    return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index)
+
+
+def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int) -> dict[str, Any]:
+    """One run on a Dask worker (models built once per worker process)."""
+    key = json.dumps(spec_mapping, sort_keys=True)
+    if _WORKER.get("key") != key:
+        _init_worker(spec_mapping, gains)
+        _WORKER["key"] = key
+    return _worker_run(index)
+
+
+# ---------------------------------------------------------------- the campaign
+@dataclass
+class CampaignOutcome:
+    """What :func:`run_campaign` produced."""
+
+    record: dict[str, Any]
+    files: list[Path]
+    completed: int
+    total: int
+
+
+def _read_runs(path: Path, ident: str) -> dict[int, dict[str, Any]]:
+    runs: dict[int, dict[str, Any]] = {}
+    if not path.is_file():
+        return runs
+    lines = path.read_text().splitlines()
+    if not lines:
+        return runs
+    head = json.loads(lines[0])
+    if head.get("campaign_id") != ident:
+        raise UsageError(
+            f"{path}: belongs to another campaign ({head.get('campaign_id')}), not {ident}; "
+            "run without --resume to start a new one"
+        )
+    for line in lines[1:]:
+        try:
+            rec = json.loads(line)
+        except json.JSONDecodeError:
+            break  # a run cut short while being written: it is redone
+        runs[int(rec["index"])] = rec
+    return runs
+
+
+def run_campaign(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any] | None = None,
+    workers: int = 0,
+    dask_scheduler: str | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+    limit: int | None = None,
+) -> CampaignOutcome:
+    """Run (or complete) the spec's campaign; write runs, aggregate and CSV.
+
+    Parameters
+    ----------
+    spec:
+        A spec with a ``campaign`` section.
+    out_dir:
+        Where ``campaign-runs.jsonl``, ``campaign.json`` and ``campaign-runs.csv`` go.
+    gains:
+        PI observer gains; without them only the DOB is assessed.
+    workers:
+        Local processes (0 = one per core; 1 = in this process).
+    dask_scheduler:
+        Address of a Dask distributed scheduler to run on instead.
+    resume:
+        Keep the runs already in ``campaign-runs.jsonl`` and do the rest.
+    progress:
+        Called as ``progress(done, total)``.
+    limit:
+        Stop after this many new runs (the campaign stays resumable).
+    """
+    camp = _campaign(spec)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ident = campaign_id(spec, gains)
+    path = out_dir / RUNS_FILE
+    done = _read_runs(path, ident) if resume else {}
+    header = {"campaign_id": ident, "spec_sha256": spec.sha256, "runs": camp.runs,
+              "schema_version": CAMPAIGN_SCHEMA_VERSION}
+    # Rewrite the valid part (drops a torn last line), then append.
+    with path.open("w") as fh:
+        fh.write(json.dumps(header, sort_keys=True) + "\n")
+        for i in sorted(done):
+            fh.write(json.dumps(done[i], sort_keys=True) + "\n")
+    todo = [i for i in range(camp.runs) if i not in done]
+    if limit is not None:
+        todo = todo[:limit]
+    start = time.perf_counter()
+    total = camp.runs
+    count = len(done)
+    with path.open("a") as fh:
+        for rec in _execute(spec, gains, todo, workers, dask_scheduler):
+            fh.write(json.dumps(rec, sort_keys=True) + "\n")
+            fh.flush()
+            done[int(rec["index"])] = rec
+            count += 1
+            if progress:
+                progress(count, total)
+    runs = [done[i] for i in sorted(done)]
+    record = aggregate(spec, runs, gains is not None)
+    record["footer"] = {"wall_time_s": time.perf_counter() - start, "new_runs": len(todo),
+                        "workers": "dask" if dask_scheduler else (workers or os.cpu_count())}
+    files = [path]
+    if len(runs) == total:
+        atomic_write_json(out_dir / "campaign.json", record)
+        atomic_write_bytes(out_dir / "campaign-runs.csv", _csv(runs, scales(camp)).encode())
+        files += [out_dir / "campaign.json", out_dir / "campaign-runs.csv"]
+    return CampaignOutcome(record, files, len(runs), total)
+
+
+def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], workers: int,
+             dask_scheduler: str | None) -> Iterable[dict[str, Any]]:
+    if not todo:
+        return
+    mapping = spec.to_mapping()
+    if dask_scheduler:
+        try:
+            from distributed import Client, as_completed
+        except ImportError as exc:  # optional dependency
+            raise UsageError("--dask-scheduler needs the 'distributed' package "
+                             "(pip install 'loadwatch[dask]')") from exc
+        with Client(dask_scheduler) as client:
+            futures = client.map(dask_run, [mapping] * len(todo), [gains] * len(todo), todo,
+                                 pure=False)
+            for fut in as_completed(futures):
+                yield fut.result()
+        return
+    n_workers = workers or (os.cpu_count() or 1)
+    if n_workers == 1:
+        _init_worker(mapping, gains)
+        for i in todo:
+            yield _worker_run(i)
+        return
+    from concurrent.futures import ProcessPoolExecutor, as_completed as done_first
+
+    with ProcessPoolExecutor(max_workers=n_workers, initializer=_init_worker,
+                             initargs=(mapping, gains)) as pool:
+        futures = [pool.submit(_worker_run, i) for i in todo]
+        for fut in done_first(futures):
+            yield fut.result()
+
+
+# ---------------------------------------------------------------- aggregation
+def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dict[str, Any]:
+    """ROC curves, delay distributions, isolation, and the designed thresholds."""
+    camp = _campaign(spec)
+    grid = scales(camp)
+    n = spec.n_joints
+    healthy = [r for r in runs if r["fault"] is None]
+    faulty = [r for r in runs if r["fault"] is not None]
+    names = sorted({name for r in runs for name in r["observers"]})
+    out: dict[str, Any] = {
+        "schema_version": CAMPAIGN_SCHEMA_VERSION,
+        "kind": "loadwatch.campaign",
+        "package_version": __version__,
+        "spec_name": spec.name,
+        "spec_sha256": spec.sha256,
+        "spec": spec.to_mapping(),
+        "runs": len(runs),
+        "healthy_runs": len(healthy),
+        "faulty_runs": len(faulty),
+        "controller": camp.controller,
+        "threshold_scales": grid.tolist(),
+        "false_alarm_target": camp.false_alarm_target,
+        "plant_parameters": list(PLANT_PARAMETERS),
+        "observers": {},
+    }
+    for name in names:
+        peaks = np.array([r["observers"][name]["fa_peak"] for r in healthy]).reshape(-1, n)
+        fa_joint = (peaks[:, :, None] > grid[None, None, :]).mean(axis=0) if len(healthy) else np.zeros((n, grid.size))
+        fa_any = (peaks.max(axis=1)[:, None] > grid[None, :]).mean(axis=0) if len(healthy) else np.zeros(grid.size)
+        delays = np.array([[np.nan if d is None else d for d in r["observers"][name]["delay_s"]]
+                           for r in faulty]).reshape(-1, grid.size)
+        isolated = np.array([r["observers"][name]["isolated"] for r in faulty], dtype=bool).reshape(-1, grid.size)
+        detected = ~np.isnan(delays)
+        kinds = np.array([r["fault"]["kind"] for r in faulty])
+        mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
+        roc = {
+            "false_alarm_rate": fa_any.tolist(),
+            "false_alarm_rate_per_joint": fa_joint.tolist(),
+            "detection_rate": detected.mean(axis=0).tolist() if len(faulty) else [],
+            "isolation_rate": (detected & isolated).mean(axis=0).tolist() if len(faulty) else [],
+            "median_delay_s": [_median(delays[:, k]) for k in range(grid.size)],
+        }
+        # Threshold design: per joint the smallest scale whose false-alarm
+        # rate on the healthy runs is at or below the target.
+        chosen = []
+        for j in range(n):
+            ok = np.flatnonzero(fa_joint[j] <= camp.false_alarm_target) if len(healthy) else np.array([])
+            chosen.append(float(grid[ok[0]]) if ok.size else None)
+        design = _performance_at(spec, faulty, name, grid, chosen, delays, isolated, kinds, mags)
+        out["observers"][name] = {"roc": roc, "threshold_design": {"scale_per_joint": chosen, **design}}
+    if has_pi and {"dob", "pi"} <= set(names):
+        out["dominance"] = _dominance(out["observers"]["pi"]["roc"], out["observers"]["dob"]["roc"])
+    return out
+
+
+def _median(values: np.ndarray) -> float | None:
+    v = values[~np.isnan(values)]
+    return float(np.median(v)) if v.size else None
+
+
+def _performance_at(spec: DesignSpec, faulty: list[dict[str, Any]], name: str, grid: np.ndarray,
+                    chosen: list[float | None], delays: np.ndarray, isolated: np.ndarray,
+                    kinds: np.ndarray, mags: np.ndarray) -> dict[str, Any]:
+    """Detection, delay and isolation at the chosen thresholds, per kind and magnitude."""
+    if not faulty or any(c is None for c in chosen):
+        return {"by_kind": {}, "by_magnitude": [], "delays_s": {}}
+    # A fault on joint j is judged at joint j's chosen scale; a collision at the largest.
+    cols = []
+    for r in faulty:
+        f = r["fault"]
+        s = chosen[f["joint"] - 1] if "joint" in f else max(chosen)
+        cols.append(int(np.argmin(np.abs(grid - s))))
+    idx = np.arange(len(faulty))
+    d = delays[idx, cols]
+    iso = isolated[idx, cols]
+    by_kind = {}
+    delays_by_kind = {}
+    for kind in sorted(set(kinds.tolist())):
+        m = kinds == kind
+        dk = d[m]
+        by_kind[kind] = {
+            "runs": int(m.sum()),
+            "detection_rate": float(np.mean(~np.isnan(dk))),
+            "isolation_rate": float(np.mean(~np.isnan(dk) & iso[m])),
+            "delay_quantiles_s": _quantiles(dk),
+        }
+        delays_by_kind[kind] = sorted(float(v) for v in dk[~np.isnan(dk)])
+    edges = [0.1, 0.25, 0.5, 1.0, 1.5, 2.0 + 1e-9]
+    by_mag = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (kinds != "collision") & (mags >= lo) & (mags < hi)
+        if m.any():
+            by_mag.append({"magnitude": [lo, min(hi, 2.0)], "runs": int(m.sum()),
+                           "detection_rate": float(np.mean(~np.isnan(d[m]))),
+                           "median_delay_s": _median(d[m])})
+    return {"by_kind": by_kind, "by_magnitude": by_mag, "delays_s": delays_by_kind}
+
+
+def _quantiles(values: np.ndarray) -> dict[str, float] | None:
+    v = values[~np.isnan(values)]
+    if not v.size:
+        return None
+    q = np.quantile(v, [0.1, 0.5, 0.9, 1.0])
+    return {"p10": float(q[0]), "p50": float(q[1]), "p90": float(q[2]), "max": float(q[3])}
+
+
+def _dominance(pi: dict[str, Any], dob: dict[str, Any]) -> dict[str, Any]:
+    """Does the PI observer's ROC lie on or above the DOB's?
+
+    Both curves are compared as detection rate versus false-alarm rate: for
+    each false-alarm level reached by the DOB, the PI's best detection rate
+    at a false-alarm rate no higher than it.
+    """
+    def best(roc: dict[str, Any], level: float) -> float:
+        fa = np.array(roc["false_alarm_rate"])
+        dr = np.array(roc["detection_rate"])
+        ok = fa <= level + 1e-12
+        return float(dr[ok].max()) if ok.any() else 0.0
+
+    levels = sorted(set(dob["false_alarm_rate"]))
+    worse = [lvl for lvl in levels if best(pi, lvl) < best(dob, lvl) - 1e-12]
+    return {"dominates": not worse, "false_alarm_levels_where_not": worse,
+            "note": "" if not worse else "the PI observer detects less than the DOB at these "
+            "false-alarm rates; see the delay distributions and the per-kind table"}
+
+
+def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
+    """One row per run and observer; delays and isolation at the spec's thresholds."""
+    k = int(np.argmin(np.abs(grid - 1.0)))  # the grid point nearest to scale 1
+    buf = io.StringIO()
+    fields = ["index", "healthy", "fault_kind", "fault_joint", "fault_magnitude", "fault_start_s",
+              "load_scale", "load_noise_scale", "measurement_noise_scale",
+              "err_inertia", "err_mass", "err_friction", "err_load_friction", "observer",
+              "fa_peak_max", "delay_at_scale_1_s", "isolated_at_scale_1"]
+    w = csv.writer(buf, lineterminator="\n")
+    w.writerow(fields)
+    for r in runs:
+        f = r["fault"] or {}
+        for name, o in sorted(r["observers"].items()):
+            peak = max(o.get("fa_peak", o.get("fa_peak_before_onset", [0.0])))
+            delay = iso = ""
+            if "delay_s" in o:
+                delay = o["delay_s"]
+                iso = o["isolated"]
+            w.writerow([
+                r["index"], r["healthy"], f.get("kind", ""), f.get("joint", ""),
+                f"{f['magnitude']:.6g}" if "magnitude" in f else "", f"{f['start_s']:.6g}" if f else "",
+                f"{r['load_scale']:.6g}", f"{r['load_noise_scale']:.6g}",
+                f"{r['measurement_noise_scale']:.6g}",
+                *(f"{r['plant_error'][g]:.6g}" for g in ("inertia", "mass", "friction", "load_friction")),
+                name, f"{peak:.6g}",
+                "" if delay == "" else ("" if delay[k] is None else f"{delay[k]:.6g}"),
+                "" if iso == "" else iso[k],
+            ])
+    return buf.getvalue()

@@ -1,0 +1,389 @@
+"""The design report: ``report.html`` (self-contained) and ``report.md`` from the records.
+
+Everything comes from the JSON records in a run directory -- ``design.json``,
+``sim.json`` (with ``traces.json`` for its figures) and ``campaign.json`` --
+so a report can be re-rendered at any time without re-running anything.  The
+output is deterministic: fixed section order, a fixed number format and
+figures drawn from the records with fixed metadata; versions, the command line
+and timings go to a footer (between ``<!-- footer -->`` markers), which
+comparisons skip.  A missing record gives a section that says so; a failed
+design still gets every section, explaining why.
+"""
+
+from __future__ import annotations
+
+import base64
+import io
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from design import __version__  # noqa: E402
+from design.figures import loads_figure, tracking_figure, trajectory_figure  # noqa: E402
+from design.records import atomic_write_bytes, read_json  # noqa: E402
+
+__all__ = ["FOOTER_MARK", "Report", "render_report", "sanity_flags"]
+
+FOOTER_MARK = "<!-- footer -->"
+_META = {"Software": None}
+
+
+def num(value: Any, unit: str = "", digits: int = 4) -> str:
+    """The report's number format: ``digits`` significant digits, unit appended."""
+    if value is None:
+        return "–"
+    if isinstance(value, bool):
+        return "yes" if value else "no"
+    if isinstance(value, int):
+        text = str(value)
+    elif isinstance(value, float):
+        if not math.isfinite(value):
+            return "–"
+        text = f"{value:.{digits}g}"
+    else:
+        text = str(value)
+    return f"{text} {unit}".strip()
+
+
+def ms(value: float | None) -> str:
+    """Seconds shown in milliseconds."""
+    return "–" if value is None else f"{1e3 * value:.0f} ms"
+
+
+@dataclass
+class Figure:
+    """One figure of the report."""
+
+    key: str
+    caption: str
+    png: bytes
+
+    @property
+    def data_uri(self) -> str:
+        """``data:image/png;base64,...`` for the self-contained HTML."""
+        return "data:image/png;base64," + base64.b64encode(self.png).decode()
+
+
+def _png(draw: Callable[[Any], None]) -> bytes:
+    buf = io.BytesIO()
+    draw(buf)
+    return buf.getvalue()
+
+
+def _fig_bytes(fig: Any) -> bytes:
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=100, metadata=_META)
+    plt.close(fig)
+    return buf.getvalue()
+
+
+# ------------------------------------------------------------------ figures
+def partition_map(design: dict[str, Any]) -> bytes | None:
+    """The full-pattern cells as a map: q2 cells x speed cells, coloured by objective."""
+    cells = [c for c in design["cells"] if len(c["observable"]) == design["model"]["n_joints"]]
+    if not cells:
+        return None
+    cols = sorted({tuple(c["config_index"]) for c in cells})
+    rows = sorted({tuple((s["sign"], s["index"]) for s in c["speed"]) for c in cells})
+    grid = np.full((len(rows), len(cols)), np.nan)
+    failed = []
+    for c in cells:
+        i = rows.index(tuple((s["sign"], s["index"]) for s in c["speed"]))
+        j = cols.index(tuple(c["config_index"]))
+        if c["status"] == "verified" and c["objective_Nm"] is not None:
+            grid[i, j] = c["objective_Nm"]
+        else:
+            failed.append((i, j))
+    fig, ax = plt.subplots(figsize=(8, 0.32 * len(rows) + 1.6))
+    im = ax.imshow(grid, aspect="auto", cmap="viridis", origin="lower")
+    for i, j in failed:
+        ax.plot(j, i, "x", color="red", ms=9, mew=2)
+    q2 = [f"[{c['config_rad'][0][0]:.2f}, {c['config_rad'][0][1]:.2f}]" for c in
+          [next(x for x in cells if tuple(x["config_index"]) == col) for col in cols]]
+    ax.set_xticks(range(len(cols)), q2, rotation=30, fontsize=7)
+    labels = []
+    for r in rows:
+        cell = next(x for x in cells if tuple((s["sign"], s["index"]) for s in x["speed"]) == r)
+        labels.append("  ".join(
+            f"v{s['joint']}{'+' if s['sign'] > 0 else '-'}[{s['range_rad_s'][0]:g},{s['range_rad_s'][1]:g}]"
+            for s in cell["speed"]))
+    ax.set_yticks(range(len(rows)), labels, fontsize=7)
+    ax.set_xlabel("q2 cell (rad)")
+    fig.colorbar(im, ax=ax, label=f"{design['options']['formulation']} objective (Nm)")
+    ax.set_title("Partition, all joints observable (red x: no verified gain)", fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
+def poles_figure(design: dict[str, Any]) -> bytes | None:
+    """Continuous error poles of every verified cell, coloured by objective."""
+    pts, col = [], []
+    for c in design["cells"]:
+        if c["status"] == "verified" and "poles_continuous_rad_s" in c:
+            for re_, im_ in c["poles_continuous_rad_s"]:
+                pts.append((re_, im_))
+                col.append(c["objective_Nm"])
+    if not pts:
+        return None
+    p = np.array(pts)
+    opt = design["options"]
+    r, alpha = opt["pole_disk_radius_rad_s"], opt["decay_rate_rad_s"]
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    sc = ax.scatter(p[:, 0], p[:, 1], c=col, s=10, cmap="viridis")
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax.plot(-r + r * np.cos(th), r * np.sin(th), color="0.5", lw=0.8, label=f"disk |s + {r:g}| < {r:g}")
+    ax.axvline(-alpha, color="tab:red", lw=0.8, ls="--", label=f"decay {alpha:g} rad/s")
+    ax.set_xlabel("Re (rad/s)")
+    ax.set_ylabel("Im (rad/s)")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=7, loc="upper left")
+    fig.colorbar(sc, ax=ax, label="objective (Nm)")
+    ax.set_title("Error-dynamics poles per cell (torque coordinates)", fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
+def roc_figure(campaign: dict[str, Any]) -> bytes:
+    """Detection rate against false-alarm rate as the threshold scale varies."""
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    styles = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)")}
+    grid = np.array(campaign["threshold_scales"])
+    for name, obs in campaign["observers"].items():
+        color, label = styles.get(name, ("tab:purple", name))
+        roc = obs["roc"]
+        fa, dr = np.array(roc["false_alarm_rate"]), np.array(roc["detection_rate"])
+        ax.plot(fa, dr, "-o", ms=2.5, color=color, label=label)
+        chosen = [s for s in obs["threshold_design"]["scale_per_joint"] if s is not None]
+        if chosen:
+            k = int(np.argmin(np.abs(grid - max(chosen))))
+            ax.plot(fa[k], dr[k], "*", ms=12, color=color)
+    ax.set_xlabel("false-alarm rate (healthy runs)")
+    ax.set_ylabel("detection rate (faulty runs)")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8, loc="lower right")
+    ax.set_title("ROC over the threshold scale (star: designed threshold)", fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
+def delay_figure(campaign: dict[str, Any]) -> bytes | None:
+    """Empirical distribution of detection delays at the designed thresholds."""
+    series = []
+    for name, obs in campaign["observers"].items():
+        for kind, delays in sorted(obs["threshold_design"].get("delays_s", {}).items()):
+            if delays:
+                series.append((name, kind, np.sort(np.array(delays))))
+    if not series:
+        return None
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    colors = {"dob": "tab:blue", "pi": "tab:green"}
+    dashes = {"step": "-", "ramp": "--", "collision": ":"}
+    for name, kind, d in series:
+        ax.step(1e3 * d, np.arange(1, d.size + 1) / d.size, where="post",
+                color=colors.get(name, "tab:purple"), ls=dashes.get(kind, "-."), label=f"{name} {kind}")
+    ax.set_xscale("log")
+    ax.set_xlabel("detection delay (ms)")
+    ax.set_ylabel("fraction of detected faults")
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=7)
+    ax.set_title("Detection delays at the designed thresholds", fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
+# ------------------------------------------------------------------ checks and flags
+def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None) -> list[str]:
+    """Places where the spec's own claims or choices do not hold up."""
+    flags = []
+    kd = spec["observers"]["dob"]["kd_rad_s"]
+    cut = [k / (2 * math.pi) for k in kd]
+    flags.append(
+        "DOB bandwidth k_d = " + ", ".join(f"{k:g}" for k in kd) + " rad/s is a first-order cutoff of "
+        + ", ".join(f"{c:.2g}" for c in cut) + " Hz (k_d / 2 pi); the paper calls k_d = 25 'around "
+        "10 Hz', which would need k_d = 63 rad/s."
+    )
+    mm = spec["controller"]["mismatch"]
+    for section, bounds in (("lmi.model_error_bounds", (spec.get("lmi") or {}).get("model_error_bounds")),
+                            ("detector.threshold.bounds", spec["detector"]["threshold"].get("bounds"))):
+        if bounds:
+            short = [g for g in ("inertia", "mass", "friction", "load_friction") if bounds[g] < abs(mm[g])]
+            if short:
+                flags.append(f"{section} is smaller than the simulated model error in "
+                             + ", ".join(f"{g} ({bounds[g]:g} < |{mm[g]:g}|)" for g in short)
+                             + ": the design is not guaranteed for what is simulated.")
+    ts = spec["controller"]["sample_time_s"]
+    for name, gains in spec["controller"]["gains"].items():
+        if gains:
+            w = max(math.sqrt(kp) for kp in gains["kp_1_s2"])
+            if w * ts > 0.2:
+                flags.append(f"controller {name}: error bandwidth about {w:.3g} rad/s is a large "
+                             f"fraction of the sample rate (w T = {w * ts:.2g}); the continuous design may not hold.")
+    fr = spec["friction"]["joints"]
+    band = spec["observers"]["band"]
+    for i, (j, enter) in enumerate(zip(fr, band["enter_rad_s"], strict=False)):
+        if enter < 2 * j["qs_rad_s"]:
+            flags.append(f"joint {i + 1}: the band's enter speed {enter:g} rad/s is below 2 qs = "
+                         f"{2 * j['qs_rad_s']:g} rad/s: estimates start in the Stribeck region, "
+                         "where eq 8 fits friction least.")
+    if design is not None:
+        st = design["summary"]["statuses"]
+        bad = sum(v for k, v in st.items() if k != "verified")
+        if bad:
+            flags.append(f"{bad} of {design['summary']['cells']} cells have no verified gain: the PI "
+                         "observer holds its estimate there (see Synthesis).")
+    return flags
+
+
+# ------------------------------------------------------------------ the report
+@dataclass
+class Report:
+    """Rendered report and its figures."""
+
+    html: str
+    markdown: str
+    figures: list[Figure]
+    passed: bool
+
+
+def _load(run_dir: Path, name: str) -> dict[str, Any] | None:
+    path = run_dir / name
+    return read_json(path) if path.is_file() else None
+
+
+def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
+                    campaign: dict[str, Any] | None) -> list[dict[str, Any]]:
+    rows = []
+    if design is not None:
+        s = design["summary"]
+        rows.append({"name": "cells verified", "value": f"{s['statuses'].get('verified', 0)}/{s['cells']}",
+                     "limit": f"{s['cells']}/{s['cells']}", "passed": s["all_verified"],
+                     "source": "design.json (synthesis, verification)"})
+    if sim is not None:
+        for c in sim["checks"]:
+            if c["name"] == "detection_delay_s":
+                value, limit = ms(c["worst"]), ms(c["limit"])
+            elif c["name"] in ("events_detected", "isolation"):
+                # Worst fraction over the runs.
+                value, limit = f"{100 * c['worst']:.0f} %", "100 %"
+            else:
+                value, limit = num(c["worst"]), num(c["limit"])
+            rows.append({"name": c["name"], "value": value, "limit": limit,
+                         "passed": c["passed"], "source": f"sim.json ({c['source']})"})
+    if campaign is not None:
+        for name, obs in sorted(campaign["observers"].items()):
+            chosen = obs["threshold_design"]["scale_per_joint"]
+            ok = all(c is not None for c in chosen)
+            rows.append({"name": f"{name}: thresholds meet the false-alarm target",
+                         "value": ", ".join(num(c) for c in chosen),
+                         "limit": f"FA <= {num(campaign['false_alarm_target'])}",
+                         "passed": ok, "source": "campaign.json (threshold design)"})
+    return rows
+
+
+def render_report(run_dir: Path, *, command: str = "") -> Report:
+    """Render the report of ``run_dir`` from its records (nothing is written)."""
+    run_dir = Path(run_dir)
+    design = _load(run_dir, "design.json")
+    sim = _load(run_dir, "sim.json")
+    campaign = _load(run_dir, "campaign.json")
+    traces = _load(run_dir, "traces.json")
+    spec = next((r["spec"] for r in (sim, design, campaign) if r is not None and "spec" in r), None)
+    if spec is None:
+        raise FileNotFoundError(f"{run_dir}: no design.json, sim.json or campaign.json to report on")
+    figures: list[Figure] = []
+
+    def add(key: str, caption: str, png: bytes | None) -> None:
+        if png is not None:
+            figures.append(Figure(key, caption, png))
+
+    if design is not None:
+        add("partition", "Cells of the partition with all joints observable, coloured by the "
+            "certified objective (load-estimate error bound); red crosses mark cells without a "
+            "verified gain.", partition_map(design))
+        add("poles", "Error-dynamics poles of every verified cell, with the pole disk and the "
+            "decay rate the LMIs impose.", poles_figure(design))
+    if sim is not None and traces is not None:
+        runs = traces["runs"]
+        scen = [s["name"] for s in spec["simulation"]["scenarios"]]
+        variants = sim["controllers"]
+        first = f"{scen[0]}/{variants[0]}"
+        if first in runs:
+            add("trajectories", f"Realised joint trajectories, {scen[0]} (paper Figure 2).",
+                _png(lambda b: trajectory_figure(runs[first], b, f"{spec['name']}: joint trajectories")))
+        for name in scen:
+            by_ctrl = {v: runs[f"{name}/{v}"] for v in variants if f"{name}/{v}" in runs}
+            if by_ctrl:
+                add(f"loads-{name}", f"{name}: true loads, estimates and thresholds per joint; shaded: "
+                    "low-velocity band; red ticks: alarms (paper Figures 3, 5, 7).",
+                    _png(lambda b, bc=by_ctrl, nm=name: loads_figure(bc, b, f"{spec['name']} / {nm}",
+                                                                     sim["observers"])))
+                add(f"tracking-{name}", f"{name}: position tracking errors, PD beside PID "
+                    "(paper Figures 4, 6).",
+                    _png(lambda b, bc=by_ctrl, nm=name: tracking_figure(bc, b, f"{spec['name']} / {nm}")))
+    if campaign is not None:
+        add("roc", "Detection rate against false-alarm rate over the campaign, as the threshold "
+            "scale varies; stars: the designed thresholds.", roc_figure(campaign))
+        add("delays", "Distribution of detection delays at the designed thresholds, per observer "
+            "and fault kind.", delay_figure(campaign))
+    checks = _summary_checks(design, sim, campaign)
+    passed = all(c["passed"] for c in checks) and bool(checks)
+    context = {
+        "spec": spec,
+        "design": design,
+        "sim": sim,
+        "campaign": campaign,
+        "checks": checks,
+        "passed": passed,
+        "flags": sanity_flags(spec, design),
+        "figures": {f.key: f for f in figures},
+        "figure_list": figures,
+        "num": num,
+        "ms": ms,
+        "footer": {
+            "version": __version__,
+            "command": command,
+            "records": [n for n in ("design.json", "sim.json", "campaign.json")
+                        if (run_dir / n).is_file()],
+            "synthesis_time_s": None if design is None else design["footer"]["wall_time_s"],
+            "validation_time_s": None if sim is None else sim["footer"]["wall_time_s"],
+        },
+        "footer_mark": FOOTER_MARK,
+    }
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("design", "templates"),
+        autoescape=jinja2.select_autoescape(["html"]),
+        undefined=jinja2.StrictUndefined,
+        trim_blocks=True,
+        lstrip_blocks=True,
+        keep_trailing_newline=True,
+    )
+    env.filters["num"] = num
+    env.filters["ms"] = ms
+    html = env.get_template("report.html.j2").render(**context)
+    md = env.get_template("report.md.j2").render(**context)
+    return Report(html, md, figures, passed)
+
+
+def write_report(run_dir: Path, *, command: str = "") -> tuple[Report, list[Path]]:
+    """Render and write ``report.html``, ``report.md`` and ``report-figures/*.png``."""
+    run_dir = Path(run_dir)
+    report = render_report(run_dir, command=command)
+    files = []
+    for f in report.figures:
+        path = run_dir / "report-figures" / f"{f.key}.png"
+        atomic_write_bytes(path, f.png)
+        files.append(path)
+    atomic_write_bytes(run_dir / "report.html", report.html.encode())
+    atomic_write_bytes(run_dir / "report.md", report.markdown.encode())
+    return report, [run_dir / "report.html", run_dir / "report.md", *files]

@@ -1,0 +1,252 @@
+"""Campaigns (workers, resume, Dask) and reports (determinism, sections, browser)."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from design.cli import main
+from design.report import FOOTER_MARK, render_report
+from design.spec import load_spec
+
+SECTIONS = ["Summary", "Spec", "Model", "Synthesis", "Verification", "Closed loop", "Campaign", "Sanity flags"]
+
+
+def small_spec(tmp: Path, runs: int = 6, **friction2) -> Path:
+    """paper-2dof with a coarse partition, two scenarios and a short campaign."""
+    doc = {
+        "schema_version": 1,
+        "extends": "paper-2dof",
+        "name": "small",
+        "scheduling": {
+            "configuration": [{"joint": 2, "breakpoints_rad": [-3.1415926535, 0.0, 3.1415926535]}],
+            "speed": [{"joint": 1, "breakpoints_rad_s": [0.05, 1.5]},
+                      {"joint": 2, "breakpoints_rad_s": [0.05, 1.5]}],
+        },
+        "campaign": {
+            "runs": runs,
+            "duration_s": 3.0,
+            "faults": {"onset_s": {"lo": 1.0, "hi": 1.5}, "duration_s": {"lo": 0.5, "hi": 1.0}},
+        },
+    }
+    base = load_spec(example="paper-2dof").to_mapping()
+    doc["simulation"] = {"scenarios": [s for s in base["simulation"]["scenarios"]
+                                        if s["name"] in ("paper-overloads", "healthy")]}
+    if friction2:
+        joints = base["friction"]["joints"]
+        joints[1].update(friction2)
+        doc["friction"] = {"joints": joints}
+    path = tmp / "small.yaml"
+    path.write_text(yaml.safe_dump(doc))
+    return path
+
+
+@pytest.fixture(scope="module")
+def small_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("small")
+    spec = small_spec(tmp)
+    out = tmp / "out"
+    code = main(["run", str(spec), "--out", str(out), "--quiet", "--workers", "2"])
+    return code, spec, out
+
+
+@pytest.fixture(scope="module")
+def infeasible_run(tmp_path_factory):
+    """Joint 2 without load-dependent friction: its load is unobservable."""
+    tmp = tmp_path_factory.mktemp("infeasible")
+    spec = small_spec(tmp, runs=2, F_CL=0.0, F_SCL=0.0)
+    out = tmp / "out"
+    code = main(["run", str(spec), "--out", str(out), "--quiet", "--workers", "1"])
+    return code, spec, out
+
+
+def _strip_footer(text: str) -> str:
+    return text.split(FOOTER_MARK)[0]
+
+
+# ------------------------------------------------------------------ run and report
+def test_run_produces_every_record_and_the_report(small_run):
+    code, _, out = small_run
+    assert code == 0
+    for name in ("design.json", "gains.json", "sim.json", "traces.json", "campaign.json",
+                 "campaign-runs.csv", "campaign-runs.jsonl", "report.html", "report.md"):
+        assert (out / name).is_file(), name
+    html = (out / "report.html").read_text()
+    for section in SECTIONS:
+        assert f">{section}</h2>" in html
+    # Self-contained: figures embedded, nothing fetched from anywhere.
+    assert html.count("data:image/png;base64,") >= 8
+    assert "http://" not in html and "https://" not in html
+    md = (out / "report.md").read_text()
+    for section in SECTIONS:
+        assert f"## {section}" in md
+    for link in [line.split("](")[1].rstrip(")") for line in md.splitlines() if line.startswith("![")]:
+        assert (out / link).is_file()
+
+
+def test_report_is_deterministic(small_run, tmp_path):
+    _, _, out = small_run
+    first = render_report(out, command="a")
+    again = render_report(out, command="b")
+    assert _strip_footer(first.html) == _strip_footer(again.html)
+    assert _strip_footer(first.markdown) == _strip_footer(again.markdown)
+    assert first.html != again.html  # the footer does carry the command
+    # Same records elsewhere: same bytes.
+    copy = tmp_path / "copy"
+    copy.mkdir()
+    for name in ("design.json", "sim.json", "traces.json", "campaign.json"):
+        shutil.copy(out / name, copy / name)
+    assert _strip_footer(render_report(copy).html) == _strip_footer(first.html)
+    assert [f.png for f in render_report(copy).figures] == [f.png for f in first.figures]
+
+
+def test_report_command_rerenders_from_records(small_run):
+    _, _, out = small_run
+    before = (out / "report.md").read_text()
+    (out / "report.md").unlink()
+    assert main(["report", str(out)]) == 0
+    assert _strip_footer((out / "report.md").read_text()) == _strip_footer(before)
+
+
+def test_infeasible_design_still_gets_a_full_report(infeasible_run):
+    code, _, out = infeasible_run
+    assert code == 3
+    html = (out / "report.html").read_text()
+    for section in SECTIONS:
+        assert f">{section}</h2>" in html
+    assert "FAIL" in html
+    assert "Cells without a verified gain" in html
+    assert "not observable" in html  # the diagnosis reaches the reader
+    design = json.loads((out / "design.json").read_text())
+    assert design["summary"]["statuses"]["infeasible"] > 0
+
+
+def test_report_of_an_empty_directory_is_a_usage_error(tmp_path, capsys):
+    assert main(["report", str(tmp_path)]) == 2
+    assert "no design.json" in capsys.readouterr().err
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
+def test_report_renders_in_a_headless_browser(small_run, tmp_path):
+    _, _, out = small_run
+    cmd = [
+        "chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+        "--no-first-run", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", f"--user-data-dir={tmp_path / 'profile'}", "--virtual-time-budget=5000",
+        "--dump-dom", (out / "report.html").resolve().as_uri(),
+    ]
+    dom = subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True).stdout
+    total = int(dom.split('data-images-total="')[1].split('"')[0])
+    loaded = int(dom.split('data-images-loaded="')[1].split('"')[0])
+    assert total >= 8 and loaded == total  # every embedded figure decoded
+    shot = tmp_path / "shot.png"
+    subprocess.run(cmd[:-2] + [f"--screenshot={shot}", "--window-size=1280,2000",
+                               (out / "report.html").resolve().as_uri()],
+                   capture_output=True, timeout=120, check=True)
+    assert shot.stat().st_size > 50_000
+
+
+# ------------------------------------------------------------------ campaigns
+def _runs(path: Path) -> dict[int, dict]:
+    lines = path.read_text().splitlines()[1:]
+    out = {}
+    for line in lines:
+        rec = json.loads(line)
+        rec.pop("wall_time_s")
+        out[rec["index"]] = rec
+    return out
+
+
+@pytest.fixture(scope="module")
+def campaign_setup(small_run):
+    from design.spec import load_spec as load
+
+    _, spec_path, out = small_run
+    spec = load(spec_path)
+    gains = json.loads((out / "gains.json").read_text())
+    return spec, gains, _runs(out / "campaign-runs.jsonl")
+
+
+def test_campaign_is_independent_of_the_number_of_workers(campaign_setup, tmp_path):
+    from design.campaign import run_campaign
+
+    spec, gains, parallel = campaign_setup
+    serial = run_campaign(spec, tmp_path, gains=gains, workers=1)
+    assert serial.completed == spec.campaign.runs
+    assert _runs(tmp_path / "campaign-runs.jsonl") == parallel
+
+
+def test_campaign_records_roc_and_threshold_design(small_run):
+    _, _, out = small_run
+    rec = json.loads((out / "campaign.json").read_text())
+    assert rec["runs"] == 6 and rec["healthy_runs"] + rec["faulty_runs"] == 6
+    for name in ("dob", "pi"):
+        roc = rec["observers"][name]["roc"]
+        fa = roc["false_alarm_rate"]
+        assert len(fa) == len(rec["threshold_scales"])
+        assert all(a >= b for a, b in zip(fa, fa[1:], strict=False))  # monotone in the scale
+        chosen = rec["observers"][name]["threshold_design"]["scale_per_joint"]
+        for j, s in enumerate(chosen):
+            if s is not None:
+                k = rec["threshold_scales"].index(s)
+                assert roc["false_alarm_rate_per_joint"][j][k] <= rec["false_alarm_target"]
+    assert "dominance" in rec
+
+
+def test_campaign_resumes_after_being_killed(campaign_setup, small_run, tmp_path):
+    spec, _, reference = campaign_setup
+    _, spec_path, out = small_run
+    shutil.copy(out / "gains.json", tmp_path / "gains.json")
+    cmd = [sys.executable, "-m", "design.cli", "validate", str(spec_path), "--out", str(tmp_path),
+           "--campaign", "--workers", "1", "--quiet"]
+    env = dict(os.environ)
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    runs_file = tmp_path / "campaign-runs.jsonl"
+    deadline = time.time() + 240
+    while time.time() < deadline:
+        if runs_file.is_file() and len(runs_file.read_text().splitlines()) >= 3:  # header + 2 runs
+            break
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait()
+    partial = _runs(runs_file)
+    assert 2 <= len(partial) < spec.campaign.runs
+    assert not (tmp_path / "campaign.json").exists()
+    code = main(["validate", str(spec_path), "--out", str(tmp_path), "--campaign", "--resume",
+                 "--workers", "1", "--quiet"])
+    assert code == 0
+    assert _runs(runs_file) == reference
+    assert (tmp_path / "campaign.json").is_file()
+
+
+def test_campaign_on_a_dask_local_cluster_equals_the_local_run(campaign_setup, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    from design.campaign import run_campaign
+
+    spec, gains, reference = campaign_setup
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        run_campaign(spec, tmp_path, gains=gains, dask_scheduler=cluster.scheduler_address)
+    assert _runs(tmp_path / "campaign-runs.jsonl") == reference
+
+
+def test_resume_refuses_another_campaigns_runs(campaign_setup, small_run, tmp_path):
+    from design.campaign import run_campaign
+    from design.errors import UsageError
+
+    spec, gains, _ = campaign_setup
+    _, _, out = small_run
+    shutil.copy(out / "campaign-runs.jsonl", tmp_path / "campaign-runs.jsonl")
+    with pytest.raises(UsageError, match="belongs to another campaign"):
+        run_campaign(spec, tmp_path, gains=None, workers=1, resume=True)
+    del gains
