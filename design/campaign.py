@@ -192,9 +192,12 @@ def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] 
     recovery = spec.checks.recovery_s
     observers: dict[str, Any] = {}
     for name, log in result.monitors.items():
-        ratio = np.abs(log.estimate) / log.limit
-        ratio = np.where(log.observable, ratio, 0.0)
+        ratio = np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0)
+        # Friction cannot make the apparent load negative: below -limit is an
+        # external force (the detector's collision rule).
+        negative = np.where(log.observable, np.maximum(-log.estimate / log.limit, 0.0), 0.0)
         r_p = _sustained(ratio, persistence)
+        n_p = _sustained(negative, persistence)
         rec: dict[str, Any] = {}
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
@@ -211,6 +214,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] 
             isolated: list[bool] = []
             if others:
                 other_max = np.maximum.accumulate(window[:, others].max(axis=1))
+            group = int(round(spec.detector.collision_window_s / ts))
+            neg_window = n_p[onset:stop]
             for s, k in zip(grid, detect, strict=True):
                 if k >= window.shape[0]:
                     delays.append(None)
@@ -218,8 +223,11 @@ def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] 
                     continue
                 delays.append(float(t[onset + k] - fault.start_s))
                 if isinstance(fault, CollisionFault):
-                    # A collision is isolated when it loads several joints at once.
-                    isolated.append(bool((window[k] > s).sum() >= 2))
+                    # Classified a collision as the detector does: several joints
+                    # over the threshold within its window, or a negative crossing.
+                    span = slice(k, min(window.shape[0], k + group + 1))
+                    joints_over = int((window[span] > s).any(axis=0).sum())
+                    isolated.append(joints_over >= 2 or bool((neg_window[span] > s).any()))
                 else:
                     isolated.append(not others or bool(other_max[k] <= s))
             rec["delay_s"] = delays
@@ -462,7 +470,8 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         design = _performance_at(spec, faulty, name, grid, chosen, delays, isolated, kinds, mags)
         out["observers"][name] = {"roc": roc, "threshold_design": {"scale_per_joint": chosen, **design}}
     if has_pi and {"dob", "pi"} <= set(names):
-        out["dominance"] = _dominance(out["observers"]["pi"]["roc"], out["observers"]["dob"]["roc"])
+        out["dominance"] = _dominance(out["observers"]["pi"]["roc"], out["observers"]["dob"]["roc"],
+                                      runs, grid)
     return out
 
 
@@ -517,24 +526,66 @@ def _quantiles(values: np.ndarray) -> dict[str, float] | None:
     return {"p10": float(q[0]), "p50": float(q[1]), "p90": float(q[2]), "max": float(q[3])}
 
 
-def _dominance(pi: dict[str, Any], dob: dict[str, Any]) -> dict[str, Any]:
-    """Does the PI observer's ROC lie on or above the DOB's?
+def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any]],
+               grid: np.ndarray) -> dict[str, Any]:
+    """Does the PI observer's ROC lie on or above the DOB's, and if not, where and why?
 
-    Both curves are compared as detection rate versus false-alarm rate: for
-    each false-alarm level reached by the DOB, the PI's best detection rate
-    at a false-alarm rate no higher than it.
+    Both curves are compared as detection rate versus false-alarm rate: at
+    each false-alarm level the DOB reaches, the PI's best detection rate at a
+    false-alarm rate no higher.  Where the PI falls short, the faulty runs
+    that make the difference are found at the two operating points and
+    described (how many, their magnitudes, and how late the DOB detected them).
     """
-    def best(roc: dict[str, Any], level: float) -> float:
+    def best(roc: dict[str, Any], level: float) -> tuple[float, int]:
         fa = np.array(roc["false_alarm_rate"])
         dr = np.array(roc["detection_rate"])
-        ok = fa <= level + 1e-12
-        return float(dr[ok].max()) if ok.any() else 0.0
+        ok = np.flatnonzero(fa <= level + 1e-12)
+        if not ok.size:
+            return 0.0, -1
+        k = int(ok[np.argmax(dr[ok])])
+        return float(dr[k]), k
 
     levels = sorted(set(dob["false_alarm_rate"]))
-    worse = [lvl for lvl in levels if best(pi, lvl) < best(dob, lvl) - 1e-12]
-    return {"dominates": not worse, "false_alarm_levels_where_not": worse,
-            "note": "" if not worse else "the PI observer detects less than the DOB at these "
-            "false-alarm rates; see the delay distributions and the per-kind table"}
+    worse = []
+    shortfall, where = 0.0, None
+    for lvl in levels:
+        (p_dr, p_k), (d_dr, d_k) = best(pi, lvl), best(dob, lvl)
+        if p_dr < d_dr - 1e-12:
+            worse.append(lvl)
+            if d_dr - p_dr > shortfall:
+                shortfall, where = d_dr - p_dr, (lvl, p_k, d_k)
+    out: dict[str, Any] = {"dominates": not worse, "false_alarm_levels_where_not": worse}
+    if where is None:
+        out["note"] = ""
+        return out
+    lvl, p_k, d_k = where
+    faulty = [r for r in runs if r["fault"] is not None]
+    diff = [r for r in faulty
+            if r["observers"]["dob"]["delay_s"][d_k] is not None
+            and r["observers"]["pi"]["delay_s"][p_k] is None]
+    late = [r["observers"]["dob"]["delay_s"][d_k] for r in diff]
+    mags = [r["fault"].get("magnitude") for r in diff if r["fault"].get("magnitude") is not None]
+    out["largest_shortfall"] = {
+        "false_alarm_rate": lvl, "detection_rate_difference": shortfall,
+        "runs": len(diff), "of": len(faulty),
+        "pi_threshold_scale": float(grid[p_k]), "dob_threshold_scale": float(grid[d_k]),
+        "dob_delays_s": sorted(late), "magnitudes": sorted(mags),
+    }
+    healthy = [r for r in runs if r["fault"] is None]
+    peaks = {name: max((max(r["observers"][name]["fa_peak"]) for r in healthy), default=float("nan"))
+             for name in ("pi", "dob")}
+    out["healthy_peak_ratio"] = peaks
+    median_late = float(np.median(late)) if late else float("nan")
+    out["note"] = (
+        f"largest shortfall at a false-alarm rate of {lvl:.3g}: the PI observer detects "
+        f"{len(diff)} of {len(faulty)} faulty runs fewer ({shortfall:.3g}) at threshold scales "
+        f"{grid[p_k]:.3g} (PI) and {grid[d_k]:.3g} (DOB)"
+        + (f"; those are overloads of +{100 * min(mags):.0f} to +{100 * max(mags):.0f} %" if mags else "")
+        + f", which the DOB detected {median_late:.2g} s after onset (median), not at the onset; "
+        f"the highest healthy peak of |estimate|/threshold is {peaks['pi']:.3g} for the PI "
+        f"observer and {peaks['dob']:.3g} for the DOB, which sets their zero-false-alarm thresholds"
+    )
+    return out
 
 
 def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
