@@ -29,12 +29,14 @@ from observers import (
     PIObserver,
 )
 from sim.closed_loop import CompiledPlant, Scenario
+from sim.fast import CompiledLoop
 from sim.controller import ComputedTorqueController, ModelTerms
 from sim.faults import CollisionFault, Fault, RampFault, StepFault
 from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 
 __all__ = [
     "NumericModels",
+    "build_compiled_loop",
     "build_controller",
     "build_monitors",
     "build_numeric_models",
@@ -182,3 +184,34 @@ def build_scenario(spec: DesignSpec, scenario: ScenarioSpec) -> Scenario:
         faults=tuple(_fault(f) for f in scenario.faults),
         seed=sim.seed,
     )
+
+
+def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop | None:
+    """The whole closed loop compiled into one library (None without a C compiler).
+
+    Links CasADi's code for the plant and the controller's model terms with
+    the exported observers (:mod:`design.export_c`) and the loop driver; the
+    result reproduces :func:`sim.closed_loop.run_closed_loop` with the DOB and
+    the PI observer, at compiled speed.
+    """
+    import jinja2
+
+    from design.errors import CompilerUnavailable
+    from design.export_c import observer_sources
+    from design.native import casadi_source, compile_library
+
+    ts = spec.controller.sample_time_s
+    substeps = int(round(ts / spec.simulation.plant_step_s))
+    truth = true_parameters(spec)
+    tag = f"loadwatch_{spec.sha256[:12]}"
+    functions = [ArmModel.parametric(truth).plant_sample_fun(ts, substeps),
+                 ArmModel(model_parameters(spec)).controller_terms_fun()]
+    driver = jinja2.Environment(loader=jinja2.PackageLoader("design", "templates")).get_template(
+        "closed_loop.c.j2").render()
+    sources = {f"{tag}.c": casadi_source(functions, tag), "closed_loop.c": driver,
+               **observer_sources(gains)}
+    try:
+        lib = compile_library(sources, f"{tag}_loop")
+    except CompilerUnavailable:
+        return None
+    return CompiledLoop(str(lib), spec.n_joints, ts, parameter_vector(truth), with_pi=True)

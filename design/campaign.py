@@ -40,6 +40,7 @@ import numpy as np
 from design import __version__
 from design.assemble import (
     NumericModels,
+    build_compiled_loop,
     build_controller,
     build_monitors,
     build_numeric_models,
@@ -52,6 +53,7 @@ from design.records import atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from sim.closed_loop import Scenario, run_closed_loop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
+from sim.fast import CompiledLoop
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
@@ -160,8 +162,12 @@ def _sustained(ratio: np.ndarray, p: int) -> np.ndarray:
 
 
 def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] | None,
-                 index: int) -> dict[str, Any]:
-    """Simulate run ``index`` and keep its threshold-curve statistics."""
+                 index: int, loop: CompiledLoop | None = None) -> dict[str, Any]:
+    """Simulate run ``index`` and keep its threshold-curve statistics.
+
+    ``loop`` is the compiled closed loop (same results as the Python loop,
+    at compiled speed); without it the Python loop runs.
+    """
     camp = _campaign(spec)
     t0 = time.perf_counter()
     draw = draw_run(spec, index)
@@ -180,11 +186,16 @@ def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] 
         faults=_fault_object(draw.fault),
         seed=int(np.random.SeedSequence(camp.seed, spawn_key=(index, 1)).generate_state(1)[0]),
     )
-    models.plant.set_parameters(true_parameters_of(spec, draw.plant_error))
-    monitors = build_monitors(spec, gains)
-    result = run_closed_loop(models.plant, build_controller(spec, camp.controller, models.terms),
-                             monitors, scenario)
-    models.plant.set_parameters(models.plant.default_parameters)
+    params = true_parameters_of(spec, draw.plant_error)
+    controller = build_controller(spec, camp.controller, models.terms)
+    if loop is not None:
+        result = loop.run(scenario, (controller.kp, controller.kd,
+                                     controller.ki if camp.controller == "pid" else None),
+                          parameters=params)
+    else:
+        models.plant.set_parameters(params)
+        result = run_closed_loop(models.plant, controller, build_monitors(spec, gains), scenario)
+        models.plant.set_parameters(models.plant.default_parameters)
     grid = scales(camp)
     persistence = samples(spec.detector.persistence_s, ts) if spec.detector.persistence_s > 0 else 1
     t = result.t
@@ -267,11 +278,13 @@ def _limit_threads() -> None:
 def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
     _limit_threads()
     spec = spec_from_mapping(spec_mapping)
-    _WORKER.update(spec=spec, gains=gains, models=build_numeric_models(spec))
+    models = build_numeric_models(spec)
+    loop = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
+    _WORKER.update(spec=spec, gains=gains, models=models, loop=loop)
 
 
 def _worker_run(index: int) -> dict[str, Any]:
-    return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index)
+    return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index, _WORKER["loop"])
 
 
 def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int) -> dict[str, Any]:

@@ -73,6 +73,10 @@ def _parser() -> argparse.ArgumentParser:
     _add_campaign_arguments(r)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
+    x.add_argument("dir", metavar="DIR", help="a directory with gains.json")
+    x.add_argument("--out", metavar="OUTDIR", required=True, help="where observer.h and observer.c go")
+
     rep = sub.add_parser("report", help="render DIR/report.html and DIR/report.md from the records")
     rep.add_argument("dir", metavar="DIR", help="a directory with design.json, sim.json or campaign.json")
 
@@ -256,6 +260,14 @@ def _cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return outcome.exit_code
 
 
+def _cmd_export_c(args: argparse.Namespace) -> int:
+    from design.export_c import export_c
+
+    files = export_c(Path(args.dir), Path(args.out))
+    print("wrote " + " and ".join(str(f) for f in files))
+    return EXIT_OK
+
+
 def _cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from design.report import write_report
 
@@ -295,6 +307,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, argv)
         if args.command == "report":
             return _cmd_report(args, argv)
+        if args.command == "export-c":
+            return _cmd_export_c(args)
         if args.command == "examples":
             return _cmd_examples(args)
     except SpecError as exc:

@@ -7,6 +7,7 @@ Both files are written atomically (temporary file, then rename).
 
 from __future__ import annotations
 
+import math
 import platform
 from pathlib import Path
 from typing import Any
@@ -49,8 +50,14 @@ def _cell_common(d: CellDesign) -> dict[str, Any]:
 
 
 def _step_matrix(d: CellDesign) -> np.ndarray:
+    """``[A_d, B_d, L_d]``, acting on ``[xi; u; y - C xi]``.
+
+    The innovation is formed first: with absolute positions in ``xi`` and
+    ``y`` a matrix acting on ``[xi; u; y]`` would subtract large, nearly equal
+    products and lose digits in the load estimate.
+    """
     disc = d.discrete
-    return np.hstack([disc["transition"], disc["B_d"], disc["L_d"]])
+    return np.hstack([disc["A_d"], disc["B_d"], disc["L_d"]])
 
 
 def gains_record(result: SynthesisResult) -> dict[str, Any]:
@@ -85,6 +92,16 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             }
         )
         cells.append(rec)
+    det = spec.detector
+    thr = det.threshold
+    ts = spec.controller.sample_time_s
+    detector = {
+        "threshold": to_mapping(thr),
+        "release_ratio": det.release_ratio,
+        "persistence_samples": max(1, math.ceil(det.persistence_s / ts - 1e-9)) if det.persistence_s > 0 else 1,
+        "collision_window_samples": int(round(det.collision_window_s / ts)),
+        "envelope_filter_rate_rad_s": 2.0 * spec.lmi.pole_disk_radius_rad_s,
+    }
     return {
         "schema_version": GAINS_SCHEMA_VERSION,
         "kind": "loadwatch.gains",
@@ -98,6 +115,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             "load_gain": {"F_CL": lpv.F_CL.tolist(), "F_SCL": lpv.F_SCL.tolist(),
                           "qs_rad_s": lpv.qs.tolist()},
             "schedule_floor_rad_s": lpv.schedule_floor.tolist(),
+            "dob_kd_rad_s": list(spec.observers.dob.kd_rad_s),
             "band": {"enter_rad_s": list(band.enter_rad_s), "exit_rad_s": list(band.exit_rad_s),
                      "exit_dwell_s": band.exit_dwell_s},
         },
@@ -108,6 +126,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
                       for j, bp in enumerate(result.partition.speed_breakpoints)],
             "hysteresis": result.partition.hysteresis,
         },
+        "detector": detector,
         "solver": _solver_versions(),
         "cells": cells,
     }

@@ -313,8 +313,9 @@ class ObserverLMI:
             )
         return LMISolution(
             status=status,
-            P=np.array(self.P.value) if ok else None,
-            Y=np.array(self.Y.value) if ok else None,
+            # P = p (x) I_n, Y = y (x) I_n: formed from the small variables directly.
+            P=np.kron(self.p.value, np.eye(self.n)) if ok else None,
+            Y=np.kron(self.y.value, np.eye(self.n)) if ok else None,
             eps=float(self.eps.value) if ok else None,
             objective=objective,
             iterations=None if stats is None else stats.num_iters,

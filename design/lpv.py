@@ -37,6 +37,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -153,6 +154,25 @@ class LPVData:
     qs: np.ndarray
     params: ArmParameters
     model: ArmModel = field(repr=False)
+
+    _grid_functions: dict[int, Any] = field(default_factory=dict, repr=False, compare=False)
+
+    def terms_on_grid(self, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Model terms at many states in one call: ``(H, c, g, tau_FSS)``.
+
+        ``Q``, ``V`` are ``n x N`` (one state per column); returns ``H`` as
+        ``N x n x n`` and the vectors as ``N x n``.  One mapped CasADi call
+        replaces ``N`` calls of about 0.1 ms each.
+        """
+        N = Q.shape[1]
+        fun = self._grid_functions.get(N)
+        if fun is None:
+            fun = self.model.controller_terms_fun().map(N)
+            self._grid_functions[N] = fun
+        H, c, g, fss, _ = fun(Q, V)
+        n = self.n
+        H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
+        return H, np.asarray(c).T, np.asarray(g).T, np.asarray(fss).T
 
     def inertia(self, c: float) -> np.ndarray:
         """``H`` at ``cos q2 = c``."""
@@ -414,14 +434,16 @@ def _rate_bound(
         v_s = max(lo, float(lpv.schedule_floor[j]))
         rel[j] = lpv.F_SCL[j] / lpv.qs[j] * math.exp(-v_s / lpv.qs[j]) * a_max[j] / fs_lo
     lo_q2, hi_q2 = cell.config[0] if cell.config else (-math.pi, math.pi)
-    worst = 0.0
-    for q2 in np.linspace(lo_q2, hi_q2, 41):
-        H = lpv.inertia(math.cos(q2))
-        H_inv = np.linalg.inv(H)
-        turn_H = H_inv @ lpv.H1 * (math.sin(q2) * speed_max[1] if n > 1 else 0.0)
-        for signs in itertools.product((-1.0, 1.0), repeat=n + 1):
-            R = np.diag(np.array(signs[:n]) * rel)
-            worst = max(worst, float(np.linalg.norm(signs[n] * turn_H + H_inv @ R @ H, 2)))
+    q2 = np.linspace(lo_q2, hi_q2, 41)
+    H = lpv.H0[None] + np.cos(q2)[:, None, None] * lpv.H1[None]
+    H_inv = np.linalg.inv(H)
+    turn_H = H_inv @ lpv.H1 * (np.sin(q2) * speed_max[1] if n > 1 else 0.0 * q2)[:, None, None]
+    signs = np.array(list(itertools.product((-1.0, 1.0), repeat=n + 1)))
+    # Every (grid point, sign pattern) at once: batched 2-norms of n x n matrices.
+    R = signs[:, :n] * rel  # diagonal entries, one row per sign pattern
+    stretch = H_inv[:, None] @ (R[None, :, :, None] * H[:, None])
+    total = signs[None, :, n, None, None] * turn_H[:, None] + stretch
+    worst = float(np.linalg.norm(total, 2, axis=(-2, -1)).max())
     return 1.1 * worst
 
 
@@ -434,24 +456,26 @@ def _model_error_level(spec: DesignSpec, lpv: LPVData, cell: Cell) -> np.ndarray
     a_max = np.array(spec.scheduling.max_acceleration_rad_s2)
     healthy = _healthy_load_bound(spec)
     noise = np.array(spec.simulation.loads.noise_std_Nm)
-    terms = lpv.model.controller_terms_fun()
     obs = list(cell.observable)
     lo_q2, hi_q2 = cell.config[0] if cell.config else (-math.pi, math.pi)
     speed_sets = [np.zeros(1) for _ in range(n)]
     for j, (s, lo, hi) in zip(obs, cell.speed, strict=True):
         speed_sets[j] = s * np.array([lo, 0.5 * (lo + hi), hi])
-    worst = np.zeros(n)
-    for q1 in np.linspace(-math.pi, math.pi, 13):
-        for q2 in np.linspace(lo_q2, hi_q2, 5):
-            for v in itertools.product(*speed_sets):
-                H, c, g, fss, _ = (np.asarray(x).ravel() for x in terms([q1, q2], list(v)))
-                H = H.reshape(n, n)
-                level = (
-                    eps_h * (np.abs(H) @ a_max + np.abs(c))
-                    + b.mass * np.abs(g)
-                    + b.friction * np.abs(fss)
-                )
-                worst = np.maximum(worst, level)
+    grid = [
+        ([q1, q2], list(v))
+        for q1 in np.linspace(-math.pi, math.pi, 13)
+        for q2 in np.linspace(lo_q2, hi_q2, 5)
+        for v in itertools.product(*speed_sets)
+    ]
+    Q = np.array([g[0] for g in grid]).T
+    V = np.array([g[1] for g in grid]).T
+    H, c, g, fss = lpv.terms_on_grid(Q, V)
+    level = (
+        eps_h * (np.einsum("kij,j->ki", np.abs(H), a_max) + np.abs(c))
+        + b.mass * np.abs(g)
+        + b.friction * np.abs(fss)
+    )
+    worst = level.max(axis=0)
     f_max = p.F_CL + p.F_SCL
     worst = worst + b.load_friction * f_max * healthy + f_max * noise
     # Below 5 qs the scheduled gain lags the true F_L: (F_L - F_L,s) tau_L is a

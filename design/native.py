@@ -26,7 +26,14 @@ import numpy as np
 from design.errors import CompilerUnavailable
 from sim.native import NativeFunction
 
-__all__ = ["SymbolicFunction", "cache_dir", "compile_functions", "numeric_functions"]
+__all__ = [
+    "SymbolicFunction",
+    "cache_dir",
+    "casadi_source",
+    "compile_functions",
+    "compile_library",
+    "numeric_functions",
+]
 
 _CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 
@@ -45,6 +52,65 @@ def _compiler() -> str:
     if shutil.which(cc) is None:
         raise CompilerUnavailable(f"C compiler {cc!r} not found (set CC)")
     return cc
+
+
+def casadi_source(functions: Sequence[ca.Function], tag: str) -> str:
+    """C source for ``functions`` from CasADi's code generator."""
+    if not tag.isidentifier():
+        raise ValueError(f"tag: expected a C identifier, got {tag!r}")
+    with tempfile.TemporaryDirectory(prefix="loadwatch-cg-") as tmp:
+        cwd = os.getcwd()
+        os.chdir(tmp)
+        try:
+            gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
+            for f in functions:
+                gen.add(f)
+            gen.generate()
+        finally:
+            os.chdir(cwd)
+        return (Path(tmp) / f"{tag}.c").read_text()
+
+
+def compile_library(sources: dict[str, str], tag: str) -> Path:
+    """Build (or reuse) a shared library from C sources ``{file name: text}``.
+
+    Every ``.c`` file is compiled; headers are written beside them.  The
+    library is cached by the hash of the sources, compiler and flags, and
+    appears atomically (concurrent builders never see a partial file).
+
+    Raises
+    ------
+    CompilerUnavailable
+        If there is no working C compiler.
+    """
+    cc = _compiler()
+    key = hashlib.sha256(
+        "\0".join([*(f"{k}\0{v}" for k, v in sorted(sources.items())), cc, " ".join(_CFLAGS),
+                   ca.__version__, sys.platform]).encode()
+    ).hexdigest()[:20]
+    target = cache_dir() / f"{tag}-{key}.so"
+    if target.is_file():
+        return target
+    target.parent.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(prefix="loadwatch-cc-") as tmp:
+        for name, text in sources.items():
+            (Path(tmp) / name).write_text(text)
+        partial = Path(tmp) / "lib.so"
+        c_files = [str(Path(tmp) / name) for name in sorted(sources) if name.endswith(".c")]
+        try:
+            proc = subprocess.run(
+                [cc, *_CFLAGS, "-o", str(partial), *c_files, "-lm"],
+                capture_output=True, text=True, check=False,
+            )
+        except OSError as exc:
+            raise CompilerUnavailable(f"could not run {cc!r}: {exc}") from exc
+        if proc.returncode != 0:
+            raise CompilerUnavailable(f"{cc} failed: {proc.stderr.strip()[:500]}")
+        fd, staging = tempfile.mkstemp(dir=target.parent, suffix=".so.part")
+        os.close(fd)
+        shutil.copyfile(partial, staging)
+        os.replace(staging, target)
+    return target
 
 
 def compile_functions(functions: Sequence[ca.Function], tag: str) -> Path:
@@ -67,46 +133,7 @@ def compile_functions(functions: Sequence[ca.Function], tag: str) -> Path:
     CompilerUnavailable
         If there is no working C compiler.
     """
-    if not tag.isidentifier():
-        raise ValueError(f"tag: expected a C identifier, got {tag!r}")
-    cc = _compiler()
-    with tempfile.TemporaryDirectory(prefix="loadwatch-cg-") as tmp:
-        cwd = os.getcwd()
-        os.chdir(tmp)
-        try:
-            gen = ca.CodeGenerator(f"{tag}.c", {"with_header": False})
-            for f in functions:
-                gen.add(f)
-            gen.generate()
-        finally:
-            os.chdir(cwd)
-        source = (Path(tmp) / f"{tag}.c").read_text()
-        key = hashlib.sha256(
-            "\0".join([source, cc, " ".join(_CFLAGS), ca.__version__, sys.platform]).encode()
-        ).hexdigest()[:20]
-        target = cache_dir() / f"{tag}-{key}.so"
-        if target.is_file():
-            return target
-        target.parent.mkdir(parents=True, exist_ok=True)
-        partial = Path(tmp) / "lib.so"
-        try:
-            proc = subprocess.run(
-                [cc, *_CFLAGS, "-o", str(partial), str(Path(tmp) / f"{tag}.c"), "-lm"],
-                capture_output=True,
-                text=True,
-                check=False,
-            )
-        except OSError as exc:
-            raise CompilerUnavailable(f"could not run {cc!r}: {exc}") from exc
-        if proc.returncode != 0:
-            raise CompilerUnavailable(f"{cc} failed: {proc.stderr.strip()[:500]}")
-        # Copy next to the target, then rename: concurrent builders never see
-        # a half-written library.
-        fd, staging = tempfile.mkstemp(dir=target.parent, suffix=".so.part")
-        os.close(fd)
-        shutil.copyfile(partial, staging)
-        os.replace(staging, target)
-    return target
+    return compile_library({f"{tag}.c": casadi_source(functions, tag)}, tag)
 
 
 class SymbolicFunction:

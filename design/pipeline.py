@@ -19,6 +19,7 @@ from design.export import design_record, write_design
 from design.synthesis import SynthesisResult, synthesize
 from observers import load_gains
 from design.assemble import (
+    build_compiled_loop,
     build_controller,
     build_monitors,
     build_numeric_models,
@@ -244,36 +245,42 @@ def validate(
     runs: list[dict[str, Any]] = []
     traces: dict[str, dict[str, Any]] = {}
     timing: list[dict[str, Any]] = []
+    fast = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
     for scen_spec, variant in tasks:
         bar.start_task(f"{scen_spec.name} / {variant}")
         scenario = build_scenario(spec, scen_spec)
-        monitors = build_monitors(spec, gains)
         t0 = time.perf_counter()
-        result = run_closed_loop(
-            models.plant,
-            build_controller(spec, variant, models.terms),
-            monitors,
-            scenario,
-            controller_name=variant,
-            progress=bar.update,
-        )
+        controller = build_controller(spec, variant, models.terms)
+        if fast is not None:
+            result = fast.run(
+                scenario,
+                (controller.kp, controller.kd, controller.ki if variant == "pid" else None),
+                controller_name=variant,
+            )
+            names = ["dob", "pi"]
+        else:
+            monitors = build_monitors(spec, gains)
+            result = run_closed_loop(models.plant, controller, monitors, scenario,
+                                     controller_name=variant, progress=bar.update)
+            names = [m.name for m in monitors]
         wall = time.perf_counter() - t0
         timing.append({"scenario": scen_spec.name, "controller": variant, "wall_time_s": wall,
-                       "real_time_factor": spec.simulation.duration_s / wall})
-        for m in monitors:
+                       "real_time_factor": spec.simulation.duration_s / wall,
+                       "loop": "compiled" if fast is not None else "python"})
+        for name in names:
             metrics = evaluate_monitor(
                 result,
-                m.name,
+                name,
                 recovery_s=spec.checks.recovery_s,
                 classification_window_s=spec.detector.collision_window_s,
             )
             checks = evaluate_checks(metrics, spec.checks)
             runs.append(
-                {"scenario": scen_spec.name, "controller": variant, "observer": m.name,
+                {"scenario": scen_spec.name, "controller": variant, "observer": name,
                  **metrics, "checks": checks, "passed": all(c["passed"] for c in checks)}
             )
         traces[f"{scen_spec.name}/{variant}"] = _traces(result, stride)
-        verdict = "ok" if all(r["passed"] for r in runs[-len(monitors):]) else "FAIL"
+        verdict = "ok" if all(r["passed"] for r in runs[-len(names):]) else "FAIL"
         bar.finish_task(verdict)
 
     observers = [m.name for m in build_monitors(spec, gains)]
@@ -290,6 +297,7 @@ def validate(
         "plant_step_s": spec.simulation.plant_step_s,
         "duration_s": spec.simulation.duration_s,
         "compiled_model": models.compiled,
+        "compiled_loop": fast is not None,
         "observers": observers,
         "controllers": variants,
         "runs": runs,

@@ -41,8 +41,9 @@ def reference_closed_loop(
     *,
     tolerance: float = 1e-10,
     duration_s: float | None = None,
+    integrator: str = "cvodes",
 ) -> ReferenceRun:
-    """Integrate one scenario with CVODES at ``tolerance`` (relative and absolute).
+    """Integrate one scenario with SUNDIALS at ``tolerance`` (relative and absolute).
 
     Parameters
     ----------
@@ -56,6 +57,9 @@ def reference_closed_loop(
         CVODES ``reltol`` and ``abstol``.
     duration_s:
         Simulate only the first part of the scenario.
+    integrator:
+        ``"cvodes"`` (BDF for ODEs) or ``"idas"`` (the DAE solver, here on
+        the ODE: a second, independent variable-order code).
 
     Returns
     -------
@@ -73,9 +77,11 @@ def reference_closed_loop(
 
     plant = ArmModel(true_parameters(spec))
     x, p, xdot = plant.ode_rhs()
-    integrator = ca.integrator(
-        "cvodes_plant",
-        "cvodes",
+    if integrator not in ("cvodes", "idas"):
+        raise ValueError(f"integrator: expected 'cvodes' or 'idas', got {integrator!r}")
+    solver = ca.integrator(
+        f"{integrator}_plant",
+        integrator,
         {"x": x, "p": p, "ode": xdot},
         0.0,
         ts,
@@ -100,7 +106,7 @@ def reference_closed_loop(
     tau_pid = kp * e + kd * (qd_d - qd_m) + ki * integral
     H, c, g, tau_fss, _ = terms(q_m, qd_m)
     tau = H @ (qdd_d + tau_pid) + c + g + tau_fss  # eq 2
-    x_next = integrator(x0=xi[: 3 * n], p=ca.vertcat(tau, tau_L, force))["xf"]
+    x_next = solver(x0=xi[: 3 * n], p=ca.vertcat(tau, tau_L, force))["xf"]
     step = ca.Function("reference_step", [xi, u], [ca.vertcat(x_next, integral + ts * e)])
     run = step.mapaccum("reference_run", n_samples)
 

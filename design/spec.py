@@ -494,6 +494,22 @@ class Interval:
 
 
 @_frozen
+class NonNegativeInterval(Interval):
+    """A range of non-negative values (times, scale factors)."""
+
+    lo: float = number(ge=0, le=1e6)
+    hi: float = number(ge=0, le=1e6)
+
+
+@_frozen
+class PositiveInterval(Interval):
+    """A range of strictly positive values."""
+
+    lo: float = number(gt=0, le=1e6)
+    hi: float = number(gt=0, le=1e6)
+
+
+@_frozen
 class FaultMix:
     """Probabilities of the fault kinds drawn in a campaign's faulty runs."""
 
@@ -514,11 +530,11 @@ class CampaignFaults:
     """How a campaign draws the fault of a faulty run."""
 
     kinds: FaultMix = section(FaultMix)
-    magnitude: Interval = section(Interval, doc="relative overload (1.0 = +100 %)")
-    onset_s: Interval = section(Interval, doc="includes standstill and acceleration phases")
-    duration_s: Interval = section(Interval)
-    ramp_rise_s: Interval = section(Interval)
-    collision_force_N: Interval = section(Interval, doc="magnitude; the direction is uniform")
+    magnitude: PositiveInterval = section(PositiveInterval, doc="relative overload (1.0 = +100 %)")
+    onset_s: NonNegativeInterval = section(NonNegativeInterval, doc="includes standstill and acceleration phases")
+    duration_s: PositiveInterval = section(PositiveInterval)
+    ramp_rise_s: PositiveInterval = section(PositiveInterval)
+    collision_force_N: PositiveInterval = section(PositiveInterval, doc="magnitude; the direction is uniform")
 
 
 @_frozen
@@ -549,9 +565,9 @@ class CampaignSpec:
     duration_s: float | None = number(unit="s", gt=0, le=3600, default=None)
     healthy_fraction: float = number(ge=0, le=1)
     plant_error_bounds: ModelErrorBounds = section(ModelErrorBounds)
-    load_scale: Interval = section(Interval)
-    load_noise_scale: Interval = section(Interval)
-    measurement_noise_scale: Interval = section(Interval)
+    load_scale: NonNegativeInterval = section(NonNegativeInterval)
+    load_noise_scale: NonNegativeInterval = section(NonNegativeInterval)
+    measurement_noise_scale: NonNegativeInterval = section(NonNegativeInterval)
     faults: CampaignFaults = section(CampaignFaults)
     false_alarm_target: float = number(ge=0, lt=1, doc="per healthy run and joint")
     threshold_scales: ThresholdGrid = section(ThresholdGrid)
@@ -702,7 +718,9 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
 def _check_campaign(spec: DesignSpec, out: Collector) -> None:
     camp = spec.campaign
     assert camp is not None
-    if camp.controller not in dict(spec.controller_variants()):
+    variants = dict(spec.controller_variants())
+    # With no variant at all, controller.gains is already reported.
+    if variants and camp.controller not in variants:
         out.add("campaign.controller", camp.controller, "a variant present in controller.gains")
     duration = camp.duration_s if camp.duration_s is not None else spec.simulation.duration_s
     ts = spec.controller.sample_time_s
@@ -712,14 +730,6 @@ def _check_campaign(spec: DesignSpec, out: Collector) -> None:
     if f.onset_s.lo < 0 or f.onset_s.hi + f.duration_s.hi > duration:
         out.add("campaign.faults.onset_s", {"lo": f.onset_s.lo, "hi": f.onset_s.hi},
                 f"onsets >= 0 whose faults (up to {f.duration_s.hi:g} s) end within {duration:g} s")
-    for name in ("magnitude", "duration_s", "ramp_rise_s", "collision_force_N"):
-        iv = getattr(f, name)
-        if iv.lo <= 0:
-            out.add(f"campaign.faults.{name}.lo", iv.lo, "a value > 0")
-    for name in ("load_scale", "load_noise_scale", "measurement_noise_scale"):
-        iv = getattr(camp, name)
-        if iv.lo < 0:
-            out.add(f"campaign.{name}.lo", iv.lo, "a scale >= 0")
 
 
 def _check_scheduling(spec: DesignSpec, out: Collector) -> None:

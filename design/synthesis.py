@@ -172,7 +172,7 @@ def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
     """Discrete predictor observer in torque coordinates at sample time ``ts``.
 
     With ``A_d = exp(A T)`` and ``Gamma = int_0^T exp(A s) ds`` (Van Loan) of the
-    chain, ``xi+ = (A_d - Gamma L C) xi + Gamma B u + Gamma L y``: its error
+    chain, ``xi+ = A_d xi + Gamma B u + Gamma L (y - C xi)``: its error
     dynamics on the sampled chain are exactly ``A_d - Gamma L C``.
     """
     A, B, C, _ = chain_matrices(n)
@@ -183,7 +183,7 @@ def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
     ex = expm(aug * ts)
     A_d, Gamma = ex[:nx, :nx], ex[:nx, nx:]
     L_d = Gamma @ L
-    return {"transition": A_d - L_d @ C, "B_d": Gamma @ B, "L_d": L_d}
+    return {"transition": A_d - L_d @ C, "A_d": A_d, "B_d": Gamma @ B, "L_d": L_d}
 
 
 # ------------------------------------------------------------------ solving
@@ -192,33 +192,65 @@ def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
     return problem_for(data, formulation).solve(data)
 
 
-def _init_worker() -> None:
+def _init_worker(spec_mapping: dict[str, Any] | None = None) -> None:
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"
+    try:
+        from threadpoolctl import threadpool_limits
+
+        threadpool_limits(1)
+    except ImportError:  # pragma: no cover - a dependency; the variables above still apply
+        pass
+    if spec_mapping is not None:
+        from design.spec import spec_from_mapping
+
+        spec = spec_from_mapping(spec_mapping)
+        _WORKER.update(spec=spec, lpv=build_lpv_data(spec))
 
 
-def _solve_all(
-    payloads: list[tuple[LMIData, str]],
-    n_workers: int,
-    progress: Callable[[int, int], None] | None,
-) -> list[LMISolution]:
-    if n_workers == 1:
-        _init_worker()
+_WORKER: dict[str, Any] = {}
+
+
+def _finish_payload(d: CellDesign) -> CellDesign:
+    finish_cell(_WORKER["spec"], _WORKER["lpv"], d)
+    return d
+
+
+class _Tasks:
+    """Solves and verifications, serially or in one process pool for both."""
+
+    def __init__(self, spec: DesignSpec, n_workers: int) -> None:
+        self.n_workers = n_workers
+        self._pool: ProcessPoolExecutor | None = None
+        if n_workers > 1:
+            self._pool = ProcessPoolExecutor(
+                max_workers=n_workers, initializer=_init_worker, initargs=(spec.to_mapping(),)
+            )
+        else:
+            _init_worker()
+
+    def map(self, fn: Callable[[Any], Any], items: list[Any],
+            progress: Callable[[int], None] | None) -> list[Any]:
+        if self._pool is None:
+            out = []
+            for item in items:
+                out.append(fn(item))
+                if progress:
+                    progress(1)
+            return out
+        # Small chunks: the phases end at a barrier, where a long tail idles a worker.
+        chunk = max(1, len(items) // (16 * self.n_workers))
         out = []
-        for i, p in enumerate(payloads):
-            out.append(_solve_payload(p))
+        for res in self._pool.map(fn, items, chunksize=chunk):
+            out.append(res)
             if progress:
-                progress(i + 1, len(payloads))
+                progress(1)
         return out
-    out = []
-    with ProcessPoolExecutor(max_workers=n_workers, initializer=_init_worker) as pool:
-        chunk = max(1, len(payloads) // (4 * n_workers))
-        for i, sol in enumerate(pool.map(_solve_payload, payloads, chunksize=chunk)):
-            out.append(sol)
-            if progress:
-                progress(i + 1, len(payloads))
-    return out
+
+    def close(self) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
 
 
 def synthesize(
@@ -236,31 +268,61 @@ def synthesize(
     workers:
         Processes (default: ``spec.lmi.workers``; 0 = one per core).
     progress:
-        Called as ``progress(done, total)`` over the distinct problems.
+        Called as ``progress(done, total)`` over the distinct problems to
+        solve, then the cells to verify.
+
+    Notes
+    -----
+    With ``workers > 1`` one process pool builds the cells' polytopes, solves
+    the distinct problems (equal ones are found here and solved once) and
+    verifies every cell.
     """
     if spec.scheduling is None or spec.lmi is None:
         raise ValueError("synthesis needs the spec's 'scheduling' and 'lmi' sections")
     start = time.perf_counter()
     lpv = build_lpv_data(spec)
     partition = build_partition(spec)
+    n_workers = workers if workers is not None else spec.lmi.workers
+    n_workers = max(1, min(n_workers or (os.cpu_count() or 1), len(partition.cells)))
+    tasks = _Tasks(spec, n_workers)
+    try:
+        designs, unique = _solve_and_verify(spec, lpv, partition, tasks, progress)
+    finally:
+        tasks.close()
+    return _after_retries(spec, lpv, partition, designs, start, unique, n_workers)
+
+
+def _cell_design(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellDesign:
+    poly = cell_polytope(spec, lpv, cell)
+    reason = unobservable_diagnosis(poly)
+    if reason:
+        return CellDesign(cell, poly, "infeasible", None, {}, diagnosis=reason)
+    data, scales = cell_lmi_data(spec, poly)
+    return CellDesign(cell, poly, "pending", data, scales)
+
+
+def _cell_payload(cell: Cell) -> CellDesign:
+    return _cell_design(_WORKER["spec"], _WORKER["lpv"], cell)
+
+
+def _solve_and_verify(spec: DesignSpec, lpv: LPVData, partition: Partition, tasks: _Tasks,
+                      progress: Callable[[int, int], None] | None) -> tuple[list[CellDesign], int]:
+    """Polytopes and LMI data per cell, each distinct problem solved once, every cell verified."""
+    assert spec.lmi is not None
     formulation = spec.lmi.formulation
-    designs: list[CellDesign] = []
-    for cell in partition.cells:
-        poly = cell_polytope(spec, lpv, cell)
-        reason = unobservable_diagnosis(poly)
-        if reason:
-            designs.append(CellDesign(cell, poly, "infeasible", None, {}, diagnosis=reason))
-            continue
-        data, scales = cell_lmi_data(spec, poly)
-        designs.append(CellDesign(cell, poly, "pending", data, scales))
+    if tasks.n_workers > 1:
+        designs = tasks.map(_cell_payload, list(partition.cells), None)
+    else:
+        designs = [_cell_design(spec, lpv, cell) for cell in partition.cells]
+    pending = [d for d in designs if d.status == "pending"]
+    payloads: list[tuple[LMIData, str]] = []
     if spec.lmi.lyapunov == "common":
         from design.common import solve_groups  # grouped problems, one P per group
 
-        n_workers = 1
-        unique = solve_groups(spec, [d for d in designs if d.status == "pending"], progress)
+        unique = solve_groups(spec, pending, progress)
+        total = len(pending)
     else:
         keys: dict[str, int] = {}
-        payloads: list[tuple[LMIData, str]] = []
         owner: dict[str, int] = {}
         for d in designs:
             if d.status != "pending":
@@ -272,16 +334,35 @@ def synthesize(
                 owner[key] = d.cell.index
             else:
                 d.shared_with = owner[key]
-        n_workers = workers if workers is not None else spec.lmi.workers
-        n_workers = max(1, min(n_workers or (os.cpu_count() or 1), max(1, len(payloads))))
-        solutions = _solve_all(payloads, n_workers, progress)
-        for d in designs:
-            if d.status == "pending":
-                d.solution = solutions[keys[lmi_digest(d.lmi, formulation)]]
         unique = len(payloads)
-    for d in designs:
-        if d.status == "pending":
+        total = unique + len(pending)
+    done = 0
+
+    def advance(k: int) -> None:
+        nonlocal done
+        done += k
+        if progress:
+            progress(done, total)
+
+    if payloads:
+        solutions = tasks.map(_solve_payload, payloads, advance)
+        for d in pending:
+            d.solution = solutions[keys[lmi_digest(d.lmi, formulation)]]
+    if tasks.n_workers > 1:
+        finished = iter(tasks.map(_finish_payload, pending, advance))
+        designs = [next(finished) if d.status == "pending" else d for d in designs]
+    else:
+        for d in pending:
             finish_cell(spec, lpv, d)
+            advance(1)
+    return designs, unique
+
+
+def _after_retries(spec: DesignSpec, lpv: LPVData, partition: Partition, designs: list[CellDesign],
+                   start: float, unique: int, n_workers: int) -> SynthesisResult:
+    """Re-solve cells the solver left inaccurate or broke down on, then collect the result."""
+    assert spec.lmi is not None
+    formulation = spec.lmi.formulation
     retried: dict[str, CellDesign] = {}
     for d in designs:
         failed = d.status in ("failed_verification", "solver_error") and d.solution is not None

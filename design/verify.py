@@ -145,13 +145,9 @@ def _in_polytope(point: np.ndarray, lows: np.ndarray, highs: np.ndarray,
     if np.any(u < -1e-9) or np.any(u > 1 + 1e-9):
         return False
     u = np.clip(u, 0.0, 1.0)
-    weights = np.ones(len(vertex_params))
-    for v, params in enumerate(vertex_params):
-        for dim in range(point.size):
-            if highs[dim] > lows[dim]:
-                weights[v] *= u[dim] if params[dim] == highs[dim] else 1.0 - u[dim]
-            else:
-                weights[v] *= 0.5
+    # A flat axis (lo = hi) splits the weight evenly between its twin vertices.
+    factors = np.where(highs > lows, np.where(vertex_params == highs, u, 1.0 - u), 0.5)
+    weights = factors.prod(axis=1)
     weights /= weights.sum()
     combo = np.tensordot(weights, vertices, axes=1)
     return bool(np.allclose(combo, actual, rtol=1e-8, atol=1e-12 * max(1.0, np.abs(actual).max())))

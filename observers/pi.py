@@ -15,11 +15,17 @@ chain in every cell, and each sample is
 .. math::
 
     \xi_\tau = M\,\tilde\tau,\qquad
-    \hat\xi_{k+1} = G_c\,[\hat\xi_k;\; u_k;\; y_k],\qquad
+    \hat\xi_{k+1} = G_c\,[\hat\xi_k;\; u_k;\; y_k - C\hat\xi_k],\qquad
     \tilde\tau = \mathrm{diag}(F_{L,s}, 1)^{-1} H\,\xi_\tau,
 
-with ``G_c = [A_d - L_d C, B_d, L_d]`` precomputed per cell: one
-matrix-vector product per sample, into preallocated buffers.
+with ``G_c = [A_d, B_d, L_d]`` precomputed per cell: one matrix-vector
+product per sample, into preallocated buffers.  The position estimate is kept
+relative to the last measurement, ``dq = q_hat - q``, and the innovation
+``y - C xi`` is formed first: the gain from a position error to the load is
+about 1e6, so adding small numbers to large absolute angles would put their
+last digit (4e-16 rad at 3 rad) into the estimate.  The chain's position
+block feeds only itself, so ``G_c`` acts on ``dq`` in place of ``q_hat`` and
+returns ``q_hat+ - q``.
 """
 
 from __future__ import annotations
@@ -191,7 +197,8 @@ class PIObserver:
                 tuple((s["sign"], s["index"]) for s in rec["speed"]),
             )
             self._cells[key] = _Cell(rec, n)
-        self.q_hat = np.zeros(n)
+        self._q_ref = np.zeros(n)  # the last measured positions
+        self._dq = np.zeros(n)  # q_hat - q_ref
         self.v_hat = np.zeros(n)
         self.estimate = np.zeros(n)
         self.disturbance = np.zeros(n)  # band joints' friction torque, Nm
@@ -210,6 +217,17 @@ class PIObserver:
         self._xi = np.zeros(n)
         self._was_observable = np.zeros(n, dtype=bool)
         self._started = False
+
+    @property
+    def q_hat(self) -> FloatArray:
+        """Position estimate (rad)."""
+        return self._q_ref + self._dq
+
+    def _sync(self, q: FloatArray, qdot: FloatArray) -> None:
+        """Motion states onto the measurements."""
+        self._q_ref[:] = q
+        self._dq[:] = 0.0
+        self.v_hat[:] = qdot
 
     def reset(self) -> None:
         """Forget the state; the next sample re-initialises the motion states."""
@@ -243,16 +261,25 @@ class PIObserver:
         )
         if not self.valid:
             return self.estimate
-        self.observable = self.band.update(qdot)
+        self.observable = observable = self.band.update(qdot)
+        self.gain = self.load_gain(qdot)
+        # F_L at max(|q'|, 5 qs): the scheduled gain of the torque coordinates.
+        scheduled = self.load_gain(np.where(np.abs(qdot) < self.schedule_floor,
+                                            np.copysign(self.schedule_floor, qdot), qdot))
+        # A joint entering the band hands its modelled load friction to its
+        # disturbance state; a joint leaving it drops the disturbance.
+        entering = self._was_observable & ~observable
+        self.disturbance[:] = np.where(
+            observable, 0.0, np.where(entering, scheduled * self.estimate, self.disturbance)
+        )
+        self._was_observable[:] = observable
         if not self._started:
-            self.q_hat[:] = q
-            self.v_hat[:] = qdot
+            self._sync(q, qdot)
             self._started = True
-        obs = tuple(int(j) for j in np.flatnonzero(self.observable))
+        obs = tuple(int(j) for j in np.flatnonzero(observable))
         if not obs:
             # Nothing to estimate: keep the motion states on the measurements.
-            self.q_hat[:] = q
-            self.v_hat[:] = qdot
+            self._sync(q, qdot)
             self.cell = -1
             self.in_range = True
             self.has_gain = True
@@ -272,41 +299,31 @@ class PIObserver:
             in_range &= ok
         self.in_range = in_range
         cell = self._cells.get((obs, tuple(config), tuple(speed)))
-        self.gain = self.load_gain(qdot)
         if cell is None:
             # No certified gain here: hold the loads, keep the motion states on
             # the measurements so that the next certified cell starts clean.
             self.has_gain = False
             self.cell = -1
-            self.q_hat[:] = q
-            self.v_hat[:] = qdot
+            self._sync(q, qdot)
             return self.estimate
         self.has_gain = True
         self.cell = cell.index
-        observable = self.observable
-        # F_L at max(|q'|, 5 qs): the scheduled gain of the torque coordinates.
-        scheduled = self.load_gain(np.where(np.abs(qdot) < self.schedule_floor,
-                                            np.copysign(self.schedule_floor, qdot), qdot))
-        # A joint entering the band hands its modelled load friction to its
-        # disturbance state; a joint leaving it drops the disturbance.
-        entering = self._was_observable & ~observable
-        self.disturbance[:] = np.where(
-            observable, 0.0, np.where(entering, scheduled * self.estimate, self.disturbance)
-        )
-        self._was_observable[:] = observable
         np.copyto(self._f, np.where(observable, scheduled, 1.0))
         np.copyto(self._tau, np.where(observable, self.estimate, self.disturbance))
         self._to_torque(H)  # xi_tau = M tau~
         n = self.n
         z = cell.z
-        z[:n] = self.q_hat
+        # dq = q_hat - q = (q_ref - q) + dq_pred: the measured step is exact.
+        np.subtract(self._q_ref, q, out=z[:n])
+        z[:n] += self._dq
         z[n : 2 * n] = self.v_hat
         z[2 * n : 3 * n] = self._xi
         z[3 * n : 4 * n] = u
-        z[4 * n : 5 * n] = q
-        z[5 * n :] = qdot
-        np.dot(cell.G, z, out=cell.out)  # xi+ = [A_d - L_d C, B_d, L_d] [xi; u; y]
-        self.q_hat[:] = cell.out[:n]
+        np.negative(z[:n], out=z[4 * n : 5 * n])  # q - q_hat
+        np.subtract(qdot, self.v_hat, out=z[5 * n :])
+        np.dot(cell.G, z, out=cell.out)  # xi+ = [A_d, B_d, L_d] [xi; u; y - C xi]
+        self._q_ref[:] = q
+        self._dq[:] = cell.out[:n]  # q_hat+ - q
         self.v_hat[:] = cell.out[n : 2 * n]
         new = (H @ cell.out[2 * n :]) / self._f  # tau~ = diag(F~)^-1 H xi_tau
         np.copyto(self.estimate, new, where=observable)

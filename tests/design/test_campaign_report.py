@@ -202,31 +202,41 @@ def test_campaign_records_roc_and_threshold_design(small_run):
     assert "dominance" in rec
 
 
-def test_campaign_resumes_after_being_killed(campaign_setup, small_run, tmp_path):
-    spec, _, reference = campaign_setup
-    _, spec_path, out = small_run
-    shutil.copy(out / "gains.json", tmp_path / "gains.json")
-    cmd = [sys.executable, "-m", "design.cli", "validate", str(spec_path), "--out", str(tmp_path),
+def test_campaign_resumes_after_being_killed(small_run, tmp_path):
+    """Kill a campaign mid-way; --resume completes it to what a serial run gives."""
+    from design.campaign import run_campaign
+    from design.spec import load_spec as load
+
+    _, _, out = small_run
+    spec_path = small_spec(tmp_path, runs=80)
+    spec = load(spec_path)
+    gains_text = (out / "gains.json").read_text().replace(
+        json.loads((out / "gains.json").read_text())["spec_sha256"], spec.sha256)
+    run_dir = tmp_path / "killed"
+    run_dir.mkdir()
+    (run_dir / "gains.json").write_text(gains_text)
+    cmd = [sys.executable, "-m", "design.cli", "validate", str(spec_path), "--out", str(run_dir),
            "--campaign", "--workers", "1", "--quiet"]
-    env = dict(os.environ)
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)
-    runs_file = tmp_path / "campaign-runs.jsonl"
+    runs_file = run_dir / "campaign-runs.jsonl"
     deadline = time.time() + 240
-    while time.time() < deadline:
-        if runs_file.is_file() and len(runs_file.read_text().splitlines()) >= 3:  # header + 2 runs
+    while time.time() < deadline and proc.poll() is None:
+        if runs_file.is_file() and len(runs_file.read_text().splitlines()) >= 6:  # header + 5 runs
             break
-        time.sleep(0.2)
+        time.sleep(0.01)
     os.killpg(proc.pid, signal.SIGKILL)
     proc.wait()
     partial = _runs(runs_file)
-    assert 2 <= len(partial) < spec.campaign.runs
-    assert not (tmp_path / "campaign.json").exists()
-    code = main(["validate", str(spec_path), "--out", str(tmp_path), "--campaign", "--resume",
+    assert 5 <= len(partial) < spec.campaign.runs
+    assert not (run_dir / "campaign.json").exists()
+    code = main(["validate", str(spec_path), "--out", str(run_dir), "--campaign", "--resume",
                  "--workers", "1", "--quiet"])
     assert code == 0
-    assert _runs(runs_file) == reference
-    assert (tmp_path / "campaign.json").is_file()
+    reference_dir = tmp_path / "serial"
+    run_campaign(spec, reference_dir, gains=json.loads(gains_text), workers=1)
+    assert _runs(runs_file) == _runs(reference_dir / "campaign-runs.jsonl")
+    assert (run_dir / "campaign.json").is_file()
 
 
 def test_campaign_on_a_dask_local_cluster_equals_the_local_run(campaign_setup, tmp_path):

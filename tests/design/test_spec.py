@@ -448,6 +448,7 @@ def test_missing_optional_fields_take_defaults():
     del doc["detector"]["release_ratio"]
     del doc["checks"]["require_isolation"]
     del doc["controller"]["gains"]["pd"]
+    doc["campaign"]["controller"] = "pid"  # the campaign must use a variant that exists
     spec = spec_from_mapping(doc)
     assert spec.robot.gravity.g_m_s2 == 9.81
     assert spec.controller.mismatch.inertia == 0.0
@@ -921,7 +922,8 @@ def test_property_node_sets_cover_the_document():
     assert ("simulation", "scenarios", 0, "faults", 1, "joint") in _NUMERIC
     assert ("detector", "threshold", "kind") in _STRINGS
     assert _FLAGS == [("checks", "require_isolation")]
-    assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind", "formulation", "lyapunov", "solver"}
+    assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind", "formulation", "lyapunov", "solver",
+                                              "controller"}
     assert {t[-1] for t in _TEXTS} == {"name", "description"}
     assert () in _MAPPINGS
     assert ("simulation", "scenarios", 0, "faults", 1, "kind") in _DELETABLE

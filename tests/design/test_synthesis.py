@@ -184,9 +184,10 @@ def test_gains_json_round_trip_is_bit_exact(paper_design, tmp_path):
 
 
 def test_gains_alone_reproduce_the_design_time_error_dynamics(paper_design, tmp_path):
-    """From gains.json only: A_d - L_d C rebuilt from the exported continuous
-    gain (exact chain exponential, independent of the design code) equals the
-    exported step matrix, and matches the design-time matrices bit for bit."""
+    """From gains.json only: the step matrix [A_d, B_d, L_d] rebuilt from the
+    exported continuous gain (exact chain exponential, independent of the
+    design code), and the error dynamics A_d - L_d C it implies equal the
+    design-time matrices bit for bit."""
     from design.export import write_design
 
     write_design(paper_design, tmp_path)
@@ -203,11 +204,14 @@ def test_gains_alone_reproduce_the_design_time_error_dynamics(paper_design, tmp_
         # Exact for the nilpotent chain: exp(A T) = I + A T + A^2 T^2 / 2.
         A_d = np.eye(3 * n) + A * ts + A @ A * ts**2 / 2
         Gamma = np.eye(3 * n) * ts + A * ts**2 / 2 + A @ A * ts**3 / 6
-        np.testing.assert_allclose(G[:, : 3 * n], A_d - Gamma @ L @ C, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(G[:, : 3 * n], A_d, rtol=1e-12, atol=1e-15)
         np.testing.assert_allclose(G[:, 3 * n : 4 * n], Gamma @ Bu, rtol=1e-12, atol=1e-18)
+        np.testing.assert_allclose(G[:, 4 * n :], Gamma @ L, rtol=1e-12, atol=1e-15)
         d = design[rec["index"]]
-        assert np.array_equal(G[:, : 3 * n], d.discrete["transition"])
-        assert np.max(np.abs(np.linalg.eigvals(G[:, : 3 * n]))) < 1.0
+        # The runtime's error dynamics on the sampled chain: A_d - L_d C.
+        transition = G[:, : 3 * n] - G[:, 4 * n :] @ C
+        assert np.array_equal(transition, d.discrete["transition"])
+        assert np.max(np.abs(np.linalg.eigvals(transition))) < 1.0
     np.testing.assert_allclose(expm(A * ts), A_d, rtol=1e-15, atol=1e-18)
 
 

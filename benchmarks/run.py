@@ -1,0 +1,567 @@
+"""Loadwatch benchmark suite: ``python benchmarks/run.py``.
+
+Runs every benchmark group in its own process (so peak memory and worker
+pools of one group do not leak into the next), prints one table -- figure,
+median, min-max, target, ratio, pass/fail -- and writes
+``benchmarks/results.json``.  Each comparison is made side by side in the
+same process, interleaved where it can be, and reported as medians of
+repeats and as ratios: the machine may be shared and noisy.
+
+Groups
+------
+simulation
+    The 15 s ``paper-2dof`` closed loop (plant, computed-torque PID,
+    DOB and PI observer) compiled into one call, against the Python loop and
+    against a tight-tolerance CasADi IDAS run of the same scenario.
+campaign
+    1000 runs of the paper scenario on the local process pool; the same
+    campaign serially, compared record by record; peak memory.
+synthesis
+    Full ``paper-2dof`` synthesis and verification on 1 and 2 workers; the
+    cvxpy re-solve against a direct Clarabel call on the same problem data;
+    wall time against the number of cells (log-log slope, figure).
+runtime
+    Observer step time from Python (numpy runtime and the compiled export
+    through ctypes) and in a C loop, on samples recorded from a closed-loop
+    run.
+
+Options: ``--only GROUP[,GROUP]``, ``--quick`` (fewer runs and repeats, for a
+smoke test; the targets still apply), ``--out FILE``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import json
+import math
+import os
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+GROUPS = ("simulation", "campaign", "synthesis", "runtime")
+
+
+# ---------------------------------------------------------------- rows
+def row(group: str, figure: str, unit: str, values: list[float] | float, *,
+        target: float | tuple[float, float] | None = None, sense: str = "max",
+        note: str = "") -> dict[str, Any]:
+    """One table row; ``sense`` says whether the target is an upper bound
+    (``max``), a lower bound (``min``) or a range (``range``)."""
+    vals = [float(v) for v in (values if isinstance(values, list) else [values])]
+    med = statistics.median(vals)
+    ratio = None
+    passed = None
+    if target is not None:
+        if sense == "range":
+            lo, hi = target  # type: ignore[misc]
+            passed = lo <= med <= hi
+            ratio = med
+        else:
+            ratio = med / float(target)  # type: ignore[arg-type]
+            passed = ratio <= 1.0 if sense == "max" else ratio >= 1.0
+    return {"group": group, "figure": figure, "unit": unit, "median": med, "min": min(vals),
+            "max": max(vals), "repeats": len(vals), "target": target, "sense": sense,
+            "ratio": ratio, "passed": passed, "note": note}
+
+
+def _limit_threads() -> None:
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
+
+
+def _paper_spec(mutate=None):
+    from design.spec import load_spec, spec_from_mapping
+
+    spec = load_spec(example="paper-2dof")
+    if mutate is None:
+        return spec
+    mapping = spec.to_mapping()
+    mutate(mapping)
+    return spec_from_mapping(mapping)
+
+
+def _gains(spec) -> dict[str, Any]:
+    from design.export import gains_record
+    from design.synthesis import synthesize
+
+    result = synthesize(spec, workers=2)
+    if not result.feasible:
+        raise RuntimeError(f"{spec.name}: synthesis did not verify every cell")
+    return json.loads(json.dumps(gains_record(result)))  # as the runtime loads it
+
+
+def _scenario(spec, name: str = "paper-overloads"):
+    from design.assemble import build_scenario
+
+    return build_scenario(spec, next(s for s in spec.simulation.scenarios if s.name == name))
+
+
+# ---------------------------------------------------------------- simulation
+def bench_simulation(quick: bool) -> list[dict[str, Any]]:
+    """Compiled loop vs Python loop vs IDAS on the 15 s paper run (PID)."""
+    from design.assemble import build_compiled_loop, build_controller, build_monitors, build_numeric_models
+    from design.reference import reference_closed_loop
+    from sim.closed_loop import run_closed_loop
+
+    g = "simulation"
+    spec = _paper_spec()
+    gains = _gains(spec)
+    models = build_numeric_models(spec)
+    loop = build_compiled_loop(spec, gains)
+    if loop is None:
+        raise RuntimeError("no C compiler: the compiled loop is not available")
+    ctrl = build_controller(spec, "pid", models.terms)
+    scen = _scenario(spec)
+    duration = spec.simulation.duration_s
+    triple = (ctrl.kp, ctrl.kd, ctrl.ki)
+    compiled, python = [], []
+    for r in range(5 if quick else 9):
+        t0 = time.perf_counter()
+        fast = loop.run(scen, triple)
+        compiled.append(time.perf_counter() - t0)
+        if r < (1 if quick else 3):
+            t0 = time.perf_counter()
+            slow = run_closed_loop(models.plant, ctrl, build_monitors(spec, gains), scen)
+            python.append(time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    ref = reference_closed_loop(spec, "paper-overloads", "pid", tolerance=1e-10, integrator="idas")
+    idas_wall = time.perf_counter() - t0
+    dq = float(np.abs(fast.q - ref.q).max())
+    dtau = float(np.abs(fast.tau_F - ref.tau_F).max())
+    same = float(np.abs(fast.q - slow.q).max())
+    rt_c = [duration / w for w in compiled]
+    rt_p = [duration / w for w in python]
+    return [
+        row(g, "closed loop, compiled (plant+PID+DOB+PI), real-time factor", "x", rt_c, target=200,
+            sense="min", note=f"{duration:g} s paper-overloads run, one core; wall {statistics.median(compiled) * 1e3:.1f} ms"),
+        row(g, "closed loop, Python loop (same models), real-time factor", "x", rt_p,
+            note=f"compiled / Python speed-up {statistics.median(rt_c) / statistics.median(rt_p):.0f}x; "
+                 f"max |q_compiled - q_python| {same:.1e} rad"),
+        row(g, "max |q - q_IDAS| over the run", "rad", dq, target=5e-5,
+            note=f"IDAS reltol=abstol=1e-10 per sample, {idas_wall:.1f} s wall "
+                 f"({duration / idas_wall:.1f}x real time)"),
+        row(g, "max |tau_F - tau_F,IDAS| over the run", "Nm", dtau, target=0.1),
+    ]
+
+
+# ---------------------------------------------------------------- campaign
+def _strip_times(rec: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in rec.items() if k != "wall_time_s"}
+
+
+def bench_campaign(quick: bool) -> list[dict[str, Any]]:
+    """1000 runs on 2 workers; the same serially; records compared."""
+    from design.campaign import RUNS_FILE, run_campaign
+
+    g = "campaign"
+    runs = 100 if quick else 1000
+
+    def more(m):
+        m["campaign"]["runs"] = runs
+
+    spec = _paper_spec(more)
+    gains = _gains(spec)
+    with tempfile.TemporaryDirectory(prefix="lw-bench-") as tmp:
+        par, ser = Path(tmp) / "parallel", Path(tmp) / "serial"
+        t0 = time.perf_counter()
+        run_campaign(spec, par, gains=gains, workers=2)
+        wall_par = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        run_campaign(spec, ser, gains=gains, workers=1)
+        wall_ser = time.perf_counter() - t0
+
+        def records(d: Path) -> list[dict[str, Any]]:
+            lines = (d / RUNS_FILE).read_text().splitlines()[1:]
+            return sorted((_strip_times(json.loads(x)) for x in lines), key=lambda r: r["index"])
+
+        a, b = records(par), records(ser)
+        identical = a == b and len(a) == runs
+        agg_a = json.loads((par / "campaign.json").read_text())
+        agg_b = json.loads((ser / "campaign.json").read_text())
+        agg_a.pop("footer", None)
+        agg_b.pop("footer", None)
+        identical = identical and agg_a == agg_b
+    peak_self = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    peak_children = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024
+    target = 120.0 * runs / 1000
+    return [
+        row(g, f"{runs} runs x 15 s, 2 workers, wall time", "s", wall_par, target=target,
+            note=f"{runs * 15 / wall_par:.0f} simulated s per s"),
+        row(g, f"{runs} runs serially (1 process), wall time", "s", wall_ser,
+            note=f"parallel speed-up {wall_ser / wall_par:.2f}x on 2 workers"),
+        row(g, "parallel records identical to the serial run", "bool", float(identical), target=1.0,
+            sense="min", note="every run record (wall times excepted) and the aggregate"),
+        row(g, "peak resident memory, main process", "MiB", peak_self),
+        row(g, "peak resident memory, largest worker", "MiB", peak_children),
+    ]
+
+
+# ---------------------------------------------------------------- synthesis
+def _direct_clarabel(problem) -> tuple[float, float]:
+    """A direct Clarabel solve of the problem data cvxpy sends it: (wall s, objective)."""
+    import clarabel
+    import cvxpy as cp
+    from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+
+    data, _, _ = problem.get_problem_data(cp.CLARABEL)
+    P = data.get("P")
+    A, b, q = data["A"], data["b"], data["c"]
+    n = q.size
+    from scipy import sparse
+
+    P = sparse.csc_matrix((n, n)) if P is None else sparse.triu(P).tocsc()
+    cones = dims_to_solver_cones(data["dims"])
+    settings = clarabel.DefaultSettings()
+    settings.verbose = False
+    A = A.tocsc()
+    t0 = time.perf_counter()
+    solver = clarabel.DefaultSolver(P, q, A, b, cones, settings)
+    sol = solver.solve()
+    wall = time.perf_counter() - t0
+    return wall, float(sol.obj_val) + float(data.get("offset", 0.0))
+
+
+def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
+    """Wall times on 1 and 2 workers, cvxpy overhead, scaling with the cells."""
+    from design.lmi import problem_for
+    from design.synthesis import synthesize
+
+    g = "synthesis"
+    spec = _paper_spec()
+    w1, w2 = [], []
+    result = None
+    for _ in range(2 if quick else 5):
+        t0 = time.perf_counter()
+        result = synthesize(spec, workers=2)
+        w2.append(time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        synthesize(spec, workers=1)
+        w1.append(time.perf_counter() - t0)
+    assert result is not None and result.feasible
+    n_cells = len(result.cells)
+    speedups = [a / b for a, b in zip(w1, w2, strict=True)]
+    solves = [d.solution.wall_time_s for d in result.cells
+              if d.solution is not None and d.shared_with is None]
+    per_cell = [w / n_cells for w in w2]
+
+    # cvxpy re-solve vs a direct Clarabel call, interleaved, per distinct problem.
+    formulation = spec.lmi.formulation
+    ratios, gaps = [], []
+    distinct = [d for d in result.cells if d.lmi is not None and d.shared_with is None]
+    for d in distinct[: 12 if quick else len(distinct)]:
+        prob = problem_for(d.lmi, formulation)
+        prob.solve(d.lmi)  # parameters set, DPP cache warm
+        via_cvxpy, direct = [], []
+        for _ in range(3 if quick else 5):
+            t0 = time.perf_counter()
+            prob.solve(d.lmi)
+            via_cvxpy.append(time.perf_counter() - t0)
+            wall, obj = _direct_clarabel(prob.problem)
+            direct.append(wall)
+        ratios.append(statistics.median(via_cvxpy) / statistics.median(direct))
+        gaps.append(abs(prob.problem.value - obj) / max(1.0, abs(obj)))
+
+    # Wall time against the number of cells: finer configuration partitions.
+    counts = [4, 8, 16] if quick else [4, 8, 16, 32, 64]
+    sizes, walls = [], []
+    for count in counts:
+        def finer(m, count=count):
+            m["scheduling"]["configuration"][0]["breakpoints_rad"] = list(
+                np.linspace(-math.pi, math.pi, count + 1))
+        s = _paper_spec(finer)
+        t0 = time.perf_counter()
+        res = synthesize(s, workers=2)
+        walls.append(time.perf_counter() - t0)
+        sizes.append(len(res.cells))
+        if not res.feasible:
+            raise RuntimeError(f"{count} configuration cells: not every cell verified")
+    slope = float(np.polyfit(np.log(sizes), np.log(walls), 1)[0])
+    _scaling_figure(sizes, walls, slope)
+    return [
+        row(g, f"paper-2dof synthesis + verification, 2 workers ({n_cells} cells)", "s", w2, target=5.0,
+            note=f"{result.unique_problems} distinct problems; {statistics.median(per_cell) * 1e3:.1f} ms "
+                 f"per cell; median solve {statistics.median(solves) * 1e3:.1f} ms per problem"),
+        row(g, "same, 1 worker", "s", w1),
+        row(g, "parallel speed-up, 2 workers vs 1", "x", speedups, target=1.8, sense="min"),
+        row(g, "cvxpy re-solve / direct Clarabel call, per problem", "ratio", ratios, target=1.1,
+            note=f"{len(ratios)} problems, medians of repeats, interleaved; objectives agree to "
+                 f"{max(gaps):.1e} (relative)"),
+        row(g, f"wall time vs cells, log-log slope ({sizes[0]}..{sizes[-1]} cells)", "-", slope,
+            target=(0.8, 1.2), sense="range",
+            note="walls " + ", ".join(f"{n}: {w:.1f} s" for n, w in zip(sizes, walls, strict=True))
+                 + "; figure benchmarks/synthesis_scaling.png"),
+        {"group": g, "figure": "3-link planar arm (9 states) synthesis", "unit": "s", "median": None,
+         "min": None, "max": None, "repeats": 0, "target": None, "sense": "max", "ratio": None,
+         "passed": False, "note": "not available: the cell polytopes are built for 2 joints only"},
+    ]
+
+
+def _scaling_figure(sizes: list[int], walls: list[float], slope: float) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6), dpi=120)
+    ax.loglog(sizes, walls, "o-", label=f"measured (slope {slope:.2f})")
+    ref = np.array([sizes[0], sizes[-1]], dtype=float)
+    ax.loglog(ref, walls[0] * ref / ref[0], "--", color="0.5", label="slope 1")
+    ax.set_xlabel("cells")
+    ax.set_ylabel("wall time on 2 workers (s)")
+    ax.set_title("paper-2dof synthesis + verification")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(HERE / "synthesis_scaling.png")
+    plt.close(fig)
+
+
+# ---------------------------------------------------------------- runtime
+_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")
+
+
+class _Recorder:
+    """A monitor that keeps every controller sample it is given."""
+
+    name = "record"
+
+    def __init__(self, n: int, N: int) -> None:
+        from types import SimpleNamespace
+
+        self.data = {f: np.zeros((N, n, n) if f == "inertia" else (N, n)) for f in _FIELDS}
+        self.estimator = SimpleNamespace(estimate=np.zeros(n), observable=np.zeros(n, dtype=bool))
+        self.limits = np.zeros(n)
+        self.detector = SimpleNamespace(incident=0)
+        self._alarm = np.zeros(n, dtype=bool)
+        self.k = 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def step(self, sample) -> np.ndarray:
+        for f in _FIELDS:
+            self.data[f][self.k] = getattr(sample, f)
+        self.k += 1
+        return self._alarm
+
+
+def _python_step_times(monitor, data: dict[str, np.ndarray], sample) -> tuple[float, np.ndarray]:
+    """Mean step time (s) over the recorded samples, the sample updated in place (untimed)."""
+    N = data["q"].shape[0]
+    monitor.reset()
+    est = np.zeros(N)
+    clock = time.perf_counter_ns
+    total = 0
+    for k in range(N):
+        for f in _FIELDS:
+            getattr(sample, f)[...] = data[f][k]
+        t0 = clock()
+        monitor.step(sample)
+        total += clock() - t0
+        est[k] = monitor.estimator.estimate[0]
+    return total * 1e-9 / N, est
+
+
+def bench_runtime(quick: bool) -> list[dict[str, Any]]:
+    """Observer steps from Python and in a C loop on a recorded 15 s run."""
+    from design.assemble import build_controller, build_monitors, build_numeric_models
+    from design.export_c import observer_sources
+    from design.native import compile_library
+    from observers import ControllerSample
+    from observers.native import NativeMonitor
+    from sim.closed_loop import run_closed_loop
+
+    g = "runtime"
+    spec = _paper_spec()
+    n = spec.n_joints
+    gains = _gains(spec)
+    models = build_numeric_models(spec)
+    scen = _scenario(spec)
+    N = scen.signals()["t"].size
+    rec = _Recorder(n, N)
+    run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), [rec], scen)
+    data = rec.data
+    sources = observer_sources(gains)
+    lib = compile_library(sources, "lw_observer")
+    repeats = 3 if quick else 7
+    clock = time.perf_counter_ns
+    overhead = statistics.median([-(clock() - clock()) for _ in range(10001)]) * 1e-9
+    rows = []
+    numpy_dob, numpy_pi = build_monitors(spec, gains)
+    native = {"dob": NativeMonitor(str(lib), "dob", n), "pi": NativeMonitor(str(lib), "pi", n)}
+    sample = ControllerSample(n)
+    times: dict[str, list[float]] = {k: [] for k in ("numpy-dob", "numpy-pi", "c-dob", "c-pi")}
+    estimates: dict[str, np.ndarray] = {}
+    for _ in range(repeats):
+        for key, mon in (("numpy-dob", numpy_dob), ("numpy-pi", numpy_pi),
+                         ("c-dob", native["dob"]), ("c-pi", native["pi"])):
+            t, est = _python_step_times(mon, data, sample)
+            times[key].append(t * 1e6)
+            estimates[key] = est
+    agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in ("dob", "pi")}
+    for obs, label in (("pi", "PI observer"), ("dob", "DOB")):
+        rows.append(row(g, f"{label} step from Python, numpy runtime", "us", times[f"numpy-{obs}"],
+                        note="whole monitor: estimator, threshold, detector"))
+        rows.append(row(g, f"{label} step from Python, compiled export (ctypes)", "us",
+                        times[f"c-{obs}"], target=3.0,
+                        note=f"{statistics.median(times[f'numpy-{obs}']) / statistics.median(times[f'c-{obs}']):.1f}x "
+                             f"faster than numpy; estimates agree to {agree[obs]:.1e} Nm; includes "
+                             f"{overhead * 1e9:.0f} ns of timer"))
+
+    # The C loop: observer.c with the step driver, same flags as the export.
+    driver = (HERE / "observer_step.c").read_text()
+    bench_lib = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver}, "lw_bench_step")))
+    fn = bench_lib.lw_bench_steps
+    fn.restype = ctypes.c_int
+    arrays = [np.ascontiguousarray(data[f]) for f in _FIELDS]
+    reps = 11 if quick else 41
+    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB")):
+        ns = np.zeros(reps)
+        checksum = np.zeros(reps)
+        ptr = ctypes.POINTER(ctypes.c_double)
+        fn(ctypes.c_int(kind), ctypes.c_long(N), ctypes.c_int(reps),
+           *[a.ctypes.data_as(ptr) for a in arrays], ns.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
+        ref_sum = float(estimates[f"numpy-{obs}"].sum())
+        rows.append(row(g, f"{label} step in a C loop", "ns", list(ns), target=50.0,
+                        note=f"{N} recorded samples per repeat; checksum vs numpy "
+                             f"{abs(checksum[0] - ref_sum) / max(1.0, abs(ref_sum)):.1e} (relative)"))
+    return rows
+
+
+# ---------------------------------------------------------------- driver
+def _run_group(name: str, quick: bool, part: Path) -> None:
+    _limit_threads()
+    fn = {"simulation": bench_simulation, "campaign": bench_campaign,
+          "synthesis": bench_synthesis, "runtime": bench_runtime}[name]
+    t0 = time.perf_counter()
+    rows = fn(quick)
+    part.write_text(json.dumps({"rows": rows, "wall_time_s": time.perf_counter() - t0}))
+
+
+def _fmt(x: float | None, unit: str) -> str:
+    if x is None:
+        return "-"
+    if unit == "bool":
+        return "yes" if x >= 1 else "no"
+    a = abs(x)
+    if a != 0 and (a < 1e-2 or a >= 1e5):
+        return f"{x:.2e}"
+    return f"{x:.3g}" if a < 100 else f"{x:.0f}"
+
+
+def _target(r: dict[str, Any]) -> str:
+    t = r["target"]
+    if t is None:
+        return "-"
+    if r["sense"] == "range":
+        return f"{t[0]:g}..{t[1]:g}"
+    if r["unit"] == "bool":
+        return "yes"
+    return ("<= " if r["sense"] == "max" else ">= ") + _fmt(t, r["unit"])
+
+
+def print_table(rows: list[dict[str, Any]]) -> None:
+    """The results as a fixed-width table."""
+    head = ("figure", "unit", "median", "min-max", "target", "ratio", "result")
+    body = []
+    for r in rows:
+        spread = "-" if r["min"] is None else (
+            _fmt(r["min"], r["unit"]) if r["repeats"] <= 1 else f"{_fmt(r['min'], r['unit'])}-{_fmt(r['max'], r['unit'])}")
+        result = {True: "PASS", False: "FAIL", None: ""}[r["passed"]]
+        if r["median"] is None:
+            result = "N/A"
+        ratio = "-" if r["ratio"] is None or r["sense"] == "range" else f"{r['ratio']:.2f}"
+        body.append((r["figure"], r["unit"], _fmt(r["median"], r["unit"]), spread, _target(r), ratio, result))
+    widths = [max(len(str(x)) for x in col) for col in zip(head, *body, strict=True)]
+    line = "  ".join(f"{{:<{w}}}" for w in widths)
+    print(line.format(*head))
+    print("  ".join("-" * w for w in widths))
+    group = None
+    for r, b in zip(rows, body, strict=True):
+        if r["group"] != group:
+            group = r["group"]
+            print(f"[{group}]")
+        print(line.format(*b))
+    notes = [(r["figure"], r["note"]) for r in rows if r["note"]]
+    if notes:
+        print("\nnotes:")
+        for fig, note in notes:
+            print(f"  {fig}: {note}")
+
+
+def _versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {"python": platform.python_version()}
+    for pkg in ("loadwatch", "numpy", "casadi", "cvxpy", "clarabel", "scipy"):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the benchmark groups; 0 when every target is met, 1 otherwise."""
+    p = argparse.ArgumentParser(prog="benchmarks/run.py", description=__doc__.split("\n")[0])
+    p.add_argument("--only", help=f"comma-separated groups of {', '.join(GROUPS)}")
+    p.add_argument("--quick", action="store_true", help="fewer runs and repeats (smoke test)")
+    p.add_argument("--out", default=str(HERE / "results.json"), help="results file")
+    p.add_argument("--group", help=argparse.SUPPRESS)
+    p.add_argument("--part", help=argparse.SUPPRESS)
+    args = p.parse_args(argv)
+    if args.group:
+        _run_group(args.group, args.quick, Path(args.part))
+        return 0
+    groups = GROUPS if not args.only else tuple(x.strip() for x in args.only.split(","))
+    unknown = [x for x in groups if x not in GROUPS]
+    if unknown:
+        p.error(f"--only: unknown group(s) {', '.join(unknown)}; expected {', '.join(GROUPS)}")
+    rows: list[dict[str, Any]] = []
+    walls: dict[str, float] = {}
+    with tempfile.TemporaryDirectory(prefix="lw-bench-") as tmp:
+        env = {**os.environ, "LOADWATCH_CACHE_DIR": os.environ.get("LOADWATCH_CACHE_DIR", str(Path(tmp) / "cache"))}
+        for name in groups:
+            print(f"benchmark group {name} ...", file=sys.stderr, flush=True)
+            part = Path(tmp) / f"{name}.json"
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--group", name, "--part", str(part)]
+            if args.quick:
+                cmd.append("--quick")
+            proc = subprocess.run(cmd, env=env, check=False)
+            if proc.returncode != 0 or not part.is_file():
+                print(f"benchmark group {name} failed (exit {proc.returncode})", file=sys.stderr)
+                return 2
+            got = json.loads(part.read_text())
+            rows += got["rows"]
+            walls[name] = got["wall_time_s"]
+            print(f"  done in {got['wall_time_s']:.0f} s", file=sys.stderr, flush=True)
+    print_table(rows)
+    targeted = [r for r in rows if r["target"] is not None or r["passed"] is False]
+    failed = [r for r in targeted if not r["passed"]]
+    print(f"\n{len(targeted) - len(failed)}/{len(targeted)} targets met")
+    record = {"schema_version": 1, "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+              "quick": args.quick, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
+                                                "processor": platform.machine()},
+              "versions": _versions(), "group_wall_time_s": walls, "rows": rows}
+    out = Path(args.out)
+    staging = out.with_suffix(".json.part")
+    staging.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(staging, out)
+    print(f"wrote {out}")
+    return 0 if not failed else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,170 @@
+"""C export of the runtime observers: ``observer.h`` and ``observer.c`` (C99).
+
+``loadwatch export-c DIR --out OUTDIR`` turns ``DIR/gains.json`` into a
+dependency-free observer for a robot controller: the PI observer's gain table
+and cell lookup with hysteresis, the low-velocity band, the disturbance
+observer, the threshold rule and the overload detector.  Numbers are written
+with ``repr`` (shortest round trip), so the C tables hold exactly the doubles
+of the gains file, and the code mirrors the numpy runtime operation for
+operation.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+from typing import Any
+
+import jinja2
+import numpy as np
+
+from design.errors import UsageError
+from design.records import atomic_write_bytes
+from observers.pi import ArtifactError, PIObserver, load_gains
+
+__all__ = ["export_c", "observer_sources"]
+
+
+def _c(x: float) -> str:
+    text = repr(float(x))
+    if not math.isfinite(float(x)):
+        raise ValueError(f"non-finite constant {x!r} in the C export")
+    return text if any(ch in text for ch in ".e") else text + ".0"
+
+
+def _list(values: Any) -> str:
+    return ", ".join(_c(v) for v in np.ravel(values))
+
+
+def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
+    """``{"observer.h": ..., "observer.c": ...}`` for a gains file's content.
+
+    Raises
+    ------
+    ArtifactError
+        If the gains file does not load in the numpy runtime (it is validated
+        the same way first).
+    """
+    PIObserver(gains)  # same validation as the runtime
+    n = int(gains["n_joints"])
+    ts = float(gains["sample_time_s"])
+    obs = gains["observer"]
+    det = gains["detector"]
+    part = gains["partition"]
+    lg = obs["load_gain"]
+    qs = np.asarray(lg["qs_rad_s"], dtype=float)
+    band = obs["band"]
+    dwell = max(1, math.ceil(band["exit_dwell_s"] / ts - 1e-9))
+    dob_alpha = 1.0 - np.exp(-np.asarray(obs["dob_kd_rad_s"], dtype=float) * ts)
+    thr = det["threshold"]
+    envelope = thr["kind"] == "envelope"
+    if envelope:
+        b = thr["bounds"]
+        base = np.asarray(thr["base_Nm"], dtype=float)
+        floor = base / (1.0 - b["load_friction"])
+        eps = (max(b["inertia"], b["mass"]), b["mass"], b["friction"])
+        value = np.zeros(n)
+    else:
+        floor = np.zeros(n)
+        eps = (0.0, 0.0, 0.0)
+        value = np.asarray(thr["tau_Lmax_Nm"], dtype=float)
+    pi_alpha = np.full(n, 1.0 - np.exp(-det["envelope_filter_rate_rad_s"] * ts))
+
+    config_axes = [a["breakpoints_rad"] for a in part["configuration"]]
+    speed_axes = [a["breakpoints_rad_s"] for a in part["speed"]]
+    codes = [2 * (len(bp) - 1) + 1 for bp in speed_axes]
+    speed_strides = [1] * n
+    for j in range(n - 2, -1, -1):
+        speed_strides[j] = speed_strides[j + 1] * codes[j + 1]
+    speed_total = speed_strides[0] * codes[0]
+    counts = [len(bp) - 1 for bp in config_axes]
+    config_strides = [speed_total] * max(1, len(counts))
+    for a in range(len(counts) - 2, -1, -1):
+        config_strides[a] = config_strides[a + 1] * counts[a + 1]
+    pattern_stride = config_strides[0] * counts[0] if counts else speed_total
+    lookup = np.full(pattern_stride * (1 << n), -1, dtype=int)
+    steps, indices = [], []
+    for slot, cell in enumerate(gains["cells"]):
+        key = sum(1 << (j - 1) for j in cell["observable"]) * pattern_stride
+        key += sum(i * s for i, s in zip(cell["config_index"], config_strides, strict=False))
+        for sp in cell["speed"]:
+            j = sp["joint"] - 1
+            m = len(speed_axes[j]) - 1
+            code = 1 + sp["index"] + (0 if sp["sign"] > 0 else m)
+            key += code * speed_strides[j]
+        lookup[key] = slot
+        steps.append(np.asarray(cell["step_matrix"], dtype=float))
+        indices.append(int(cell["index"]))
+    if len(gains["cells"]) > 32767:
+        raise ArtifactError("more than 32767 cells: the C lookup table uses 16-bit entries")
+    step_text = ",\n".join(
+        "  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}" for G in steps
+    )
+    lookup_text = ",\n".join(
+        "  " + ", ".join(str(int(v)) for v in lookup[i : i + 24]) for i in range(0, lookup.size, 24)
+    )
+    ctx = {
+        "spec_name": gains["spec_name"],
+        "spec_sha256": gains["spec_sha256"],
+        "n": n,
+        "ts": _c(ts),
+        "cells": gains["cells"],
+        "F_CL": _list(lg["F_CL"]),
+        "F_SCL": _list(lg["F_SCL"]),
+        "neg_inv_qs": _list(-1.0 / qs),
+        "schedule_floor": _list(obs["schedule_floor_rad_s"]),
+        "band_enter": _list(band["enter_rad_s"]),
+        "band_exit": _list(band["exit_rad_s"]),
+        "band_dwell": dwell,
+        "dob_alpha": _list(dob_alpha),
+        "envelope": envelope,
+        "threshold_value": _list(value),
+        "envelope_floor": _list(floor),
+        "eps_inertial": _c(eps[0]),
+        "eps_mass": _c(eps[1]),
+        "eps_friction": _c(eps[2]),
+        "envelope_alpha_dob": _list(dob_alpha),
+        "envelope_alpha_pi": _list(pi_alpha),
+        "release_ratio": _c(det["release_ratio"]),
+        "persistence": int(det["persistence_samples"]),
+        "collision_window": int(det["collision_window_samples"]),
+        "hysteresis": _c(part["hysteresis"]),
+        "config_axes": [[_c(v) for v in a] for a in config_axes],
+        "speed_axes": [[_c(v) for v in a] for a in speed_axes],
+        "config_ptrs": ", ".join(f"lw_config_bp_{a}" for a in range(len(config_axes))) or "0",
+        "config_lens": ", ".join(str(len(a)) for a in config_axes) or "0",
+        "speed_ptrs": ", ".join(f"lw_speed_bp_{j}" for j in range(n)),
+        "speed_lens": ", ".join(str(len(a)) for a in speed_axes),
+        "config_strides": ", ".join(str(s) for s in config_strides[: len(counts)]) or "0",
+        "speed_strides": ", ".join(str(s) for s in speed_strides),
+        "pattern_stride": pattern_stride,
+        "lookup": lookup,
+        "lookup_text": lookup_text,
+        "cell_indices": ", ".join(str(i) for i in indices),
+        "step_text": step_text,
+    }
+    env = jinja2.Environment(
+        loader=jinja2.PackageLoader("design", "templates"),
+        undefined=jinja2.StrictUndefined,
+        keep_trailing_newline=True,
+        trim_blocks=True,
+        lstrip_blocks=True,
+    )
+    return {
+        "observer.h": env.get_template("observer.h.j2").render(**ctx),
+        "observer.c": env.get_template("observer.c.j2").render(**ctx),
+    }
+
+
+def export_c(run_dir: Path, out_dir: Path) -> list[Path]:
+    """Write ``observer.h`` and ``observer.c`` for ``run_dir/gains.json`` into ``out_dir``."""
+    gains_path = Path(run_dir) / "gains.json"
+    if not gains_path.is_file():
+        raise UsageError(f"{str(gains_path)!r} not found: run `loadwatch synthesize` first")
+    sources = observer_sources(load_gains(gains_path))
+    files = []
+    for name, text in sources.items():
+        path = Path(out_dir) / name
+        atomic_write_bytes(path, text.encode())
+        files.append(path)
+    return files

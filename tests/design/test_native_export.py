@@ -1,0 +1,163 @@
+"""The C export (``loadwatch export-c``) and the compiled closed loop.
+
+The exported observer is compiled with the system C compiler and stepped on
+the same samples as the numpy runtime inside one closed-loop run; the
+compiled closed loop is compared with the Python loop run by run.  Both are
+second routes to quantities the numpy code computes, so the references are
+independent of the code under test.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from design.assemble import (
+    build_compiled_loop,
+    build_controller,
+    build_monitors,
+    build_numeric_models,
+    build_scenario,
+)
+from design.cli import main
+from design.export_c import observer_sources
+from design.native import compile_library
+from design.spec import load_spec
+from observers import load_gains
+from observers.native import NativeMonitor
+from sim.closed_loop import run_closed_loop
+
+EXAMPLES = ["paper-2dof", "paper-2dof-vertical-mass"]
+
+needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no system C compiler (cc)")
+
+
+def _gains(cli_runs, example):
+    syn, _, out, _ = cli_runs[example]
+    assert syn == 0
+    return load_gains(out / "gains.json")
+
+
+def _scenario(spec, name):
+    return build_scenario(spec, next(s for s in spec.simulation.scenarios if s.name == name))
+
+
+@needs_cc
+def test_exported_c_compiles_cleanly_with_strict_warnings(cli_runs, tmp_path):
+    """observer.c is plain C99: -Wall -Wextra -pedantic -Werror compiles it."""
+    _, _, out, _ = cli_runs["paper-2dof"]
+    dest = tmp_path / "c"
+    assert main(["export-c", str(out), "--out", str(dest)]) == 0
+    assert sorted(p.name for p in dest.iterdir()) == ["observer.c", "observer.h"]
+    proc = subprocess.run(
+        ["cc", "-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-c",
+         str(dest / "observer.c"), "-o", str(tmp_path / "observer.o")],
+        capture_output=True, text=True, check=False,
+    )
+    assert proc.returncode == 0, proc.stderr
+    header = (dest / "observer.h").read_text()
+    gains = load_gains(out / "gains.json")
+    assert gains["spec_sha256"] in header
+    assert f"#define LW_N_CELLS {len(gains['cells'])}" in header
+
+
+def test_export_c_without_gains_is_a_usage_error(tmp_path, capsys):
+    dest = tmp_path / "c"
+    assert main(["export-c", str(tmp_path), "--out", str(dest)]) == 2
+    err = capsys.readouterr().err
+    assert "gains.json" in err and "loadwatch synthesize" in err
+    assert "Traceback" not in err
+    assert not dest.exists()
+
+
+def test_export_c_refuses_a_corrupted_gains_file(cli_runs, tmp_path, capsys):
+    _, _, out, _ = cli_runs["paper-2dof"]
+    bad = json.loads((out / "gains.json").read_text())
+    bad["schema_version"] = 999
+    (tmp_path / "gains.json").write_text(json.dumps(bad))
+    dest = tmp_path / "c"
+    assert main(["export-c", str(tmp_path), "--out", str(dest)]) != 0
+    err = capsys.readouterr().err
+    assert "schema_version" in err and "Traceback" not in err
+    assert not dest.exists()
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize("example", EXAMPLES)
+def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
+    """DOB and PI monitors in C stepped on the same samples as numpy ones.
+
+    Both examples: paper-2dof uses constant thresholds, the vertical one the
+    state-dependent envelope.  Estimates and thresholds agree to 1e-12 of
+    their scale over the 15 s overload run; every alarm, status and incident
+    is identical.
+    """
+    spec = load_spec(example=example)
+    gains = _gains(cli_runs, example)
+    lib = compile_library(observer_sources(gains), "lw_observer_test")
+    models = build_numeric_models(spec)
+    native = [NativeMonitor(str(lib), "dob", spec.n_joints, name="c-dob"),
+              NativeMonitor(str(lib), "pi", spec.n_joints, name="c-pi")]
+    monitors = [*build_monitors(spec, gains), *native]
+    assert [m.name for m in monitors] == ["dob", "pi", "c-dob", "c-pi"]
+    res = run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), monitors,
+                          _scenario(spec, "paper-overloads"))
+    for name in ("dob", "pi"):
+        ref, got = res.monitors[name], res.monitors[f"c-{name}"]
+        scale = max(1.0, float(np.abs(ref.estimate).max()))
+        assert np.abs(got.estimate - ref.estimate).max() <= 1e-12 * scale
+        assert np.abs(got.limit - ref.limit).max() <= 1e-12 * max(1.0, float(ref.limit.max()))
+        assert np.array_equal(got.alarm, ref.alarm)
+        assert np.array_equal(got.observable, ref.observable)
+        assert np.array_equal(got.incident, ref.incident)
+        # The run exercises what is being compared: alarms rise and the band holds.
+        assert ref.alarm.any() and (~ref.observable).any()
+
+
+@needs_cc
+def test_native_monitor_refuses_a_library_for_another_arm(cli_runs):
+    gains = _gains(cli_runs, "paper-2dof")
+    lib = compile_library(observer_sources(gains), "lw_observer_test")
+    with pytest.raises(ValueError, match="another number of joints"):
+        NativeMonitor(str(lib), "pi", 3)
+    with pytest.raises(ValueError, match="kind"):
+        NativeMonitor(str(lib), "kalman", 2)
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize(("example", "scenario", "controller"), [
+    ("paper-2dof", "paper-overloads", "pd"),
+    ("paper-2dof-vertical-mass", "paper-overloads", "pid"),
+])
+def test_compiled_loop_equals_the_python_loop(cli_runs, example, scenario, controller):
+    """The one-call compiled loop against :func:`run_closed_loop` on the same scenario."""
+    spec = load_spec(example=example)
+    gains = _gains(cli_runs, example)
+    models = build_numeric_models(spec)
+    ctrl = build_controller(spec, controller, models.terms)
+    scen = _scenario(spec, scenario)
+    ref = run_closed_loop(models.plant, ctrl, build_monitors(spec, gains), scen)
+    loop = build_compiled_loop(spec, gains)
+    assert loop is not None
+    got = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None))
+    # Same arithmetic in the same order; only the C compiler's contraction and
+    # libm may differ in the last bits, and the loop feeds them back.
+    assert np.abs(got.q - ref.q).max() <= 1e-10
+    assert np.abs(got.qd - ref.qd).max() <= 1e-9
+    assert np.abs(got.tau_F - ref.tau_F).max() <= 1e-6
+    for name in ("dob", "pi"):
+        r, g = ref.monitors[name], got.monitors[name]
+        assert np.abs(g.estimate - r.estimate).max() <= 1e-8
+        assert np.array_equal(g.alarm, r.alarm)
+        assert np.array_equal(g.incident, r.incident)
+        assert np.array_equal(g.observable, r.observable)
+    # A perturbed plant through the parameter vector moves the result.
+    perturbed = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None),
+                         parameters=loop.default_parameters * 1.05)
+    assert np.abs(perturbed.q - got.q).max() > 1e-6
