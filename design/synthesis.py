@@ -192,21 +192,17 @@ def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
     return problem_for(data, formulation).solve(data)
 
 
-def _init_worker(spec_mapping: dict[str, Any] | None = None) -> None:
+def _init_worker(spec_mapping: dict[str, Any]) -> None:
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"
-    try:
-        from threadpoolctl import threadpool_limits
+    from threadpoolctl import threadpool_limits
 
-        threadpool_limits(1)
-    except ImportError:  # pragma: no cover - a dependency; the variables above still apply
-        pass
-    if spec_mapping is not None:
-        from design.spec import spec_from_mapping
+    from design.spec import spec_from_mapping
 
-        spec = spec_from_mapping(spec_mapping)
-        _WORKER.update(spec=spec, lpv=build_lpv_data(spec))
+    threadpool_limits(1)
+    spec = spec_from_mapping(spec_mapping)
+    _WORKER.update(spec=spec, lpv=build_lpv_data(spec))
 
 
 _WORKER: dict[str, Any] = {}
@@ -227,8 +223,6 @@ class _Tasks:
             self._pool = ProcessPoolExecutor(
                 max_workers=n_workers, initializer=_init_worker, initargs=(spec.to_mapping(),)
             )
-        else:
-            _init_worker()
 
     def map(self, fn: Callable[[Any], Any], items: list[Any],
             progress: Callable[[int], None] | None) -> list[Any]:
