@@ -42,10 +42,10 @@ from design.assemble import (
     NumericModels,
     build_compiled_loop,
     build_controller,
+    build_detector,
     build_monitors,
     build_numeric_models,
     build_trajectory,
-    samples,
 )
 from design.errors import UsageError
 from design.model import PLANT_PARAMETERS, model_parameters, parameter_vector
@@ -197,7 +197,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] 
         result = run_closed_loop(models.plant, controller, build_monitors(spec, gains), scenario)
         models.plant.set_parameters(models.plant.default_parameters)
     grid = scales(camp)
-    persistence = samples(spec.detector.persistence_s, ts) if spec.detector.persistence_s > 0 else 1
+    persistence = build_detector(spec).persistence
     t = result.t
     n = spec.n_joints
     recovery = spec.checks.recovery_s

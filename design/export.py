@@ -7,7 +7,6 @@ Both files are written atomically (temporary file, then rename).
 
 from __future__ import annotations
 
-import math
 import platform
 from pathlib import Path
 from typing import Any
@@ -17,6 +16,7 @@ import cvxpy
 import numpy as np
 
 from design import __version__
+from design.assemble import build_detector
 from design.records import atomic_write_json
 from design.schema import to_mapping
 from design.lmi import chain_matrices
@@ -92,14 +92,12 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             }
         )
         cells.append(rec)
-    det = spec.detector
-    thr = det.threshold
-    ts = spec.controller.sample_time_s
+    runtime_detector = build_detector(spec)  # the sample counts the runtime uses
     detector = {
-        "threshold": to_mapping(thr),
-        "release_ratio": det.release_ratio,
-        "persistence_samples": max(1, math.ceil(det.persistence_s / ts - 1e-9)) if det.persistence_s > 0 else 1,
-        "collision_window_samples": int(round(det.collision_window_s / ts)),
+        "threshold": to_mapping(spec.detector.threshold),
+        "release_ratio": runtime_detector.release_ratio,
+        "persistence_samples": runtime_detector.persistence,
+        "collision_window_samples": runtime_detector.window,
         "envelope_filter_rate_rad_s": 2.0 * spec.lmi.pole_disk_radius_rad_s,
     }
     return {

@@ -20,6 +20,7 @@ import numpy as np
 
 from design.errors import UsageError
 from design.records import atomic_write_bytes
+from observers import LowVelocityBand
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = ["export_c", "observer_sources"]
@@ -54,7 +55,8 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
     lg = obs["load_gain"]
     qs = np.asarray(lg["qs_rad_s"], dtype=float)
     band = obs["band"]
-    dwell = max(1, math.ceil(band["exit_dwell_s"] / ts - 1e-9))
+    dwell = LowVelocityBand.from_seconds(band["enter_rad_s"], band["exit_rad_s"],
+                                         band["exit_dwell_s"], ts).dwell
     dob_alpha = 1.0 - np.exp(-np.asarray(obs["dob_kd_rad_s"], dtype=float) * ts)
     thr = det["threshold"]
     envelope = thr["kind"] == "envelope"

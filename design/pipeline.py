@@ -257,12 +257,11 @@ def validate(
                 (controller.kp, controller.kd, controller.ki if variant == "pid" else None),
                 controller_name=variant,
             )
-            names = ["dob", "pi"]
         else:
             monitors = build_monitors(spec, gains)
             result = run_closed_loop(models.plant, controller, monitors, scenario,
                                      controller_name=variant, progress=bar.update)
-            names = [m.name for m in monitors]
+        names = list(result.monitors)
         wall = time.perf_counter() - t0
         timing.append({"scenario": scen_spec.name, "controller": variant, "wall_time_s": wall,
                        "real_time_factor": spec.simulation.duration_s / wall,
