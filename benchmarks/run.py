@@ -19,7 +19,9 @@ campaign
 synthesis
     Full ``paper-2dof`` synthesis and verification on 1 and 2 workers; the
     cvxpy re-solve against a direct Clarabel call on the same problem data;
-    wall time against the number of cells (log-log slope, figure).
+    wall time against the number of cells (log-log slope, figure); the
+    three-link example ``planar-3dof`` (9 states): its synthesis and its
+    compiled closed loop.
 runtime
     Observer step time from Python (numpy runtime and the compiled export
     through ctypes) and in a C loop, on samples recorded from a closed-loop
@@ -209,28 +211,39 @@ def bench_campaign(quick: bool) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------- synthesis
-def _direct_clarabel(problem) -> tuple[float, float]:
-    """A direct Clarabel solve of the problem data cvxpy sends it: (wall s, objective)."""
+def _direct_clarabel(prob, data) -> tuple[float, float]:
+    """A direct Clarabel solve of the data the workbench sends it: (wall s, objective)."""
     import clarabel
-    import cvxpy as cp
-    from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
 
-    data, _, _ = problem.get_problem_data(cp.CLARABEL)
-    P = data.get("P")
-    A, b, q = data["A"], data["b"], data["c"]
-    n = q.size
-    from scipy import sparse
-
-    P = sparse.csc_matrix((n, n)) if P is None else sparse.triu(P).tocsc()
-    cones = dims_to_solver_cones(data["dims"])
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    A = A.tocsc()
+    P, q, A, b, cones, settings = prob.solver_data(data)
     t0 = time.perf_counter()
     solver = clarabel.DefaultSolver(P, q, A, b, cones, settings)
     sol = solver.solve()
     wall = time.perf_counter() - t0
-    return wall, float(sol.obj_val) + float(data.get("offset", 0.0))
+    return wall, float(sol.obj_val)
+
+
+def _spin(n: int) -> int:
+    total = 0
+    for i in range(n):
+        total += i * i
+    return total
+
+
+def _machine_speedup(items: int = 8, n: int = 1_500_000) -> float:
+    """Wall of ``items`` CPU-bound tasks in this process over that on a warm 2-process pool."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(2) as pool:
+        list(pool.map(_spin, [1000, 1000]))
+        t0 = time.perf_counter()
+        list(pool.map(_spin, [n] * items))
+        parallel = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    for _ in range(items):
+        _spin(n)
+    serial = time.perf_counter() - t0
+    return serial / parallel
 
 
 def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
@@ -240,8 +253,11 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
 
     g = "synthesis"
     spec = _paper_spec()
-    w1, w2 = [], []
+    w1, w2, ceiling = [], [], []
     result = None
+    # Warm-up: compiled LMI structures and mapped model functions, which
+    # workers forked later inherit; then every repeat measures the same state.
+    synthesize(spec, workers=1)
     for _ in range(2 if quick else 5):
         t0 = time.perf_counter()
         result = synthesize(spec, workers=2)
@@ -249,6 +265,7 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         t0 = time.perf_counter()
         synthesize(spec, workers=1)
         w1.append(time.perf_counter() - t0)
+        ceiling.append(_machine_speedup())
     assert result is not None and result.feasible
     n_cells = len(result.cells)
     speedups = [a / b for a, b in zip(w1, w2, strict=True)]
@@ -266,12 +283,13 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         via_cvxpy, direct = [], []
         for _ in range(3 if quick else 5):
             t0 = time.perf_counter()
-            prob.solve(d.lmi)
+            sol = prob.solve(d.lmi)
             via_cvxpy.append(time.perf_counter() - t0)
-            wall, obj = _direct_clarabel(prob.problem)
+            wall, obj = _direct_clarabel(prob, d.lmi)
             direct.append(wall)
         ratios.append(statistics.median(via_cvxpy) / statistics.median(direct))
-        gaps.append(abs(prob.problem.value - obj) / max(1.0, abs(obj)))
+        value = sol.objective if formulation == "hinf" else sol.objective**2  # gamma or trace W
+        gaps.append(abs(value - obj) / max(1.0, abs(obj)))
 
     # Wall time against the number of cells: finer configuration partitions.
     counts = [4, 8, 16] if quick else [4, 8, 16, 32, 64]
@@ -294,7 +312,12 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
             note=f"{result.unique_problems} distinct problems; {statistics.median(per_cell) * 1e3:.1f} ms "
                  f"per cell; median solve {statistics.median(solves) * 1e3:.1f} ms per problem"),
         row(g, "same, 1 worker", "s", w1),
-        row(g, "parallel speed-up, 2 workers vs 1", "x", speedups, target=1.8, sense="min"),
+        row(g, "parallel speed-up, 2 workers vs 1", "x", speedups, target=1.8, sense="min",
+            note=f"parallel efficiency {statistics.median(speedups) / statistics.median(ceiling):.0%} "
+                 "of the machine reference below"),
+        row(g, "machine reference: CPU-bound pure-Python task, 2 processes vs 1", "x", ceiling,
+            note="what two processes on this machine give work with no sharing at all, measured "
+                 "between the synthesis repeats"),
         row(g, "cvxpy re-solve / direct Clarabel call, per problem", "ratio", ratios, target=1.1,
             note=f"{len(ratios)} problems, medians of repeats, interleaved; objectives agree to "
                  f"{max(gaps):.1e} (relative)"),
@@ -302,9 +325,54 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
             target=(0.8, 1.2), sense="range",
             note="walls " + ", ".join(f"{n}: {w:.1f} s" for n, w in zip(sizes, walls, strict=True))
                  + "; figure benchmarks/synthesis_scaling.png"),
-        {"group": g, "figure": "3-link planar arm (9 states) synthesis", "unit": "s", "median": None,
-         "min": None, "max": None, "repeats": 0, "target": None, "sense": "max", "ratio": None,
-         "passed": False, "note": "not available: the cell polytopes are built for 2 joints only"},
+        *_three_link_rows(quick),
+    ]
+
+
+def _three_link_rows(quick: bool) -> list[dict[str, Any]]:
+    """The second example: planar-3dof (9 observer states), synthesis and its compiled loop."""
+    from design.assemble import build_compiled_loop, build_controller, build_numeric_models
+    from design.export import gains_record
+    from design.spec import load_spec
+    from design.synthesis import synthesize
+
+    spec = load_spec(example="planar-3dof")
+    walls = []
+    result = None
+    for _ in range(1 if quick else 2):
+        t0 = time.perf_counter()
+        result = synthesize(spec, workers=2)
+        walls.append(time.perf_counter() - t0)
+    assert result is not None
+    if not result.feasible:
+        raise RuntimeError("planar-3dof: synthesis did not verify every cell")
+    cells = len(result.cells)
+    solves = [d.solution.wall_time_s for d in result.cells
+              if d.solution is not None and d.shared_with is None]
+    vertices = max(len(d.polytope.output_map) for d in result.cells)
+    gains = json.loads(json.dumps(gains_record(result)))
+    models = build_numeric_models(spec)
+    loop = build_compiled_loop(spec, gains)
+    if loop is None:
+        raise RuntimeError("no C compiler: the compiled loop is not available")
+    ctrl = build_controller(spec, "pid", models.terms)
+    scen = _scenario(spec, "overloads")
+    compiled = []
+    for _ in range(3 if quick else 7):
+        t0 = time.perf_counter()
+        loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki))
+        compiled.append(time.perf_counter() - t0)
+    duration = spec.simulation.duration_s
+    return [
+        row("synthesis", f"planar-3dof synthesis + verification, 2 workers ({cells} cells)", "s", walls,
+            note=f"3-link arm, 9-state observer; {result.unique_problems} distinct problems; "
+                 f"{statistics.median(walls) / cells * 1e3:.1f} ms per cell; median solve "
+                 f"{statistics.median(solves) * 1e3:.1f} ms per problem (up to {vertices} output "
+                 f"vertices, noise input by its norm bound); all cells verified"),
+        row("simulation", "planar-3dof closed loop, compiled, real-time factor", "x",
+            [duration / w for w in compiled], target=200, sense="min",
+            note=f"{duration:g} s overloads run (PID, DOB + PI), one core; "
+                 f"wall {statistics.median(compiled) * 1e3:.1f} ms"),
     ]
 
 

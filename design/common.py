@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING
 import cvxpy as cp
 import numpy as np
 
-from design.lmi import LMIData, LMISolution, chain_matrices
+from design.lmi import LMIData, LMISolution, chain_matrices, isotropic_output_bound
 
 if TYPE_CHECKING:
     from design.spec import DesignSpec
@@ -92,9 +92,8 @@ def _solve_group(members: list[LMIData], formulation: str) -> list[LMISolution]:
                     ]
                 )
                 cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
-            for Cv in data.unique_outputs():
-                Cz = np.hstack([z((k, 2 * n)), Cv])
-                cons.append(_sym(cp.bmat([[W, Cz], [Cz.T, P]])) >> 0)
+            t = cp.Variable(nonneg=True)
+            cons += isotropic_output_bound(p, t, W, [Cv @ Cv.T for Cv in data.unique_outputs()])
             objs.append(cp.trace(W))
             aux.append(W)
         ys.append(Y)

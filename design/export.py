@@ -163,6 +163,17 @@ def _switching_certificates(result: SynthesisResult) -> list[dict[str, Any]]:
     return out
 
 
+_POLYTOPE_TEXT = {
+    "adjugate": "H^-1 F_L = (1/det H) adj(H0 + cos(q2) H1) diag(F_L): multi-affine in "
+    "(1/det H, cos q2, |F_L,i|); noise input and output map likewise in (1/det H, cos q2) "
+    "and (cos q2, 1/|F_L,s,i|)",
+    "norm_bounded": "H = H0 + sum_m cos(psi_m) H_m: the output map diag(1/F_L,s) H is "
+    "multi-affine in (cos psi_m, 1/|F_L,s,i|); the noise input H^-1 diag(nu) enters through "
+    "the bound beta >= ||H^-1 diag(nu)||_2 over the cell (lambda_min(H) concave in the "
+    "cosines, Lipschitz-refined grid)",
+}
+
+
 def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
     """The full design record (every cell, exported or not)."""
     spec = result.spec
@@ -176,10 +187,13 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
                 "objective_Nm": d.objective,
                 "diagnosis": d.diagnosis,
                 "polytope": {
+                    "parametrisation": poly.parametrisation,
                     "theta_inv_det_H": list(poly.theta),
-                    "cos_q2": list(poly.cos_q2),
+                    "cosines": {name: list(r) for name, r in
+                                zip(result.lpv.cosine_names(), poly.cosines, strict=True)},
                     "load_gain": [list(r) for r in poly.load_gain],
                     "vertices": len(poly.vertex_params),
+                    "noise_gain_bound": poly.noise_gain,
                     "model_error_level_Nm": poly.nu.tolist(),
                 },
                 "solver": None if d.solution is None else {
@@ -227,9 +241,7 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
             "A": "[[0, I, 0], [0, 0, -H(q)^-1 F_L(q')], [0, 0, 0]] (eq 11)",
             "torque_coordinates": "xi = (e_q, e_v, M e_tau~), M = H^-1 diag(F_L,s, 1_band), "
             "F_L,s = F_L(max(|q'|, 5 qs)): the error chain is the same in every cell",
-            "polytope": "H^-1 F_L = (1/det H) adj(H0 + cos(q2) H1) diag(F_L): "
-            "multi-affine in (1/det H, cos q2, |F_L,i|); noise input and output map "
-            "likewise in (1/det H, cos q2) and (cos q2, 1/|F_L,s,i|)",
+            "polytope": _POLYTOPE_TEXT["adjugate" if spec.n_joints == 2 else "norm_bounded"],
         },
         "summary": {
             "cells": len(result.cells),

@@ -99,9 +99,26 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
         indices.append(int(cell["index"]))
     if len(gains["cells"]) > 32767:
         raise ArtifactError("more than 32767 cells: the C lookup table uses 16-bit entries")
+    # Columns that are non-zero in some cell, per row (isotropic gains leave
+    # each row of the 3n x 6n step matrix n - 1 zeros per block).
+    used = np.any(np.array(steps) != 0.0, axis=0) if steps else np.ones((3 * n, 6 * n), bool)
+    nnz = max(1, int(used.sum(axis=1).max()))
+    cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(row.sum())) for row in used]
+    packed = [[[G[r, c] if k < used[r].sum() else 0.0 for k, c in enumerate(cols[r])]
+               for r in range(3 * n)] for G in steps]
     step_text = ",\n".join(
-        "  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}" for G in steps
+        "  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}" for G in packed
     )
+    step_cols = ",\n".join("  {" + ", ".join(str(int(c)) for c in row) + "}" for row in cols)
+    # exp(x) for x below log(2^-60 F_CL / F_SCL) cannot change F_CL + F_SCL exp(x).
+    exp_cut = []
+    for f_cl, f_scl in zip(lg["F_CL"], lg["F_SCL"], strict=True):
+        if f_scl == 0.0:
+            exp_cut.append("1e308")  # the exp never matters
+        elif f_cl <= 0.0:
+            exp_cut.append("-1e308")  # it always does
+        else:
+            exp_cut.append(_c(math.log(f_cl / f_scl) - 60.0 * math.log(2.0)))
     lookup_text = ",\n".join(
         "  " + ", ".join(str(int(v)) for v in lookup[i : i + 24]) for i in range(0, lookup.size, 24)
     )
@@ -144,6 +161,9 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
         "lookup_text": lookup_text,
         "cell_indices": ", ".join(str(i) for i in indices),
         "step_text": step_text,
+        "step_cols": step_cols,
+        "step_nnz": nnz,
+        "exp_cut": ", ".join(exp_cut),
     }
     env = jinja2.Environment(
         loader=jinja2.PackageLoader("design", "templates"),

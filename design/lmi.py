@@ -36,7 +36,8 @@ their vertices.  With ``Y = P L~`` every constraint is linear:
   [*, *, -I]] <= -margin I`` at the ``B_w`` vertices and
   ``[[W, C_z,v], [C_z,v^T, P]] >= 0`` at the ``C_z`` vertices bound
   ``E|e_tau|^2 <= trace W`` (``P^-1`` bounds the covariance); minimise
-  ``trace W``.  The model error's intensity is state-multiplicative in the
+  ``trace W``.  With the isotropic ``P`` these are posed in the equivalent
+  small form of :func:`isotropic_output_bound`.  The model error's intensity is state-multiplicative in the
   sense of Gershon, Shaked & Yaesh (2005, ch. 2) -- proportional to the
   speed; inside a cell the speed is bounded, so ``B_w`` carries the cell's
   largest intensity.
@@ -75,6 +76,7 @@ __all__ = [
     "chain_matrices",
     "disk_lmi",
     "hinf_lmi",
+    "isotropic_output_bound",
     "mean_square_lmi",
     "mean_square_output",
     "observer_lmi",
@@ -143,11 +145,11 @@ class LMIData:
 
 
 def _unique(stack: np.ndarray) -> np.ndarray:
-    keep: list[np.ndarray] = []
+    """Distinct matrices of a stack, in order of first appearance (exact equality)."""
+    keep: dict[bytes, np.ndarray] = {}
     for m in stack:
-        if not any(np.array_equal(m, u) for u in keep):
-            keep.append(m)
-    return np.array(keep)
+        keep.setdefault((m + 0.0).tobytes(), m)  # + 0.0: -0.0 and 0.0 are equal
+    return np.array(list(keep.values()))
 
 
 @dataclass(frozen=True)
@@ -210,8 +212,96 @@ def mean_square_output(W: cp.Expression, Cz: Any, P: cp.Expression) -> cp.Constr
     return _sym(cp.bmat([[W, Cz], [Cz.T, P]])) >> 0
 
 
+def isotropic_output_bound(p: cp.Expression, t: cp.Expression, W: cp.Expression,
+                           gramians: list[Any]) -> list[cp.Constraint]:
+    """:func:`mean_square_output` for ``P = p (x) I`` and ``C_z = [0, 0, C_v]``, in small blocks.
+
+    Then ``C_z P^-1 C_z^T = (p^-1)_33 C_v C_v^T``: with ``t >= (p^-1)_33``
+    (Schur: ``[[p, e_3], [e_3^T, t]] >= 0``) the vertex constraints become
+    ``W >= t C_v C_v^T`` -- linear in ``(W, t)``, ``k x k`` instead of
+    ``(k + 3n) x (k + 3n)``, and equivalent (``C_v C_v^T >= 0``).
+    """
+    e3 = np.array([[0.0], [0.0], [1.0]])
+    cons = [_sym(cp.bmat([[p, e3], [e3.T, cp.reshape(t, (1, 1), order="F")]])) >> 0]
+    cons += [_sym(W - t * G) >> 0 for G in gramians]
+    return cons
+
+
+def _symmetric(name: str, size: int) -> tuple[cp.Variable, cp.Expression, np.ndarray]:
+    """A symmetric matrix expression over a plain vector of its upper triangle.
+
+    A plain variable keeps its identity through cvxpy's reductions (a
+    ``symmetric=True`` variable is replaced), so the solver's primal vector
+    maps straight back to it; ``basis`` maps the vector to the column-major
+    entries of the matrix.
+    """
+    rows, cols = np.triu_indices(size)
+    basis = np.zeros((size * size, rows.size))
+    for col, (i, j) in enumerate(zip(rows, cols, strict=True)):
+        basis[i + size * j, col] = basis[j + size * i, col] = 1.0
+    vec = cp.Variable(rows.size, name=name)
+    return vec, cp.reshape(basis @ vec, (size, size), order="F"), basis
+
+
+class _DataMap:
+    """cvxpy's parameter-to-solver-data map of one compiled problem, applied directly."""
+
+    def __init__(self, prog: Any, nvar: int, canon: Any, sparse: Any) -> None:
+        self.prog, self.nvar, self.canon, self.sparse = prog, nvar, canon, sparse
+        reduced = prog.reduced_A
+        reduced.cache(False)
+        self.fast = reduced.problem_data_index is not None
+        if self.fast:
+            indices, indptr, shape = reduced.problem_data_index
+            split = int(indptr[nvar])
+            self.rows, self.split = int(shape[0]), split
+            self.A_indices, self.A_indptr = indices[:split], indptr[: nvar + 1]
+            self.b_rows = indices[split:]
+            self.matrix = reduced.reduced_mat
+
+    def _vector(self, values: dict[int, np.ndarray]) -> np.ndarray:
+        p = self.prog
+        return self.canon.get_parameter_vector(p.total_param_size, p.param_id_to_col,
+                                               p.param_id_to_size, values.__getitem__)
+
+    def apply(self, values: dict[int, np.ndarray]) -> tuple[np.ndarray, Any, np.ndarray]:
+        """``(q, A, b)`` of Clarabel's ``A x + s = b`` form (cvxpy's sign convention)."""
+        if not self.fast:
+            q, _, A, b = self.prog.apply_parameters(values)
+            return q, (-A).tocsc(), np.atleast_1d(b)
+        vec = self._vector(values)
+        flat = self.matrix @ vec
+        A = self.sparse.csc_array((-flat[: self.split], self.A_indices, self.A_indptr),
+                                  shape=(self.rows, self.nvar))
+        b = np.zeros(self.rows)
+        b[self.b_rows] = flat[self.split :]
+        q = np.asarray(self.prog.q @ vec).ravel()[: self.nvar]
+        return q, A, b
+
+    def check(self, values: dict[int, np.ndarray], compiled: dict[str, Any]) -> None:
+        """Fall back to ``apply_parameters`` unless the direct map reproduces cvxpy's data."""
+        if not self.fast:
+            return
+        q, A, b = self.apply(values)
+        same = (
+            A.has_sorted_indices
+            and np.array_equal(A.toarray(), compiled[cp.settings.A].toarray())
+            and np.array_equal(b, compiled[cp.settings.B])
+            and np.array_equal(q, compiled[cp.settings.C])
+        )
+        self.fast = bool(same)
+
+
 class ObserverLMI:
     """The parametrised problem for cells of one structure.
+
+    Built once per structure with ``cp.Parameter`` data (DPP), then re-solved
+    per cell: each re-solve maps the parameters to the solver's data with
+    cvxpy's compiled affine map (:meth:`solver_data`), calls Clarabel on
+    exactly that data, as cvxpy's own interface does, and reads the primal
+    solution back by the variables' columns -- the dual values, which
+    :meth:`cvxpy.Problem.solve` would also recover for every LMI, are not
+    needed.
 
     Parameters
     ----------
@@ -231,14 +321,17 @@ class ObserverLMI:
         nx = 3 * n
         I_n = np.eye(n)
         A, _, C, E = chain_matrices(n)
-        p = cp.Variable((3, 3), symmetric=True, name="p")
+        p_vec, p, self._p_basis = _symmetric("p", 3)
         y = cp.Variable((3, 2), name="y")
-        eps = cp.Variable(nonneg=True, name="eps")
+        eps = cp.Variable(name="eps")
         P = cp.kron(p, I_n)
         Y = cp.kron(y, I_n)
         self.p, self.y, self.eps, self.P, self.Y = p, y, eps, P, Y
-        self.Bw = [cp.Parameter((n, n), name=f"Bw{v}") for v in range(n_inputs)]
-        self.Cz = [cp.Parameter((k, n), name=f"Cz{v}") for v in range(n_outputs)]
+        # One stacked parameter per kind: one validation per re-solve.
+        self.Bw = cp.Parameter((n_inputs * n, n), name="Bw")
+        out_rows = n if formulation == "hinf" else k
+        # The mean-square bound needs C_z only through its Gramian C_v C_v^T.
+        self.Cz = cp.Parameter((n_outputs * k, out_rows), name="Cz" if formulation == "hinf" else "G")
         self.d = cp.Parameter(2 * n, nonneg=True, name="d")
         self.alpha = cp.Parameter(nonneg=True, name="alpha")
         self.rate2 = cp.Parameter(nonneg=True, name="rate_squared")
@@ -248,7 +341,7 @@ class ObserverLMI:
         PA = P @ A - Y @ C
         decay = PA + PA.T + 2 * self.alpha * P
         zeros = np.zeros
-        cons: list[cp.Constraint] = []
+        cons: list[cp.Constraint] = [eps >= 0]
         # Pole disk (centre -1, radius 1 in scaled time); also makes P > margin I.
         cons.append(disk_lmi(P, PA, m))
         # Robust decay under the turning of the torque coordinates.
@@ -257,69 +350,136 @@ class ObserverLMI:
         cons.append(_sym(robust) + m * np.eye(nx + n) << 0)
 
         def bw(v: int) -> cp.Expression:
-            return cp.vstack([zeros((n, n)), self.Bw[v], zeros((n, n))])
+            return cp.vstack([zeros((n, n)), self.Bw[v * n : (v + 1) * n], zeros((n, n))])
 
         def cz(v: int) -> cp.Expression:
-            return cp.hstack([zeros((k, 2 * n)), self.Cz[v]])
+            return self.Cz[v * k : (v + 1) * k]
 
+        self._vars: list[cp.Variable] = [p_vec, y, eps]  # p, y, eps, then gamma or (W, t)
         if formulation == "hinf":
-            g = cp.Variable(nonneg=True, name="gamma")
+            g = cp.Variable(name="gamma")
             self.gamma = g
+            cons.append(g >= 0)
             for v in range(n_inputs):
-                cons.append(hinf_lmi(decay, P @ bw(v), Y @ D, cz(v), g, m))
-            objective = g
+                cons.append(hinf_lmi(decay, P @ bw(v), Y @ D,
+                                     cp.hstack([zeros((k, 2 * n)), cz(v)]), g, m))
+            objective: cp.Expression = g
+            self._vars.append(g)
         else:
-            W = cp.Variable((k, k), symmetric=True, name="W")
+            w_vec, W, self._w_basis = _symmetric("W", k)
             self.W = W
+            t = cp.Variable(name="t")
+            cons.append(t >= 0)
             for v in range(n_inputs):
                 cons.append(mean_square_lmi(decay, P @ bw(v), Y @ D, m))
-            for v in range(n_outputs):
-                cons.append(mean_square_output(W, cz(v), P))
+            cons += isotropic_output_bound(p, t, W, [cz(v) for v in range(n_outputs)])
             objective = cp.trace(W)
+            self._vars += [w_vec, t]
         self.constraints = cons
         self.problem = cp.Problem(cp.Minimize(objective), cons)
+        self._static: tuple[Any, ...] | None = None
+
+    def parameter_values(self, data: LMIData) -> dict[cp.Parameter, np.ndarray]:
+        """The value of every parameter for ``data``'s cell."""
+        if self.formulation == "hinf":
+            inputs, outputs = data.noise_input, data.output
+        else:
+            inputs = data.unique_inputs()
+            outputs = np.einsum("vij,vlj->vil", data.unique_outputs(), data.unique_outputs())
+        return {
+            self.Bw: np.concatenate(list(inputs), axis=0),
+            self.Cz: np.concatenate(list(outputs), axis=0),
+            self.d: np.asarray(data.measurement, dtype=float),
+            self.alpha: np.asarray(data.alpha, dtype=float),
+            self.rate2: np.asarray(data.rate**2, dtype=float),
+            self.margin: np.asarray(data.margin, dtype=float),
+        }
+
+    def set_parameters(self, data: LMIData) -> None:
+        """Assign ``data`` to the parameters (validated), e.g. for :meth:`cvxpy.Problem.solve`."""
+        for param, value in self.parameter_values(data).items():
+            param.value = value
+
+    def solver_data(self, data: LMIData) -> tuple[Any, ...]:
+        """Clarabel's ``(P, q, A, b, cones, settings)`` for ``data``'s cell.
+
+        The first call compiles the problem (cvxpy's reductions, DPP) and
+        keeps cvxpy's condensed parameter-to-data map; later calls apply it
+        to the parameter vector (one sparse product, as
+        ``ParamConeProg.apply_parameters`` does) and cut ``A`` and ``b`` out
+        of the result by the fixed column pointers.  The map is checked once
+        against ``apply_parameters``; where it differs (another cvxpy
+        layout) ``apply_parameters`` itself is used.
+        """
+        import clarabel
+        from cvxpy.cvxcore.python import canonInterface
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
+        from scipy import sparse
+
+        values = {p.id: v for p, v in self.parameter_values(data).items()}
+        if self._static is None:
+            self.set_parameters(data)
+            compiled, _, _ = self.problem.get_problem_data(cp.CLARABEL)
+            prog = compiled[cp.settings.PARAM_PROB]
+            columns = {v.id: prog.var_id_to_col[v.id] for v in self._vars}
+            nvar = compiled[cp.settings.C].size
+            settings = clarabel.DefaultSettings()
+            settings.verbose = False
+            static = _DataMap(prog, nvar, canonInterface, sparse)
+            self._static = (static, columns, sparse.csc_array((nvar, nvar)),
+                            dims_to_solver_cones(compiled["dims"]), settings)
+            static.check(values, compiled)
+        static, _, quad, cones, settings = self._static
+        q, A, b = static.apply(values)
+        return quad, q, A, b, cones, settings
+
+    def _solve_via_data(self, data: LMIData) -> tuple[str, int | None, float, list[np.ndarray] | None]:
+        """Clarabel on :meth:`solver_data`: status, iterations, solve time and the variables' values."""
+        import clarabel
+        from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
+
+        problem_data = self.solver_data(data)
+        assert self._static is not None
+        columns = self._static[1]
+        raw = clarabel.DefaultSolver(*problem_data).solve()
+        status = CLARABEL.STATUS_MAP.get(str(raw.status), "solver_error")
+        values = None
+        if status in ("optimal", "optimal_inaccurate"):
+            x = np.asarray(raw.x)
+            values = [x[columns[v.id] : columns[v.id] + v.size] for v in self._vars]
+        return status, int(raw.iterations), float(raw.solve_time), values
 
     def solve(self, data: LMIData) -> LMISolution:
         """Set the cell's data and solve with Clarabel."""
         t0 = time.perf_counter()
-        if self.formulation == "hinf":
-            inputs, outputs = data.noise_input, data.output
-        else:
-            inputs, outputs = data.unique_inputs(), data.unique_outputs()
-        for v in range(self.n_inputs):
-            self.Bw[v].value = inputs[v]
-        for v in range(self.n_outputs):
-            self.Cz[v].value = outputs[v]
-        self.d.value = data.measurement
-        self.alpha.value = data.alpha
-        self.rate2.value = data.rate**2
-        self.margin.value = data.margin
         try:
             with warnings.catch_warnings():
                 # "optimal_inaccurate" is a status here, judged by the verification.
                 warnings.simplefilter("ignore", UserWarning)
-                self.problem.solve(solver=cp.CLARABEL)
-            status = self.problem.status
-        except cp.error.SolverError:
-            status = "solver_error"
-        stats = self.problem.solver_stats
-        ok = status in ("optimal", "optimal_inaccurate") and self.p.value is not None
-        objective = None
+                status, iterations, solve_time, values = self._solve_via_data(data)
+        except (cp.error.SolverError, ValueError, KeyError):
+            status, iterations, solve_time, values = "solver_error", None, 0.0, None
+        ok = status in ("optimal", "optimal_inaccurate") and values is not None
+        P = Y = eps = objective = None
         if ok:
-            objective = float(
-                self.gamma.value
-                if self.formulation == "hinf"
-                else np.sqrt(max(float(np.trace(self.W.value)), 0.0))
-            )
+            assert values is not None
+            p = (self._p_basis @ values[0]).reshape(3, 3, order="F")
+            y = values[1].reshape(3, 2, order="F")
+            # P = p (x) I_n, Y = y (x) I_n: formed from the small variables directly.
+            P, Y, eps = np.kron(p, np.eye(self.n)), np.kron(y, np.eye(self.n)), float(values[2][0])
+            if self.formulation == "hinf":
+                objective = float(values[3][0])
+            else:
+                W = (self._w_basis @ values[3]).reshape(self.k, self.k, order="F")
+                objective = float(np.sqrt(max(float(np.trace(W)), 0.0)))
         return LMISolution(
             status=status,
-            # P = p (x) I_n, Y = y (x) I_n: formed from the small variables directly.
-            P=np.kron(self.p.value, np.eye(self.n)) if ok else None,
-            Y=np.kron(self.y.value, np.eye(self.n)) if ok else None,
-            eps=float(self.eps.value) if ok else None,
+            P=P,
+            Y=Y,
+            eps=eps,
             objective=objective,
-            iterations=None if stats is None else stats.num_iters,
-            solve_time_s=float(stats.solve_time) if stats is not None and stats.solve_time else 0.0,
+            iterations=iterations,
+            solve_time_s=solve_time,
             wall_time_s=time.perf_counter() - t0,
         )
 

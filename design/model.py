@@ -30,6 +30,7 @@ References
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, replace
 
 import casadi as ca
@@ -421,32 +422,67 @@ class ArmModel:
         C = ca.DM(np.hstack([np.eye(2 * n), np.zeros((2 * n, n))]))
         return ca.Function("lpv", [self.q, self.qd], [A, B, C], ["q", "qd"], ["A", "B", "C"])
 
-    def inertia_affine_terms(self) -> tuple[np.ndarray, list[np.ndarray]]:
-        """``H(q) = H_0 + sum_k cos(q_{k+2}) H_k`` for the arms where that holds.
+    def cosine_terms(self) -> tuple[tuple[int, ...], ...]:
+        """Joint sets ``S_m`` of the angles ``psi_m = sum_{j in S_m} q_j`` that ``H`` depends on.
 
-        For a planar arm H depends on the relative angles only through
-        cosines; for two links it is affine in ``cos q2`` (Spong et al. 2006,
-        sec. 7.4.2), which makes ``adj(H)`` affine as well.  The decomposition
-        is read off numerically and checked at random configurations.
+        In a planar arm the entry ``H_ab`` couples links ``a`` and ``b`` through
+        ``cos(theta_a - theta_b)``, the cosine of the sum of the relative
+        angles between them (Spong et al. 2006, sec. 7.4): for two links
+        ``{q2}``, for three ``{q2}, {q3}, {q2 + q3}``.  0-based joint indices,
+        single angles first.
+        """
+        n = self.n
+        spans = [tuple(range(a, b + 1)) for a in range(1, n) for b in range(a, n)]
+        return tuple(sorted(spans, key=lambda s: (len(s), s)))
+
+    def inertia_cosine_terms(self) -> tuple[np.ndarray, np.ndarray]:
+        """``H(q) = H_0 + sum_m cos(psi_m) H_m`` over :meth:`cosine_terms`.
+
+        Read off numerically: ``H`` at configurations of multiples of ``pi/2``
+        (where the cosines are exactly 0 or +-1), as many as there are
+        unknown matrices, solved as a linear system, then checked at random
+        configurations (``H`` is affine in the cosines, so the fit is exact
+        to rounding).  For two links this is ``H_0 = H(pi/2)``,
+        ``H_1 = H(0) - H_0``.
+
+        Returns
+        -------
+        H0:
+            ``(n, n)``.
+        terms:
+            ``(M, n, n)``, one matrix per cosine term.
 
         Raises
         ------
-        NotImplementedError
-            For arms whose ``H`` is not affine in ``cos q2`` alone (n >= 3).
+        ValueError
+            If ``H`` is not affine in the cosines (a non-planar arm).
         """
+        n = self.n
         H = self.inertia_fun()
-        if self.n != 2:
-            raise NotImplementedError(
-                f"structure-preserving LPV polytopes are implemented for 2 links, not {self.n}"
-            )
-        h0 = np.array(H([0.0, np.pi / 2]))
-        h1 = np.array(H([0.0, 0.0])) - h0
+        spans = self.cosine_terms()
+        exact_cos = (1.0, 0.0, -1.0, 0.0)  # cos(k pi/2)
+
+        def features(quarters: tuple[int, ...]) -> np.ndarray:
+            return np.array([1.0] + [exact_cos[sum(quarters[j - 1] for j in s) % 4] for s in spans])
+
+        rows: list[np.ndarray] = []
+        configs: list[tuple[int, ...]] = []
+        for quarters in itertools.product((1, 0, 2), repeat=n - 1):
+            candidate = rows + [features(quarters)]
+            if np.linalg.matrix_rank(np.array(candidate)) == len(candidate):
+                rows, configs = candidate, configs + [quarters]
+            if len(rows) == len(spans) + 1:
+                break
+        Y = np.array([np.array(H([0.0, *[0.5 * np.pi * k for k in c]])).ravel() for c in configs])
+        coef = np.linalg.solve(np.array(rows), Y).reshape(len(spans) + 1, n, n)
         rng = np.random.default_rng(0)
-        for q in rng.uniform(-np.pi, np.pi, size=(8, 2)):
-            err = np.abs(np.array(H(q)) - (h0 + np.cos(q[1]) * h1)).max()
-            if err > 1e-9 * (1 + np.abs(h0).max()):
-                raise NotImplementedError("H(q) is not affine in cos(q2) for this arm")
-        return h0, [h1]
+        for q in rng.uniform(-np.pi, np.pi, size=(8, n)):
+            cosines = [np.cos(sum(q[j] for j in s)) for s in spans]
+            fit = coef[0] + np.tensordot(np.array(cosines), coef[1:], axes=1)
+            err = np.abs(np.array(H(q)) - fit).max()
+            if err > 1e-9 * (1 + np.abs(coef[0]).max()):
+                raise ValueError(f"H(q) is not affine in the cosines of the relative angles (error {err:.3g})")
+        return coef[0], coef[1:]
 
     def ode_rhs(self) -> tuple[ca.SX, ca.SX, ca.SX]:
         """``(x, p, x')`` of the plant for an ODE integrator; ``p = [tau, tau_L, f]``."""

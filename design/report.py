@@ -88,37 +88,52 @@ def _fig_bytes(fig: Any) -> bytes:
 
 # ------------------------------------------------------------------ figures
 def partition_map(design: dict[str, Any]) -> bytes | None:
-    """The full-pattern cells as a map: q2 cells x speed cells, coloured by objective."""
+    """The full-pattern cells as a map: configuration cells x speed cells, coloured by objective.
+
+    With more than 24 speed rows (three joints and more) the velocity signs
+    are merged: a row is a combination of speed ranges, coloured by its
+    largest objective over the signs, marked if any of them has no gain.
+    """
     cells = [c for c in design["cells"] if len(c["observable"]) == design["model"]["n_joints"]]
     if not cells:
         return None
+
+    def signed(c: dict[str, Any]) -> tuple[Any, ...]:
+        return tuple((s["sign"], s["index"]) for s in c["speed"])
+
+    merge = len({signed(c) for c in cells}) > 24
+    row_key = (lambda c: tuple(s["index"] for s in c["speed"])) if merge else signed
     cols = sorted({tuple(c["config_index"]) for c in cells})
-    rows = sorted({tuple((s["sign"], s["index"]) for s in c["speed"]) for c in cells})
+    rows = sorted({row_key(c) for c in cells})
     grid = np.full((len(rows), len(cols)), np.nan)
-    failed = []
+    failed = set()
     for c in cells:
-        i = rows.index(tuple((s["sign"], s["index"]) for s in c["speed"]))
-        j = cols.index(tuple(c["config_index"]))
+        i, j = rows.index(row_key(c)), cols.index(tuple(c["config_index"]))
         if c["status"] == "verified" and c["objective_Nm"] is not None:
-            grid[i, j] = c["objective_Nm"]
+            grid[i, j] = np.fmax(grid[i, j], c["objective_Nm"])
         else:
-            failed.append((i, j))
-    fig, ax = plt.subplots(figsize=(8, 0.32 * len(rows) + 1.6))
+            failed.add((i, j))
+    fig, ax = plt.subplots(figsize=(max(8, 0.3 * len(cols) + 3), 0.32 * len(rows) + 2.0))
     im = ax.imshow(grid, aspect="auto", cmap="viridis", origin="lower")
-    for i, j in failed:
+    for i, j in sorted(failed):
         ax.plot(j, i, "x", color="red", ms=9, mew=2)
-    q2 = [f"[{c['config_rad'][0][0]:.2f}, {c['config_rad'][0][1]:.2f}]" for c in
-          [next(x for x in cells if tuple(x["config_index"]) == col) for col in cols]]
-    ax.set_xticks(range(len(cols)), q2, rotation=30, fontsize=7)
+    names = [f"q{a + 2}" for a in range(len(cols[0]))]
+    first = [next(x for x in cells if tuple(x["config_index"]) == col) for col in cols]
+    xlabels = ["  ".join(f"{nm}[{lo:.2f},{hi:.2f}]" for nm, (lo, hi) in zip(names, c["config_rad"], strict=True))
+               for c in first]
+    ax.set_xticks(range(len(cols)), xlabels, rotation=60 if len(names) > 1 else 30, ha="right",
+                  fontsize=7 if len(cols) <= 16 else 6)
     labels = []
     for r in rows:
-        cell = next(x for x in cells if tuple((s["sign"], s["index"]) for s in x["speed"]) == r)
+        cell = next(x for x in cells if row_key(x) == r)
         labels.append("  ".join(
-            f"v{s['joint']}{'+' if s['sign'] > 0 else '-'}[{s['range_rad_s'][0]:g},{s['range_rad_s'][1]:g}]"
+            (f"|v{s['joint']}|" if merge else f"v{s['joint']}{'+' if s['sign'] > 0 else '-'}")
+            + f"[{s['range_rad_s'][0]:g},{s['range_rad_s'][1]:g}]"
             for s in cell["speed"]))
     ax.set_yticks(range(len(rows)), labels, fontsize=7)
-    ax.set_xlabel("q2 cell (rad)")
-    fig.colorbar(im, ax=ax, label=f"{design['options']['formulation']} objective (Nm)")
+    ax.set_xlabel("configuration cell (rad)")
+    label = f"{design['options']['formulation']} objective (Nm)" + (", max over signs" if merge else "")
+    fig.colorbar(im, ax=ax, label=label)
     ax.set_title("Partition, all joints observable (red x: no verified gain)", fontsize=10)
     fig.tight_layout()
     return _fig_bytes(fig)

@@ -4,7 +4,7 @@ For every cell of the partition (:mod:`design.lpv`) the LMIs of
 :mod:`design.lmi` are solved over the cell's polytopes, the gain is mapped back
 from scaled torque coordinates, discretised at the controller's sample time
 and verified independently of the solver (:mod:`design.verify`).  Cells whose
-numeric problems coincide (mirror symmetry in ``q2``, velocity signs) are
+numeric problems coincide (mirror symmetry of the configuration, velocity signs) are
 solved once.  Cells are solved in parallel processes, each solver and BLAS
 single-threaded.  With ``lyapunov: common`` the cells of each group (same
 observable joints and velocity signs) share one Lyapunov matrix, which
@@ -20,7 +20,7 @@ import math
 import os
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass, field, replace
 from typing import Any
 
@@ -192,7 +192,7 @@ def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
     return problem_for(data, formulation).solve(data)
 
 
-def _init_worker(spec_mapping: dict[str, Any]) -> None:
+def _init_worker(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"
@@ -201,8 +201,12 @@ def _init_worker(spec_mapping: dict[str, Any]) -> None:
     from design.spec import spec_from_mapping
 
     threadpool_limits(1)
-    spec = spec_from_mapping(spec_mapping)
-    _WORKER.update(spec=spec, lpv=build_lpv_data(spec))
+    # A forked worker inherits the caller's model, with its mapped CasADi
+    # functions and compiled LMI problems; a spawned one builds its own.
+    inherited = _WORKER.get("spec")
+    if inherited is None or inherited.sha256 != spec_sha256:
+        spec = spec_from_mapping(spec_mapping)
+        _WORKER.update(spec=spec, lpv=build_lpv_data(spec))
 
 
 _WORKER: dict[str, Any] = {}
@@ -213,15 +217,26 @@ def _finish_payload(d: CellDesign) -> CellDesign:
     return d
 
 
+def _finish_chunk(batch: list[CellDesign]) -> list[CellDesign]:
+    return [_finish_payload(d) for d in batch]
+
+
+def _cell_chunk(cells: list[Cell]) -> list[CellDesign]:
+    return [_cell_payload(c) for c in cells]
+
+
 class _Tasks:
     """Solves and verifications, serially or in one process pool for both."""
 
-    def __init__(self, spec: DesignSpec, n_workers: int) -> None:
+    def __init__(self, spec: DesignSpec, n_workers: int, lpv: LPVData | None = None) -> None:
         self.n_workers = n_workers
         self._pool: ProcessPoolExecutor | None = None
         if n_workers > 1:
+            if lpv is not None:
+                _WORKER.update(spec=spec, lpv=lpv)  # for workers forked from here
             self._pool = ProcessPoolExecutor(
-                max_workers=n_workers, initializer=_init_worker, initargs=(spec.to_mapping(),)
+                max_workers=n_workers, initializer=_init_worker,
+                initargs=(spec.to_mapping(), spec.sha256),
             )
 
     def map(self, fn: Callable[[Any], Any], items: list[Any],
@@ -242,9 +257,81 @@ class _Tasks:
                 progress(1)
         return out
 
+    def pipeline(self, cells: list[Cell], formulation: str,
+                 progress: Callable[[int, int], None] | None) -> tuple[list[CellDesign], int]:
+        """Polytopes, distinct solves and verifications as one stream of tasks.
+
+        A cell's verification is submitted as soon as its problem is solved
+        and a problem's solve as soon as the first cell with it has its
+        polytope, so the workers never wait at a phase barrier.  The
+        results are those of the phased (serial) route: the same problems
+        are solved once each, by the first cell in partition order.
+        """
+        assert self._pool is not None
+        pool = self._pool
+        chunk = max(1, min(8, len(cells) // (16 * self.n_workers)))
+        designs: list[CellDesign | None] = [None] * len(cells)
+        order: dict[str, int] = {}  # digest -> first cell index
+        solutions: dict[str, LMISolution] = {}
+        waiting: dict[str, list[CellDesign]] = {}
+        futures: dict[Any, tuple[str, Any]] = {}
+        done_cells = 0
+
+        def finish(batch: list[CellDesign]) -> None:
+            for i in range(0, len(batch), chunk):
+                futures[pool.submit(_finish_chunk, batch[i : i + chunk])] = ("finish", None)
+
+        for i in range(0, len(cells), chunk):
+            futures[pool.submit(_cell_chunk, cells[i : i + chunk])] = ("cells", None)
+        arrived: dict[int, CellDesign] = {}
+        next_index = 0
+        while futures:
+            finished, _ = wait(list(futures), return_when=FIRST_COMPLETED)
+            for fut in finished:
+                kind, key = futures.pop(fut)
+                result = fut.result()
+                if kind == "cells":
+                    for d in result:
+                        arrived[d.cell.index] = d
+                    # Owners in partition order, as the serial route assigns them.
+                    while next_index in arrived:
+                        d = arrived.pop(next_index)
+                        next_index += 1
+                        if d.status != "pending":
+                            designs[d.cell.index] = d
+                            done_cells += 1
+                            continue
+                        digest = lmi_digest(d.lmi, formulation)
+                        if digest not in order:
+                            order[digest] = d.cell.index
+                            waiting[digest] = [d]
+                            futures[pool.submit(_solve_payload, (d.lmi, formulation))] = ("solve", digest)
+                            continue
+                        d.shared_with = order[digest]
+                        if digest in solutions:
+                            d.solution = solutions[digest]
+                            finish([d])
+                        else:
+                            waiting[digest].append(d)
+                elif kind == "solve":
+                    solutions[key] = result
+                    for d in waiting[key]:
+                        d.solution = result
+                    finish(waiting.pop(key))
+                else:
+                    for d in result:
+                        designs[d.cell.index] = d
+                        done_cells += 1
+                if progress:
+                    progress(done_cells, len(cells))
+        assert all(d is not None for d in designs)
+        return [d for d in designs if d is not None], len(order)
+
     def close(self) -> None:
         if self._pool is not None:
-            self._pool.shutdown()
+            # Every task has finished: let the workers exit without waiting.
+            self._pool.shutdown(wait=False)
+        _WORKER.clear()
 
 
 def synthesize(
@@ -278,7 +365,7 @@ def synthesize(
     partition = build_partition(spec)
     n_workers = workers if workers is not None else spec.lmi.workers
     n_workers = max(1, min(n_workers or (os.cpu_count() or 1), len(partition.cells)))
-    tasks = _Tasks(spec, n_workers)
+    tasks = _Tasks(spec, n_workers, lpv)
     try:
         designs, unique = _solve_and_verify(spec, lpv, partition, tasks, progress)
     finally:
@@ -304,6 +391,8 @@ def _solve_and_verify(spec: DesignSpec, lpv: LPVData, partition: Partition, task
     """Polytopes and LMI data per cell, each distinct problem solved once, every cell verified."""
     assert spec.lmi is not None
     formulation = spec.lmi.formulation
+    if tasks.n_workers > 1 and spec.lmi.lyapunov == "per_cell":
+        return tasks.pipeline(list(partition.cells), formulation, progress)
     if tasks.n_workers > 1:
         designs = tasks.map(_cell_payload, list(partition.cells), None)
     else:
@@ -476,8 +565,9 @@ def diagnose_infeasible(spec: DesignSpec, d: CellDesign) -> str:
         single = replace(data, noise_input=data.noise_input[v : v + 1], output=data.output[v : v + 1])
         sv = problem_for(single, formulation).solve(single)
         if sv.status not in ("optimal", "optimal_inaccurate"):
-            params = ", ".join(f"{x:.4g}" for x in d.polytope.vertex_params[v])
-            bad.append(f"vertex {v} (1/det H, cos q2, |F_L|: {params}): {sv.status}")
+            params = ", ".join(f"{name} {x:.4g}" for name, x in
+                               zip(d.polytope.parameter_names, d.polytope.vertex_params[v], strict=True))
+            bad.append(f"vertex {v} ({params}): {sv.status}")
     if bad:
         return "performance LMI infeasible at " + "; ".join(bad[:4]) + (
             f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""

@@ -15,8 +15,9 @@ re-derived from the gain and the certificate, not taken from the solver:
    ``Phi / g`` (``g = (1 + rho(Phi)) / 2``, scaled states), for which
    ``||Phi||_Pd < g``, require ``||Phi||_Pd + delta T ||E E^T Phi||_Pd < 1``;
 4. random interior points of the cell lie in the polytopes the LMIs used
-   (coupling, noise input, output map), and their rate ``||M' M^-1||`` under
-   random admissible motion stays below the bound.
+   (coupling, noise input or its norm bound, output map:
+   :meth:`design.lpv.CellPolytope.contains`), and their rate ``||M' M^-1||``
+   under random admissible motion stays below the bound.
 
 A cell that fails any check is reported with the reason and never exported.
 """
@@ -99,7 +100,14 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
     out["robust_decay"] = float(np.linalg.eigvalsh(0.5 * (robust + robust.T)).max())
     perf = -math.inf
     g = d.solution.objective
-    for v in range(len(data.noise_input)):
+    vertices = list(range(len(data.noise_input)))
+    if formulation == "mean_square":
+        # Its performance LMI involves B_w alone: each distinct vertex once.
+        first: dict[bytes, int] = {}
+        for v, Bv in enumerate(data.noise_input):
+            first.setdefault((Bv + 0.0).tobytes(), v)
+        vertices = list(first.values())
+    for v in vertices:
         Bw = np.zeros((nx, n))
         Bw[n : 2 * n] = data.noise_input[v]
         Cz = np.hstack([np.zeros((k, 2 * n)), data.output[v]])
@@ -135,22 +143,6 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
     else:
         out["certified_objective"] = float(g)
     return out
-
-
-def _in_polytope(point: np.ndarray, lows: np.ndarray, highs: np.ndarray,
-                 vertex_params: np.ndarray, vertices: np.ndarray, actual: np.ndarray) -> bool:
-    """Multilinear weights of ``point`` reproduce ``actual`` from the vertices."""
-    span = np.where(highs > lows, highs - lows, 1.0)
-    u = (point - lows) / span
-    if np.any(u < -1e-9) or np.any(u > 1 + 1e-9):
-        return False
-    u = np.clip(u, 0.0, 1.0)
-    # A flat axis (lo = hi) splits the weight evenly between its twin vertices.
-    factors = np.where(highs > lows, np.where(vertex_params == highs, u, 1.0 - u), 0.5)
-    weights = factors.prod(axis=1)
-    weights /= weights.sum()
-    combo = np.tensordot(weights, vertices, axes=1)
-    return bool(np.allclose(combo, actual, rtol=1e-8, atol=1e-12 * max(1.0, np.abs(actual).max())))
 
 
 def verify_cell(
@@ -203,11 +195,6 @@ def verify_cell(
     cell = d.cell
     obs = list(cell.observable)
     poly = d.polytope
-    lows = np.array([poly.theta[0], poly.cos_q2[0], *[g[0] for g in poly.load_gain]])
-    highs = np.array([poly.theta[1], poly.cos_q2[1], *[g[1] for g in poly.load_gain]])
-    inv_lows = np.array([poly.theta[0], poly.cos_q2[0], *[1 / g[1] for g in poly.scheduled_gain]])
-    inv_highs = np.array([poly.theta[1], poly.cos_q2[1], *[1 / g[0] for g in poly.scheduled_gain]])
-    inv_params = poly.output_params
     rng = np.random.default_rng(seed)
     radii, outside, too_fast = [], 0, 0
     vertex_radii = []
@@ -217,42 +204,30 @@ def verify_cell(
         vertex_radii.append(spectral_radius(np.linalg.solve(T, Phi @ T)))
     a_max = np.asarray(d.scaling["max_acceleration_rad_s2"], dtype=float)
     band_exit = np.asarray(d.scaling["band_exit_rad_s"], dtype=float)
+    box = [(-math.pi, math.pi)] * (n - 1)
+    box[: len(cell.config)] = list(cell.config)
     for _ in range(samples):
-        q2 = rng.uniform(*cell.config[0]) if cell.config else 0.0
+        config = np.array([rng.uniform(lo, hi) for lo, hi in box])
         qd = np.zeros(n)
         for j, (s, lo, hi) in zip(obs, cell.speed, strict=True):
             qd[j] = s * rng.uniform(lo, hi)
-        c = math.cos(q2)
-        H = lpv.inertia(c)
-        M_true = lpv.coupling(q2, qd, cell.observable)
-        M = lpv.coupling(q2, qd, cell.observable, scheduled=True)
-        f = lpv.load_gain_magnitude(qd)[obs]
-        fs = lpv.scheduled_gain_magnitude(qd)[obs]
-        point = np.concatenate([[1.0 / np.linalg.det(H), c], f])
-        inv_point = np.concatenate([[1.0 / np.linalg.det(H), c], 1.0 / fs])
-        B = np.linalg.solve(H, np.diag(poly.nu))
-        ok = (
-            _in_polytope(point, lows, highs, poly.vertex_params, poly.coupling, M_true)
-            and _in_polytope(point, lows, highs, poly.vertex_params, poly.noise_input, B)
-            and _in_polytope(inv_point, inv_lows, inv_highs, inv_params, poly.output_map,
-                             np.linalg.inv(M))
-        )
-        outside += not ok
+        M = lpv.coupling(config, qd, cell.observable, scheduled=True)
+        outside += not poly.contains(config, qd, lpv)
         T = np.eye(3 * n)
         T[2 * n :, 2 * n :] = M
         radii.append(spectral_radius(np.linalg.solve(T, Phi @ T)))
-        # Rate of the coordinates under a random admissible motion: q2' is the
-        # joint-2 speed (a band joint moves at most at its exit speed), q'' is
-        # bounded by the spec's accelerations.
+        # Rate of the coordinates under a random admissible motion: the
+        # configuration moves at the joint speeds (a band joint at most at its
+        # exit speed), q'' is bounded by the spec's accelerations.
         speed = qd.copy()
         for j in range(n):
             if j not in obs:
                 speed[j] = rng.uniform(-1, 1) * band_exit[j]
         a_dir = rng.uniform(-1, 1, n) * a_max
         h = 1e-7
-        q2b = q2 + h * (speed[1] if n > 1 else 0.0)
+        config_b = config + h * speed[1:]
         qdb = qd + h * np.where(np.isin(np.arange(n), obs), a_dir, 0.0)
-        Mb = lpv.coupling(q2b, qdb, cell.observable, scheduled=True)
+        Mb = lpv.coupling(config_b, qdb, cell.observable, scheduled=True)
         rate = np.linalg.norm((Mb - M) / h @ np.linalg.inv(M), 2)
         too_fast += rate > poly.rate_bound
     if outside:

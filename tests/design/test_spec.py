@@ -36,6 +36,7 @@ from design.spec import (
 
 PAPER = "paper-2dof"
 VERTICAL = "paper-2dof-vertical-mass"
+THREE_LINK = "planar-3dof"
 
 Token = str | int
 
@@ -114,8 +115,8 @@ def _first_replaced(old: str, new: str, name: str = PAPER) -> str:
 
 
 # --------------------------------------------------------------- 1. examples, round trip
-def test_example_names_lists_both_builtins():
-    assert example_names() == [PAPER, VERTICAL]
+def test_example_names_lists_the_builtins():
+    assert example_names() == [PAPER, VERTICAL, THREE_LINK]
 
 
 @pytest.mark.parametrize("name", [PAPER, VERTICAL])
@@ -133,7 +134,7 @@ def test_example_loads_and_round_trips_through_mapping(name):
     assert again.sha256 == spec.sha256
 
 
-@pytest.mark.parametrize("name", [PAPER, VERTICAL])
+@pytest.mark.parametrize("name", [PAPER, VERTICAL, THREE_LINK])
 def test_example_round_trips_through_yaml_file(name, tmp_path):
     spec = load_spec(example=name)
     path = _write(tmp_path / "copy.yaml", spec.to_mapping())

@@ -118,7 +118,7 @@ def test_polytopes_contain_every_state_of_their_cell():
             qd = np.zeros(2)
             for j, (s, lo, hi) in zip(cell.observable, cell.speed, strict=True):
                 qd[j] = s * rng.uniform(lo, hi)
-            assert poly.contains(q2, qd, lpv), cell.key()
+            assert poly.contains([q2], qd, lpv), cell.key()
     # Entry-wise interval bounds on H^-1 would admit singular matrices; the
     # adj/det vertices are all genuine couplings: non-singular, sign-definite.
     for cell in build_partition(spec).cells[:16]:
@@ -234,7 +234,7 @@ def _chain_plant(gains, q0, qd, tau, steps, jump=None):
     for k in range(steps):
         if jump is not None and k == jump:
             tau = tau + np.array([20.0, 0.0])
-        H = lpv.inertia(math.cos(q[1]))
+        H = lpv.inertia_at(q[1:])
         M = np.linalg.solve(H, np.diag(lpv.scheduled_gain_magnitude(v) * np.sign(v)))
         u = M @ tau  # commanded acceleration that keeps the speeds constant
         out.append(obs.step(_sample(q, v, u, H)).copy())
