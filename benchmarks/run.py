@@ -18,7 +18,8 @@ campaign
     campaign serially, compared record by record; peak memory.
 synthesis
     Full ``paper-2dof`` synthesis and verification on 1 and 2 workers; the
-    cvxpy re-solve against a direct Clarabel call on the same problem data;
+    cvxpy re-solve (and cvxpy's own ``Problem.solve``) against a direct
+    Clarabel call on the same problem data;
     wall time against the number of cells (log-log slope, figure); the
     three-link example ``planar-3dof`` (9 states): its synthesis and its
     compiled closed loop.
@@ -273,23 +274,33 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
               if d.solution is not None and d.shared_with is None]
     per_cell = [w / n_cells for w in w2]
 
-    # cvxpy re-solve vs a direct Clarabel call, interleaved, per distinct problem.
+    # The workbench's re-solve (cvxpy's compiled parameter map into Clarabel)
+    # and cvxpy's own Problem.solve, each against a direct Clarabel call on the
+    # same data, interleaved, per distinct problem.
+    import cvxpy as cp
+
     formulation = spec.lmi.formulation
-    ratios, gaps = [], []
+    ratios, own_ratios, gaps = [], [], []
     distinct = [d for d in result.cells if d.lmi is not None and d.shared_with is None]
     for d in distinct[: 12 if quick else len(distinct)]:
         prob = problem_for(d.lmi, formulation)
-        prob.solve(d.lmi)  # parameters set, DPP cache warm
-        via_cvxpy, direct = [], []
+        prob.solve(d.lmi)  # compiled, caches warm
+        via_map, via_solve, direct = [], [], []
         for _ in range(3 if quick else 5):
             t0 = time.perf_counter()
             sol = prob.solve(d.lmi)
-            via_cvxpy.append(time.perf_counter() - t0)
+            via_map.append(time.perf_counter() - t0)
+            t0 = time.perf_counter()
+            prob.set_parameters(d.lmi)
+            prob.problem.solve(solver=cp.CLARABEL)
+            via_solve.append(time.perf_counter() - t0)
             wall, obj = _direct_clarabel(prob, d.lmi)
             direct.append(wall)
-        ratios.append(statistics.median(via_cvxpy) / statistics.median(direct))
+        ratios.append(statistics.median(via_map) / statistics.median(direct))
+        own_ratios.append(statistics.median(via_solve) / statistics.median(direct))
         value = sol.objective if formulation == "hinf" else sol.objective**2  # gamma or trace W
-        gaps.append(abs(value - obj) / max(1.0, abs(obj)))
+        # Second route: cvxpy's own solve of the same parametrised problem.
+        gaps.append(abs(value - prob.problem.value) / max(1.0, abs(prob.problem.value)))
 
     # Wall time against the number of cells: finer configuration partitions.
     counts = [4, 8, 16] if quick else [4, 8, 16, 32, 64]
@@ -318,9 +329,15 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         row(g, "machine reference: CPU-bound pure-Python task, 2 processes vs 1", "x", ceiling,
             note="what two processes on this machine give work with no sharing at all, measured "
                  "between the synthesis repeats"),
-        row(g, "cvxpy re-solve / direct Clarabel call, per problem", "ratio", ratios, target=1.1,
-            note=f"{len(ratios)} problems, medians of repeats, interleaved; objectives agree to "
+        row(g, "cvxpy re-solve (compiled parameter map) / direct Clarabel call, per problem", "ratio",
+            ratios, target=1.1,
+            note=f"{len(ratios)} problems, medians of repeats, interleaved; the workbench's path "
+                 "(cp.Parameter problem built once, parameters applied through cvxpy's compiled "
+                 "map, primal read back); objectives agree with cvxpy's own Problem.solve to "
                  f"{max(gaps):.1e} (relative)"),
+        row(g, "cvxpy Problem.solve (same problem) / direct Clarabel call, per problem", "ratio",
+            own_ratios, note="for comparison: cvxpy's solve also validates the parameters and "
+                             "recovers the duals of every LMI"),
         row(g, f"wall time vs cells, log-log slope ({sizes[0]}..{sizes[-1]} cells)", "-", slope,
             target=(0.8, 1.2), sense="range",
             note="walls " + ", ".join(f"{n}: {w:.1f} s" for n, w in zip(sizes, walls, strict=True))

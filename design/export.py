@@ -168,9 +168,9 @@ _POLYTOPE_TEXT = {
     "(1/det H, cos q2, |F_L,i|); noise input and output map likewise in (1/det H, cos q2) "
     "and (cos q2, 1/|F_L,s,i|)",
     "norm_bounded": "H = H0 + sum_m cos(psi_m) H_m: the output map diag(1/F_L,s) H is "
-    "multi-affine in (cos psi_m, 1/|F_L,s,i|); the noise input H^-1 diag(nu) enters through "
-    "the bound beta >= ||H^-1 diag(nu)||_2 over the cell (lambda_min(H) concave in the "
-    "cosines, Lipschitz-refined grid)",
+    "multi-affine in (cos psi_m, 1/|F_L,s,i|); the noise input H^-1 diag(nu) enters as beta I, "
+    "beta = 1.05 x the largest ||H^-1 diag(nu)||_2 on a 41-point grid per configuration angle "
+    "of the cell (checked again at random interior points by the verification)",
 }
 
 
@@ -241,7 +241,8 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
             "A": "[[0, I, 0], [0, 0, -H(q)^-1 F_L(q')], [0, 0, 0]] (eq 11)",
             "torque_coordinates": "xi = (e_q, e_v, M e_tau~), M = H^-1 diag(F_L,s, 1_band), "
             "F_L,s = F_L(max(|q'|, 5 qs)): the error chain is the same in every cell",
-            "polytope": _POLYTOPE_TEXT["adjugate" if spec.n_joints == 2 else "norm_bounded"],
+            "polytope": " / ".join(_POLYTOPE_TEXT[kind] for kind in
+                                   sorted({d.polytope.parametrisation for d in result.cells})),
         },
         "summary": {
             "cells": len(result.cells),

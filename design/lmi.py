@@ -380,7 +380,12 @@ class ObserverLMI:
         self._static: tuple[Any, ...] | None = None
 
     def parameter_values(self, data: LMIData) -> dict[cp.Parameter, np.ndarray]:
-        """The value of every parameter for ``data``'s cell."""
+        """The value of every parameter for ``data``'s cell.
+
+        :meth:`solver_data` applies these without cvxpy's validation of the
+        parameters' attributes (``nonneg``); :func:`design.synthesis.cell_lmi_data`
+        builds them non-negative, and :meth:`set_parameters` validates.
+        """
         if self.formulation == "hinf":
             inputs, outputs = data.noise_input, data.output
         else:

@@ -317,9 +317,11 @@ class CellPolytope:
         the noise input enters through a norm bound instead:
         ``beta >= sup ||H^-1 diag(nu)||_2`` over the cell, and the LMIs use
         ``beta I``.  With the isotropic Lyapunov matrix ``P = p (x) I`` the
-        noise enters the performance LMI only through ``(p p^T) (x) B_w B_w^T
-        <= (p p^T) (x) beta^2 I``, so this is sufficient and, with equal
-        measurement noise on every joint, not conservative.  The output map
+        ``n x n`` block ``B_v = H^-1 diag(nu)`` enters the performance LMI
+        only through ``(p e_2)(p e_2)^T (x) B_v B_v^T <= (p e_2)(p e_2)^T (x)
+        beta^2 I``, so this is sufficient; for ``mean_square``, whose other
+        terms are isotropic (equal measurement noise on every joint), it loses
+        nothing when ``beta`` is the supremum.  The output map
         ``diag(1/F~_s) H`` stays multi-affine in ``(cos psi_m, 1/f_s,i)``.
 
     Attributes
@@ -327,7 +329,8 @@ class CellPolytope:
     parametrisation:
         One of :data:`PARAMETRISATIONS`.
     theta:
-        Range ``(lo, hi)`` of ``1/det H`` over the cell.
+        Range ``(lo, hi)`` of ``1/det H`` over the cell (for ``norm_bounded``
+        its range on the grid of the noise bound, for the record only).
     cosines:
         Range ``(lo, hi)`` of each ``cos(psi_m)`` of :attr:`LPVData.cosine_spans`.
     load_gain:

@@ -261,11 +261,12 @@ class _Tasks:
                  progress: Callable[[int, int], None] | None) -> tuple[list[CellDesign], int]:
         """Polytopes, distinct solves and verifications as one stream of tasks.
 
-        A cell's verification is submitted as soon as its problem is solved
-        and a problem's solve as soon as the first cell with it has its
-        polytope, so the workers never wait at a phase barrier.  The
-        results are those of the phased (serial) route: the same problems
-        are solved once each, by the first cell in partition order.
+        Polytopes are taken in partition order as they arrive; a distinct
+        problem's solve is queued when its first cell is reached, and a
+        cell's verification as soon as its problem is solved, so no phase
+        waits for the slowest task of the one before.  The results are those
+        of the phased (serial) route: the same problems are solved once
+        each, by the first cell in partition order.
         """
         assert self._pool is not None
         pool = self._pool
@@ -329,8 +330,8 @@ class _Tasks:
 
     def close(self) -> None:
         if self._pool is not None:
-            # Every task has finished: let the workers exit without waiting.
-            self._pool.shutdown(wait=False)
+            # After an error, queued tasks are dropped rather than run to no end.
+            self._pool.shutdown(wait=True, cancel_futures=True)
         _WORKER.clear()
 
 
@@ -349,8 +350,9 @@ def synthesize(
     workers:
         Processes (default: ``spec.lmi.workers``; 0 = one per core).
     progress:
-        Called as ``progress(done, total)`` over the distinct problems to
-        solve, then the cells to verify.
+        Called as ``progress(done, total)``: in one process over the distinct
+        problems to solve, then the cells to verify; with a pool over the
+        cells finished.
 
     Notes
     -----

@@ -179,6 +179,21 @@ def test_isotropic_output_bound_equals_the_schur_form():
     assert small.value == pytest.approx(schur.value, rel=1e-6)
     assert small.value >= closed * (1 - 1e-6)
     assert float(t.value) == pytest.approx(np.linalg.inv(p)[2, 2], rel=1e-6)
+    # Jointly with p (trace p <= 3, p >= 0.1 I): the two forms share the optimum.
+    results = []
+    for small_form in (False, True):
+        pv = cp.Variable((3, 3), symmetric=True)
+        W = cp.Variable((k, k), symmetric=True)
+        cons = [cp.trace(pv) <= 3, pv >> 0.1 * np.eye(3)]
+        if small_form:
+            cons += isotropic_output_bound(pv, cp.Variable(), W, [C @ C.T for C in Cs])
+        else:
+            cons += [cp.bmat([[W, C], [C.T, cp.kron(pv, np.eye(n))]]) >> 0 for C in Cz]
+        prob = cp.Problem(cp.Minimize(cp.trace(W)), cons)
+        prob.solve(solver=cp.CLARABEL)
+        assert prob.status == "optimal"
+        results.append(prob.value)
+    assert results[1] == pytest.approx(results[0], rel=1e-5)
 
 
 def test_direct_data_resolve_matches_cvxpy_solve():
@@ -190,6 +205,7 @@ def test_direct_data_resolve_matches_cvxpy_solve():
     prob = problem_for(d.lmi, "mean_square")
     direct = prob.solve(d.lmi)
     assert direct.status == "optimal"
+    assert prob._static[0].fast  # the compiled map reproduced cvxpy's own data
     prob.set_parameters(d.lmi)
     prob.problem.solve(solver=cp.CLARABEL)
     assert prob.problem.status == "optimal"
