@@ -79,6 +79,11 @@ def row(group: str, figure: str, unit: str, values: list[float] | float, *,
 
 
 def _limit_threads() -> None:
+    # threadpoolctl pins the BLAS libraries loaded so far: load them first
+    # (SciPy bundles its own OpenBLAS), so that serial baselines run on one
+    # thread like the workers do.
+    import numpy  # noqa: F401
+    import scipy.linalg  # noqa: F401
     from threadpoolctl import threadpool_limits
 
     threadpool_limits(1)
