@@ -248,9 +248,10 @@ class _DataMap:
 
     def __init__(self, prog: Any, nvar: int, canon: Any, sparse: Any) -> None:
         self.prog, self.nvar, self.canon, self.sparse = prog, nvar, canon, sparse
-        reduced = prog.reduced_A
-        reduced.cache(False)
-        self.fast = reduced.problem_data_index is not None
+        reduced = getattr(prog, "reduced_A", None)  # cvxpy's condensed map (1.4 and later)
+        if reduced is not None:
+            reduced.cache(False)
+        self.fast = reduced is not None and getattr(reduced, "problem_data_index", None) is not None
         if self.fast:
             indices, indptr, shape = reduced.problem_data_index
             split = int(indptr[nvar])
