@@ -81,7 +81,7 @@ def _solve_group(members: list[LMIData], formulation: str) -> list[LMISolution]:
             aux.append(g)
         else:
             W = cp.Variable((k, k), symmetric=True)
-            for Bv in data.unique_inputs():
+            for Bv in data.unique_inputs:
                 Bw = np.vstack([z((n, n)), Bv, z((n, n))])
                 PB = P @ Bw
                 M = cp.bmat(
@@ -93,7 +93,7 @@ def _solve_group(members: list[LMIData], formulation: str) -> list[LMISolution]:
                 )
                 cons.append(_sym(M) + m * np.eye(M.shape[0]) << 0)
             t = cp.Variable(nonneg=True)
-            cons += isotropic_output_bound(p, t, W, [Cv @ Cv.T for Cv in data.unique_outputs()])
+            cons += isotropic_output_bound(p, t, W, [Cv @ Cv.T for Cv in data.unique_outputs])
             objs.append(cp.trace(W))
             aux.append(W)
         ys.append(Y)

@@ -102,9 +102,11 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
     # Columns that are non-zero in some cell, per row (isotropic gains leave
     # each row of the 3n x 6n step matrix n - 1 zeros per block).
     used = np.any(np.array(steps) != 0.0, axis=0) if steps else np.ones((3 * n, 6 * n), bool)
-    nnz = max(1, int(used.sum(axis=1).max()))
-    cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(row.sum())) for row in used]
-    packed = [[[G[r, c] if k < used[r].sum() else 0.0 for k, c in enumerate(cols[r])]
+    counts_nz = used.sum(axis=1)
+    nnz = max(1, int(counts_nz.max()))
+    cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(c)) for row, c in zip(used, counts_nz, strict=True)]
+    # Padding entries (past a row's count) multiply z[0] by an exact zero.
+    packed = [[[G[r, c] if k < counts_nz[r] else 0.0 for k, c in enumerate(cols[r])]
                for r in range(3 * n)] for G in steps]
     step_text = ",\n".join(
         "  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}" for G in packed

@@ -63,6 +63,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass
+from functools import cached_property
 from typing import Any
 
 import cvxpy as cp
@@ -135,10 +136,12 @@ class LMIData:
         """Observable joints (rows of the performance output)."""
         return int(self.output.shape[1])
 
+    @cached_property
     def unique_inputs(self) -> np.ndarray:
         """Distinct ``B_w`` vertices (they depend on fewer parameters)."""
         return _unique(self.noise_input)
 
+    @cached_property
     def unique_outputs(self) -> np.ndarray:
         """Distinct ``C_z`` vertices."""
         return _unique(self.output)
@@ -390,8 +393,8 @@ class ObserverLMI:
         if self.formulation == "hinf":
             inputs, outputs = data.noise_input, data.output
         else:
-            inputs = data.unique_inputs()
-            outputs = np.einsum("vij,vlj->vil", data.unique_outputs(), data.unique_outputs())
+            inputs = data.unique_inputs
+            outputs = np.einsum("vij,vlj->vil", data.unique_outputs, data.unique_outputs)
         return {
             self.Bw: np.concatenate(list(inputs), axis=0),
             self.Cz: np.concatenate(list(outputs), axis=0),
@@ -498,7 +501,7 @@ def problem_for(data: LMIData, formulation: str) -> ObserverLMI:
     if formulation == "hinf":
         n_in = n_out = len(data.noise_input)
     else:
-        n_in, n_out = len(data.unique_inputs()), len(data.unique_outputs())
+        n_in, n_out = len(data.unique_inputs), len(data.unique_outputs)
     key = (data.n, data.k, n_in, n_out, formulation)
     if key not in _CACHE:
         _CACHE[key] = ObserverLMI(data.n, data.k, n_in, n_out, formulation)

@@ -356,8 +356,6 @@ class CellPolytope:
     output_map:
         ``diag(1/F~) H`` per vertex (n x n): from torque coordinates back to
         loads and disturbances.
-    reference:
-        The coupling at the cell's centre.
     nu:
         Model-error bound per joint (Nm), the cell's state-dependent noise level.
     noise_gain:
@@ -380,7 +378,6 @@ class CellPolytope:
     coupling: np.ndarray
     noise_input: np.ndarray
     output_map: np.ndarray
-    reference: np.ndarray
     nu: np.ndarray
     noise_gain: float
     rate_bound: float
@@ -488,14 +485,6 @@ def cell_polytope(spec: DesignSpec, lpv: LPVData, cell: Cell, *, parametrisation
     theta, names, vparams, oparams, couplings, inputs, outputs, noise_gain = build(
         lpv, cell, cos_box, f_ranges, fs_ranges, signs, nu, observable
     )
-    centre = np.array([0.5 * (lo + hi) for lo, hi in _config_box(cell, lpv)])
-    f_mid = np.ones(n)
-    f_mid[obs] = np.array(signs) * np.array([0.5 * (a + b) for a, b in fs_ranges])
-    c_mid = np.array([0.5 * (lo + hi) for lo, hi in cos_box])
-    reference = np.linalg.solve(
-        lpv.inertia_from_cosines(c_mid) if parametrisation == "adjugate" else lpv.inertia_at(centre),
-        np.diag(f_mid),
-    )
     return CellPolytope(
         cell=cell,
         parametrisation=parametrisation,
@@ -510,7 +499,6 @@ def cell_polytope(spec: DesignSpec, lpv: LPVData, cell: Cell, *, parametrisation
         coupling=np.array(couplings),
         noise_input=np.array(inputs),
         output_map=np.array(outputs),
-        reference=reference,
         nu=nu,
         noise_gain=noise_gain,
         rate_bound=_rate_bound(spec, lpv, cell, fs_ranges) if observable else math.inf,

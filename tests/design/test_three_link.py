@@ -176,6 +176,7 @@ def test_isotropic_output_bound_equals_the_schur_form():
     small = cp.Problem(cp.Minimize(cp.trace(W2)),
                        isotropic_output_bound(cp.Constant(p), t, W2, [C @ C.T for C in Cs]))
     small.solve(solver=cp.CLARABEL)
+    # Clarabel stops at a relative gap of 1e-8; 1e-6 leaves room for its accuracy.
     assert small.value == pytest.approx(schur.value, rel=1e-6)
     assert small.value >= closed * (1 - 1e-6)
     assert float(t.value) == pytest.approx(np.linalg.inv(p)[2, 2], rel=1e-6)
@@ -209,8 +210,11 @@ def test_direct_data_resolve_matches_cvxpy_solve():
     prob.set_parameters(d.lmi)
     prob.problem.solve(solver=cp.CLARABEL)
     assert prob.problem.status == "optimal"
-    assert math.sqrt(prob.problem.value) == pytest.approx(direct.objective, rel=1e-6)
-    np.testing.assert_allclose(np.kron(prob.p.value, np.eye(3)), direct.P, rtol=1e-4, atol=1e-6)
+    # Same data (the map was checked equal to cvxpy's) into the same
+    # deterministic solver: the two routes differ only in how the primal
+    # vector is unpacked, so they agree to rounding.
+    assert math.sqrt(prob.problem.value) == pytest.approx(direct.objective, rel=1e-12)
+    np.testing.assert_allclose(np.kron(prob.p.value, np.eye(3)), direct.P, rtol=1e-12, atol=0)
 
 
 # ------------------------------------------------------------ synthesis and export
