@@ -101,8 +101,8 @@ def _paper_spec(mutate=None):
 
 
 def _gains(spec) -> dict[str, Any]:
-    from design.export import gains_record
-    from design.synthesis import synthesize
+    from design.synthesis.export import gains_record
+    from design.synthesis.solve import synthesize
 
     result = synthesize(spec, workers=2)
     if not result.feasible:
@@ -111,7 +111,7 @@ def _gains(spec) -> dict[str, Any]:
 
 
 def _scenario(spec, name: str = "paper-overloads"):
-    from design.assemble import build_scenario
+    from design.assembly.scenarios import build_scenario
 
     return build_scenario(spec, next(s for s in spec.simulation.scenarios if s.name == name))
 
@@ -119,8 +119,9 @@ def _scenario(spec, name: str = "paper-overloads"):
 # ---------------------------------------------------------------- simulation
 def bench_simulation(quick: bool) -> list[dict[str, Any]]:
     """Compiled loop vs Python loop vs IDAS on the 15 s paper run (PID)."""
-    from design.assemble import build_compiled_loop, build_controller, build_monitors, build_numeric_models
-    from design.reference import reference_closed_loop
+    from design.assembly.monitors import build_monitors
+    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+    from design.model.reference import reference_closed_loop
     from sim.closed_loop import run_closed_loop
 
     g = "simulation"
@@ -144,7 +145,7 @@ def bench_simulation(quick: bool) -> list[dict[str, Any]]:
             slow = run_closed_loop(models.plant, ctrl, build_monitors(spec, gains), scen)
             python.append(time.perf_counter() - t0)
     t0 = time.perf_counter()
-    ref = reference_closed_loop(spec, "paper-overloads", "pid", tolerance=1e-10, integrator="idas")
+    ref = reference_closed_loop(spec, scen, "pid", tolerance=1e-10, integrator="idas")
     idas_wall = time.perf_counter() - t0
     dq = float(np.abs(fast.q - ref.q).max())
     dtau = float(np.abs(fast.tau_F - ref.tau_F).max())
@@ -171,7 +172,7 @@ def _strip_times(rec: dict[str, Any]) -> dict[str, Any]:
 
 def bench_campaign(quick: bool) -> list[dict[str, Any]]:
     """1000 runs on 2 workers; the same serially; records compared."""
-    from design.campaign import RUNS_FILE, run_campaign
+    from design.validation.campaign import RUNS_FILE, run_campaign
 
     g = "campaign"
     runs = 100 if quick else 1000
@@ -254,8 +255,8 @@ def _machine_speedup(items: int = 8, n: int = 1_500_000) -> float:
 
 def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
     """Wall times on 1 and 2 workers, cvxpy overhead, scaling with the cells."""
-    from design.lmi import problem_for
-    from design.synthesis import synthesize
+    from design.synthesis.lmi import problem_for
+    from design.synthesis.solve import synthesize
 
     g = "synthesis"
     spec = _paper_spec()
@@ -353,10 +354,10 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
 
 def _three_link_rows(quick: bool) -> list[dict[str, Any]]:
     """The second example: planar-3dof (9 observer states), synthesis and its compiled loop."""
-    from design.assemble import build_compiled_loop, build_controller, build_numeric_models
-    from design.export import gains_record
+    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
     from design.spec import load_spec
-    from design.synthesis import synthesize
+    from design.synthesis.export import gains_record
+    from design.synthesis.solve import synthesize
 
     spec = load_spec(example="planar-3dof")
     walls = []
@@ -466,9 +467,10 @@ def _python_step_times(monitor, data: dict[str, np.ndarray], sample) -> tuple[fl
 
 def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     """Observer steps from Python and in a C loop on a recorded 15 s run."""
-    from design.assemble import build_controller, build_monitors, build_numeric_models
-    from design.export_c import observer_sources
-    from design.native import compile_library
+    from design.assembly.monitors import build_monitors
+    from design.assembly.plant import build_controller, build_numeric_models
+    from design.codegen.c_export import observer_sources
+    from design.model.native import compile_library
     from observers import ControllerSample
     from observers.native import NativeMonitor
     from sim.closed_loop import run_closed_loop

@@ -1,8 +1,25 @@
-"""Loadwatch design layer: spec, symbolic model, synthesis, validation, reports, CLI.
+"""Loadwatch design workbench: from a YAML spec to certified, validated overload monitors.
 
-This is the top layer: it may use CasADi, cvxpy and matplotlib, and it hands
-the simulator (:mod:`sim`) and the runtime (:mod:`observers`) only compiled
-code, numpy arrays and plain parameters.
+The workbench is the top layer of the project: it may use CasADi, cvxpy and
+matplotlib, and it hands the simulator (:mod:`sim`) and the runtime
+(:mod:`observers`) only compiled code, numpy arrays and plain parameters.
+Its subpackages are the pipeline's stages, each importing only the stages
+before it (``tests/architecture`` enforces the table there):
+
+=================  ==========================================================
+``spec``           the YAML design document, validated; JSON Schema; examples
+``model``          CasADi robot and friction models, C compilation, reference
+``codegen``        the runtime monitors as C99 (from a gains file)
+``assembly``       spec + model -> plant, controller, monitors, scenarios
+``synthesis``      partition, LPV polytopes, LMIs, verification, gains export
+``report``         records -> HTML/Markdown report and figures
+``validation``     closed-loop scenarios and campaigns, scored against checks
+``pipeline``       the jobs strung together (``loadwatch run``)
+``cli``            the ``loadwatch`` command, a thin shell over the pipeline
+=================  ==========================================================
+
+:mod:`design.errors` (exception types) and :mod:`design.records` (JSON
+records, atomic writes) serve every stage.
 """
 
 from importlib.metadata import PackageNotFoundError, version

@@ -15,8 +15,8 @@ from typing import Any
 
 from design import __version__
 from design.errors import SpecError, UsageError
-from observers.pi import ArtifactError
 from design.spec import DesignSpec, example_names, example_text, load_spec
+from observers.pi import ArtifactError
 
 __all__ = ["main"]
 
@@ -218,7 +218,7 @@ def _print_campaign(record: dict[str, Any]) -> None:
 
 
 def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from design.pipeline import campaign_stage, find_gains, validate  # heavy imports only when needed
+    from design.pipeline import campaign_stage, find_gains, validate  # heavy: only when needed
 
     spec = _load(args)
     out = _out_dir(args, spec)
@@ -261,7 +261,7 @@ def _cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _cmd_export_c(args: argparse.Namespace) -> int:
-    from design.export_c import export_c
+    from design.codegen.c_export import export_c
 
     files = export_c(Path(args.dir), Path(args.out))
     print("wrote " + " and ".join(str(f) for f in files))
@@ -269,7 +269,7 @@ def _cmd_export_c(args: argparse.Namespace) -> int:
 
 
 def _cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from design.report import write_report
+    from design.report.render import write_report
 
     run_dir = Path(args.dir)
     if not run_dir.is_dir():

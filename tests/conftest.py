@@ -24,7 +24,7 @@ def _private_cache(tmp_path_factory):
 def paper_design():
     """The paper-2dof synthesis result (Python API)."""
     from design.spec import load_spec
-    from design.synthesis import synthesize
+    from design.synthesis.solve import synthesize
 
     return synthesize(load_spec(example="paper-2dof"), workers=2)
 

@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from design.cli import main
-from design.report import FOOTER_MARK, render_report
+from design.report.render import FOOTER_MARK, render_report
 from design.spec import load_spec
 
 SECTIONS = ["Summary", "Spec", "Model", "Synthesis", "Verification", "Closed loop", "Campaign", "Sanity flags"]
@@ -177,7 +177,7 @@ def campaign_setup(small_run):
 
 
 def test_campaign_is_independent_of_the_number_of_workers(campaign_setup, tmp_path):
-    from design.campaign import run_campaign
+    from design.validation.campaign import run_campaign
 
     spec, gains, parallel = campaign_setup
     serial = run_campaign(spec, tmp_path, gains=gains, workers=1)
@@ -204,8 +204,8 @@ def test_campaign_records_roc_and_threshold_design(small_run):
 
 def test_campaign_resumes_after_being_killed(small_run, tmp_path):
     """Kill a campaign mid-way; --resume completes it to what a serial run gives."""
-    from design.campaign import run_campaign
     from design.spec import load_spec as load
+    from design.validation.campaign import run_campaign
 
     _, _, out = small_run
     spec_path = small_spec(tmp_path, runs=80)
@@ -241,7 +241,7 @@ def test_campaign_resumes_after_being_killed(small_run, tmp_path):
 
 def test_campaign_on_a_dask_local_cluster_equals_the_local_run(campaign_setup, tmp_path):
     distributed = pytest.importorskip("distributed")
-    from design.campaign import run_campaign
+    from design.validation.campaign import run_campaign
 
     spec, gains, reference = campaign_setup
     with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
@@ -251,8 +251,8 @@ def test_campaign_on_a_dask_local_cluster_equals_the_local_run(campaign_setup, t
 
 
 def test_resume_refuses_another_campaigns_runs(campaign_setup, small_run, tmp_path):
-    from design.campaign import run_campaign
     from design.errors import UsageError
+    from design.validation.campaign import run_campaign
 
     spec, gains, _ = campaign_setup
     _, _, out = small_run

@@ -9,9 +9,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from design.assemble import build_controller, build_monitors, build_numeric_models, build_scenario
-from design.model import ArmModel, model_parameters, true_parameters
-from design.reference import reference_closed_loop
+from design.assembly.monitors import build_monitors
+from design.assembly.plant import build_controller, build_numeric_models
+from design.assembly.scenarios import build_scenario
+from design.model.arm import ArmModel, model_parameters, true_parameters
+from design.model.reference import reference_closed_loop
 from design.spec import load_spec
 from observers import JointStatus
 from sim.closed_loop import run_closed_loop
@@ -50,7 +52,8 @@ def test_integrator_matches_cvodes_reference(setups, example):
     """
     spec, _ = setups[example]
     res = _run(setups, example, "paper-overloads", "pd")
-    ref = reference_closed_loop(spec, "paper-overloads", "pd", tolerance=1e-10)
+    scen = next(s for s in spec.simulation.scenarios if s.name == "paper-overloads")
+    ref = reference_closed_loop(spec, build_scenario(spec, scen), "pd", tolerance=1e-10)
     assert ref.t.size == res.t.size == 15000
     dq = np.abs(res.q - ref.q).max()
     dtau_F = np.abs(res.tau_F - ref.tau_F).max()

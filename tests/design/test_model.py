@@ -17,8 +17,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from design.model import ArmModel, ArmParameters, model_parameters, true_parameters
-from design.native import SymbolicFunction, numeric_functions
+from design.model.arm import ArmModel, ArmParameters, model_parameters, true_parameters
+from design.model.native import SymbolicFunction, numeric_functions
 from design.spec import MismatchSpec, load_spec
 from observers import LoadGain
 from sim.native import NativeFunction

@@ -16,16 +16,12 @@ import subprocess
 import numpy as np
 import pytest
 
-from design.assemble import (
-    build_compiled_loop,
-    build_controller,
-    build_monitors,
-    build_numeric_models,
-    build_scenario,
-)
+from design.assembly.monitors import build_monitors
+from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+from design.assembly.scenarios import build_scenario
 from design.cli import main
-from design.export_c import observer_sources
-from design.native import compile_library
+from design.codegen.c_export import observer_sources
+from design.model.native import compile_library
 from design.spec import load_spec
 from observers import load_gains
 from observers.native import NativeMonitor

@@ -10,12 +10,14 @@ import numpy as np
 import pytest
 from scipy.linalg import expm
 
-from design.export import gains_record
-from design.lmi import observer_lmi
-from design.lpv import build_lpv_data, build_partition, cell_polytope
 from design.spec import load_spec, spec_from_mapping
-from design.synthesis import discretise_chain, synthesize
-from design.verify import verify_cell
+from design.synthesis.cells import discretise_chain
+from design.synthesis.export import gains_record
+from design.synthesis.lmi import observer_lmi
+from design.synthesis.lpv import build_lpv_data, cell_polytope
+from design.synthesis.partition import build_partition
+from design.synthesis.solve import synthesize
+from design.synthesis.verify import verify_cell
 from observers import ArtifactError, ControllerSample, PIObserver, load_gains
 
 # ------------------------------------------------------------ analytic optima
@@ -171,7 +173,7 @@ def test_verification_catches_a_corrupted_gain(paper_design):
 
 # ------------------------------------------------------------ export and runtime
 def test_gains_json_round_trip_is_bit_exact(paper_design, tmp_path):
-    from design.export import write_design
+    from design.synthesis.export import write_design
 
     write_design(paper_design, tmp_path)
     text = (tmp_path / "gains.json").read_text()
@@ -188,7 +190,7 @@ def test_gains_alone_reproduce_the_design_time_error_dynamics(paper_design, tmp_
     exported continuous gain (exact chain exponential, independent of the
     design code), and the error dynamics A_d - L_d C it implies equal the
     design-time matrices bit for bit."""
-    from design.export import write_design
+    from design.synthesis.export import write_design
 
     write_design(paper_design, tmp_path)
     gains = load_gains(tmp_path / "gains.json")

@@ -1,7 +1,7 @@
 """The three-link arm (9 observer states): cosine terms, norm-bounded polytopes, export.
 
 For three links ``adj(H)`` is quadratic in the cosines, so the cells' noise
-input enters through a norm bound (:func:`design.lpv.noise_gain_bound`).
+input enters through a norm bound (:func:`design.synthesis.lpv.noise_gain_bound`).
 References here: Spong's closed-form planar inertia for the cosine terms, a
 dense grid for the norm bound, the adjugate polytope of the two-link arm as
 a second route to the same bound, cvxpy's own ``Problem.solve`` for the
@@ -19,15 +19,18 @@ import cvxpy as cp
 import numpy as np
 import pytest
 
-from design.assemble import build_compiled_loop, build_controller, build_monitors, build_numeric_models, build_scenario
-from design.export import gains_record
-from design.export_c import observer_sources
-from design.lmi import isotropic_output_bound, problem_for
-from design.lpv import build_lpv_data, build_partition, cell_polytope, noise_gain_bound
-from design.model import ArmModel, model_parameters
-from design.native import compile_library
+from design.assembly.monitors import build_monitors
+from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+from design.assembly.scenarios import build_scenario
+from design.codegen.c_export import observer_sources
+from design.model.arm import ArmModel, model_parameters
+from design.model.native import compile_library
 from design.spec import load_spec, spec_from_mapping
-from design.synthesis import _cell_design, synthesize
+from design.synthesis.export import gains_record
+from design.synthesis.lmi import isotropic_output_bound, problem_for
+from design.synthesis.lpv import build_lpv_data, cell_polytope
+from design.synthesis.partition import build_partition
+from design.synthesis.solve import _cell_design, synthesize
 from observers.native import NativeMonitor
 from sim.closed_loop import run_closed_loop
 

@@ -3,7 +3,7 @@
 Everything the rest of the workbench needs numerically is built here once, as
 named :class:`casadi.Function` objects (``*_fun`` methods), and leaves this
 module only as compiled code or plain numbers -- never as symbols
-(:mod:`design.native` compiles them).
+(:mod:`design.model.native` compiles them).
 
 The model is that of the paper:
 

@@ -19,7 +19,7 @@ comes from the coordinates turning as the state moves, ``w`` is the
 normalised model error entering through ``B_w = [0; H^-1 diag(nu); 0]`` and
 ``n`` the normalised measurement noise.  The performance output is the load
 error ``e_tau = [M^-1]_o xi_tau``.  ``B_w`` and ``M^-1`` vary over the cell:
-their polytopes (adj/det parametrisation, :mod:`design.lpv`) enter through
+their polytopes (adj/det parametrisation, :mod:`design.synthesis.lpv`) enter through
 their vertices.  With ``Y = P L~`` every constraint is linear:
 
 * pole disk, centre ``-r``, radius ``r`` (Chilali & Gahinet 1996):
@@ -60,6 +60,7 @@ References
 
 from __future__ import annotations
 
+import hashlib
 import time
 import warnings
 from dataclasses import dataclass
@@ -387,7 +388,7 @@ class ObserverLMI:
         """The value of every parameter for ``data``'s cell.
 
         :meth:`solver_data` applies these without cvxpy's validation of the
-        parameters' attributes (``nonneg``); :func:`design.synthesis.cell_lmi_data`
+        parameters' attributes (``nonneg``); :func:`design.synthesis.cells.cell_lmi_data`
         builds them non-negative, and :meth:`set_parameters` validates.
         """
         if self.formulation == "hinf":
@@ -494,6 +495,21 @@ class ObserverLMI:
 
 
 _CACHE: dict[tuple[int, int, int, int, str], ObserverLMI] = {}
+
+
+def lmi_digest(data: LMIData, formulation: str) -> str:
+    """Hash of a cell's LMI problem: equal digests have the same solution.
+
+    ``C_z`` enters only through ``C_z^T C_z`` up to a congruence with
+    ``diag(I, .., -I)``, so its sign is factored out: cells of opposite
+    velocity signs share one solve.
+    """
+    h = hashlib.sha256(formulation.encode())
+    cz = np.array([c.T @ c for c in data.output])
+    for arr in (data.noise_input, cz, data.measurement):
+        h.update(np.round(np.asarray(arr, dtype=float), 12).tobytes())
+    h.update(np.array([data.alpha, data.rate, data.margin]).round(15).tobytes())
+    return h.hexdigest()[:20]
 
 
 def problem_for(data: LMIData, formulation: str) -> ObserverLMI:

@@ -23,7 +23,7 @@ from design.records import atomic_write_bytes
 from observers import LowVelocityBand
 from observers.pi import ArtifactError, PIObserver, load_gains
 
-__all__ = ["export_c", "observer_sources"]
+__all__ = ["closed_loop_source", "export_c", "observer_sources"]
 
 
 def _c(x: float) -> str:
@@ -167,17 +167,30 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
         "step_nnz": nnz,
         "exp_cut": ", ".join(exp_cut),
     }
-    env = jinja2.Environment(
-        loader=jinja2.PackageLoader("design", "templates"),
+    env = _templates()
+    return {
+        "observer.h": env.get_template("observer.h.j2").render(**ctx),
+        "observer.c": env.get_template("observer.c.j2").render(**ctx),
+    }
+
+
+def _templates() -> jinja2.Environment:
+    return jinja2.Environment(
+        loader=jinja2.PackageLoader("design.codegen", "templates"),
         undefined=jinja2.StrictUndefined,
         keep_trailing_newline=True,
         trim_blocks=True,
         lstrip_blocks=True,
     )
-    return {
-        "observer.h": env.get_template("observer.h.j2").render(**ctx),
-        "observer.c": env.get_template("observer.c.j2").render(**ctx),
-    }
+
+
+def closed_loop_source() -> str:
+    """C driver that runs a whole sampled closed loop in one call (``closed_loop.c``).
+
+    It links with CasADi's code for the plant and the controller's model terms
+    and with :func:`observer_sources`; :class:`sim.fast.CompiledLoop` calls it.
+    """
+    return _templates().get_template("closed_loop.c.j2").render()
 
 
 def export_c(run_dir: Path, out_dir: Path) -> list[Path]:

@@ -16,11 +16,11 @@ import cvxpy
 import numpy as np
 
 from design import __version__
-from design.assemble import build_detector
+from design.assembly.monitors import build_detector
 from design.records import atomic_write_json
-from design.schema import to_mapping
-from design.lmi import chain_matrices
-from design.synthesis import CellDesign, SynthesisResult
+from design.spec.schema import to_mapping
+from design.synthesis.cells import CellDesign, SynthesisResult
+from design.synthesis.lmi import chain_matrices
 from observers.pi import GAINS_SCHEMA_VERSION
 
 __all__ = ["DESIGN_SCHEMA_VERSION", "design_record", "gains_record", "write_design"]

@@ -3,7 +3,7 @@
 For a cell's exported gain ``L~`` (torque coordinates) the checks are
 re-derived from the gain and the certificate, not taken from the solver:
 
-1. the LMIs of :mod:`design.lmi` rebuilt in numpy from ``P``, ``eps`` and the
+1. the LMIs of :mod:`design.synthesis.lmi` rebuilt in numpy from ``P``, ``eps`` and the
    *exported* gain (rescaled, ``Y = P L_s``) hold with at least half the
    margin at every vertex; the certified objective is recomputed from ``P``;
 2. the discretised error dynamics of the runtime at the sample time have
@@ -16,7 +16,7 @@ re-derived from the gain and the certificate, not taken from the solver:
    ``||Phi||_Pd < g``, require ``||Phi||_Pd + delta T ||E E^T Phi||_Pd < 1``;
 4. random interior points of the cell lie in the polytopes the LMIs used
    (coupling, noise input or its norm bound, output map:
-   :meth:`design.lpv.CellPolytope.contains`), and their rate ``||M' M^-1||``
+   :meth:`design.synthesis.lpv.CellPolytope.contains`), and their rate ``||M' M^-1||``
    under random admissible motion stays below the bound.
 
 A cell that fails any check is reported with the reason and never exported.
@@ -30,8 +30,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
-    from design.lpv import LPVData
-    from design.synthesis import CellDesign
+    from design.synthesis.cells import CellDesign
+    from design.synthesis.lpv import LPVData
 
 __all__ = ["p_norm", "rebuild_lmis", "spectral_radius", "verify_cell"]
 

@@ -38,22 +38,21 @@ from typing import Any
 import numpy as np
 
 from design import __version__
-from design.assemble import (
+from design.assembly.monitors import build_detector, build_monitors
+from design.assembly.plant import (
     NumericModels,
     build_compiled_loop,
     build_controller,
-    build_detector,
-    build_monitors,
     build_numeric_models,
-    build_trajectory,
 )
+from design.assembly.scenarios import build_trajectory
 from design.errors import UsageError
-from design.model import PLANT_PARAMETERS, model_parameters, parameter_vector
+from design.model.arm import PLANT_PARAMETERS, model_parameters, parameter_vector
 from design.records import atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from sim.closed_loop import Scenario, run_closed_loop
-from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
 from sim.fast import CompiledLoop
+from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
@@ -423,7 +422,8 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
         for i in todo:
             yield _worker_run(i)
         return
-    from concurrent.futures import ProcessPoolExecutor, as_completed as done_first
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import as_completed as done_first
 
     with ProcessPoolExecutor(max_workers=n_workers, initializer=_init_worker,
                              initargs=(mapping, gains)) as pool:

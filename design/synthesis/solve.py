@@ -1,9 +1,9 @@
 """Gain-scheduled PI observers of eq 11: one certified gain per cell.
 
-For every cell of the partition (:mod:`design.lpv`) the LMIs of
-:mod:`design.lmi` are solved over the cell's polytopes, the gain is mapped back
+For every cell of the partition (:mod:`design.synthesis.partition`) the LMIs of
+:mod:`design.synthesis.lmi` are solved over the cell's polytopes, the gain is mapped back
 from scaled torque coordinates, discretised at the controller's sample time
-and verified independently of the solver (:mod:`design.verify`).  Cells whose
+and verified independently of the solver (:mod:`design.synthesis.verify`).  Cells whose
 numeric problems coincide (mirror symmetry of the configuration, velocity signs) are
 solved once.  Cells are solved in parallel processes, each solver and BLAS
 single-threaded.  With ``lyapunov: common`` the cells of each group (same
@@ -15,175 +15,32 @@ An infeasible cell is a result with a diagnosis, never an exception.
 
 from __future__ import annotations
 
-import hashlib
-import math
 import os
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import dataclass, field, replace
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
-from scipy.linalg import expm
+from threadpoolctl import threadpool_limits
 
-from design.lmi import LMIData, LMISolution, chain_matrices, problem_for
-from design.lpv import (
-    Cell,
-    CellPolytope,
-    LPVData,
-    Partition,
-    build_lpv_data,
-    build_partition,
-    cell_polytope,
+from design.spec import DesignSpec, spec_from_mapping
+from design.synthesis.cells import (
+    CellDesign,
+    SynthesisResult,
+    cell_lmi_data,
+    discretise_chain,
+    unobservable_diagnosis,
+    unscale_gain,
 )
-from design.spec import DesignSpec
+from design.synthesis.groups import solve_groups
+from design.synthesis.lmi import LMIData, LMISolution, lmi_digest, problem_for
+from design.synthesis.lpv import LPVData, build_lpv_data, cell_polytope
+from design.synthesis.partition import Cell, Partition, build_partition
+from design.synthesis.verify import verify_cell
 
-__all__ = ["CellDesign", "SynthesisResult", "cell_lmi_data", "discretise_chain", "synthesize"]
-
-
-@dataclass
-class CellDesign:
-    """Everything known about one cell after synthesis and verification."""
-
-    cell: Cell
-    polytope: CellPolytope
-    status: str  # "verified", "infeasible", "failed_verification", "solver_error", "pending"
-    lmi: LMIData | None  # None where the cell is unobservable
-    scaling: dict[str, Any]
-    solution: LMISolution | None = None
-    gain: np.ndarray | None = None  # L~ in torque coordinates (3n x 2n)
-    discrete: dict[str, np.ndarray] = field(default_factory=dict)
-    objective: float | None = None  # gamma or RMS bound, Nm
-    verification: dict[str, Any] = field(default_factory=dict)
-    diagnosis: str = ""
-    shared_with: int | None = None  # the cell whose solve this one reuses
-
-    @property
-    def exported(self) -> bool:
-        """Only verified cells leave the design."""
-        return self.status == "verified"
-
-
-@dataclass
-class SynthesisResult:
-    """All cells, with the options and timings of the run."""
-
-    spec: DesignSpec
-    partition: Partition
-    lpv: LPVData
-    cells: list[CellDesign]
-    wall_time_s: float
-    unique_problems: int
-    workers: int
-
-    @property
-    def feasible(self) -> bool:
-        """Every cell verified."""
-        return all(c.exported for c in self.cells)
-
-
-# ------------------------------------------------------------------ scaling
-def _scales(spec: DesignSpec) -> tuple[float, float]:
-    assert spec.lmi is not None
-    w0 = spec.lmi.pole_disk_radius_rad_s
-    noise = spec.simulation.measurement_noise
-    kappa = max(noise.position_std_rad, noise.velocity_std_rad_s / w0)
-    return w0, (kappa if kappa > 0 else 1e-6)
-
-
-def cell_lmi_data(spec: DesignSpec, poly: CellPolytope) -> tuple[LMIData, dict[str, Any]]:
-    """Scaled LMI data of one cell and the scales to undo.
-
-    Time is scaled by ``w0 = r`` (the pole disk's radius) and the error states
-    by ``kappa diag(1, w0, w0^2)`` with ``kappa`` the larger of the position
-    noise and the velocity noise over ``w0``, so the noise weights are O(1);
-    the load error is reported in units of ``z0`` Nm (``z0`` the largest entry
-    of the scaled output map), so the objective is O(1) in every cell.
-    """
-    lmi = spec.lmi
-    assert lmi is not None
-    obs = list(poly.cell.observable)
-    n = poly.noise_input.shape[1]
-    w0, kappa = _scales(spec)
-    ts = spec.controller.sample_time_s
-    noise = spec.simulation.measurement_noise
-    noise_scale = lmi.process_noise_weight / (kappa * w0**2)
-    meas = np.concatenate(
-        [np.full(n, noise.position_std_rad / kappa),
-         np.full(n, noise.velocity_std_rad_s / (kappa * w0))]
-    )
-    if lmi.formulation == "mean_square":
-        # White noise of per-sample RMS sigma has density sigma^2 T; time scaled by w0.
-        density = math.sqrt(ts * w0)
-        meas = meas * density
-        noise_scale *= density
-    output = poly.output_map[:, obs, :] * (kappa * w0**2)
-    z0 = float(np.abs(output).max())
-    data = LMIData(
-        noise_input=poly.noise_input * noise_scale,
-        output=output / z0,
-        measurement=meas,
-        alpha=lmi.decay_rate_rad_s / w0,
-        rate=poly.rate_bound / w0,
-        margin=lmi.margin,
-    )
-    assert spec.scheduling is not None
-    scales = {"time_scale_rad_s": w0, "state_scale": kappa, "output_scale_Nm": z0,
-              "formulation": lmi.formulation, "sample_time_s": ts,
-              "max_acceleration_rad_s2": list(spec.scheduling.max_acceleration_rad_s2),
-              "band_exit_rad_s": list(spec.observers.band.exit_rad_s)}
-    return data, scales
-
-
-def lmi_digest(data: LMIData, formulation: str) -> str:
-    """Hash of a cell's LMI problem: equal digests have the same solution.
-
-    ``C_z`` enters only through ``C_z^T C_z`` up to a congruence with
-    ``diag(I, .., -I)``, so its sign is factored out: cells of opposite
-    velocity signs share one solve.
-    """
-    h = hashlib.sha256(formulation.encode())
-    cz = np.array([c.T @ c for c in data.output])
-    for arr in (data.noise_input, cz, data.measurement):
-        h.update(np.round(np.asarray(arr, dtype=float), 12).tobytes())
-    h.update(np.array([data.alpha, data.rate, data.margin]).round(15).tobytes())
-    return h.hexdigest()[:20]
-
-
-def unscale_gain(Y: np.ndarray, P: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
-    """``L~`` in (unscaled) torque coordinates from the solver's ``Y = P L_s``."""
-    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
-    L_s = np.linalg.solve(P, Y)
-    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
-    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
-    return w0 * (D[:, None] * L_s) / Sy[None, :]
-
-
-def scale_gain(L: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
-    """Inverse of :func:`unscale_gain` (the solver's ``L_s`` from ``L~``)."""
-    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
-    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
-    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
-    return (L * Sy[None, :]) / (w0 * D[:, None])
-
-
-def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
-    """Discrete predictor observer in torque coordinates at sample time ``ts``.
-
-    With ``A_d = exp(A T)`` and ``Gamma = int_0^T exp(A s) ds`` (Van Loan) of the
-    chain, ``xi+ = A_d xi + Gamma B u + Gamma L (y - C xi)``: its error
-    dynamics on the sampled chain are exactly ``A_d - Gamma L C``.
-    """
-    A, B, C, _ = chain_matrices(n)
-    nx = 3 * n
-    aug = np.zeros((2 * nx, 2 * nx))
-    aug[:nx, :nx] = A
-    aug[:nx, nx:] = np.eye(nx)
-    ex = expm(aug * ts)
-    A_d, Gamma = ex[:nx, :nx], ex[:nx, nx:]
-    L_d = Gamma @ L
-    return {"transition": A_d - L_d @ C, "A_d": A_d, "B_d": Gamma @ B, "L_d": L_d}
+__all__ = ["diagnose_infeasible", "finish_cell", "synthesize"]
 
 
 # ------------------------------------------------------------------ solving
@@ -196,10 +53,6 @@ def _init_worker(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"
-    from threadpoolctl import threadpool_limits
-
-    from design.spec import spec_from_mapping
-
     threadpool_limits(1)
     # A forked worker inherits the caller's model, with its mapped CasADi
     # functions and compiled LMI problems; a spawned one builds its own.
@@ -402,8 +255,6 @@ def _solve_and_verify(spec: DesignSpec, lpv: LPVData, partition: Partition, task
     pending = [d for d in designs if d.status == "pending"]
     payloads: list[tuple[LMIData, str]] = []
     if spec.lmi.lyapunov == "common":
-        from design.common import solve_groups  # grouped problems, one P per group
-
         unique = solve_groups(spec, pending, progress)
         total = len(pending)
     else:
@@ -469,27 +320,8 @@ def _after_retries(spec: DesignSpec, lpv: LPVData, partition: Partition, designs
     )
 
 
-def unobservable_diagnosis(poly: CellPolytope) -> str:
-    """Why a cell cannot be observed at all, or ``""``.
-
-    Outside the band ``|F_L,i| >= F_CL,i``; if ``F_CL`` and the Stribeck
-    excess both vanish over the cell, joint i's load has no effect on the
-    motion (eq 8) and no observer can estimate it.
-    """
-    reasons = []
-    for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):
-        if not f_lo > 1e-12:
-            reasons.append(
-                f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed -- its load has no "
-                "effect on the motion there (eq 8), so (A, C) is not observable"
-            )
-    return "; ".join(reasons)
-
-
 def finish_cell(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> None:
     """Unscale, discretise and verify a solved cell (sets its status)."""
-    from design.verify import verify_cell  # numpy-only checks
-
     assert spec.lmi is not None
     sol = d.solution
     if sol is None or sol.status not in ("optimal", "optimal_inaccurate") or sol.P is None:

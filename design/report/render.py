@@ -28,8 +28,8 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from design import __version__  # noqa: E402
-from design.figures import loads_figure, tracking_figure, trajectory_figure  # noqa: E402
 from design.records import atomic_write_bytes, read_json  # noqa: E402
+from design.report.figures import loads_figure, tracking_figure, trajectory_figure  # noqa: E402
 
 __all__ = ["FOOTER_MARK", "Report", "render_report", "sanity_flags"]
 
@@ -376,7 +376,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "footer_mark": FOOTER_MARK,
     }
     env = jinja2.Environment(
-        loader=jinja2.PackageLoader("design", "templates"),
+        loader=jinja2.PackageLoader("design.report", "templates"),
         autoescape=jinja2.select_autoescape(["html"]),
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,

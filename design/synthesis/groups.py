@@ -5,7 +5,7 @@ the torque coordinates ``xi = (e_q, e_v, M_s(rho) e_tau~)`` are continuous
 across cell borders, so a Lyapunov function ``V = xi^T P xi`` shared by every
 cell's closed loop (each with its own gain ``Y_c = P L~_c``) certifies
 stability under arbitrary switching between them.  The constraints are those
-of :mod:`design.lmi` for every cell of the group with ``P`` common; the
+of :mod:`design.synthesis.lmi` for every cell of the group with ``P`` common; the
 objective is the sum of the cells' objectives.  Groups are not shared across a
 velocity reversal: ``F_L`` changes sign there, through the band.
 """
@@ -15,16 +15,19 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import cvxpy as cp
 import numpy as np
 
-from design.lmi import LMIData, LMISolution, chain_matrices, isotropic_output_bound
-
-if TYPE_CHECKING:
-    from design.spec import DesignSpec
-    from design.synthesis import CellDesign
+from design.spec import DesignSpec
+from design.synthesis.cells import CellDesign
+from design.synthesis.lmi import (
+    LMIData,
+    LMISolution,
+    chain_matrices,
+    isotropic_output_bound,
+    lmi_digest,
+)
 
 __all__ = ["group_key", "solve_groups"]
 
@@ -140,7 +143,6 @@ def solve_groups(
     Identical cells of a group enter once.  Returns the number of group
     problems solved.
     """
-    from design.synthesis import lmi_digest
 
     assert spec.lmi is not None
     formulation = spec.lmi.formulation

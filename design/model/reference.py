@@ -4,7 +4,7 @@ A second route to the simulator's results: the same sampled computed-torque
 loop, written here entirely in CasADi, with the plant between samples
 integrated by the variable-order BDF method of CVODES at tight tolerances
 instead of the fixed-step scheme of
-:meth:`design.model.ArmModel.plant_substep_fun`.  The whole run is one
+:meth:`design.model.arm.ArmModel.plant_substep_fun`.  The whole run is one
 ``mapaccum`` call over the samples, so it costs seconds, not minutes.  Used
 by the accuracy tests and benchmarks; it is not part of the runtime.
 """
@@ -16,9 +16,9 @@ from dataclasses import dataclass
 import casadi as ca
 import numpy as np
 
-from design.assemble import build_scenario
-from design.model import ArmModel, model_parameters, true_parameters
+from design.model.arm import ArmModel, model_parameters, true_parameters
 from design.spec import DesignSpec, PIDGains
+from sim.closed_loop import Scenario
 
 __all__ = ["ReferenceRun", "reference_closed_loop"]
 
@@ -36,7 +36,7 @@ class ReferenceRun:
 
 def reference_closed_loop(
     spec: DesignSpec,
-    scenario: str,
+    scenario: Scenario,
     controller: str,
     *,
     tolerance: float = 1e-10,
@@ -50,7 +50,9 @@ def reference_closed_loop(
     spec:
         The design spec.
     scenario:
-        Name of one of ``spec.simulation.scenarios``.
+        The numeric scenario (desired trajectory, loads, noise, faults) of one
+        of ``spec.simulation.scenarios``, as :func:`design.assembly.scenarios.build_scenario`
+        makes it.
     controller:
         ``"pd"`` or ``"pid"``.
     tolerance:
@@ -67,8 +69,7 @@ def reference_closed_loop(
         States at ``t_k``, and the friction torque ``tau_F`` at ``t_k`` with
         that sample's load, as the simulator logs it.
     """
-    scen_spec = next(s for s in spec.simulation.scenarios if s.name == scenario)
-    scen = build_scenario(spec, scen_spec)
+    scen = scenario
     sig = scen.signals()
     n_samples = sig["t"].size
     if duration_s is not None:

@@ -1,0 +1,180 @@
+"""One cell's design: its LMI data in scaled coordinates, gain and discretisation.
+
+A :class:`CellDesign` carries everything known about a cell from its
+polytope (:mod:`design.synthesis.lpv`) through the solve
+(:mod:`design.synthesis.lmi`) to the independent verification
+(:mod:`design.synthesis.verify`); :class:`SynthesisResult` holds all cells of a
+run.  The scalings here map the observer of eq 11 to and from the solver's
+well-conditioned coordinates, and the gain to the sampled observer the
+runtime executes.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.linalg import expm
+
+from design.spec import DesignSpec
+from design.synthesis.lmi import LMIData, LMISolution, chain_matrices
+from design.synthesis.lpv import CellPolytope, LPVData
+from design.synthesis.partition import Cell, Partition
+
+__all__ = [
+    "CellDesign",
+    "SynthesisResult",
+    "cell_lmi_data",
+    "discretise_chain",
+    "scale_gain",
+    "unobservable_diagnosis",
+    "unscale_gain",
+]
+
+
+@dataclass
+class CellDesign:
+    """Everything known about one cell after synthesis and verification."""
+
+    cell: Cell
+    polytope: CellPolytope
+    status: str  # "verified", "infeasible", "failed_verification", "solver_error", "pending"
+    lmi: LMIData | None  # None where the cell is unobservable
+    scaling: dict[str, Any]
+    solution: LMISolution | None = None
+    gain: np.ndarray | None = None  # L~ in torque coordinates (3n x 2n)
+    discrete: dict[str, np.ndarray] = field(default_factory=dict)
+    objective: float | None = None  # gamma or RMS bound, Nm
+    verification: dict[str, Any] = field(default_factory=dict)
+    diagnosis: str = ""
+    shared_with: int | None = None  # the cell whose solve this one reuses
+
+    @property
+    def exported(self) -> bool:
+        """Only verified cells leave the design."""
+        return self.status == "verified"
+
+
+@dataclass
+class SynthesisResult:
+    """All cells, with the options and timings of the run."""
+
+    spec: DesignSpec
+    partition: Partition
+    lpv: LPVData
+    cells: list[CellDesign]
+    wall_time_s: float
+    unique_problems: int
+    workers: int
+
+    @property
+    def feasible(self) -> bool:
+        """Every cell verified."""
+        return all(c.exported for c in self.cells)
+
+
+# ------------------------------------------------------------------ scaling
+def _scales(spec: DesignSpec) -> tuple[float, float]:
+    assert spec.lmi is not None
+    w0 = spec.lmi.pole_disk_radius_rad_s
+    noise = spec.simulation.measurement_noise
+    kappa = max(noise.position_std_rad, noise.velocity_std_rad_s / w0)
+    return w0, (kappa if kappa > 0 else 1e-6)
+
+
+def cell_lmi_data(spec: DesignSpec, poly: CellPolytope) -> tuple[LMIData, dict[str, Any]]:
+    """Scaled LMI data of one cell and the scales to undo.
+
+    Time is scaled by ``w0 = r`` (the pole disk's radius) and the error states
+    by ``kappa diag(1, w0, w0^2)`` with ``kappa`` the larger of the position
+    noise and the velocity noise over ``w0``, so the noise weights are O(1);
+    the load error is reported in units of ``z0`` Nm (``z0`` the largest entry
+    of the scaled output map), so the objective is O(1) in every cell.
+    """
+    lmi = spec.lmi
+    assert lmi is not None
+    obs = list(poly.cell.observable)
+    n = poly.noise_input.shape[1]
+    w0, kappa = _scales(spec)
+    ts = spec.controller.sample_time_s
+    noise = spec.simulation.measurement_noise
+    noise_scale = lmi.process_noise_weight / (kappa * w0**2)
+    meas = np.concatenate(
+        [np.full(n, noise.position_std_rad / kappa),
+         np.full(n, noise.velocity_std_rad_s / (kappa * w0))]
+    )
+    if lmi.formulation == "mean_square":
+        # White noise of per-sample RMS sigma has density sigma^2 T; time scaled by w0.
+        density = math.sqrt(ts * w0)
+        meas = meas * density
+        noise_scale *= density
+    output = poly.output_map[:, obs, :] * (kappa * w0**2)
+    z0 = float(np.abs(output).max())
+    data = LMIData(
+        noise_input=poly.noise_input * noise_scale,
+        output=output / z0,
+        measurement=meas,
+        alpha=lmi.decay_rate_rad_s / w0,
+        rate=poly.rate_bound / w0,
+        margin=lmi.margin,
+    )
+    assert spec.scheduling is not None
+    scales = {"time_scale_rad_s": w0, "state_scale": kappa, "output_scale_Nm": z0,
+              "formulation": lmi.formulation, "sample_time_s": ts,
+              "max_acceleration_rad_s2": list(spec.scheduling.max_acceleration_rad_s2),
+              "band_exit_rad_s": list(spec.observers.band.exit_rad_s)}
+    return data, scales
+
+
+def unscale_gain(Y: np.ndarray, P: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
+    """``L~`` in (unscaled) torque coordinates from the solver's ``Y = P L_s``."""
+    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
+    L_s = np.linalg.solve(P, Y)
+    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
+    return w0 * (D[:, None] * L_s) / Sy[None, :]
+
+
+def scale_gain(L: np.ndarray, n: int, scaling: dict[str, Any]) -> np.ndarray:
+    """Inverse of :func:`unscale_gain` (the solver's ``L_s`` from ``L~``)."""
+    w0, kappa = scaling["time_scale_rad_s"], scaling["state_scale"]
+    D = kappa * np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+    Sy = kappa * np.concatenate([np.ones(n), np.full(n, w0)])
+    return (L * Sy[None, :]) / (w0 * D[:, None])
+
+
+def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
+    """Discrete predictor observer in torque coordinates at sample time ``ts``.
+
+    With ``A_d = exp(A T)`` and ``Gamma = int_0^T exp(A s) ds`` (Van Loan) of the
+    chain, ``xi+ = A_d xi + Gamma B u + Gamma L (y - C xi)``: its error
+    dynamics on the sampled chain are exactly ``A_d - Gamma L C``.
+    """
+    A, B, C, _ = chain_matrices(n)
+    nx = 3 * n
+    aug = np.zeros((2 * nx, 2 * nx))
+    aug[:nx, :nx] = A
+    aug[:nx, nx:] = np.eye(nx)
+    ex = expm(aug * ts)
+    A_d, Gamma = ex[:nx, :nx], ex[:nx, nx:]
+    L_d = Gamma @ L
+    return {"transition": A_d - L_d @ C, "A_d": A_d, "B_d": Gamma @ B, "L_d": L_d}
+
+
+def unobservable_diagnosis(poly: CellPolytope) -> str:
+    """Why a cell cannot be observed at all, or ``""``.
+
+    Outside the band ``|F_L,i| >= F_CL,i``; if ``F_CL`` and the Stribeck
+    excess both vanish over the cell, joint i's load has no effect on the
+    motion (eq 8) and no observer can estimate it.
+    """
+    reasons = []
+    for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):
+        if not f_lo > 1e-12:
+            reasons.append(
+                f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed -- its load has no "
+                "effect on the motion there (eq 8), so (A, C) is not observable"
+            )
+    return "; ".join(reasons)

@@ -1,0 +1,11 @@
+"""Stage 7, validation: the design tried in closed-loop simulation and scored.
+
+Owns the scenario runs with every controller and observer, their scores and
+the spec's acceptance checks (:mod:`design.validation.validate`) and the
+Monte Carlo campaigns with ROC curves and threshold design
+(:mod:`design.validation.campaign`).  Baselines, log replay and friction
+identification against recorded data belong here as they arrive.
+May import: :mod:`design.spec`, :mod:`design.model`, :mod:`design.assembly`,
+:mod:`design.report` (figures), :mod:`design.errors`, :mod:`design.records`,
+``observers``, ``sim``.
+"""

@@ -1,0 +1,281 @@
+"""Validation in closed-loop simulation: every scenario, controller and observer, scored.
+
+Each scenario of the spec runs with every controller variant (PD, PID) and
+every monitor (the DOB of eq 14, and the PI observer of eq 11 when gains are
+given); events are scored (detection, delay, isolation, class), false alarms
+counted, and the spec's acceptance checks evaluated.  Records (``sim.json``,
+``traces.json``) and the paper-style figures are written to the run folder.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tqdm import tqdm
+
+from design import __version__
+from design.assembly.monitors import build_monitors
+from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+from design.assembly.scenarios import build_scenario
+from design.records import atomic_write_json
+from design.report.figures import loads_figure, tracking_figure, trajectory_figure
+from design.spec import ChecksSpec, DesignSpec
+from sim.closed_loop import SimResult, run_closed_loop
+from sim.metrics import evaluate_monitor
+
+__all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
+
+SIM_SCHEMA_VERSION = 1
+TRACE_STRIDE_S = 0.01  # traces for figures: one point every 10 ms
+
+
+@dataclass
+class ValidationOutcome:
+    """What :func:`validate` produced."""
+
+    record: dict[str, Any]
+    files: list[Path]
+
+    @property
+    def passed(self) -> bool:
+        """Every check of every run passed."""
+        return bool(self.record["passed"])
+
+
+def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[str, Any]]:
+    """The spec's acceptance checks on one run's metrics.
+
+    ``detection_delay_s`` is the worst observable delay over step and collision
+    events (an undetected one fails it); ramps are incipient faults whose
+    detection time is set by how fast they grow, so they count in
+    ``events_detected`` but not in the delay.
+    """
+    events = metrics["events"]
+    out: list[dict[str, Any]] = []
+    if events:
+        detected = sum(e["detected_s"] is not None for e in events)
+        out.append(
+            {"name": "events_detected", "value": detected, "limit": len(events),
+             "passed": detected == len(events), "source": "all fault events"}
+        )
+    timed = [e for e in events if e["kind"] in ("step", "collision")]
+    if timed:
+        delays = [e["observable_delay_s"] for e in timed]
+        worst = None if any(d is None for d in delays) else max(delays)
+        out.append(
+            {"name": "detection_delay_s", "value": worst, "limit": checks.max_detection_delay_s,
+             "passed": worst is not None and worst <= checks.max_detection_delay_s,
+             "source": "checks.max_detection_delay_s"}
+        )
+    out.append(
+        {"name": "false_alarms", "value": metrics["false_alarms"], "limit": checks.max_false_alarms,
+         "passed": metrics["false_alarms"] <= checks.max_false_alarms,
+         "source": "checks.max_false_alarms"}
+    )
+    if checks.require_isolation and events:
+        isolated = sum(bool(e["isolated"]) for e in events)
+        out.append(
+            {"name": "isolation", "value": isolated, "limit": len(events),
+             "passed": isolated == len(events), "source": "checks.require_isolation"}
+        )
+    return out
+
+
+def _summarise(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each check's worst value over all runs (fractions for the counting checks)."""
+    by_name: dict[str, list[dict[str, Any]]] = {}
+    for run in runs:
+        for c in run["checks"]:
+            by_name.setdefault(c["name"], []).append(c)
+    out = []
+    for name, cs in by_name.items():
+        limit = cs[0]["limit"]
+        if name in ("events_detected", "isolation"):
+            worst: float | None = min(c["value"] / c["limit"] for c in cs)
+            limit = 1.0
+        elif name == "detection_delay_s":
+            values = [c["value"] for c in cs]
+            worst = None if any(v is None for v in values) else max(values)
+        else:
+            worst = max(c["value"] for c in cs)
+        failed = sum(not c["passed"] for c in cs)
+        out.append({"name": name, "worst": worst, "limit": limit, "source": cs[0]["source"],
+                    "runs": len(cs), "failed_runs": failed, "passed": failed == 0})
+    return out
+
+
+def _traces(result: SimResult, stride: int) -> dict[str, Any]:
+    sl = slice(None, None, stride)
+    tr: dict[str, Any] = {
+        "t": result.t[sl],
+        "q": result.q[sl],
+        "qd": result.qd[sl],
+        "err": result.tracking_error[sl],
+        "tau_L": result.signals["tau_L"][sl],
+    }
+    for name, log in result.monitors.items():
+        tr[f"{name}.estimate"] = log.estimate[sl]
+        tr[f"{name}.limit"] = log.limit[sl]
+        tr[f"{name}.observable"] = log.observable[sl].astype(np.int8)
+        tr[f"{name}.alarm"] = log.alarm[sl].astype(np.int8)
+    return tr
+
+
+def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per observer: median delay of step events, median estimate noise, false alarms."""
+    out = []
+    for name in sorted({r["observer"] for r in runs}):
+        mine = [r for r in runs if r["observer"] == name]
+        delays = [e["observable_delay_s"] for r in mine for e in r["events"]
+                  if e["kind"] == "step" and e["observable_delay_s"] is not None]
+        noise = np.array([[np.nan if v is None else v for v in r["estimate_noise_std_Nm"]]
+                          for r in mine], dtype=float)
+        out.append(
+            {
+                "observer": name,
+                "median_detection_delay_s": float(np.median(delays)) if delays else None,
+                "max_detection_delay_s": float(np.max(delays)) if delays else None,
+                "estimate_noise_std_Nm": [float(v) for v in np.nanmedian(noise, axis=0)],
+                "false_alarms": int(sum(r["false_alarms"] for r in mine)),
+                "events": sum(len(r["events"]) for r in mine),
+                "isolated": sum(bool(e["isolated"]) for r in mine for e in r["events"]),
+            }
+        )
+    return out
+
+
+def validate(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any] | None = None,
+    show_progress: bool = True,
+    command: str = "",
+) -> ValidationOutcome:
+    """Run every scenario with every controller variant and score the monitors.
+
+    The DOB always runs; the PI observer runs beside it when ``gains`` are
+    given.  Writes ``sim.json`` (the record), ``traces.json`` (decimated
+    signals for figures) and PNG figures in the style of the paper's
+    Figures 2-7 under ``out_dir/figures``.
+
+    Returns
+    -------
+    ValidationOutcome
+        The record and the files written.
+    """
+    out_dir = Path(out_dir)
+    start = time.perf_counter()
+    if gains is not None:
+        build_monitors(spec, gains)  # refuse a mismatched gains file before simulating
+    models = build_numeric_models(spec)
+    variants = [name for name, _ in spec.controller_variants()]
+    tasks = [(s, v) for s in spec.simulation.scenarios for v in variants]
+    bar = tqdm(total=len(tasks), desc="validate", unit="run", file=sys.stderr,
+               disable=None if show_progress else True)  # None: off unless on a terminal
+    ts = spec.controller.sample_time_s
+    stride = max(1, int(round(TRACE_STRIDE_S / ts)))
+    runs: list[dict[str, Any]] = []
+    traces: dict[str, dict[str, Any]] = {}
+    timing: list[dict[str, Any]] = []
+    fast = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
+    for scen_spec, variant in tasks:
+        bar.set_postfix_str(f"{scen_spec.name} / {variant}")
+        scenario = build_scenario(spec, scen_spec)
+        t0 = time.perf_counter()
+        controller = build_controller(spec, variant, models.terms)
+        if fast is not None:
+            result = fast.run(
+                scenario,
+                (controller.kp, controller.kd, controller.ki if variant == "pid" else None),
+                controller_name=variant,
+            )
+        else:
+            monitors = build_monitors(spec, gains)
+            result = run_closed_loop(models.plant, controller, monitors, scenario,
+                                     controller_name=variant)
+        names = list(result.monitors)
+        wall = time.perf_counter() - t0
+        timing.append({"scenario": scen_spec.name, "controller": variant, "wall_time_s": wall,
+                       "real_time_factor": spec.simulation.duration_s / wall,
+                       "loop": "compiled" if fast is not None else "python"})
+        for name in names:
+            metrics = evaluate_monitor(
+                result,
+                name,
+                recovery_s=spec.checks.recovery_s,
+                classification_window_s=spec.detector.collision_window_s,
+            )
+            checks = evaluate_checks(metrics, spec.checks)
+            runs.append(
+                {"scenario": scen_spec.name, "controller": variant, "observer": name,
+                 **metrics, "checks": checks, "passed": all(c["passed"] for c in checks)}
+            )
+        traces[f"{scen_spec.name}/{variant}"] = _traces(result, stride)
+        bar.update(1)
+    bar.close()
+
+    observers = [m.name for m in build_monitors(spec, gains)]
+    figures = _draw_figures(spec, traces, variants, observers, out_dir)
+    summary = _summarise(runs)
+    record = {
+        "schema_version": SIM_SCHEMA_VERSION,
+        "kind": "loadwatch.sim",
+        "package_version": __version__,
+        "spec_name": spec.name,
+        "spec_sha256": spec.sha256,
+        "spec": spec.to_mapping(),
+        "sample_time_s": ts,
+        "plant_step_s": spec.simulation.plant_step_s,
+        "duration_s": spec.simulation.duration_s,
+        "compiled_model": models.compiled,
+        "compiled_loop": fast is not None,
+        "observers": observers,
+        "controllers": variants,
+        "runs": runs,
+        "checks": summary,
+        "observer_comparison": _observer_comparison(runs),
+        "gains_spec_sha256": None if gains is None else gains.get("spec_sha256"),
+        "passed": all(r["passed"] for r in runs),
+        "figures": [str(p.relative_to(out_dir)) for p in figures],
+        "traces": "traces.json",
+        "footer": {"command": command, "timing": timing,
+                   "wall_time_s": time.perf_counter() - start},
+    }
+    atomic_write_json(
+        out_dir / "traces.json", {"stride_s": stride * ts, "runs": traces}, digits=4, compact=True
+    )
+    atomic_write_json(out_dir / "sim.json", record)
+    return ValidationOutcome(record, [out_dir / "sim.json", out_dir / "traces.json", *figures])
+
+
+def _draw_figures(
+    spec: DesignSpec,
+    traces: dict[str, dict[str, Any]],
+    variants: list[str],
+    observers: list[str],
+    out_dir: Path,
+) -> list[Path]:
+    fig_dir = out_dir / "figures"
+    files: list[Path] = []
+    first = spec.simulation.scenarios[0].name
+    path = fig_dir / f"trajectories-{first}.png"
+    trajectory_figure(traces[f"{first}/{variants[0]}"], path, f"{spec.name}: realised joint trajectories ({first})")
+    files.append(path)
+    for scen in spec.simulation.scenarios:
+        by_ctrl = {v: traces[f"{scen.name}/{v}"] for v in variants}
+        path = fig_dir / f"loads-{scen.name}.png"
+        loads_figure(by_ctrl, path, f"{spec.name} / {scen.name}: joint loads, estimates, thresholds", observers)
+        files.append(path)
+        path = fig_dir / f"tracking-{scen.name}.png"
+        tracking_figure(by_ctrl, path, f"{spec.name} / {scen.name}: position tracking errors")
+        files.append(path)
+    return files
+
+
