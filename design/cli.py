@@ -7,6 +7,7 @@ Exit codes: 0 every check passed; 1 a check failed; 2 a spec or usage error;
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
 import sys
 from collections.abc import Sequence
@@ -15,7 +16,7 @@ from typing import Any
 
 from design import __version__
 from design.errors import SpecError, UsageError
-from design.spec import DesignSpec, example_names, example_text, load_spec
+from design.spec import DesignSpec, example_names, example_text, load_spec, spec_json_schema
 from observers.pi import ArtifactError
 
 __all__ = ["main"]
@@ -82,6 +83,8 @@ def _parser() -> argparse.ArgumentParser:
 
     e = sub.add_parser("examples", help="list the built-in example specs, or print one")
     e.add_argument("--show", metavar="NAME", help="print the YAML of example NAME")
+
+    sub.add_parser("schema", help="print the JSON Schema of a spec file (for editors and tools)")
     return p
 
 
@@ -279,6 +282,11 @@ def _cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return EXIT_OK
 
 
+def _cmd_schema() -> int:
+    print(json.dumps(spec_json_schema(), indent=2, sort_keys=True))
+    return EXIT_OK
+
+
 def _cmd_examples(args: argparse.Namespace) -> int:
     if args.show:
         print(example_text(args.show), end="")
@@ -311,6 +319,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_export_c(args)
         if args.command == "examples":
             return _cmd_examples(args)
+        if args.command == "schema":
+            return _cmd_schema()
     except SpecError as exc:
         print(f"loadwatch: {exc}", file=sys.stderr)
         return EXIT_USAGE

@@ -1,9 +1,12 @@
 """Stage 1, the spec: the YAML design document, validated into frozen objects.
 
-Owns the document's sections and their rules (:mod:`design.spec.document`),
-reading YAML files, ``extends`` and the built-in examples
-(:mod:`design.spec.loading`, ``examples/``), and the published JSON Schema.
-May import: the standard library, YAML and pydantic, :mod:`design.errors`.
+Owns the document's sections and their rules as frozen pydantic models
+(:mod:`design.spec.document`; field types with units in
+:mod:`design.spec.fields`), the messages that name every problem by its
+dotted path (:mod:`design.spec.problems`), reading YAML files, ``extends``
+and the built-in examples (:mod:`design.spec.loading`, ``examples/``), and
+the published JSON Schema (:mod:`design.spec.schema`).
+May import: :mod:`design.errors`, YAML, pydantic.
 Every other stage reads the spec through the names exported here.
 """
 
@@ -54,6 +57,7 @@ from design.spec.document import (
     spec_from_mapping,
 )
 from design.spec.loading import example_names, example_text, load_spec
+from design.spec.schema import spec_json_schema
 
 __all__ = [
     "MAX_JOINTS",
@@ -103,4 +107,5 @@ __all__ = [
     "example_text",
     "load_spec",
     "spec_from_mapping",
+    "spec_json_schema",
 ]

@@ -1,4 +1,4 @@
-"""The design spec (YAML, ``schema_version: 1``) as a tree of frozen dataclasses.
+"""The design spec (YAML, ``schema_version: 1``) as a tree of frozen pydantic models.
 
 A spec describes one design problem end to end: the robot (a planar serial arm
 of revolute links), its joint friction (LuGre with the load-dependent Coulomb
@@ -7,68 +7,87 @@ with the model error the controller and observers carry, the disturbance
 observer of eq 14 with its low-velocity band, the overload detector of
 eq 10, the simulation scenarios and the acceptance checks.
 
-:func:`load_spec` reads a file (or a built-in example by name) with
-``yaml.safe_load`` and returns a :class:`DesignSpec`, or raises
-:class:`~design.errors.SpecError` listing *every* problem found, each with its
-dotted path, the value received and what was expected.
+Every field declares its type, bounds, unit and meaning (:mod:`design.spec.fields`);
+a section's own rules are its model validators, and the rules that tie
+sections together are :class:`DesignSpec`'s.  :func:`spec_from_mapping`
+validates a plain mapping and raises :class:`~design.errors.SpecError` with
+*every* problem found, each with its dotted path, the value received and
+what was expected; :func:`design.spec.loading.load_spec` reads YAML files.
+The JSON Schema of the document is :func:`design.spec.schema.spec_json_schema`.
 
 Equation numbers refer to the ICINCO 2011 paper "Detection of overload
 generated faults in robot manipulators with friction" (see ``docs/method.md``).
 """
 
-from __future__ import annotations
-
 import hashlib
 import json
-import re
 from collections.abc import Mapping
-from dataclasses import dataclass
-from typing import Any
+from typing import Annotated, Any
+
+from pydantic import Field, ValidationError, ValidationInfo, model_validator
 
 from design.errors import SpecError
-from design.spec.schema import (
-    INVALID,
-    Collector,
-    build,
-    flag,
-    integer,
-    number,
-    section,
-    sections,
-    text,
-    to_mapping,
-    variant,
-    vector,
+from design.spec.fields import (
+    RULE_ERROR,
+    Choice,
+    Flag,
+    Integer,
+    Number,
+    RuleProblem,
+    Section,
+    Text,
+    Vector,
+    broken_rules,
+    local_rules_apply,
 )
+from design.spec.problems import problems_from
+
+__all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 
 SCHEMA_VERSION = 1
 MAX_JOINTS = 6
+_FILE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 
-_frozen = dataclass(frozen=True, kw_only=True, slots=True)
+
+class _Found(list[RuleProblem]):
+    """The problems a rule finds, with the paths given relative to where it runs."""
+
+    def add(self, path: str, received: Any, expected: str) -> None:
+        self.append(RuleProblem(path, received, expected))
+
+
+class _Rules(Section):
+    """A section with rules of its own: :meth:`rules` reports every broken one at once."""
+
+    def rules(self, out: _Found) -> None:
+        """Append what is wrong; paths relative to this section."""
+
+    @model_validator(mode="after")
+    def _check_rules(self, info: ValidationInfo) -> "_Rules":
+        if local_rules_apply(info):
+            found = _Found()
+            self.rules(found)
+            broken_rules(found)
+        return self
 
 
 # --------------------------------------------------------------------------- robot
-@_frozen
-class LinkSpec:
+class LinkSpec(_Rules):
     """One rigid link of the planar arm (joint i drives link i)."""
 
-    length_m: float = number(unit="m", gt=0, le=100, doc="joint axis to next joint axis")
-    com_m: float = number(unit="m", ge=0, le=100, doc="joint axis to the link's centre of mass")
-    mass_kg: float = number(unit="kg", gt=0, le=1e4)
-    inertia_kg_m2: float = number(unit="kg m^2", gt=0, le=1e4, doc="about the centre of mass, z")
+    length_m: Number(unit="m", gt=0, le=100, doc="joint axis to next joint axis")
+    com_m: Number(unit="m", ge=0, le=100, doc="joint axis to the link's centre of mass")
+    mass_kg: Number(unit="kg", gt=0, le=1e4)
+    inertia_kg_m2: Number(unit="kg m^2", gt=0, le=1e4, doc="about the centre of mass, z")
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """The centre of mass lies on the link."""
         if self.com_m > self.length_m:
-            out.add(
-                f"{path}.com_m",
-                self.com_m,
-                f"a centre of mass on the link, <= length_m = {self.length_m:g} m",
-            )
+            out.add("com_m", self.com_m,
+                    f"a centre of mass on the link, <= length_m = {self.length_m:g} m")
 
 
-@_frozen
-class GravitySpec:
+class GravitySpec(Section):
     """Where gravity acts relative to the plane of motion.
 
     ``horizontal``: the arm moves in a horizontal plane, gravity does no work.
@@ -76,123 +95,108 @@ class GravitySpec:
     pointing along +x (so link 1 hangs down at q1 = -pi/2).
     """
 
-    plane: str = text(choices=("horizontal", "vertical"))
-    g_m_s2: float = number(unit="m/s^2", ge=0, le=100, default=9.81)
+    plane: Choice("horizontal", "vertical")
+    g_m_s2: Number(unit="m/s^2", ge=0, le=100) = 9.81
 
 
-@_frozen
-class RobotSpec:
+class RobotSpec(Section):
     """Planar serial arm of revolute joints (eq 1)."""
 
-    links: tuple[LinkSpec, ...] = sections(LinkSpec, min_length=1)
-    gravity: GravitySpec = section(GravitySpec)
+    links: tuple[LinkSpec, ...] = Field(min_length=1, description="From the base outwards")
+    gravity: GravitySpec
 
 
 # ------------------------------------------------------------------------ friction
-@_frozen
-class JointFrictionSpec:
+class JointFrictionSpec(_Rules):
     """LuGre friction of one joint (eq 4) with load-dependent levels (eq 7)."""
 
-    sigma0_Nm_rad: float = number(unit="Nm/rad", gt=0, le=1e9, doc="bristle stiffness")
-    sigma1_Nms_rad: float = number(unit="Nm s/rad", ge=0, le=1e7, doc="bristle damping")
-    Fv_Nms_rad: float = number(unit="Nm s/rad", ge=0, le=1e4, doc="viscous coefficient")
-    Fc_Nm: float = number(unit="Nm", gt=0, le=1e4, doc="Coulomb level")
-    Fs_Nm: float = number(unit="Nm", gt=0, le=1e4, doc="static (breakaway) level")
-    qs_rad_s: float = number(unit="rad/s", gt=0, le=100, doc="Stribeck velocity")
-    F_CL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Coulomb level per unit joint load")
-    F_SCL: float = number(unit="Nm/Nm", ge=0, le=10, doc="Stribeck excess per unit joint load")
+    sigma0_Nm_rad: Number(unit="Nm/rad", gt=0, le=1e9, doc="bristle stiffness")
+    sigma1_Nms_rad: Number(unit="Nm s/rad", ge=0, le=1e7, doc="bristle damping")
+    Fv_Nms_rad: Number(unit="Nm s/rad", ge=0, le=1e4, doc="viscous coefficient")
+    Fc_Nm: Number(unit="Nm", gt=0, le=1e4, doc="Coulomb level")
+    Fs_Nm: Number(unit="Nm", gt=0, le=1e4, doc="static (breakaway) level")
+    qs_rad_s: Number(unit="rad/s", gt=0, le=100, doc="Stribeck velocity")
+    F_CL: Number(unit="Nm/Nm", ge=0, le=10, doc="Coulomb level per unit joint load")
+    F_SCL: Number(unit="Nm/Nm", ge=0, le=10, doc="Stribeck excess per unit joint load")
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """Breakaway is at least the Coulomb level (eq 4: Fs >= Fc)."""
         if self.Fs_Nm < self.Fc_Nm:
-            out.add(
-                f"{path}.Fs_Nm",
-                self.Fs_Nm,
-                f"a static level >= Fc_Nm = {self.Fc_Nm:g} Nm (Stribeck, eq 4)",
-            )
+            out.add("Fs_Nm", self.Fs_Nm,
+                    f"a static level >= Fc_Nm = {self.Fc_Nm:g} Nm (Stribeck, eq 4)")
 
 
-@_frozen
-class FrictionSpec:
+class FrictionSpec(Section):
     """Per-joint friction, one entry per link."""
 
-    joints: tuple[JointFrictionSpec, ...] = sections(JointFrictionSpec, min_length=1)
+    joints: tuple[JointFrictionSpec, ...] = Field(min_length=1)
 
 
 # ---------------------------------------------------------------------- controller
-@_frozen
-class PDGains:
+class PDGains(Section):
     """tau_PID = K_P e + K_D e' (eq 2), per joint."""
 
-    kp_1_s2: tuple[float, ...] = vector(unit="1/s^2", gt=0, le=1e8)
-    kd_1_s: tuple[float, ...] = vector(unit="1/s", gt=0, le=1e5)
+    kp_1_s2: Vector(unit="1/s^2", gt=0, le=1e8)
+    kd_1_s: Vector(unit="1/s", gt=0, le=1e5)
 
 
-@_frozen
-class PIDGains:
+class PIDGains(_Rules):
     """tau_PID = K_P e + K_D e' + K_I int(e) (eq 2), per joint."""
 
-    kp_1_s2: tuple[float, ...] = vector(unit="1/s^2", gt=0, le=1e8)
-    kd_1_s: tuple[float, ...] = vector(unit="1/s", gt=0, le=1e5)
-    ki_1_s3: tuple[float, ...] = vector(unit="1/s^3", gt=0, le=1e11)
+    kp_1_s2: Vector(unit="1/s^2", gt=0, le=1e8)
+    kd_1_s: Vector(unit="1/s", gt=0, le=1e5)
+    ki_1_s3: Vector(unit="1/s^3", gt=0, le=1e11)
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """Routh-Hurwitz for s^3 + kd s^2 + kp s + ki (eq 2: stable roots)."""
-        for i, (kp, kd, ki) in enumerate(zip(self.kp_1_s2, self.kd_1_s, self.ki_1_s3, strict=False)):
+        gains = zip(self.kp_1_s2, self.kd_1_s, self.ki_1_s3, strict=False)
+        for i, (kp, kd, ki) in enumerate(gains):
             if not kd * kp > ki:
-                out.add(
-                    f"{path}.ki_1_s3[{i}]",
-                    ki,
-                    f"ki < kd*kp = {kd * kp:g} so that s^3 + kd s^2 + kp s + ki is Hurwitz",
-                )
+                out.add(f"ki_1_s3[{i}]", ki,
+                        f"ki < kd*kp = {kd * kp:g} so that s^3 + kd s^2 + kp s + ki is Hurwitz")
 
 
-@_frozen
-class ControllerGains:
+class ControllerGains(_Rules):
     """Linear parts of the computed-torque law; each present variant is simulated."""
 
-    pd: PDGains | None = section(PDGains, default=None)
-    pid: PIDGains | None = section(PIDGains, default=None)
+    pd: PDGains | None = None
+    pid: PIDGains | None = None
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """At least one controller variant."""
         if self.pd is None and self.pid is None:
-            out.add(path, {}, "at least one of 'pd', 'pid'")
+            out.add("", {}, "at least one of 'pd', 'pid'")
 
 
-@_frozen
-class MismatchSpec:
+class MismatchSpec(Section):
     """Relative error of the model the controller and observers use.
 
     Each model parameter is ``true * (1 + value)``: ``-0.05`` is 5 % low.
     """
 
-    inertia: float = number(gt=-0.5, lt=0.5, default=0.0, doc="link inertias Izz")
-    mass: float = number(gt=-0.5, lt=0.5, default=0.0, doc="link masses")
-    friction: float = number(gt=-0.5, lt=0.5, default=0.0, doc="Fc, Fs and Fv")
-    load_friction: float = number(gt=-0.5, lt=0.5, default=0.0, doc="F_CL and F_SCL")
+    inertia: Number(gt=-0.5, lt=0.5, doc="link inertias Izz") = 0.0
+    mass: Number(gt=-0.5, lt=0.5, doc="link masses") = 0.0
+    friction: Number(gt=-0.5, lt=0.5, doc="Fc, Fs and Fv") = 0.0
+    load_friction: Number(gt=-0.5, lt=0.5, doc="F_CL and F_SCL") = 0.0
 
 
-@_frozen
-class ControllerSpec:
+class ControllerSpec(Section):
     """Computed-torque control (eq 2) at a fixed sample time with zero-order hold."""
 
-    law: str = text(choices=("computed_torque",), default="computed_torque")
-    sample_time_s: float = number(unit="s", gt=0, le=1.0)
-    gains: ControllerGains = section(ControllerGains)
-    mismatch: MismatchSpec = section(MismatchSpec, default=MismatchSpec())
+    law: Choice("computed_torque") = "computed_torque"
+    sample_time_s: Number(unit="s", gt=0, le=1.0)
+    gains: ControllerGains
+    mismatch: MismatchSpec = MismatchSpec()
 
 
 # ----------------------------------------------------------------------- observers
-@_frozen
-class DOBSpec:
+class DOBSpec(Section):
     """Disturbance observer of eq 14, first-order filters k_d per joint."""
 
-    kd_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=1e5)
+    kd_rad_s: Vector(unit="rad/s", gt=0, le=1e5)
 
 
-@_frozen
-class BandSpec:
+class BandSpec(_Rules):
     """Low-velocity band where F_L(q') ~ 0 and the load cannot be observed.
 
     A joint enters the band when ``|q'| < enter`` and leaves it only after
@@ -200,50 +204,43 @@ class BandSpec:
     one-sample excursion does not release a wrong estimate).
     """
 
-    enter_rad_s: tuple[float, ...] = vector(unit="rad/s", ge=0, le=100)
-    exit_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=100)
-    exit_dwell_s: float = number(unit="s", ge=0, le=10)
+    enter_rad_s: Vector(unit="rad/s", ge=0, le=100)
+    exit_rad_s: Vector(unit="rad/s", gt=0, le=100)
+    exit_dwell_s: Number(unit="s", ge=0, le=10)
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """Hysteresis: every exit speed above its enter speed."""
         for i, (lo, hi) in enumerate(zip(self.enter_rad_s, self.exit_rad_s, strict=False)):
             if not hi > lo:
-                out.add(
-                    f"{path}.exit_rad_s[{i}]",
-                    hi,
-                    f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)",
-                )
+                out.add(f"exit_rad_s[{i}]", hi,
+                        f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)")
 
 
-@_frozen
-class ObserversSpec:
+class ObserversSpec(Section):
     """Load observers run beside the controller."""
 
-    dob: DOBSpec = section(DOBSpec)
-    band: BandSpec = section(BandSpec)
+    dob: DOBSpec
+    band: BandSpec
 
 
 # ------------------------------------------------------------------------ detector
-@_frozen
-class ConstantThreshold:
+class ConstantThreshold(Section):
     """tau_Lmax,i constant (eq 10)."""
 
-    kind: str = text(choices=("constant",))
-    tau_Lmax_Nm: tuple[float, ...] = vector(unit="Nm", gt=0, le=1e6)
+    kind: Choice("constant")
+    tau_Lmax_Nm: Vector(unit="Nm", gt=0, le=1e6)
 
 
-@_frozen
-class MismatchBounds:
+class MismatchBounds(Section):
     """Magnitude bounds of the relative model errors, for the envelope rule."""
 
-    inertia: float = number(ge=0, lt=0.5, default=0.0)
-    mass: float = number(ge=0, lt=0.5, default=0.0)
-    friction: float = number(ge=0, lt=0.5, default=0.0)
-    load_friction: float = number(ge=0, lt=0.5, default=0.0)
+    inertia: Number(ge=0, lt=0.5) = 0.0
+    mass: Number(ge=0, lt=0.5) = 0.0
+    friction: Number(ge=0, lt=0.5) = 0.0
+    load_friction: Number(ge=0, lt=0.5) = 0.0
 
 
-@_frozen
-class EnvelopeThreshold:
+class EnvelopeThreshold(Section):
     """State-dependent tau_Lmax,i(q, q', tau) of eq 10 from the mismatch bounds.
 
     ``tau_Lmax,i = base_i + b_i(q, q', q''_d)`` where ``b_i`` bounds the load
@@ -251,179 +248,152 @@ class EnvelopeThreshold:
     :class:`observers.detector.EnvelopeThreshold`).
     """
 
-    kind: str = text(choices=("envelope",))
-    base_Nm: tuple[float, ...] = vector(unit="Nm", gt=0, le=1e6)
-    bounds: MismatchBounds = section(MismatchBounds)
+    kind: Choice("envelope")
+    base_Nm: Vector(unit="Nm", gt=0, le=1e6)
+    bounds: MismatchBounds
 
 
-@_frozen
-class DetectorSpec:
+Threshold = Annotated[ConstantThreshold | EnvelopeThreshold, Field(discriminator="kind")]
+
+
+class DetectorSpec(Section):
     """Overload decision of eq 10 with hysteresis and persistence."""
 
-    threshold: ConstantThreshold | EnvelopeThreshold = variant(
-        {"constant": ConstantThreshold, "envelope": EnvelopeThreshold}
-    )
-    release_ratio: float = number(gt=0, le=1, default=0.9, doc="alarm clears below ratio*limit")
-    persistence_s: float = number(unit="s", ge=0, le=10, default=0.0)
-    collision_window_s: float = number(unit="s", ge=0, le=10, default=0.02)
+    threshold: Threshold
+    release_ratio: Number(gt=0, le=1, doc="alarm clears below ratio*limit") = 0.9
+    persistence_s: Number(unit="s", ge=0, le=10) = 0.0
+    collision_window_s: Number(unit="s", ge=0, le=10) = 0.02
 
 
 # ---------------------------------------------------------------------- simulation
-@_frozen
-class PhaseSpec:
+class PhaseSpec(Section):
     """Move the desired velocity to ``to_rad_s`` over ``duration_s`` (raised cosine)."""
 
-    duration_s: float = number(unit="s", gt=0, le=1e5)
-    to_rad_s: float = number(unit="rad/s", ge=-100, le=100)
+    duration_s: Number(unit="s", gt=0, le=1e5)
+    to_rad_s: Number(unit="rad/s", ge=-100, le=100)
 
 
-@_frozen
-class JointTrajectorySpec:
+class JointTrajectorySpec(Section):
     """Desired motion of one joint: start angle and velocity phases."""
 
-    q0_rad: float = number(unit="rad", ge=-100, le=100)
-    phases: tuple[PhaseSpec, ...] = sections(PhaseSpec, min_length=1)
+    q0_rad: Number(unit="rad", ge=-100, le=100)
+    phases: tuple[PhaseSpec, ...] = Field(min_length=1)
 
 
-@_frozen
-class TrajectorySpec:
+class TrajectorySpec(Section):
     """Desired trajectories q_d(t), one per joint."""
 
-    joints: tuple[JointTrajectorySpec, ...] = sections(JointTrajectorySpec, min_length=1)
+    joints: tuple[JointTrajectorySpec, ...] = Field(min_length=1)
 
 
-@_frozen
-class LoadSpec:
+class LoadSpec(Section):
     """True joint loads tau_L: constants plus white noise, held per sample."""
 
-    nominal_Nm: tuple[float, ...] = vector(unit="Nm", ge=0, le=1e6)
-    noise_std_Nm: tuple[float, ...] = vector(unit="Nm", ge=0, le=1e6)
+    nominal_Nm: Vector(unit="Nm", ge=0, le=1e6)
+    noise_std_Nm: Vector(unit="Nm", ge=0, le=1e6)
 
 
-@_frozen
-class MeasurementNoiseSpec:
+class MeasurementNoiseSpec(Section):
     """White Gaussian noise on the measured joint positions and velocities."""
 
-    position_std_rad: float = number(unit="rad", ge=0, le=1)
-    velocity_std_rad_s: float = number(unit="rad/s", ge=0, le=10)
+    position_std_rad: Number(unit="rad", ge=0, le=1)
+    velocity_std_rad_s: Number(unit="rad/s", ge=0, le=10)
 
 
-def _check_interval(fault: Any, path: str, out: Collector) -> None:
-    if not fault.end_s > fault.start_s:
-        out.add(f"{path}.end_s", fault.end_s, f"a time after start_s = {fault.start_s:g} s")
+class _Interval(_Rules):
+    """A fault active from ``start_s`` to ``end_s``."""
+
+    def rules(self, out: _Found) -> None:
+        """A fault ends after it starts."""
+        start, end = self.start_s, self.end_s  # type: ignore[attr-defined]
+        if not end > start:
+            out.add("end_s", end, f"a time after start_s = {start:g} s")
 
 
-@_frozen
-class StepFault:
+class StepFault(_Interval):
     """Overload: the load of ``joint`` rises by ``magnitude`` (1.0 = +100 %)."""
 
-    kind: str = text(choices=("step",))
-    joint: int = integer(ge=1, le=MAX_JOINTS)
-    start_s: float = number(unit="s", ge=0, le=1e5)
-    end_s: float = number(unit="s", gt=0, le=1e5)
-    magnitude: float = number(gt=0, le=100, doc="relative to the nominal load")
-
-    def check(self, path: str, out: Collector) -> None:
-        """A fault ends after it starts."""
-        _check_interval(self, path, out)
+    kind: Choice("step")
+    joint: Integer(ge=1, le=MAX_JOINTS, doc="1-based")
+    start_s: Number(unit="s", ge=0, le=1e5)
+    end_s: Number(unit="s", gt=0, le=1e5)
+    magnitude: Number(gt=0, le=100, doc="relative to the nominal load")
 
 
-@_frozen
-class RampFault:
+class RampFault(_Interval):
     """Incipient overload rising linearly to ``magnitude`` over ``rise_s``."""
 
-    kind: str = text(choices=("ramp",))
-    joint: int = integer(ge=1, le=MAX_JOINTS)
-    start_s: float = number(unit="s", ge=0, le=1e5)
-    end_s: float = number(unit="s", gt=0, le=1e5)
-    rise_s: float = number(unit="s", gt=0, le=1e5)
-    magnitude: float = number(gt=0, le=100)
-
-    def check(self, path: str, out: Collector) -> None:
-        """A fault ends after it starts."""
-        _check_interval(self, path, out)
+    kind: Choice("ramp")
+    joint: Integer(ge=1, le=MAX_JOINTS, doc="1-based")
+    start_s: Number(unit="s", ge=0, le=1e5)
+    end_s: Number(unit="s", gt=0, le=1e5)
+    rise_s: Number(unit="s", gt=0, le=1e5)
+    magnitude: Number(gt=0, le=100)
 
 
-@_frozen
-class CollisionFault:
+class CollisionFault(_Interval):
     """A force at the end effector, entering the joints as J(q)^T f."""
 
-    kind: str = text(choices=("collision",))
-    start_s: float = number(unit="s", ge=0, le=1e5)
-    end_s: float = number(unit="s", gt=0, le=1e5)
-    force_N: tuple[float, ...] = vector(unit="N", ge=-1e6, le=1e6, length=2)
-
-    def check(self, path: str, out: Collector) -> None:
-        """A fault ends after it starts."""
-        _check_interval(self, path, out)
+    kind: Choice("collision")
+    start_s: Number(unit="s", ge=0, le=1e5)
+    end_s: Number(unit="s", gt=0, le=1e5)
+    force_N: Vector(unit="N", ge=-1e6, le=1e6, length=2, doc="(f_x, f_y) in the base frame")
 
 
-Fault = StepFault | RampFault | CollisionFault
+Fault = Annotated[StepFault | RampFault | CollisionFault, Field(discriminator="kind")]
 
 
-@_frozen
-class ScenarioSpec:
+class ScenarioSpec(Section):
     """One simulated situation; each is run with every controller variant."""
 
-    name: str = text()
-    description: str = text(allow_empty=True, default="")
-    faults: tuple[Fault, ...] = variant(
-        {"step": StepFault, "ramp": RampFault, "collision": CollisionFault}, many=True
-    )
-
-    def check(self, path: str, out: Collector) -> None:
-        """Scenario names become file names."""
-        if not re.fullmatch(r"[A-Za-z0-9][A-Za-z0-9_.-]*", self.name):
-            out.add(f"{path}.name", self.name, "letters, digits, '-', '_' or '.' (a file name)")
+    name: Text(pattern=_FILE_NAME, expected="letters, digits, '-', '_' or '.' (a file name)",
+               doc="names the scenario's figures and records")
+    description: Text(allow_empty=True) = ""
+    faults: tuple[Fault, ...]
 
 
-@_frozen
-class SimulationSpec:
+class SimulationSpec(Section):
     """Closed-loop simulation: sampled controller, finer plant steps, seeded noise."""
 
-    duration_s: float = number(unit="s", gt=0, le=3600)
-    plant_step_s: float = number(unit="s", gt=0, le=1.0)
-    seed: int = integer(ge=0, le=2**63 - 1)
-    trajectory: TrajectorySpec = section(TrajectorySpec)
-    loads: LoadSpec = section(LoadSpec)
-    measurement_noise: MeasurementNoiseSpec = section(MeasurementNoiseSpec)
-    scenarios: tuple[ScenarioSpec, ...] = sections(ScenarioSpec, min_length=1)
+    duration_s: Number(unit="s", gt=0, le=3600)
+    plant_step_s: Number(unit="s", gt=0, le=1.0)
+    seed: Integer(ge=0, le=2**63 - 1)
+    trajectory: TrajectorySpec
+    loads: LoadSpec
+    measurement_noise: MeasurementNoiseSpec
+    scenarios: tuple[ScenarioSpec, ...] = Field(min_length=1)
 
 
 # ------------------------------------------------------------ scheduling and LMIs
-@_frozen
-class ConfigurationAxis:
-    """Breakpoints of one joint angle that H(q) depends on (wrapped to [-pi, pi])."""
-
-    joint: int = integer(ge=2, le=MAX_JOINTS)
-    breakpoints_rad: tuple[float, ...] = vector(unit="rad", ge=-3.1415926536, le=3.1415926536,
-                                                min_length=2)
-
-    def check(self, path: str, out: Collector) -> None:
-        """Strictly increasing breakpoints."""
-        _check_increasing(self.breakpoints_rad, f"{path}.breakpoints_rad", out)
-
-
-@_frozen
-class SpeedAxis:
-    """Speed magnitudes of one joint; the first is the band's enter speed."""
-
-    joint: int = integer(ge=1, le=MAX_JOINTS)
-    breakpoints_rad_s: tuple[float, ...] = vector(unit="rad/s", gt=0, le=100, min_length=2)
-
-    def check(self, path: str, out: Collector) -> None:
-        """Strictly increasing breakpoints."""
-        _check_increasing(self.breakpoints_rad_s, f"{path}.breakpoints_rad_s", out)
-
-
-def _check_increasing(values: tuple[float, ...], path: str, out: Collector) -> None:
+def _check_increasing(values: tuple[float, ...], path: str, out: _Found) -> None:
     for i in range(1, len(values)):
         if not values[i] > values[i - 1]:
             out.add(f"{path}[{i}]", values[i], f"a value > {values[i - 1]:g} (strictly increasing)")
 
 
-@_frozen
-class SchedulingSpec:
+class ConfigurationAxis(_Rules):
+    """Breakpoints of one joint angle that H(q) depends on (wrapped to [-pi, pi])."""
+
+    joint: Integer(ge=2, le=MAX_JOINTS)
+    breakpoints_rad: Vector(unit="rad", ge=-3.1415926536, le=3.1415926536, min_length=2)
+
+    def rules(self, out: _Found) -> None:
+        """Strictly increasing breakpoints."""
+        _check_increasing(self.breakpoints_rad, "breakpoints_rad", out)
+
+
+class SpeedAxis(_Rules):
+    """Speed magnitudes of one joint; the first is the band's enter speed."""
+
+    joint: Integer(ge=1, le=MAX_JOINTS)
+    breakpoints_rad_s: Vector(unit="rad/s", gt=0, le=100, min_length=2)
+
+    def rules(self, out: _Found) -> None:
+        """Strictly increasing breakpoints."""
+        _check_increasing(self.breakpoints_rad_s, "breakpoints_rad_s", out)
+
+
+class SchedulingSpec(Section):
     """Partition of the scheduling variables rho = (q_2..q_n, q'_1..q'_n) into cells.
 
     The PI observer's gains are scheduled over cells (section 3.1: "partitioning
@@ -431,182 +401,183 @@ class SchedulingSpec:
     breakpoint are the low-velocity band, excluded from synthesis.
     """
 
-    configuration: tuple[ConfigurationAxis, ...] = sections(ConfigurationAxis)
-    speed: tuple[SpeedAxis, ...] = sections(SpeedAxis, min_length=1)
-    max_acceleration_rad_s2: tuple[float, ...] = vector(unit="rad/s^2", ge=0, le=1e4)
-    hysteresis: float = number(ge=0, lt=0.5, default=0.02, doc="fraction of a cell's width")
+    configuration: tuple[ConfigurationAxis, ...]
+    speed: tuple[SpeedAxis, ...] = Field(min_length=1)
+    max_acceleration_rad_s2: Vector(unit="rad/s^2", ge=0, le=1e4)
+    hysteresis: Number(ge=0, lt=0.5, doc="fraction of a cell's width") = 0.02
 
 
-@_frozen
-class ModelErrorBounds:
+class ModelErrorBounds(Section):
     """Magnitude bounds of the relative model errors the observer must tolerate."""
 
-    inertia: float = number(ge=0, lt=0.5)
-    mass: float = number(ge=0, lt=0.5)
-    friction: float = number(ge=0, lt=0.5)
-    load_friction: float = number(ge=0, lt=0.5)
+    inertia: Number(ge=0, lt=0.5)
+    mass: Number(ge=0, lt=0.5)
+    friction: Number(ge=0, lt=0.5)
+    load_friction: Number(ge=0, lt=0.5)
 
 
-@_frozen
-class LMISpec:
+class LMISpec(_Rules):
     """Options of the PI-observer synthesis (eq 11) by LMIs."""
 
-    formulation: str = text(choices=("hinf", "mean_square"), default="hinf")
-    decay_rate_rad_s: float = number(unit="rad/s", gt=0, le=1e4)
-    pole_disk_radius_rad_s: float = number(unit="rad/s", gt=0, le=1e5)
-    lyapunov: str = text(choices=("per_cell", "common"), default="per_cell")
-    margin: float = number(gt=0, le=1e-2, default=1e-6, doc="every '< 0' is '<= -margin'")
-    model_error_bounds: ModelErrorBounds = section(ModelErrorBounds)
-    process_noise_weight: float = number(
-        ge=0, le=100, default=1.0,
-        doc="scales the cell's model-error level in the performance channel",
-    )
-    solver: str = text(choices=("CLARABEL",), default="CLARABEL")
-    workers: int = integer(ge=0, le=256, default=0, doc="processes; 0 = one per core")
+    formulation: Choice("hinf", "mean_square") = "hinf"
+    decay_rate_rad_s: Number(unit="rad/s", gt=0, le=1e4)
+    pole_disk_radius_rad_s: Number(unit="rad/s", gt=0, le=1e5)
+    lyapunov: Choice("per_cell", "common") = "per_cell"
+    margin: Number(gt=0, le=1e-2, doc="every '< 0' is '<= -margin'") = 1e-6
+    model_error_bounds: ModelErrorBounds
+    process_noise_weight: Number(
+        ge=0, le=100, doc="scales the cell's model-error level in the performance channel"
+    ) = 1.0
+    solver: Choice("CLARABEL") = "CLARABEL"
+    workers: Integer(ge=0, le=256, doc="processes; 0 = one per core") = 0
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """The decay rate fits in the pole disk (centre -r, radius r)."""
         if not self.decay_rate_rad_s < 2 * self.pole_disk_radius_rad_s:
-            out.add(
-                f"{path}.decay_rate_rad_s",
-                self.decay_rate_rad_s,
-                f"< 2 * pole_disk_radius_rad_s = {2 * self.pole_disk_radius_rad_s:g} rad/s",
-            )
+            out.add("decay_rate_rad_s", self.decay_rate_rad_s,
+                    f"< 2 * pole_disk_radius_rad_s = {2 * self.pole_disk_radius_rad_s:g} rad/s")
 
 
 # ------------------------------------------------------------------- campaigns
-@_frozen
-class Interval:
+class Interval(_Rules):
     """A closed range ``[lo, hi]`` a campaign draws uniformly from."""
 
-    lo: float = number(ge=-1e6, le=1e6)
-    hi: float = number(ge=-1e6, le=1e6)
+    lo: Number(ge=-1e6, le=1e6)
+    hi: Number(ge=-1e6, le=1e6)
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """``lo <= hi``."""
         if not self.hi >= self.lo:
-            out.add(f"{path}.hi", self.hi, f"a value >= lo = {self.lo:g}")
+            out.add("hi", self.hi, f"a value >= lo = {self.lo:g}")
 
 
-@_frozen
 class NonNegativeInterval(Interval):
     """A range of non-negative values (times, scale factors)."""
 
-    lo: float = number(ge=0, le=1e6)
-    hi: float = number(ge=0, le=1e6)
+    lo: Number(ge=0, le=1e6)
+    hi: Number(ge=0, le=1e6)
 
 
-@_frozen
 class PositiveInterval(Interval):
     """A range of strictly positive values."""
 
-    lo: float = number(gt=0, le=1e6)
-    hi: float = number(gt=0, le=1e6)
+    lo: Number(gt=0, le=1e6)
+    hi: Number(gt=0, le=1e6)
 
 
-@_frozen
-class FaultMix:
+class FaultMix(_Rules):
     """Probabilities of the fault kinds drawn in a campaign's faulty runs."""
 
-    step: float = number(ge=0, le=1)
-    ramp: float = number(ge=0, le=1)
-    collision: float = number(ge=0, le=1)
+    step: Number(ge=0, le=1)
+    ramp: Number(ge=0, le=1)
+    collision: Number(ge=0, le=1)
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """The probabilities sum to one."""
         total = self.step + self.ramp + self.collision
         if abs(total - 1.0) > 1e-9:
-            out.add(path, {"step": self.step, "ramp": self.ramp, "collision": self.collision},
+            out.add("", {"step": self.step, "ramp": self.ramp, "collision": self.collision},
                     f"probabilities summing to 1 (they sum to {total:g})")
 
 
-@_frozen
-class CampaignFaults:
+class CampaignFaults(Section):
     """How a campaign draws the fault of a faulty run."""
 
-    kinds: FaultMix = section(FaultMix)
-    magnitude: PositiveInterval = section(PositiveInterval, doc="relative overload (1.0 = +100 %)")
-    onset_s: NonNegativeInterval = section(NonNegativeInterval, doc="includes standstill and acceleration phases")
-    duration_s: PositiveInterval = section(PositiveInterval)
-    ramp_rise_s: PositiveInterval = section(PositiveInterval)
-    collision_force_N: PositiveInterval = section(PositiveInterval, doc="magnitude; the direction is uniform")
+    kinds: FaultMix
+    magnitude: PositiveInterval = Field(description="Relative overload (1.0 = +100 %)")
+    onset_s: NonNegativeInterval = Field(
+        description="Includes standstill and acceleration phases [s]")
+    duration_s: PositiveInterval = Field(description="[s]")
+    ramp_rise_s: PositiveInterval = Field(description="[s]")
+    collision_force_N: PositiveInterval = Field(
+        description="Magnitude; the direction is uniform [N]")
 
 
-@_frozen
-class ThresholdGrid:
+class ThresholdGrid(_Rules):
     """Threshold scales (x the spec's tau_Lmax rule) for ROC curves and design."""
 
-    min: float = number(gt=0, le=100)
-    max: float = number(gt=0, le=100)
-    count: int = integer(ge=2, le=1000)
+    min: Number(gt=0, le=100)
+    max: Number(gt=0, le=100)
+    count: Integer(ge=2, le=1000)
 
-    def check(self, path: str, out: Collector) -> None:
+    def rules(self, out: _Found) -> None:
         """``min < max``."""
         if not self.max > self.min:
-            out.add(f"{path}.max", self.max, f"a scale > min = {self.min:g}")
+            out.add("max", self.max, f"a scale > min = {self.min:g}")
 
 
-@_frozen
-class CampaignSpec:
+class CampaignSpec(Section):
     """Monte Carlo validation: plants, loads, noise and faults drawn per run.
 
     The controller and observers keep the design model; each run draws a true
     plant with ``model = true * (1 + eps)``, ``|eps| <= plant_error_bounds``.
     """
 
-    runs: int = integer(ge=1, le=10**6)
-    seed: int = integer(ge=0, le=2**63 - 1)
-    controller: str = text(choices=("pd", "pid"), default="pd")
-    duration_s: float | None = number(unit="s", gt=0, le=3600, default=None)
-    healthy_fraction: float = number(ge=0, le=1)
-    plant_error_bounds: ModelErrorBounds = section(ModelErrorBounds)
-    load_scale: NonNegativeInterval = section(NonNegativeInterval)
-    load_noise_scale: NonNegativeInterval = section(NonNegativeInterval)
-    measurement_noise_scale: NonNegativeInterval = section(NonNegativeInterval)
-    faults: CampaignFaults = section(CampaignFaults)
-    false_alarm_target: float = number(ge=0, lt=1, doc="per healthy run and joint")
-    threshold_scales: ThresholdGrid = section(ThresholdGrid)
+    runs: Integer(ge=1, le=10**6)
+    seed: Integer(ge=0, le=2**63 - 1)
+    controller: Choice("pd", "pid") = "pd"
+    duration_s: Number(unit="s", gt=0, le=3600) | None = None
+    healthy_fraction: Number(ge=0, le=1)
+    plant_error_bounds: ModelErrorBounds
+    load_scale: NonNegativeInterval
+    load_noise_scale: NonNegativeInterval
+    measurement_noise_scale: NonNegativeInterval
+    faults: CampaignFaults
+    false_alarm_target: Number(ge=0, lt=1, doc="per healthy run and joint")
+    threshold_scales: ThresholdGrid
 
 
 # -------------------------------------------------------------------------- checks
-@_frozen
-class ChecksSpec:
+class ChecksSpec(Section):
     """Acceptance criteria evaluated on every run."""
 
-    max_detection_delay_s: float = number(unit="s", gt=0, le=1e4)
-    max_false_alarms: int = integer(ge=0, le=10**6)
-    require_isolation: bool = flag(default=True)
-    recovery_s: float = number(
-        unit="s", ge=0, le=1e4, default=0.5, doc="after a fault ends, alarms still belong to it"
-    )
+    max_detection_delay_s: Number(unit="s", gt=0, le=1e4)
+    max_false_alarms: Integer(ge=0, le=10**6)
+    require_isolation: Flag = True
+    recovery_s: Number(
+        unit="s", ge=0, le=1e4, doc="after a fault ends, alarms still belong to it"
+    ) = 0.5
 
 
-@_frozen
-class DesignSpec:
+class DesignSpec(Section):
     """A complete Loadwatch design problem."""
 
-    schema_version: int = integer(ge=1, le=1)
-    name: str = text()
-    description: str = text(allow_empty=True, default="")
-    robot: RobotSpec = section(RobotSpec)
-    friction: FrictionSpec = section(FrictionSpec)
-    controller: ControllerSpec = section(ControllerSpec)
-    observers: ObserversSpec = section(ObserversSpec)
-    detector: DetectorSpec = section(DetectorSpec)
-    simulation: SimulationSpec = section(SimulationSpec)
-    checks: ChecksSpec = section(ChecksSpec)
-    scheduling: SchedulingSpec | None = section(SchedulingSpec, default=None)
-    lmi: LMISpec | None = section(LMISpec, default=None)
-    campaign: CampaignSpec | None = section(CampaignSpec, default=None)
+    schema_version: Integer(ge=1, le=1)
+    name: Text(doc="names the output folder and the records")
+    description: Text(allow_empty=True) = ""
+    robot: RobotSpec
+    friction: FrictionSpec
+    controller: ControllerSpec
+    observers: ObserversSpec
+    detector: DetectorSpec
+    simulation: SimulationSpec
+    checks: ChecksSpec
+    scheduling: SchedulingSpec | None = None
+    lmi: LMISpec | None = None
+    campaign: CampaignSpec | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _schema_version_first(cls, data: Any) -> Any:
+        """A document of another schema version is not read any further."""
+        if isinstance(data, Mapping):
+            version = data.get("schema_version", SCHEMA_VERSION)
+            if version != SCHEMA_VERSION:
+                broken_rules([RuleProblem("schema_version", version, f"{SCHEMA_VERSION}")])
+        return data
+
+    @model_validator(mode="after")
+    def _rules_across_sections(self) -> "DesignSpec":
+        """Lengths per joint, timing, names, faults, scheduling, campaign: every problem at once."""
+        found = _Found()
+        _semantic_checks(self, found)
+        broken_rules(found)
+        return self
 
     @property
     def n_joints(self) -> int:
         """Number of joints (= links)."""
         return len(self.robot.links)
-
-    def to_mapping(self) -> dict[str, Any]:
-        """Canonical plain-data form (round-trips through :func:`spec_from_mapping`)."""
-        return to_mapping(self)
 
     @property
     def sha256(self) -> str:
@@ -624,13 +595,13 @@ class DesignSpec:
         return out
 
 
-# ------------------------------------------------------------------ semantic rules
+# ------------------------------------------------------------- rules across sections
 def _is_multiple(big: float, small: float) -> bool:
     ratio = big / small
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
 
 
-def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
+def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
     n = spec.n_joints
     if n > MAX_JOINTS:
         out.add("robot.links", f"{n} links", f"at most {MAX_JOINTS} links")
@@ -710,9 +681,10 @@ def _semantic_checks(spec: DesignSpec, out: Collector) -> None:
         )
 
 
-def _check_campaign(spec: DesignSpec, out: Collector) -> None:
+def _check_campaign(spec: DesignSpec, out: _Found) -> None:
     camp = spec.campaign
-    assert camp is not None
+    if camp is None:
+        return
     variants = dict(spec.controller_variants())
     # With no variant at all, controller.gains is already reported.
     if variants and camp.controller not in variants:
@@ -720,16 +692,18 @@ def _check_campaign(spec: DesignSpec, out: Collector) -> None:
     duration = camp.duration_s if camp.duration_s is not None else spec.simulation.duration_s
     ts = spec.controller.sample_time_s
     if camp.duration_s is not None and not _is_multiple(camp.duration_s, ts):
-        out.add("campaign.duration_s", camp.duration_s, f"a whole number of controller samples ({ts:g} s)")
+        out.add("campaign.duration_s", camp.duration_s,
+                f"a whole number of controller samples ({ts:g} s)")
     f = camp.faults
     if f.onset_s.lo < 0 or f.onset_s.hi + f.duration_s.hi > duration:
         out.add("campaign.faults.onset_s", {"lo": f.onset_s.lo, "hi": f.onset_s.hi},
                 f"onsets >= 0 whose faults (up to {f.duration_s.hi:g} s) end within {duration:g} s")
 
 
-def _check_scheduling(spec: DesignSpec, out: Collector) -> None:
+def _check_scheduling(spec: DesignSpec, out: _Found) -> None:
     sch = spec.scheduling
-    assert sch is not None
+    if sch is None:
+        return
     n = spec.n_joints
     config_joints = [a.joint for a in sch.configuration]
     if config_joints != list(range(2, n + 1)):
@@ -766,19 +740,24 @@ def _check_scheduling(spec: DesignSpec, out: Collector) -> None:
 def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
     """Validate a plain mapping and build the :class:`DesignSpec`.
 
+    Every problem is reported at once: the type and bound of every field, the
+    rules of each section and -- when every section could be built -- the
+    rules across sections.  Where only sections' own rules are broken, the
+    document is validated a second time with those rules off, so that the
+    rules across sections are reported beside them.
+
     Raises
     ------
     SpecError
-        With every structural and semantic problem found.
+        With every problem found, each with its dotted path.
     """
-    out = Collector()
-    if isinstance(data, Mapping) and data.get("schema_version", SCHEMA_VERSION) != SCHEMA_VERSION:
-        out.add("schema_version", data.get("schema_version"), f"{SCHEMA_VERSION}")
-        raise SpecError(out.problems, source)
-    spec = build(DesignSpec, data, "", out)
-    if spec is INVALID:
-        raise SpecError(out.problems, source)
-    _semantic_checks(spec, out)  # cross-section rules, once every section is built
-    if out.problems:
-        raise SpecError(out.problems, source)
-    return spec
+    try:
+        return DesignSpec.model_validate(data)
+    except ValidationError as exc:
+        problems = problems_from(exc, DesignSpec)
+        if all(e["type"] == RULE_ERROR and e["loc"] for e in exc.errors(include_url=False)):
+            try:
+                DesignSpec.model_validate(data, context={"local_rules": False})
+            except ValidationError as across:
+                problems += [p for p in problems_from(across, DesignSpec) if p not in problems]
+        raise SpecError(problems, source) from None

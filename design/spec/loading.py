@@ -21,7 +21,7 @@ import yaml
 from design.errors import Problem, SpecError
 from design.spec.document import DesignSpec, spec_from_mapping
 
-__all__ = ["example_names", "example_text", "load_spec"]
+__all__ = ["example_names", "example_text", "load_spec", "parse_yaml"]
 
 
 class _Loader(yaml.SafeLoader):
@@ -54,7 +54,8 @@ def example_text(name: str) -> str:
     return (resources.files("design.spec") / "examples" / f"{name}.yaml").read_text()
 
 
-def _parse_yaml(text_: str, source: str) -> Any:
+def parse_yaml(text_: str, source: str) -> Any:
+    """The YAML document in ``text_`` (``1e5`` a number), or a :class:`SpecError` at its line."""
     try:
         return yaml.load(text_, Loader=_Loader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
@@ -108,7 +109,7 @@ def _resolve_extends(
     if parent_text is None:
         parent_text = path.read_text(encoding="utf-8")
     parent_data = _resolve_extends(
-        _parse_yaml(parent_text, parent), parent, parent_dir, seen + ((identity, parent),)
+        parse_yaml(parent_text, parent), parent, parent_dir, seen + ((identity, parent),)
     )
     child = {k: v for k, v in data.items() if k != "extends"}
     return _merge(parent_data, child)
@@ -145,5 +146,5 @@ def load_spec(path: str | Path | None = None, *, example: str | None = None) -> 
             raise SpecError([Problem("file", repr(source), f"a readable UTF-8 file ({exc})")])
         here = p.parent
         identity = str(p.resolve())
-    data = _resolve_extends(_parse_yaml(text_, source), source, here, ((identity, source),))
+    data = _resolve_extends(parse_yaml(text_, source), source, here, ((identity, source),))
     return spec_from_mapping(data, source)

@@ -18,7 +18,6 @@ import numpy as np
 from design import __version__
 from design.assembly.monitors import build_detector
 from design.records import atomic_write_json
-from design.spec.schema import to_mapping
 from design.synthesis.cells import CellDesign, SynthesisResult
 from design.synthesis.lmi import chain_matrices
 from observers.pi import GAINS_SCHEMA_VERSION
@@ -94,7 +93,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
         cells.append(rec)
     runtime_detector = build_detector(spec)  # the sample counts the runtime uses
     detector = {
-        "threshold": to_mapping(spec.detector.threshold),
+        "threshold": spec.detector.threshold.to_mapping(),
         "release_ratio": runtime_detector.release_ratio,
         "persistence_samples": runtime_detector.persistence,
         "collision_window_samples": runtime_detector.window,
@@ -232,7 +231,7 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
             "pole_disk_radius_rad_s": spec.lmi.pole_disk_radius_rad_s,
             "lyapunov": spec.lmi.lyapunov,
             "margin": spec.lmi.margin,
-            "model_error_bounds": to_mapping(spec.lmi.model_error_bounds),
+            "model_error_bounds": spec.lmi.model_error_bounds.to_mapping(),
         },
         "model": {
             "n_joints": spec.n_joints,

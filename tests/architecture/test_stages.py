@@ -151,10 +151,12 @@ def test_every_design_module_is_in_a_stage_package():
     assert len(names) > 20
     top = sorted(n for n in names if n.count(".") == 1 and stage_of(n) not in
                  ("pipeline", "cli", "foundation"))
-    packages = sorted(n for n in names if n.count(".") == 1 and (ROOT / n.replace(".", "/")).is_dir())
+    packages = sorted(n for n in names
+                      if n.count(".") == 1 and (ROOT / n.replace(".", "/")).is_dir())
     assert top == packages, "a module directly in design/ that is no stage"
     for pkg in packages:
-        doc = ast.get_docstring(ast.parse((ROOT / pkg.replace(".", "/") / "__init__.py").read_text()))
+        init = ROOT / pkg.replace(".", "/") / "__init__.py"
+        doc = ast.get_docstring(ast.parse(init.read_text()))
         assert doc and "May import:" in doc, f"{pkg}/__init__.py says what it owns and may import"
 
 
@@ -219,7 +221,8 @@ def test_a_cycle_inside_a_stage_is_reported(tmp_path):
 def test_a_module_outside_the_stages_is_reported(tmp_path):
     root = _tree_copy(tmp_path)
     (root / "design" / "helpers.py").write_text("import numpy\n")
-    assert "design.helpers: not in a known stage; add it to the table in this test" in violations(root)
+    expected = "design.helpers: not in a known stage; add it to the table in this test"
+    assert expected in violations(root)
 
 
 # ------------------------------------------------- what importing loads

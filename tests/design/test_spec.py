@@ -4,15 +4,16 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import dataclasses
 import io
+import json
 import math
 import re
 import tempfile
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
+import jsonschema
+import pydantic
 import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
@@ -32,7 +33,9 @@ from design.spec import (
     example_text,
     load_spec,
     spec_from_mapping,
+    spec_json_schema,
 )
+from design.spec.loading import parse_yaml
 
 PAPER = "paper-2dof"
 VERTICAL = "paper-2dof-vertical-mass"
@@ -174,10 +177,12 @@ def test_paper_example_values():
 
 def test_spec_is_frozen():
     spec = load_spec(example=PAPER)
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         spec.name = "other"  # type: ignore[misc]
-    with pytest.raises(dataclasses.FrozenInstanceError):
+    with pytest.raises(pydantic.ValidationError, match="frozen"):
         spec.robot.links[0].mass_kg = 1.0  # type: ignore[misc]
+    assert isinstance(spec.robot.links, tuple)
+    assert hash(spec) == hash(load_spec(example=PAPER))
 
 
 def test_sha256_is_hex_and_tracks_content():
@@ -231,7 +236,7 @@ def test_vertical_example_overrides_paper():
     assert isinstance(thr, EnvelopeThreshold)
     assert not hasattr(thr, "tau_Lmax_Nm")
     assert list(thr.base_Nm) == raw["detector"]["threshold"]["base_Nm"]
-    assert dataclasses.asdict(thr.bounds) == raw["detector"]["threshold"]["bounds"]
+    assert thr.bounds.to_mapping() == raw["detector"]["threshold"]["bounds"]
     q0 = [j.q0_rad for j in vert.simulation.trajectory.joints]
     assert q0 == [j["q0_rad"] for j in raw["simulation"]["trajectory"]["joints"]]
     assert q0 != [j.q0_rad for j in paper.simulation.trajectory.joints]
@@ -603,8 +608,8 @@ def test_extends_builtin_example_from_a_file(tmp_path):
     )
     child = load_spec(path)
     paper = load_spec(example=PAPER)
-    expected = dataclasses.replace(
-        paper, name="child", checks=dataclasses.replace(paper.checks, max_false_alarms=3)
+    expected = paper.model_copy(
+        update={"name": "child", "checks": paper.checks.model_copy(update={"max_false_alarms": 3})}
     )
     assert child == expected
     assert child.checks.max_detection_delay_s == 0.1
@@ -860,54 +865,64 @@ def _nodes(doc: Any, tokens: tuple[Token, ...] = ()) -> list[tuple[tuple[Token, 
     return found
 
 
-def _field_at(doc: Any, tokens: tuple[Token, ...]) -> dataclasses.Field:
-    """The schema field that governs the node at ``tokens`` (a vector's field for its items)."""
-    cls: Any = DesignSpec
-    node = doc
-    field = None
-    i = 0
-    while i < len(tokens):
-        field = {f.name: f for f in dataclasses.fields(cls)}[tokens[i]]
-        node = node[tokens[i]]
-        i += 1
-        meta = field.metadata
-        kind = meta["kind"]
-        if kind in ("sections", "vector") or (kind == "variant" and meta["many"]):
-            if i < len(tokens):
-                node = node[tokens[i]]
-                i += 1
-        if kind in ("section", "sections"):
-            cls = meta["cls"]
-        elif kind == "variant" and isinstance(node, Mapping):
-            cls = meta["choices"][node["kind"]]
-    assert field is not None
-    return field
+# The field that governs a node is read from the published JSON Schema, a
+# second description of the document beside the models that validate it.
+_SCHEMA = spec_json_schema()
+_DEFS = _SCHEMA["$defs"]
 
 
-def _required(field: dataclasses.Field) -> bool:
-    return field.default is dataclasses.MISSING and field.default_factory is dataclasses.MISSING
+def _resolve(node: dict[str, Any], value: Any = None) -> dict[str, Any]:
+    """Follow ``$ref``, ``X | None`` and, given the node's value, a variant's ``kind``."""
+    while True:
+        if "$ref" in node:
+            node = _DEFS[node["$ref"].rsplit("/", 1)[-1]]
+        elif "anyOf" in node:
+            node = next(n for n in node["anyOf"] if n.get("type") != "null")
+        elif "oneOf" in node and isinstance(value, dict):
+            node = next(n for n in node["oneOf"]
+                        if _resolve(n)["properties"]["kind"].get("const") == value["kind"])
+        else:
+            return node
 
 
-def _within(field: dataclasses.Field, value: float) -> bool:
-    m = field.metadata
+def _field_at(doc: Any, tokens: tuple[Token, ...]) -> tuple[dict[str, Any], bool]:
+    """``(schema, required)`` of the node at ``tokens`` (an item's schema for a list entry)."""
+    node, value, required = _DEFS["DesignSpec"], doc, True
+    for tok in tokens:
+        node = _resolve(node, value)
+        if isinstance(tok, int):
+            node, required = node["items"], True
+        else:
+            node, required = node["properties"][tok], tok in node.get("required", [])
+        value = value[tok]
+    return _resolve(node, value), required
+
+
+def _required(tokens: tuple[Token, ...]) -> bool:
+    return _field_at(_BASE, tokens)[1]
+
+
+def _within(field: dict[str, Any], value: float) -> bool:
     return (
-        (m.get("gt") is None or value > m["gt"])
-        and (m.get("ge") is None or value >= m["ge"])
-        and (m.get("lt") is None or value < m["lt"])
-        and (m.get("le") is None or value <= m["le"])
+        ("exclusiveMinimum" not in field or value > field["exclusiveMinimum"])
+        and ("minimum" not in field or value >= field["minimum"])
+        and ("exclusiveMaximum" not in field or value < field["exclusiveMaximum"])
+        and ("maximum" not in field or value <= field["maximum"])
     )
+
+
+def _schema(tokens: tuple[Token, ...]) -> dict[str, Any]:
+    return _field_at(_BASE, tokens)[0]
 
 
 _ALL = _nodes(_BASE)
 _NUMERIC = [t for t, v in _ALL if isinstance(v, (int, float)) and not isinstance(v, bool)]
 _STRINGS = [t for t, v in _ALL if isinstance(v, str)]
-_CHOICES = [t for t in _STRINGS if _field_at(_BASE, t).metadata.get("choices")]
+_CHOICES = [t for t in _STRINGS if "enum" in _schema(t) or "const" in _schema(t)]
 _TEXTS = [t for t in _STRINGS if t not in _CHOICES]
 _FLAGS = [t for t, v in _ALL if isinstance(v, bool)]
 _MAPPINGS = [t for t, v in _ALL if isinstance(v, dict)]
-_DELETABLE = [
-    t for t, _ in _ALL if t and isinstance(t[-1], str) and _required(_field_at(_BASE, t))
-]
+_DELETABLE = [t for t, _ in _ALL if t and isinstance(t[-1], str) and _required(t)]
 
 _NUMERIC_BAD: list[Any] = [
     "abc", [1.0], {"a": 1.0}, None, True, False,
@@ -938,11 +953,11 @@ def test_property_node_sets_cover_the_document():
 
 def test_every_number_field_has_a_finite_upper_bound():
     for tokens in _NUMERIC:
-        field = _field_at(_BASE, tokens)
-        if field.metadata["kind"] == "integer":
+        field = _schema(tokens)
+        if field["type"] == "integer":
             continue
-        m = field.metadata
-        upper = m["le"] if m.get("le") is not None else m.get("lt")
+        assert field["type"] == "number", _dotted(tokens)
+        upper = field.get("maximum", field.get("exclusiveMaximum"))
         assert upper is not None and upper <= 1e11, _dotted(tokens)
         assert not _within(field, 1e300), _dotted(tokens)
 
@@ -1003,7 +1018,7 @@ def test_property_any_invalid_mutation_is_reported_at_its_path(mutation):
 @st.composite
 def _negative_leaf(draw: st.DrawFn) -> tuple[tuple[Token, ...], float | int]:
     tokens = draw(st.sampled_from(_NUMERIC))
-    if _field_at(_BASE, tokens).metadata["kind"] == "integer":
+    if _schema(tokens)["type"] == "integer":
         return tokens, draw(st.integers(min_value=-10**6, max_value=-1))
     value = draw(
         st.one_of(
@@ -1031,7 +1046,7 @@ def test_property_negative_number_is_accepted_exactly_within_bounds(case):
         rc, out, err = _run_check(["check", str(spec_path)])
     assert rc in (0, 2)
     assert "Traceback" not in out + err
-    field = _field_at(_BASE, tokens)
+    field = _schema(tokens)
     accepted = _within(field, value)
     # Breakpoints must also increase; inside its own bounds a breakpoint may
     # still be refused, and then only for that reason.
@@ -1046,3 +1061,112 @@ def test_property_negative_number_is_accepted_exactly_within_bounds(case):
         assert err == ""
         spec = spec_from_mapping(doc)
         assert math.isclose(_get(spec.to_mapping(), tokens), value)
+
+
+# ------------------------------------------------------------------ 7. JSON Schema
+_VALIDATOR = jsonschema.Draft202012Validator(_SCHEMA)
+_FULL = jsonschema.Draft202012Validator({**_SCHEMA, "$ref": "#/$defs/DesignSpec"})
+
+
+def _schema_paths(validator: jsonschema.Draft202012Validator, doc: Any) -> set[str]:
+    """Where the schema finds errors (with those of each variant tried by ``oneOf``)."""
+    found: set[str] = set()
+    errors = list(validator.iter_errors(doc))
+    while errors:
+        e = errors.pop()
+        found.add(_dotted(tuple(e.absolute_path)) or "<top level>")
+        errors += e.context or []
+    return found
+
+
+def test_cli_schema_prints_a_valid_json_schema(capsys):
+    assert main(["schema"]) == 0
+    out, err = capsys.readouterr()
+    assert err == ""
+    printed = json.loads(out)
+    assert printed == _SCHEMA
+    jsonschema.Draft202012Validator.check_schema(printed)
+    assert printed["$schema"] == "https://json-schema.org/draft/2020-12/schema"
+
+
+def test_published_schema_file_is_current():
+    """``docs/spec.schema.json`` is what ``loadwatch schema`` prints (regenerate it with that)."""
+    path = Path(__file__).resolve().parents[2] / "docs" / "spec.schema.json"
+    assert json.loads(path.read_text()) == _SCHEMA
+
+
+@pytest.mark.parametrize("name", [PAPER, VERTICAL, THREE_LINK])
+def test_schema_validates_every_builtin_example_file(name):
+    document = parse_yaml(example_text(name), name)
+    assert list(_VALIDATOR.iter_errors(document)) == []
+    # ... and the resolved document (extends applied) against the complete form.
+    assert list(_FULL.iter_errors(load_spec(example=name).to_mapping())) == []
+    assert ("extends" in document) == (name == VERTICAL)
+
+
+def test_schema_carries_units_docs_and_defaults():
+    link = _DEFS["LinkSpec"]["properties"]
+    assert link["mass_kg"]["x-unit"] == "kg"
+    assert link["mass_kg"]["exclusiveMinimum"] == 0 and link["mass_kg"]["maximum"] == 1e4
+    assert link["inertia_kg_m2"]["description"] == "About the centre of mass, z [kg m^2]"
+    assert _DEFS["LinkSpec"]["additionalProperties"] is False
+    assert _DEFS["LinkSpec"]["description"].startswith("One rigid link of the planar arm")
+    assert _DEFS["GravitySpec"]["properties"]["g_m_s2"]["default"] == 9.81
+    assert _DEFS["GravitySpec"]["properties"]["plane"]["enum"] == ["horizontal", "vertical"]
+    kd = _DEFS["DOBSpec"]["properties"]["kd_rad_s"]
+    assert kd["type"] == "array" and kd["minItems"] == 1 and kd["items"]["exclusiveMinimum"] == 0
+    force = _DEFS["CollisionFault"]["properties"]["force_N"]
+    assert force["minItems"] == force["maxItems"] == 2
+    threshold = _DEFS["DetectorSpec"]["properties"]["threshold"]
+    assert threshold["discriminator"]["propertyName"] == "kind"
+    assert _DEFS["StepFault"]["properties"]["kind"]["const"] == "step"
+
+
+def test_schema_of_a_file_that_extends_another(tmp_path):
+    child = {"extends": PAPER, "name": "child", "checks": {"max_false_alarms": 3},
+             "detector": {"threshold": {"kind": "constant", "tau_Lmax_Nm": [30.0, 20.0]}}}
+    assert list(_VALIDATOR.iter_errors(child)) == []
+    _write(tmp_path / "child.yaml", child)
+    assert load_spec(tmp_path / "child.yaml").checks.max_false_alarms == 3
+    # What the loader refuses in an override, the schema refuses at the same place.
+    bad = {"extends": PAPER, "robot": {"gravity": {"plane": "sideways"}}}
+    assert _schema_paths(_VALIDATOR, bad) == {"robot.gravity.plane"}
+    # A list replaces the parent's list: its entries must be complete.
+    short = {"extends": PAPER, "simulation": {"scenarios": [{"name": "only"}]}}
+    assert _schema_paths(_VALIDATOR, short) == {"simulation.scenarios[0]"}
+    # A variant names its kind; without one it would replace the parent's wholesale.
+    kindless = {"extends": PAPER, "detector": {"threshold": {"tau_Lmax_Nm": [1.0, 1.0]}}}
+    assert "detector.threshold" in _schema_paths(_VALIDATOR, kindless)
+    assert list(_VALIDATOR.iter_errors({"extends": " "}))
+
+
+@settings(
+    max_examples=150,
+    deadline=None,
+    derandomize=True,
+    suppress_health_check=[HealthCheck.too_slow],
+)
+@given(_mutations())
+def test_property_schema_refuses_what_check_refuses_at_the_same_path(mutation):
+    """Two routes to the same verdict: the validating models and the published schema.
+
+    JSON has no NaN, and YAML's ``.nan`` compares false with every bound, so a
+    schema cannot refuse it: ``loadwatch check`` does (tested above).
+    """
+    op, tokens, value = mutation
+    if isinstance(value, float) and math.isnan(value):
+        return
+    doc = _base()
+    if op == "add":
+        _get(doc, tokens)["zz_unknown"] = value
+        path = _dotted(tokens)  # additionalProperties is reported at the mapping
+    elif op == "delete":
+        _delete(doc, tokens)
+        path = _dotted(tokens[:-1])  # a missing key is reported at its mapping
+    else:
+        _set(doc, tokens, value)
+        path = _dotted(tokens)
+    with pytest.raises(SpecError):
+        spec_from_mapping(doc)
+    found = _schema_paths(_VALIDATOR, doc)
+    assert (path or "<top level>") in found, (op, path, value, found)
