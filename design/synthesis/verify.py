@@ -1,4 +1,4 @@
-"""Independent verification of every exported gain (numpy only, no solver).
+"""Independent verification of every exported gain (numpy and SciPy's linear algebra, no solver).
 
 For a cell's exported gain ``L~`` (torque coordinates) the checks are
 re-derived from the gain and the certificate, not taken from the solver:
@@ -28,6 +28,7 @@ import math
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
+from scipy.linalg import solve_discrete_lyapunov
 
 if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
     from design.synthesis.cells import CellDesign
@@ -49,19 +50,6 @@ def p_norm(M: np.ndarray, P: np.ndarray) -> float:
     root = (V * np.sqrt(w)) @ V.T
     inv_root = (V / np.sqrt(w)) @ V.T
     return float(np.linalg.norm(root @ M @ inv_root, 2))
-
-
-def discrete_lyapunov(Phi: np.ndarray, tol: float = 1e-13, max_doublings: int = 60) -> np.ndarray:
-    """``P`` with ``Phi^T P Phi - P = -I`` (Smith's doubling; ``Phi`` must be Schur)."""
-    P = np.eye(Phi.shape[0])
-    A = Phi.copy()
-    for _ in range(max_doublings):
-        step = A.T @ P @ A
-        P = P + step
-        A = A @ A
-        if np.abs(step).max() <= tol * np.abs(P).max():
-            break
-    return P
 
 
 def _chain(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -96,7 +84,8 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
     out: dict[str, float] = {}
     disk = np.block([[-P, P + PA], [P.T + PA.T, -P]])
     out["pole_disk"] = float(np.linalg.eigvalsh(0.5 * (disk + disk.T)).max())
-    robust = np.block([[decay + data.rate**2 * eps * (E @ E.T), P @ E], [(P @ E).T, -eps * np.eye(n)]])
+    robust = np.block([[decay + data.rate**2 * eps * (E @ E.T), P @ E],
+                       [(P @ E).T, -eps * np.eye(n)]])
     out["robust_decay"] = float(np.linalg.eigvalsh(0.5 * (robust + robust.T)).max())
     perf = -math.inf
     g = d.solution.objective
@@ -188,7 +177,8 @@ def verify_cell(
         w0 = d.scaling["time_scale_rad_s"]
         D = np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
         Phi_s = Phi * D[None, :] / D[:, None]
-        P_d = discrete_lyapunov(Phi_s / (0.5 * (1.0 + radius)))
+        G = Phi_s / (0.5 * (1.0 + radius))
+        P_d = solve_discrete_lyapunov(G.T, np.eye(G.shape[0]))  # G^T P G - P = -I
         contraction = p_norm(Phi_s, P_d) + d.polytope.rate_bound * ts * p_norm(E @ E.T @ Phi_s, P_d)
     if contraction >= 1.0:
         failures.append(f"one sample of turning coordinates is not contracting ({contraction:.9f})")
