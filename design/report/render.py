@@ -13,8 +13,10 @@ design still gets every section, explaining why.
 from __future__ import annotations
 
 import base64
+import hashlib
 import io
 import math
+import re
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,6 +24,7 @@ from typing import Any
 
 import jinja2
 import matplotlib
+from markupsafe import Markup
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
@@ -373,11 +376,19 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "synthesis_time_s": None if design is None else design["footer"]["wall_time_s"],
             "validation_time_s": None if sim is None else sim["footer"]["wall_time_s"],
         },
-        "footer_mark": FOOTER_MARK,
+        "footer_mark": Markup(FOOTER_MARK),
     }
+    html = _environment(autoescape=True).get_template("report.html.j2")
+    md = _environment(autoescape=False).get_template("report.md.j2")
+    return Report(html.render(**context, **_page_code()), md.render(**context), figures, passed)
+
+
+def _environment(*, autoescape: bool) -> jinja2.Environment:
+    """Templates of the report; record text is data, escaped for HTML or defused for Markdown."""
     env = jinja2.Environment(
         loader=jinja2.PackageLoader("design.report", "templates"),
-        autoescape=jinja2.select_autoescape(["html"]),
+        autoescape=autoescape,
+        finalize=None if autoescape else _markdown_text,
         undefined=jinja2.StrictUndefined,
         trim_blocks=True,
         lstrip_blocks=True,
@@ -385,9 +396,41 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
     )
     env.filters["num"] = num
     env.filters["ms"] = ms
-    html = env.get_template("report.html.j2").render(**context)
-    md = env.get_template("report.md.j2").render(**context)
-    return Report(html, md, figures, passed)
+    return env
+
+
+_TAG_START = re.compile(r"<(?=[A-Za-z/!?])")
+
+
+def _markdown_text(value: Any) -> Any:
+    """Record text in Markdown: a ``<`` that would open an HTML tag is written ``&lt;``.
+
+    Markdown passes raw HTML through to the page; ``<=`` or ``< 1`` stay as
+    they are.
+    """
+    if isinstance(value, str) and not isinstance(value, Markup):
+        return _TAG_START.sub("&lt;", value)
+    return value
+
+
+def _page_code() -> dict[str, Any]:
+    """The page's own style and script, and a Content-Security-Policy that allows only them.
+
+    The page is self-contained: images are ``data:`` URIs, the style and the
+    one script are inline and named by their SHA-256, so no other script or
+    style -- injected or not -- runs, and nothing is fetched.
+    """
+    loader = jinja2.PackageLoader("design.report", "templates")
+    env = jinja2.Environment(loader=loader)
+    style = loader.get_source(env, "report.css")[0]
+    script = loader.get_source(env, "report.js")[0]
+
+    def digest(text: str) -> str:
+        return "'sha256-" + base64.b64encode(hashlib.sha256(text.encode()).digest()).decode() + "'"
+
+    csp = (f"default-src 'none'; img-src data:; style-src {digest(style)}; "
+           f"script-src {digest(script)}; base-uri 'none'; form-action 'none'")
+    return {"style": Markup(style), "script": Markup(script), "csp": csp}
 
 
 def write_report(run_dir: Path, *, command: str = "") -> tuple[Report, list[Path]]:

@@ -40,13 +40,15 @@ from design.spec.fields import (
     broken_rules,
     local_rules_apply,
 )
-from design.spec.problems import problems_from
+from design.spec.problems import capped, problems_from
 
 __all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 
 SCHEMA_VERSION = 1
 MAX_JOINTS = 6
+# Names become folder and file names: a safe alphabet, no separators, no leading dot.
 _FILE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+_FILE_NAME_TEXT = "letters, digits, '-', '_' or '.', starting with a letter or digit (a file name)"
 
 
 class _Found(list[RuleProblem]):
@@ -346,7 +348,7 @@ Fault = Annotated[StepFault | RampFault | CollisionFault, Field(discriminator="k
 class ScenarioSpec(Section):
     """One simulated situation; each is run with every controller variant."""
 
-    name: Text(pattern=_FILE_NAME, expected="letters, digits, '-', '_' or '.' (a file name)",
+    name: Text(pattern=_FILE_NAME, max_length=100, expected=_FILE_NAME_TEXT + ", at most 100",
                doc="names the scenario's figures and records")
     description: Text(allow_empty=True) = ""
     faults: tuple[Fault, ...]
@@ -543,7 +545,8 @@ class DesignSpec(Section):
     """A complete Loadwatch design problem."""
 
     schema_version: Integer(ge=1, le=1)
-    name: Text(doc="names the output folder and the records")
+    name: Text(pattern=_FILE_NAME, max_length=100, expected=_FILE_NAME_TEXT + ", at most 100",
+               doc="names the output folder (loadwatch-out/NAME) and the records")
     description: Text(allow_empty=True) = ""
     robot: RobotSpec
     friction: FrictionSpec
@@ -756,8 +759,9 @@ def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
     except ValidationError as exc:
         problems = problems_from(exc, DesignSpec)
         if all(e["type"] == RULE_ERROR and e["loc"] for e in exc.errors(include_url=False)):
+            # Only sections' own rules are broken: the rules across sections can run too.
             try:
                 DesignSpec.model_validate(data, context={"local_rules": False})
             except ValidationError as across:
                 problems += [p for p in problems_from(across, DesignSpec) if p not in problems]
-        raise SpecError(problems, source) from None
+        raise SpecError(capped(problems), source) from None

@@ -122,13 +122,18 @@ def Integer(*, ge: int | None = None, le: int | None = None, doc: str = "") -> A
 
 
 def Text(  # noqa: N802
-    *, allow_empty: bool = False, pattern: str | None = None, expected: str = "", doc: str = ""
+    *,
+    allow_empty: bool = False,
+    pattern: str | None = None,
+    max_length: int | None = None,
+    expected: str = "",
+    doc: str = "",
 ) -> Any:
     """A string; unless ``allow_empty``, with at least one character that is not blank."""
     a = Accepts("text", min_length=0 if allow_empty else 1, expected=expected)
     regex = pattern if pattern is not None else (None if allow_empty else r"\S")
-    return Annotated[str, Field(strict=True, pattern=regex, description=_doc(doc, ""),
-                                json_schema_extra=_extra(a)), a]
+    return Annotated[str, Field(strict=True, pattern=regex, max_length=max_length,
+                                description=_doc(doc, ""), json_schema_extra=_extra(a)), a]
 
 
 def Choice(*choices: str, doc: str = "") -> Any:  # noqa: N802

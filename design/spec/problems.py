@@ -11,6 +11,7 @@ record, so every message reads alike whatever pydantic's error type was.
 
 from __future__ import annotations
 
+import reprlib
 import types
 import typing
 from collections.abc import Sequence
@@ -22,15 +23,26 @@ from pydantic import BaseModel, ValidationError
 from design.errors import Problem
 from design.spec.fields import RULE_ERROR, Accepts, RuleProblem, accepted_text
 
-__all__ = ["MISSING", "join_path", "problems_from", "show"]
+__all__ = ["MAX_PROBLEMS", "MISSING", "capped", "join_path", "problems_from", "show"]
 
 MISSING = "<missing>"
+MAX_PROBLEMS = 50  # a message a person reads; past this, the rest are counted
 _SHOWN = 80
+_REPR = reprlib.Repr()
+_REPR.maxlevel = 3
+_REPR.maxtuple = _REPR.maxlist = _REPR.maxdict = _REPR.maxset = _REPR.maxfrozenset = 8
+_REPR.maxdeque = _REPR.maxarray = 8
+_REPR.maxstring = _REPR.maxother = _SHOWN
+_REPR.maxlong = 40
 
 
 def show(value: Any) -> str:
-    """``repr`` of a value found in a document, cut to a readable length."""
-    text = repr(value)
+    """``repr`` of a value found in a document, cut to a readable length.
+
+    The ``repr`` is built with bounds on depth and length, so a huge value (an
+    alias bomb, a list of a million entries) costs no more than a small one.
+    """
+    text = _REPR.repr(value)
     return text if len(text) <= _SHOWN else text[: _SHOWN - 3] + "..."
 
 
@@ -209,3 +221,12 @@ def problems_from(error: ValidationError, root: type[BaseModel]) -> list[Problem
                 expected += f" (at least {need})"  # a list of sections
             found.append(Problem(where, show(e["input"]), expected))
     return found
+
+
+def capped(problems: list[Problem]) -> list[Problem]:
+    """At most :data:`MAX_PROBLEMS` problems, the rest counted in a last line."""
+    if len(problems) <= MAX_PROBLEMS:
+        return problems
+    rest = len(problems) - MAX_PROBLEMS
+    return [*problems[:MAX_PROBLEMS],
+            Problem("...", f"{rest} more problem(s)", "the ones above fixed first")]

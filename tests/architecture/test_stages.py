@@ -37,7 +37,7 @@ ALLOWED: dict[str, set[str]] = {
     "assembly": {"foundation", "spec", "model", "codegen", "observers", "sim", "numpy"},
     "synthesis": {"foundation", "spec", "model", "assembly", "observers", "numpy", "scipy",
                   "cvxpy", "clarabel", "threadpoolctl"},
-    "report": {"foundation", "numpy", "matplotlib", "jinja2"},
+    "report": {"foundation", "numpy", "matplotlib", "jinja2", "markupsafe"},
     "validation": {"foundation", "spec", "model", "assembly", "report", "observers", "sim",
                    "numpy", "threadpoolctl", "distributed", "tqdm"},
     "pipeline": {"foundation", "spec", "synthesis", "validation", "report", "observers", "tqdm"},

@@ -155,6 +155,73 @@ def test_report_renders_in_a_headless_browser(small_run, tmp_path):
     assert shot.stat().st_size > 50_000
 
 
+# ------------------------------------------------------------------ hostile record text
+_SCRIPT = "<script>document.body.setAttribute('data-pwned', 'script')</script>"
+_ATTRIBUTE = "\"><img src=x onerror=\"document.body.setAttribute('data-pwned', 'attr')\">"
+
+
+def _hostile_copy(out: Path, dest: Path) -> Path:
+    """The run's records with markup in every free text a spec or a record carries."""
+    dest.mkdir()
+    for name in ("design.json", "sim.json", "traces.json", "campaign.json"):
+        rec = json.loads((out / name).read_text())
+        if "spec" in rec:
+            rec["spec"]["name"] = "small" + _SCRIPT
+            rec["spec"]["description"] = _SCRIPT + _ATTRIBUTE
+            for scen in rec["spec"]["simulation"]["scenarios"]:
+                scen["description"] = _ATTRIBUTE + "<b>bold</b>"
+        for cell in rec.get("cells", [])[:3]:
+            cell["diagnosis"] = _SCRIPT
+            cell["status"] = "infeasible"
+        (dest / name).write_text(json.dumps(rec))
+    return dest
+
+
+def test_record_text_never_becomes_markup(small_run, tmp_path):
+    _, _, out = small_run
+    hostile = _hostile_copy(out, tmp_path / "hostile")
+    report = render_report(hostile, command=_SCRIPT)
+    for payload in (_SCRIPT, _ATTRIBUTE, "<b>bold</b>", "<img src=x"):
+        assert payload not in report.html
+        assert payload not in report.markdown
+    assert "&lt;script&gt;document.body.setAttribute(&#39;data-pwned&#39;" in report.html
+    assert "small&lt;script>document" in report.markdown  # shown as text, not as a tag
+    assert report.html.count("<script>") == 1  # the page's own script only
+    # The page allows exactly its own style and script, and fetches nothing.
+    csp = report.html.split('http-equiv="Content-Security-Policy" content="')[1].split('"')[0]
+    assert csp.startswith("default-src &#39;none&#39;; img-src data:; style-src &#39;sha256-")
+    assert "unsafe-inline" not in csp and "http" not in csp
+
+
+def _dom(path: Path, profile: Path) -> str:
+    cmd = [
+        "chromium", "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic",
+        "--no-first-run", "--disable-background-networking", "--disable-component-update",
+        "--disable-sync", f"--user-data-dir={profile}", "--virtual-time-budget=5000",
+        "--dump-dom", path.resolve().as_uri(),
+    ]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, check=True).stdout
+
+
+@pytest.mark.skipif(shutil.which("chromium") is None, reason="Debian's chromium is not installed")
+def test_hostile_text_does_not_run_in_a_browser_and_the_policy_blocks_injected_script(
+    small_run, tmp_path
+):
+    _, _, out = small_run
+    hostile = _hostile_copy(out, tmp_path / "hostile")
+    main(["report", str(hostile)])
+    dom = _dom(hostile / "report.html", tmp_path / "p1")
+    assert "data-pwned" not in dom.split("<body")[1].split(">")[0]
+    assert 'data-images-total="' in dom  # the page's own script ran
+    # Were markup ever to slip through, the policy would still refuse to run it.
+    page = (hostile / "report.html").read_text()
+    injected = tmp_path / "injected.html"
+    injected.write_text(page.replace("<main>", "<main>" + _SCRIPT + _ATTRIBUTE, 1))
+    dom = _dom(injected, tmp_path / "p2")
+    body = dom.split("<body")[1].split(">")[0]
+    assert "data-pwned" not in body and 'data-images-total="' in body
+
+
 # ------------------------------------------------------------------ campaigns
 def _runs(path: Path) -> dict[int, dict]:
     lines = path.read_text().splitlines()[1:]

@@ -651,6 +651,130 @@ def test_extends_chain_through_distinct_files_with_same_relative_name(tmp_path):
     assert spec.friction == load_spec(example=PAPER).friction
 
 
+@pytest.mark.parametrize(
+    "name",
+    ["../../x", "/abs/path", "a/b", "a\\b", ".hidden", "..", "a b", "-rf", "x" * 101, "na\u00efve",
+     "name\n", "<script>"],
+)
+def test_spec_name_is_a_safe_file_name(name, tmp_path, monkeypatch, capsys):
+    """The name becomes loadwatch-out/NAME: no separators, no leading dot, a bounded length."""
+    doc = _with(("name",), name)
+    problems = _problems(doc)
+    assert [p.path for p in problems] == ["name"]
+    received = problems[0].received
+    assert received == repr(name) if len(repr(name)) <= 80 else (
+        len(received) <= 80 and received.startswith(repr(name)[:20]) and "..." in received)
+    assert "(a file name)" in problems[0].expected
+    monkeypatch.chdir(tmp_path)
+    _write(tmp_path / "spec.yaml", doc)
+    assert main(["run", "spec.yaml", "--quiet"]) == 2
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["spec.yaml"]  # nothing written
+    assert "  - name: got " in capsys.readouterr().err
+
+
+# ------------------------------------------------------- hostile and careless YAML
+_LAUGHS = "\n".join(
+    ["a: &a [lol, lol, lol, lol, lol, lol, lol, lol, lol]"]
+    + [f"{chr(98 + i)}: &{chr(98 + i)} [*{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, "
+       f"*{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, *{chr(97 + i)}, "
+       f"*{chr(97 + i)}]" for i in range(8)]
+) + "\n"
+
+
+@pytest.mark.parametrize(
+    ("text", "where", "received", "expected"),
+    [
+        pytest.param(_LAUGHS, "document", "more than 200000 nodes", "at most 200000", id="laughs"),
+        pytest.param("a: " + "[" * 500 + "]" * 500 + "\n", "line 1, column ", "nesting deeper",
+                     "at most 32 levels", id="deep-nesting"),
+        pytest.param("name: a\nseed: 1\nname: b\n", "line 3, column 1", "the key 'name' again",
+                     "each key once", id="duplicate-key"),
+        pytest.param("x" * 1_000_001, "document", "1000001 characters", "at most 1000000",
+                     id="huge"),
+    ],
+)
+def test_unreasonable_yaml_is_refused_before_it_is_expanded(text, where, received, expected,
+                                                            tmp_path, capsys):
+    path = tmp_path / "spec.yaml"
+    path.write_text(text)
+    with pytest.raises(SpecError) as info:
+        load_spec(path)
+    [problem] = info.value.problems
+    assert problem.path.startswith(where) and problem.received.startswith(received), problem
+    assert expected in problem.expected
+    assert main(["check", str(path)]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and "Traceback" not in err and len(err) < 400
+
+
+@pytest.mark.parametrize(
+    ("literal", "path", "received"),
+    [
+        ("seed: 33:31", "simulation.seed", "'33:31'"),  # YAML 1.1: base 60, 1: 2011
+        ("seed: 0o17", "simulation.seed", "'0o17'"),
+        ("seed: 2011-01-01", "simulation.seed", "'2011-01-01'"),  # not a date
+        ("require_isolation: yes", "checks.require_isolation", "'yes'"),  # not a boolean
+        ("require_isolation: on", "checks.require_isolation", "'on'"),
+        ("seed: " + "7" * 5000, "simulation.seed", None),  # past Python's int() digit limit
+    ],
+)
+def test_yaml_1_1_scalars_are_read_as_yaml_1_2(literal, path, received, tmp_path):
+    key = literal.split(":")[0]
+    text = example_text(PAPER)
+    old = next(line for line in text.splitlines() if line.strip().startswith(key + ":"))
+    spec_path = tmp_path / "spec.yaml"
+    spec_path.write_text(text.replace(old, old[: len(old) - len(old.lstrip())] + literal, 1))
+    with pytest.raises(SpecError) as info:
+        load_spec(spec_path)
+    assert [p.path for p in info.value.problems] == [path]
+    if received is not None:
+        assert info.value.problems[0].received == received
+    assert load_spec(example=PAPER).simulation.seed == 2011  # decimal stays decimal
+
+
+def test_leading_zeros_are_decimal(tmp_path):
+    path = tmp_path / "spec.yaml"
+    path.write_text(_first_replaced("seed: 2011", "seed: 0010"))
+    assert load_spec(path).simulation.seed == 10  # YAML 1.1 read 0010 as octal 8
+
+
+def test_extends_chain_is_bounded(tmp_path):
+    (tmp_path / "s0.yaml").write_text(example_text(PAPER))
+    for i in range(1, 40):
+        (tmp_path / f"s{i}.yaml").write_text(f"extends: s{i - 1}.yaml\nname: s{i}\n")
+    assert load_spec(tmp_path / "s10.yaml").name == "s10"
+    expected = r"  - extends: got 's\d+\.yaml'; expected a chain of at most 16"
+    with pytest.raises(SpecError, match=expected):
+        load_spec(tmp_path / "s39.yaml")
+
+
+@pytest.mark.parametrize(
+    ("parent", "content", "expected"),
+    [
+        ("passwd", b"root:x:0:0:root:/root:/bin/bash\n", "a spec: a YAML mapping at the top level"),
+        ("list.yaml", b"- 1\n- 2\n", "a spec: a YAML mapping at the top level (found list)"),
+        ("latin1.yaml", "name: na\u00efve\n".encode("latin-1"), "a readable UTF-8 file"),
+    ],
+)
+def test_extends_onto_what_is_not_a_spec(parent, content, expected, tmp_path):
+    (tmp_path / parent).write_bytes(content)
+    (tmp_path / "child.yaml").write_text(f"extends: {parent}\nname: child\n")
+    with pytest.raises(SpecError) as info:
+        load_spec(tmp_path / "child.yaml")
+    [problem] = info.value.problems
+    assert (problem.path, problem.received) == ("extends", repr(parent))
+    assert expected in problem.expected
+
+
+def test_a_huge_bad_value_is_reported_briefly():
+    problems = _problems(_with(("simulation", "loads", "nominal_Nm"), ["bad"] * 100_000))
+    assert len(problems) == 51
+    assert problems[0] == Problem("simulation.loads.nominal_Nm[0]", "'bad'",
+                                  "a finite number >= 0 and <= 1e+06 Nm")
+    assert problems[-1] == Problem("...", "99950 more problem(s)", "the ones above fixed first")
+    assert all(len(p.received) <= 80 for p in problems)
+
+
 # ----------------------------------------------------------- 3. all problems at once
 def test_structural_and_semantic_problems_reported_together():
     doc = _base()
