@@ -12,6 +12,7 @@ operation.
 from __future__ import annotations
 
 import math
+import re
 from pathlib import Path
 from typing import Any
 
@@ -24,6 +25,24 @@ from observers import LowVelocityBand
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = ["closed_loop_source", "export_c", "observer_sources"]
+
+
+# Text of a gains file that reaches the C sources: a spec name in comments and
+# the spec hash in a string literal.  Only these alphabets can: nothing in
+# them closes a comment, ends a string or starts a line.
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+_SHA256 = re.compile(r"[0-9a-f]{64}")
+
+
+def _text_for_c(gains: dict[str, Any]) -> tuple[str, str]:
+    name, digest = gains.get("spec_name"), gains.get("spec_sha256")
+    if not (isinstance(name, str) and _NAME.fullmatch(name)):
+        raise ArtifactError(f"spec_name: got {str(name)[:40]!r}; expected letters, digits, '-', "
+                            "'_' or '.' (at most 100), as a spec's name is")
+    if not (isinstance(digest, str) and _SHA256.fullmatch(digest)):
+        raise ArtifactError(f"spec_sha256: got {str(digest)[:72]!r}; expected 64 lowercase hex "
+                            "digits")
+    return name, digest
 
 
 def _c(x: float) -> str:
@@ -44,9 +63,11 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
     ------
     ArtifactError
         If the gains file does not load in the numpy runtime (it is validated
-        the same way first).
+        the same way first), or its spec name or hash is not of the alphabet
+        that may appear in C source.
     """
     PIObserver(gains)  # same validation as the runtime
+    spec_name, spec_sha256 = _text_for_c(gains)
     n = int(gains["n_joints"])
     ts = float(gains["sample_time_s"])
     obs = gains["observer"]
@@ -125,8 +146,8 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
         "  " + ", ".join(str(int(v)) for v in lookup[i : i + 24]) for i in range(0, lookup.size, 24)
     )
     ctx = {
-        "spec_name": gains["spec_name"],
-        "spec_sha256": gains["spec_sha256"],
+        "spec_name": spec_name,
+        "spec_sha256": spec_sha256,
         "n": n,
         "ts": _c(ts),
         "cells": gains["cells"],

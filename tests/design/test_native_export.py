@@ -82,6 +82,45 @@ def test_export_c_refuses_a_corrupted_gains_file(cli_runs, tmp_path, capsys):
     assert not dest.exists()
 
 
+@pytest.mark.parametrize(
+    ("field", "value"),
+    [
+        ("spec_name", "arm */ int lw_injected; /* more"),
+        ("spec_name", "arm\n#define lw_injected 1"),
+        ("spec_name", ""),
+        ("spec_sha256", 'abc"; int lw_injected; static const char *x = "'),
+        ("spec_sha256", "A" * 64),
+        ("spec_sha256", None),
+    ],
+)
+def test_gains_file_text_never_becomes_c_code(cli_runs, tmp_path, capsys, field, value):
+    _, _, out, _ = cli_runs["paper-2dof"]
+    gains = json.loads((out / "gains.json").read_text())
+    gains[field] = value
+    (tmp_path / "gains.json").write_text(json.dumps(gains))
+    dest = tmp_path / "c"
+    assert main(["export-c", str(tmp_path), "--out", str(dest)]) == 2
+    err = capsys.readouterr().err
+    assert f"{field}: got " in err and "Traceback" not in err
+    assert not dest.exists()
+
+
+@needs_cc
+def test_exported_c_defines_only_its_own_symbols(cli_runs, tmp_path):
+    """Every external symbol of the compiled observer is one of the export's (``lw_`` names)."""
+    _, _, out, _ = cli_runs["paper-2dof"]
+    dest = tmp_path / "c"
+    assert main(["export-c", str(out), "--out", str(dest)]) == 0
+    obj = tmp_path / "observer.o"
+    subprocess.run(["cc", "-std=c99", "-O2", "-c", str(dest / "observer.c"), "-o", str(obj)],
+                   check=True, capture_output=True)
+    nm = subprocess.run(["nm", "-g", "--defined-only", str(obj)], check=True, capture_output=True,
+                        text=True).stdout
+    symbols = [line.split()[-1] for line in nm.splitlines() if line.strip()]
+    assert symbols and all(sym.startswith("lw_") for sym in symbols), symbols
+    assert "lw_injected" not in symbols
+
+
 @needs_cc
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES)
