@@ -1,15 +1,19 @@
 """``loadwatch`` command line: a thin shell over :mod:`design.pipeline`.
 
 Exit codes: 0 every check passed; 1 a check failed; 2 a spec or usage error;
-3 an infeasible design or a solver failure.
+3 an infeasible design or a solver failure; 4 an internal error (a crash is
+never a verdict: the traceback goes to a file named on stderr); 130 interrupted.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import shlex
 import sys
+import tempfile
+import traceback
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
@@ -21,7 +25,8 @@ from observers.pi import ArtifactError
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INFEASIBLE = 0, 1, 2, 3
+EXIT_OK, EXIT_FAILED, EXIT_USAGE, EXIT_INFEASIBLE, EXIT_INTERNAL = 0, 1, 2, 3, 4
+EXIT_INTERRUPTED = 130
 
 
 class _Parser(argparse.ArgumentParser):
@@ -333,7 +338,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     except OSError as exc:
         print(f"loadwatch: error: {exc.strerror or exc}: {exc.filename or ''}".rstrip(": "), file=sys.stderr)
         return EXIT_USAGE
+    except KeyboardInterrupt:
+        print("loadwatch: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except Exception as exc:  # noqa: BLE001 - a crash must not read as a verdict
+        return _internal_error(exc, argv)
     raise AssertionError(args.command)
+
+
+def _internal_error(exc: BaseException, argv: Sequence[str]) -> int:
+    """One line on stderr; the traceback in a file for the bug report."""
+    text = "".join(traceback.format_exception(exc))
+    summary = f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": ")
+    try:
+        fd, name = tempfile.mkstemp(prefix="loadwatch-crash-", suffix=".txt")
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(f"loadwatch {__version__}\ncommand: {shlex.join(['loadwatch', *argv])}\n\n{text}")
+        where = f"details in {name}"
+    except OSError:
+        where = "no file for the details could be written"
+    print(f"loadwatch: internal error ({summary[:200]}); this is not a verdict on the design; "
+          f"{where}", file=sys.stderr)
+    return EXIT_INTERNAL
 
 
 if __name__ == "__main__":
