@@ -1,0 +1,373 @@
+"""Helpers that compare the runtime with its reference copy, sample by sample.
+
+numpy only (the runtime-only CI job runs ``tests/observers`` without the
+design stack).  The tests load this file by path, as they load
+``reference_runtime.py``: neither is part of a package.
+
+* :func:`synthetic_gains` builds a gains file by hand: a stable predictor
+  observer per cell of a small partition, with some cells left out so that
+  the "no certified gain" branch runs too.
+* :func:`random_stream` makes controller samples of an arm that follows
+  random speed profiles through the low-velocity band, across the
+  partition's breakpoints and out of it, while loads step to overloads and
+  to external (negative, multi-joint) torques.
+* :func:`compare` steps a new and a reference monitor on the same samples
+  and returns the largest deviations; every discrete output (alarms,
+  statuses, incidents, observability, PI flags and cells) must be identical.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+import observers
+
+HERE = Path(__file__).resolve().parent
+FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")
+
+# The new runtime must agree with the reference to this fraction of the
+# quantity's scale (``max(1, max |reference|)`` over the run): the brief's
+# 1e-12.  What separates the two is rounding only -- math.exp against
+# numpy's exp and numpy's fused small matrix products against Python's
+# sequential sums, each within an ulp -- so the deviations found are
+# 1e-16..1e-14 of the scale, far inside it.
+RELATIVE_TOLERANCE = 1e-12
+
+
+def load_reference() -> Any:
+    """``reference_runtime.py`` as a module (loaded once per process)."""
+    name = "loadwatch_reference_runtime"
+    if name not in sys.modules:
+        spec = importlib.util.spec_from_file_location(name, HERE / "reference_runtime.py")
+        assert spec is not None and spec.loader is not None
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+    return sys.modules[name]
+
+
+# ------------------------------------------------------------------ gains
+def _chain_step(n: int, L: np.ndarray, ts: float) -> np.ndarray:
+    """``[A_d, B_d, L_d]`` of the torque-coordinate chain for a continuous gain ``L``.
+
+    The chain's ``A`` (q' = v, v' = u - xi_tau, xi_tau' = 0) is nilpotent
+    (``A^3 = 0``), so ``exp(A T)`` and ``int_0^T exp(A s) ds`` are exact
+    three-term sums: no matrix exponential (and no scipy) is needed.
+    """
+    nx = 3 * n
+    A = np.zeros((nx, nx))
+    A[:n, n : 2 * n] = np.eye(n)
+    A[n : 2 * n, 2 * n :] = -np.eye(n)
+    B = np.zeros((nx, n))
+    B[n : 2 * n] = np.eye(n)
+    A2 = A @ A
+    A_d = np.eye(nx) + A * ts + A2 * ts**2 / 2.0
+    gamma = np.eye(nx) * ts + A * ts**2 / 2.0 + A2 * ts**3 / 6.0
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    G = np.hstack([A_d, gamma @ B, gamma @ L])
+    transition = A_d - gamma @ L @ C
+    assert max(abs(np.linalg.eigvals(transition))) < 1.0  # a stable observer
+    return G
+
+
+def _continuous_gain(n: int, rng: np.random.Generator) -> np.ndarray:
+    """A stabilising gain: per joint poles at ``-p`` (double) on (v, tau), ``-p`` on q,
+    plus small cross-joint terms so that the step matrix is not block-diagonal."""
+    L = np.zeros((3 * n, 2 * n))
+    for j in range(n):
+        p = rng.uniform(20.0, 90.0)
+        L[j, j] = p
+        L[n + j, n + j] = 2.0 * p
+        L[2 * n + j, n + j] = -p * p
+        L[2 * n + j, j] = -rng.uniform(0.0, 0.2) * p * p  # position error to the load
+    L += rng.normal(0.0, 0.5, L.shape) * (L == 0.0)
+    return L
+
+
+def synthetic_gains(
+    n: int,
+    *,
+    seed: int,
+    config_breakpoints: list[float],
+    speed_breakpoints: list[float],
+    drop_fraction: float = 0.1,
+    threshold: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """A schema-1 gains file with a stable gain in (almost) every cell.
+
+    ``drop_fraction`` of the cells are left out: the runtime then holds the
+    loads there (``has_gain`` false), as it does for a cell that failed
+    verification.
+    """
+    rng = np.random.default_rng(seed)
+    ts = 1e-3
+    cells = []
+    index = 0
+    codes = [(s, i) for s in (1, -1) for i in range(len(speed_breakpoints) - 1)]
+    n_config = len(config_breakpoints) - 1
+    for pattern in range(1, 1 << n):
+        obs = [j for j in range(n) if pattern >> j & 1]
+        configs = np.array(np.meshgrid(*[range(n_config)] * (n - 1), indexing="ij")).reshape(n - 1, -1).T
+        speeds = np.array(np.meshgrid(*[range(len(codes))] * len(obs), indexing="ij")).reshape(len(obs), -1).T
+        for config in configs:
+            for speed in speeds:
+                index += 1
+                if rng.uniform() < drop_fraction:
+                    continue
+                cells.append({
+                    "index": index - 1,
+                    "observable": [j + 1 for j in obs],
+                    "config_index": [int(c) for c in config],
+                    "speed": [{"joint": j + 1, "sign": codes[c][0], "index": codes[c][1]}
+                              for j, c in zip(obs, speed, strict=True)],
+                    "status": "verified",
+                    "step_matrix": _chain_step(n, _continuous_gain(n, rng), ts).tolist(),
+                })
+    return {
+        "schema_version": 1,
+        "kind": "loadwatch.gains",
+        "spec_name": f"synthetic-{n}dof",
+        "spec_sha256": "0" * 64,
+        "sample_time_s": ts,
+        "n_joints": n,
+        "observer": {
+            "load_gain": {"F_CL": [0.1425 + 0.01 * j for j in range(n)],
+                          "F_SCL": [0.0475 - 0.005 * j for j in range(n)],
+                          "qs_rad_s": [0.02 + 0.005 * j for j in range(n)]},
+            "schedule_floor_rad_s": [0.1 + 0.02 * j for j in range(n)],
+            "dob_kd_rad_s": [25.0 + 5.0 * j for j in range(n)],
+            "band": {"enter_rad_s": [0.05] * n, "exit_rad_s": [0.1] * n, "exit_dwell_s": 0.02},
+        },
+        "partition": {
+            "configuration": [{"joint": a + 2, "breakpoints_rad": list(config_breakpoints)}
+                              for a in range(n - 1)],
+            "speed": [{"joint": j + 1, "breakpoints_rad_s": list(speed_breakpoints)}
+                      for j in range(n)],
+            "hysteresis": 0.02,
+        },
+        "detector": {
+            "threshold": threshold or {"kind": "constant", "tau_Lmax_Nm": [30.0 - 5.0 * j for j in range(n)]},
+            "release_ratio": 0.9,
+            "persistence_samples": 3,
+            "collision_window_samples": 20,
+            "envelope_filter_rate_rad_s": 200.0,
+        },
+        "cells": cells,
+    }
+
+
+# ------------------------------------------------------------------ monitors
+def monitors(runtime: Any, gains: dict[str, Any], *, envelope: bool) -> list[Any]:
+    """``[dob, pi]`` monitors of ``runtime`` (the ``observers`` package or the
+    reference module) for a gains file, built as ``design.assemble`` builds them."""
+    n = int(gains["n_joints"])
+    ts = float(gains["sample_time_s"])
+    obs = gains["observer"]
+    det = gains["detector"]
+    lg = obs["load_gain"]
+
+    def band() -> Any:
+        b = obs["band"]
+        return runtime.LowVelocityBand.from_seconds(b["enter_rad_s"], b["exit_rad_s"], b["exit_dwell_s"], ts)
+
+    def threshold(alpha: np.ndarray) -> Any:
+        if not envelope:
+            return runtime.ConstantThreshold(det["threshold"]["tau_Lmax_Nm"])
+        return runtime.EnvelopeThreshold([10.0 + 2.0 * j for j in range(n)], inertia=0.05, mass=0.04,
+                                         friction=0.1, load_friction=0.05, filter_alpha=alpha)
+
+    def detector() -> Any:
+        return runtime.OverloadDetector(n, release_ratio=det["release_ratio"],
+                                        persistence_samples=det["persistence_samples"],
+                                        collision_window_samples=det["collision_window_samples"])
+
+    dob = runtime.DisturbanceObserver(obs["dob_kd_rad_s"], ts,
+                                      runtime.LoadGain(lg["F_CL"], lg["F_SCL"], lg["qs_rad_s"]), band())
+    pi = runtime.PIObserver(gains, sample_time_s=ts)
+    pi_alpha = np.full(n, 1.0 - np.exp(-det["envelope_filter_rate_rad_s"] * ts))
+    return [runtime.LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
+            runtime.LoadMonitor("pi", pi, threshold(pi_alpha), detector())]
+
+
+# ------------------------------------------------------------------ samples
+def inertia(q: np.ndarray) -> np.ndarray:
+    """A smooth, positive definite inertia ``H0 + sum_k cos(q_k) H_k`` (``k >= 2``).
+
+    ``q`` is ``(..., n)``; returns ``(..., n, n)``.
+    """
+    n = q.shape[-1]
+    H = np.diag(np.linspace(3.0, 1.0, n)) + 0.4 * (np.ones((n, n)) - np.eye(n))
+    H = np.broadcast_to(H, (*q.shape[:-1], n, n)).copy()
+    for k in range(1, n):
+        Hk = np.ones((k + 1, k + 1))
+        Hk[0, 0] = 2.0
+        H[..., : k + 1, : k + 1] += (0.5 / (k + 1)) * np.cos(q[..., k])[..., None, None] * Hk
+    return H
+
+
+def random_stream(n: int, N: int, seed: int, limits: list[float], *, F_CL: list[float],
+                  F_SCL: list[float], qs: list[float]) -> dict[str, np.ndarray]:
+    """``N`` controller samples of an ``n``-joint arm, seeded.
+
+    Each joint's speed follows random targets -- standstill, inside the band,
+    between its enter and exit speeds, inside the partition, beyond it -- each
+    held for a random time and approached with a 30 ms time constant, with
+    measurement noise that dithers it across the band's thresholds.  The
+    loads (Nm, relative to ``limits``) switch between healthy values,
+    single-joint overloads, negative single-joint loads and simultaneous
+    multi-joint pushes (collisions).  The commanded acceleration and the PID
+    term are those of the observers' own model (eqs 11 and 12), so both
+    estimators track the loads and the detector sees real alarms.
+    """
+    rng = np.random.default_rng(seed)
+    ts = 1e-3
+    speeds = np.array([0.0, 0.0, 0.03, 0.07, 0.12, 0.3, 0.8, 1.2, 1.8])
+    lim = np.asarray(limits, dtype=float)
+    # Piecewise-constant speed targets and loads.
+    target = np.zeros((N, n))
+    for j in range(n):
+        k = 0
+        while k < N:
+            hold = int(rng.integers(40, 900))
+            target[k : k + hold, j] = rng.choice(speeds) * rng.choice((-1.0, 1.0))
+            k += hold
+    load = np.zeros((N, n))
+    k = 0
+    while k < N:
+        hold = int(rng.integers(100, 700))
+        value = rng.uniform(-0.2, 0.6, n) * lim
+        kind = rng.choice(["healthy", "healthy", "overload", "negative", "collision"])
+        if kind == "overload":
+            value[rng.integers(n)] = rng.uniform(1.1, 2.0) * lim.max()
+        elif kind == "negative":
+            value[rng.integers(n)] = -rng.uniform(1.1, 2.0) * lim.max()
+        elif kind == "collision":
+            value = rng.uniform(1.1, 2.0, n) * lim * rng.choice((-1.0, 1.0), n)
+        load[k : k + hold] = value
+        k += hold
+    # First-order approach of the targets, then the positions.
+    v = np.zeros((N, n))
+    acc = np.zeros((N, n))
+    for k in range(N - 1):
+        acc[k] = (target[k] - v[k]) / 0.03
+        v[k + 1] = v[k] + ts * acc[k]
+    acc[-1] = (target[-1] - v[-1]) / 0.03
+    q = rng.uniform(-math.pi, math.pi, n) + ts * np.cumsum(v, axis=0)
+    H = inertia(q)
+    F_L = (np.asarray(F_CL) + np.asarray(F_SCL) * np.exp(-np.abs(v) / np.asarray(qs))) * np.sign(v)
+    model = np.linalg.solve(H, (F_L * load)[..., None])[..., 0]  # H^-1 F_L tau_L (eq 11)
+    u = acc + model
+    qdd_d = acc + rng.normal(0.0, 0.05, (N, n))
+    return {
+        "q": q + rng.normal(0.0, 1e-5, (N, n)),
+        "qdot": v + rng.normal(0.0, 2e-3, (N, n)),
+        "qdd_d": qdd_d,
+        "tau_pid": u - qdd_d,
+        "u": u,
+        "inertia": H,
+        "coriolis": 0.3 * np.sin(q) * v * v[:, ::-1],
+        "gravity": 9.81 * np.cos(np.cumsum(q, axis=1))[:, ::-1] * np.linspace(2.0, 0.5, n),
+        "static_friction": 0.2 * np.tanh(v / 0.01),
+    }
+
+
+# ------------------------------------------------------------------ comparison
+def _pi_flags(est: Any) -> tuple[Any, ...]:
+    return (bool(est.valid), bool(est.in_range), bool(est.has_gain), int(est.cell))
+
+
+def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]:
+    """Step two monitors on the same samples; returns the largest deviations.
+
+    Deviations are relative to each quantity's scale.  Discrete outputs must
+    be identical at every sample (asserted here, with the sample index).
+    """
+    n = data["q"].shape[1]
+    N = data["q"].shape[0]
+    new.reset()
+    ref.reset()
+    sample_new = observers.ControllerSample(n)
+    sample_ref = load_reference().ControllerSample(n)
+    is_pi = hasattr(ref.estimator, "has_gain")
+    rec: dict[str, dict[str, list[Any]]] = {"new": {}, "ref": {}}
+    for k in range(N):
+        for f in FIELDS:
+            getattr(sample_new, f)[...] = data[f][k]
+            getattr(sample_ref, f)[...] = data[f][k]
+        for key, mon, sample in (("new", new, sample_new), ("ref", ref, sample_ref)):
+            alarm = mon.step(sample)
+            est = mon.estimator
+            row = {
+                "alarm": alarm.tolist(),
+                "estimate": est.estimate.tolist(),
+                "limits": mon.limits.tolist(),
+                "gain": est.gain.tolist(),
+                "observable": est.observable.tolist(),
+                "status": mon.detector.status.tolist(),
+                "incident": int(mon.detector.incident),
+            }
+            if is_pi:
+                row["flags"] = _pi_flags(est)
+                row["disturbance"] = est.disturbance.tolist()
+                row["v_hat"] = est.v_hat.tolist()
+                row["q_hat"] = est.q_hat.tolist()
+            if hasattr(mon.threshold, "bias"):
+                row["bias"] = mon.threshold.bias.tolist()
+            for name, value in row.items():
+                rec[key].setdefault(name, []).append(value)
+        for name in ("alarm", "observable", "status", "incident", "flags"):
+            if name in rec["ref"]:
+                a, b = rec["new"][name][-1], rec["ref"][name][-1]
+                assert a == b, f"sample {k}: {name} {a} != reference {b}"
+    deviations = {}
+    for name in ("estimate", "limits", "gain", "disturbance", "v_hat", "q_hat", "bias"):
+        if name not in rec["ref"]:
+            continue
+        a, b = np.array(rec["new"][name]), np.array(rec["ref"][name])
+        finite = np.isfinite(b)
+        assert np.array_equal(finite, np.isfinite(a)), f"{name}: non-finite values differ"
+        assert np.array_equal(np.isnan(a), np.isnan(b)), f"{name}: NaNs differ"
+        assert np.array_equal(a[~finite], b[~finite], equal_nan=True), f"{name}: infinities differ"
+        scale = max(1.0, float(np.abs(b[finite]).max())) if finite.any() else 1.0
+        deviations[name] = float(np.abs(a[finite] - b[finite]).max() / scale) if finite.any() else 0.0
+    deviations["samples"] = N
+    for name in ("alarm", "incident"):
+        deviations[f"{name}_samples"] = int(np.count_nonzero(np.array(rec["ref"][name])))
+    deviations["collision_samples"] = int(np.count_nonzero(np.array(rec["ref"]["incident"]) == 2))
+    deviations["unobservable_samples"] = int(np.count_nonzero(~np.array(rec["ref"]["observable"])))
+    if is_pi:
+        flags = np.array(rec["ref"]["flags"])
+        deviations["out_of_range_samples"] = int(np.count_nonzero(flags[:, 1] == 0))
+        deviations["no_gain_samples"] = int(np.count_nonzero(flags[:, 2] == 0))
+        deviations["cell_changes"] = int(np.count_nonzero(np.diff(flags[:, 3]) != 0))
+    return deviations
+
+
+class Recorder:
+    """A stand-in monitor that keeps every controller sample of a closed-loop run."""
+
+    def __init__(self, n: int, N: int, name: str = "record") -> None:
+        from types import SimpleNamespace
+
+        self.name = name
+        self.data = {f: np.zeros((N, n, n) if f == "inertia" else (N, n)) for f in FIELDS}
+        self.estimator = SimpleNamespace(estimate=np.zeros(n), observable=np.zeros(n, dtype=bool))
+        self.limits = np.zeros(n)
+        self.detector = SimpleNamespace(incident=0)
+        self._alarm = np.zeros(n, dtype=bool)
+        self.k = 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def step(self, sample: Any) -> np.ndarray:
+        for f in FIELDS:
+            self.data[f][self.k] = getattr(sample, f)
+        self.k += 1
+        return self._alarm

@@ -1,0 +1,148 @@
+"""The runtime reproduces its earlier implementation, sample by sample (numpy only).
+
+``reference_runtime.py`` is a verbatim copy of the numpy runtime as it was
+before it was rewritten for speed.  Both are stepped on the same long,
+seeded sample streams (see ``equivalence.py``): cell changes, band entry
+and exit, out-of-partition speeds, cells without a gain, overloads and
+collisions, with both threshold rules, for the DOB and the PI monitor, on
+two and three joints.  Continuous outputs must agree to 1e-12 of their
+scale, discrete ones exactly.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import observers
+
+
+def _load(name: str):
+    key = f"loadwatch_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return sys.modules[key]
+
+
+eq = _load("equivalence")
+REF = eq.load_reference()
+TOL = eq.RELATIVE_TOLERANCE
+
+# Eight configuration intervals, as the paper's partition: many cell changes.
+CONFIG_2 = [-math.pi + k * math.pi / 4 for k in range(8)] + [math.pi]
+CONFIG_3 = [-math.pi, 0.0, math.pi]
+SPEED = [0.05, 0.5, 1.5]
+
+
+def _gains(n: int, seed: int = 11):
+    return eq.synthetic_gains(n, seed=seed, config_breakpoints=CONFIG_2 if n == 2 else CONFIG_3,
+                              speed_breakpoints=SPEED)
+
+
+def _stream(gains, N: int, seed: int):
+    lg = gains["observer"]["load_gain"]
+    n = gains["n_joints"]
+    return eq.random_stream(n, N, seed, gains["detector"]["threshold"]["tau_Lmax_Nm"],
+                            F_CL=lg["F_CL"], F_SCL=lg["F_SCL"], qs=lg["qs_rad_s"])
+
+
+def _check(dev: dict, *, pi: bool, min_cell_changes: int) -> None:
+    for name in ("estimate", "limits", "gain") + (("disturbance", "v_hat", "q_hat") if pi else ()):
+        assert dev[name] <= TOL, (name, dev)
+    # The stream exercises what is compared.
+    assert dev["alarm_samples"] > 0 and dev["collision_samples"] > 0 and dev["unobservable_samples"] > 0
+    if pi:
+        assert dev["cell_changes"] >= min_cell_changes and dev["out_of_range_samples"] > 0 and dev["no_gain_samples"] > 0
+
+
+def test_monitors_match_the_reference_implementation_quick():
+    """A short stream for every run; the long ones below are marked slow."""
+    _run_and_check(2, 4000, 9, envelope=False, min_cell_changes=10)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
+@pytest.mark.parametrize(("n", "N", "seed"), [(2, 20000, 1), (3, 8000, 2)], ids=["2dof", "3dof"])
+def test_monitors_match_the_reference_implementation(n, N, seed, envelope):
+    _run_and_check(n, N, seed, envelope=envelope, min_cell_changes=50)
+
+
+def _run_and_check(n: int, N: int, seed: int, *, envelope: bool, min_cell_changes: int) -> None:
+    gains = _gains(n)
+    data = _stream(gains, N, seed)
+    new = eq.monitors(observers, gains, envelope=envelope)
+    ref = eq.monitors(REF, gains, envelope=envelope)
+    for m_new, m_ref in zip(new, ref, strict=True):
+        dev = eq.compare(m_new, m_ref, data)
+        _check(dev, pi=m_new.name == "pi", min_cell_changes=min_cell_changes)
+        if envelope:
+            assert dev["bias"] <= TOL
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
+def test_non_finite_samples_are_handled_as_before(envelope):
+    """NaN and inf samples: whatever the reference did (hold, flag, or let a NaN
+    into an estimate), the new code does the same -- not better, not worse."""
+    gains = _gains(2, seed=5)
+    data = _stream(gains, 6000, 7)
+    rng = np.random.default_rng(3)
+    for k in rng.choice(np.arange(200, 6000), 40, replace=False):
+        field = rng.choice(["q", "qdot", "u", "inertia", "tau_pid"])
+        bad = rng.choice([np.nan, np.inf, -np.inf])
+        flat = data[field][k].reshape(-1)
+        flat[rng.integers(flat.size)] = bad
+    new = eq.monitors(observers, gains, envelope=envelope)
+    ref = eq.monitors(REF, gains, envelope=envelope)
+    for m_new, m_ref in zip(new, ref, strict=True):
+        dev = eq.compare(m_new, m_ref, data)
+        for name in ("estimate", "limits", "gain"):
+            assert dev[name] <= TOL, (name, dev)
+
+
+def test_returned_arrays_alias_as_before():
+    """Which arrays are updated in place and which are new each sample is part
+    of the behaviour: callers keep or copy them accordingly."""
+    gains = _gains(2)
+    data = _stream(gains, 400, 3)
+    for envelope in (False, True):
+        for m_new, m_ref in zip(eq.monitors(observers, gains, envelope=envelope),
+                                eq.monitors(REF, gains, envelope=envelope), strict=True):
+            views = {}
+            for key, mon, sample in (("new", m_new, observers.ControllerSample(2)),
+                                     ("ref", m_ref, REF.ControllerSample(2))):
+                same = []
+                for k in (300, 301):
+                    for f in eq.FIELDS:
+                        getattr(sample, f)[...] = data[f][k]
+                    alarm = mon.step(sample)
+                    est = mon.estimator
+                    same.append([alarm, est.estimate, est.observable, est.gain, mon.limits,
+                                 mon.detector.status, mon.detector.alarm, est.band.observable])
+                views[key] = [a is b for a, b in zip(*same, strict=True)]
+                views[key] += [same[1][0] is same[1][6], same[1][2] is same[1][7]]
+            assert views["new"] == views["ref"], (m_new.name, envelope, views)
+
+
+def test_band_and_detector_accept_array_likes_as_before():
+    band, ref_band = observers.LowVelocityBand([0.05] * 2, [0.1] * 2, 2), REF.LowVelocityBand([0.05] * 2, [0.1] * 2, 2)
+    for v in ([0.2, -0.2], (0.2, 0.01), [0.3, 0.3], np.array([0.04, 0.3])):
+        assert band.update(v).tolist() == ref_band.update(v).tolist()
+    det, ref_det = observers.OverloadDetector(2), REF.OverloadDetector(2)
+    limits = np.array([10.0, 10.0])
+    for est in ([12.0, 1.0], (-12.0, 11.0), [1.0, 1.0]):
+        a = det.update(est, limits, [True, True])
+        b = ref_det.update(est, limits, [True, True])
+        assert a.tolist() == b.tolist() and det.status.tolist() == ref_det.status.tolist()
+        assert int(det.incident) == int(ref_det.incident)
+    gain, ref_gain = observers.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1]), REF.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1])
+    v = np.array([0.3, -0.0])
+    np.testing.assert_allclose(gain(v), ref_gain(v), rtol=1e-15)
