@@ -2,17 +2,29 @@
 
 Only the standard library and numpy are used here: this is code that ships to
 a robot controller.
+
+The monitors step at the controller's rate (1 kHz) from Python, on two or
+three joints.  At that size a numpy call costs far more than its arithmetic
+(about a microsecond, against tens of nanoseconds for a float operation), so
+the per-sample code works on Python floats and lists: it reads each input
+array once (``tolist``), computes joint by joint, and writes each output
+array once.  The arrays of the public API are kept as they were: arrays
+updated in place stay the same objects, arrays that were new every sample
+still are.
 """
 
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
 FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
+
+_INF = math.inf
 
 __all__ = ["ControllerSample", "LoadGain", "LowVelocityBand", "as_vector"]
 
@@ -25,6 +37,89 @@ def as_vector(values: object, n: int, name: str) -> FloatArray:
     if not np.all(np.isfinite(arr)):
         raise ValueError(f"{name}: expected finite values, got {arr.tolist()}")
     return arr
+
+
+def floats(values: object) -> list:
+    """``values`` as Python numbers (nested lists for a matrix), read in one call.
+
+    An array is read with ``tolist``; anything else array-like goes through
+    ``numpy.asarray`` first, as the numpy expressions it replaces accepted it.
+    """
+    if isinstance(values, np.ndarray):
+        return values.tolist()
+    return np.asarray(values, dtype=float).tolist()
+
+
+def flags(values: object) -> list:
+    """``values`` as Python booleans, read in one call (see :func:`floats`)."""
+    if isinstance(values, np.ndarray):
+        return values.tolist()
+    return np.asarray(values, dtype=bool).tolist()
+
+
+def matvec(rows: list[list[float]], x: list[float]) -> list[float]:
+    """``A x`` on Python floats (``A`` as the nested lists of ``tolist``).
+
+    Each row is summed left to right, as observer.c does.  Two joints, the
+    common case, are written out: a Python loop costs more than the four
+    products.
+    """
+    if len(x) == 2:
+        x0, x1 = x
+        (a, b), (c, d) = rows
+        return [a * x0 + b * x1, c * x0 + d * x1]
+    out = []
+    for row in rows:
+        acc = 0.0
+        for a, b in zip(row, x, strict=True):
+            acc += a * b
+        out.append(acc)
+    return out
+
+
+def divide(a: float, b: float) -> float:
+    """``a / b``, with numpy's result (an infinity or NaN, and its warning) for ``b == 0``.
+
+    Python raises on a division by zero where the numpy code this replaces
+    went on with IEEE values; a robot's control loop must not get an
+    exception from a degenerate sample.
+    """
+    if b:
+        return a / b
+    return float(np.divide(np.float64(a), np.float64(b)))
+
+
+class PerSampleArray:
+    """An array attribute that is new every sample, built from its values when first read.
+
+    For an attribute ``name``, the step stores the sample's values as a list
+    in ``_name_values`` and sets ``_name_array`` to None; the first read
+    after that builds the array, and later reads return that same array until
+    the next sample.  Callers see what an array built by the step would give
+    them -- a new array each sample, which keeps its values when the next one
+    comes -- but nothing is built for an output nobody reads this sample.
+    Assigning the attribute stores the given array as it is.
+    """
+
+    def __init__(self, dtype: type) -> None:
+        self.dtype = dtype
+
+    def __set_name__(self, owner: type, name: str) -> None:
+        self.name = name
+        self.values = f"_{name}_values"
+        self.array = f"_{name}_array"
+
+    def __get__(self, obj: object, owner: type | None = None) -> Any:
+        if obj is None:
+            return self
+        state = obj.__dict__
+        arr = state[self.array]
+        if arr is None:
+            arr = state[self.array] = np.array(state[self.values], dtype=self.dtype)
+        return arr
+
+    def __set__(self, obj: object, value: object) -> None:
+        obj.__dict__[self.array] = value
 
 
 class ControllerSample:
@@ -76,6 +171,9 @@ class LoadGain:
         if np.any(self.F_CL < 0) or np.any(self.F_SCL < 0) or np.any(self.qs <= 0):
             raise ValueError("LoadGain: expected F_CL >= 0, F_SCL >= 0, qs > 0")
         self._neg_inv_qs = -1.0 / self.qs
+        # Per joint (F_CL, F_SCL, -1/qs) as Python floats, for values().
+        self._terms = list(zip(self.F_CL.tolist(), self.F_SCL.tolist(), self._neg_inv_qs.tolist(),
+                              strict=True))
 
     @property
     def n(self) -> int:
@@ -85,6 +183,25 @@ class LoadGain:
     def __call__(self, qdot: FloatArray) -> FloatArray:
         """F_L,i(q'_i) for all joints."""
         return (self.F_CL + self.F_SCL * np.exp(np.abs(qdot) * self._neg_inv_qs)) * np.sign(qdot)
+
+    def values(self, qdot: list[float]) -> list[float]:
+        """F_L,i(q'_i) (eq 8) of Python floats, as Python floats: the per-sample form.
+
+        ``(v > 0) - (v < 0)`` is ``sgn(v)``; for a NaN speed the level is NaN
+        already, so the gain is NaN as with ``numpy.sign``.
+        """
+        exp = math.exp
+        terms = self._terms
+        gain = [0.0] * len(terms)
+        for j, (c, s, k) in enumerate(terms):
+            v = qdot[j]
+            gain[j] = (c + s * exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0))
+        return gain
+
+    def value(self, j: int, v: float) -> float:
+        """F_L,j(v) of one joint, as :meth:`values` computes it."""
+        c, s, k = self._terms[j]
+        return (c + s * math.exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0))
 
 
 class LowVelocityBand:
@@ -115,7 +232,9 @@ class LowVelocityBand:
             raise ValueError(f"dwell_samples: expected >= 1, got {dwell_samples!r}")
         self.dwell = int(dwell_samples)
         self.observable = np.zeros(n, dtype=bool)
-        self._run = np.zeros(n, dtype=np.int64)
+        self._speeds = list(zip(self.enter.tolist(), self.exit.tolist(), strict=True))
+        self._run = [0] * n  # consecutive samples above exit, per joint
+        self._arrays: dict[tuple[bool, ...], BoolArray] = {}  # observable, by value
 
     @classmethod
     def from_seconds(
@@ -128,15 +247,36 @@ class LowVelocityBand:
     def reset(self) -> None:
         """Back to the initial state: every joint unobservable."""
         self.observable[:] = False
-        self._run[:] = 0
+        self._run = [0] * len(self._run)
 
     def update(self, qdot: FloatArray) -> BoolArray:
         """Advance one sample with the measured velocities; returns ``observable``."""
-        speed = np.abs(qdot)
-        finite = np.isfinite(speed)
-        above = finite & (speed > self.exit)
-        self._run = np.where(above, self._run + 1, 0)
-        leave_band = ~self.observable & (self._run >= self.dwell)
-        enter_band = self.observable & ~(finite & (speed >= self.enter))
-        self.observable = (self.observable | leave_band) & ~enter_band
+        self.advance(floats(qdot))
         return self.observable
+
+    def advance(self, qdot: list[float]) -> list[bool]:
+        """:meth:`update` on Python floats; returns ``observable`` as a list too.
+
+        ``observable`` becomes a new array (as ``update`` always made one); the
+        previous one is left as it was.
+        """
+        observable = self.observable.tolist()
+        run = self._run
+        dwell = self.dwell
+        for j, (enter, exit_) in enumerate(self._speeds):
+            # A comparison with NaN is false and ``< inf`` excludes infinities:
+            # a non-finite speed is never above exit, nor outside the band.
+            speed = abs(qdot[j])
+            run[j] = run[j] + 1 if exit_ < speed < _INF else 0
+            if observable[j]:
+                observable[j] = enter <= speed < _INF  # into the band at once below enter
+            else:
+                observable[j] = run[j] >= dwell  # out of it after dwell samples above exit
+        # A new array, copied from one kept per distinct value: flags and
+        # statuses take few values (2^n, 3^n), and copying a small array costs
+        # about half of building one from a list.
+        arr = self._arrays.get(key := tuple(observable))
+        if arr is None:
+            arr = self._arrays[key] = np.array(observable, dtype=bool)
+        self.observable = arr.copy()
+        return observable

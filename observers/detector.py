@@ -16,7 +16,16 @@ import math
 
 import numpy as np
 
-from observers.core import BoolArray, ControllerSample, FloatArray, as_vector
+from observers.core import (
+    BoolArray,
+    ControllerSample,
+    FloatArray,
+    PerSampleArray,
+    as_vector,
+    flags,
+    floats,
+    matvec,
+)
 
 __all__ = [
     "ConstantThreshold",
@@ -60,6 +69,12 @@ class ConstantThreshold:
     ) -> FloatArray:
         """The thresholds for this sample."""
         return self.value
+
+    def advance(
+        self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
+    ) -> tuple[FloatArray, list[float]]:
+        """:meth:`limits` on Python values: the array it returns, and its values."""
+        return self.value, self.value.tolist()
 
 
 class EnvelopeThreshold:
@@ -122,6 +137,8 @@ class EnvelopeThreshold:
         self.floor = self.base / (1.0 - load_friction)
         self.bias = np.zeros(n)
         self._value = self.floor.copy()
+        # Per joint (alpha, floor) as Python floats for the per-sample code.
+        self._joints = list(zip(self.alpha.tolist(), self.floor.tolist(), strict=True))
 
     def reset(self) -> None:
         """Forget the filtered bias."""
@@ -131,19 +148,51 @@ class EnvelopeThreshold:
     def limits(
         self, sample: ControllerSample, load_gain: FloatArray, observable: BoolArray
     ) -> FloatArray:
-        """The thresholds for this sample (call once per sample)."""
-        inertial = np.abs(sample.inertia) @ np.abs(sample.qdd_d) + np.abs(sample.coriolis)
-        numer = (
-            self.eps_inertial * inertial
-            + self.eps_mass * np.abs(sample.gravity)
-            + self.eps_friction * np.abs(sample.static_friction)
-        )
-        mag = np.abs(load_gain)
-        ok = observable & (mag > 0.0)
-        raw = np.divide(numer, mag, out=np.zeros_like(numer), where=ok)
-        self.bias += np.where(ok, self.alpha * (raw - self.bias), 0.0)
-        np.add(self.floor, self.bias, out=self._value)
-        return self._value
+        """The thresholds for this sample (call once per sample).
+
+        The same array every sample, updated in place.
+        """
+        try:
+            gain, observable = load_gain.tolist(), observable.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            gain, observable = floats(load_gain), flags(observable)
+        return self.advance(sample, gain, observable)[0]
+
+    def advance(
+        self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
+    ) -> tuple[FloatArray, list[float]]:
+        """:meth:`limits` on Python values: the array it returns, and its values.
+
+        Joint by joint on Python floats: ``|H| |q''_d| + |C q'|`` and the
+        numerator of ``b_i`` in the order of the formula above, the filtered
+        bias updated only where the joint is observable and ``F_L`` non-zero
+        (held in the band), then ``floor + bias``.
+        """
+        try:
+            H, qdd_d = sample.inertia.tolist(), sample.qdd_d.tolist()
+            coriolis, gravity = sample.coriolis.tolist(), sample.gravity.tolist()
+            friction = sample.static_friction.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            H, qdd_d = floats(sample.inertia), floats(sample.qdd_d)
+            coriolis, gravity = floats(sample.coriolis), floats(sample.gravity)
+            friction = floats(sample.static_friction)
+        # |H| |q''_d|
+        inertial = matvec([[abs(h) for h in row] for row in H], [abs(a) for a in qdd_d])
+        bias = self.bias.tolist()
+        limits = [0.0] * len(bias)
+        eps_inertial, eps_mass, eps_friction = self.eps_inertial, self.eps_mass, self.eps_friction
+        bias_out, value_out = self.bias, self._value
+        for i, (alpha, floor) in enumerate(self._joints):
+            mag = abs(load_gain[i])
+            if observable[i] and mag > 0.0:
+                numer = (eps_inertial * (inertial[i] + abs(coriolis[i]))
+                         + eps_mass * abs(gravity[i]) + eps_friction * abs(friction[i]))
+                b = bias[i] + alpha * (numer / mag - bias[i])
+                bias_out[i] = b
+            else:
+                b = bias[i]  # held
+            limits[i] = value_out[i] = floor + b
+        return value_out, limits
 
 
 class OverloadDetector:
@@ -177,6 +226,8 @@ class OverloadDetector:
         Window grouping alarms into one incident (>= 0).
     """
 
+    status = PerSampleArray(np.int8)  # JointStatus per joint: a new array every sample
+
     def __init__(
         self,
         n: int,
@@ -196,53 +247,99 @@ class OverloadDetector:
         self.alarm = np.zeros(self.n, dtype=bool)
         self.status = np.full(self.n, JointStatus.UNOBSERVABLE, dtype=np.int8)
         self.incident = Incident.NONE
-        self._run = np.zeros(self.n, dtype=np.int64)
-        self._incident_joints = np.zeros(self.n, dtype=bool)
+        self._run = [0] * self.n  # observable samples over the limit, per joint
+        self._incident_joints = [False] * self.n
         self._incident_external = False
         self._incident_age = 0
+        self._alarm_arrays: dict[tuple[bool, ...], BoolArray] = {}  # one per value, to copy from
 
     def reset(self) -> None:
         """Clear every alarm and incident."""
         self.alarm[:] = False
         self.status[:] = JointStatus.UNOBSERVABLE
         self.incident = Incident.NONE
-        self._run[:] = 0
-        self._incident_joints[:] = False
+        self._run = [0] * self.n
+        self._incident_joints = [False] * self.n
         self._incident_external = False
         self._incident_age = 0
 
     def update(self, estimate: FloatArray, limits: FloatArray, observable: BoolArray) -> BoolArray:
-        """Advance one sample; returns the per-joint alarms (eq 10)."""
-        magnitude = np.abs(estimate)
-        over = observable & (magnitude > limits)
-        self._run = np.where(over, self._run + 1, np.where(observable, 0, self._run))
-        rising = ~self.alarm & (self._run >= self.persistence)
-        clearing = self.alarm & observable & (magnitude < self.release_ratio * limits)
-        self.alarm = (self.alarm | rising) & ~clearing
-        self.status = np.where(
-            observable,
-            np.where(self.alarm, JointStatus.OVERLOAD, JointStatus.NORMAL),
-            JointStatus.UNOBSERVABLE,
-        ).astype(np.int8)
-        self._classify(rising, estimate, limits)
-        return self.alarm
+        """Advance one sample; returns the per-joint alarms (eq 10).
 
-    def _classify(self, rising: BoolArray, estimate: FloatArray, limits: FloatArray) -> None:
-        if rising.any():
-            if self.incident == Incident.NONE or self._incident_age > self.window:
-                self._incident_joints[:] = False
-                self._incident_external = False
-                self._incident_age = 0
-            self._incident_joints |= rising
-        elif not self.alarm.any():
-            self.incident = Incident.NONE
-            self._incident_joints[:] = False
+        ``alarm`` and ``status`` are new arrays every sample (callers may keep
+        the previous ones).
+        """
+        try:
+            estimate, limits, observable = estimate.tolist(), limits.tolist(), observable.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            estimate, limits, observable = floats(estimate), floats(limits), flags(observable)
+        return self.advance(estimate, limits, observable)
+
+    def advance(
+        self, estimate: list[float], limits: list[float], observable: list[bool]
+    ) -> BoolArray:
+        """:meth:`update` on Python values, joint by joint."""
+        alarm = self.alarm.tolist()
+        run = self._run
+        persistence, release = self.persistence, self.release_ratio
+        rising = None  # joints whose alarm rises this sample, if any
+        status = [_S_UNOBSERVABLE] * self.n
+        for i, obs in enumerate(observable):
+            magnitude = abs(estimate[i])
+            limit = limits[i]
+            if obs:
+                run[i] = run[i] + 1 if magnitude > limit else 0
+            # The run of a joint in the band is held, and can still raise its alarm.
+            if not alarm[i] and run[i] >= persistence:
+                alarm[i] = True
+                rising = rising or [False] * self.n
+                rising[i] = True
+            elif alarm[i] and obs and magnitude < release * limit:
+                alarm[i] = False  # hysteresis: cleared below release_ratio * limit
+            if obs:
+                status[i] = _S_OVERLOAD if alarm[i] else _S_NORMAL
+        # A new array, copied from one kept per distinct value: copying a small
+        # array costs about half of building one from a list.
+        arr = self._alarm_arrays.get(key := tuple(alarm))
+        if arr is None:
+            arr = self._alarm_arrays[key] = np.array(alarm, dtype=bool)
+        self.alarm = arr.copy()
+        self._status_values, self._status_array = status, None  # the status array (PerSampleArray)
+        if rising is not None or True in alarm:
+            self._classify(rising, alarm, estimate, limits)
+        else:
+            # No incident going on.
+            self.incident = _I_NONE
+            self._incident_joints = [False] * self.n
             self._incident_external = False
             self._incident_age += 1
-            return
+        return self.alarm
+
+    def _classify(self, rising: list[bool] | None, alarm: list[bool], estimate: list[float],
+                  limits: list[float]) -> None:
+        """The incident while an alarm rises (``rising``) or is up."""
+        if rising is not None:
+            if self.incident == _I_NONE or self._incident_age > self.window:
+                self._incident_joints = [False] * self.n
+                self._incident_external = False
+                self._incident_age = 0
+            joints = self._incident_joints
+            for i, r in enumerate(rising):
+                if r:
+                    joints[i] = True
         # Friction cannot make the apparent load negative: at any time during
         # an incident, an alarmed joint below -limit means an external force.
-        self._incident_external |= bool(np.any(self.alarm & (estimate < -limits)))
-        several = int(self._incident_joints.sum()) >= 2
-        self.incident = Incident.COLLISION if several or self._incident_external else Incident.OVERLOAD
+        if not self._incident_external:
+            for i, a in enumerate(alarm):
+                if a and estimate[i] < -limits[i]:
+                    self._incident_external = True
+                    break
+        several = self._incident_joints.count(True) >= 2
+        self.incident = _I_COLLISION if several or self._incident_external else _I_OVERLOAD
         self._incident_age += 1
+
+
+# Members bound once: attribute access on an enum class is slow in the
+# per-sample code, and IntEnum members compare and convert as their ints.
+_S_NORMAL, _S_OVERLOAD, _S_UNOBSERVABLE = (int(s) for s in JointStatus)
+_I_NONE, _I_OVERLOAD, _I_COLLISION = Incident.NONE, Incident.OVERLOAD, Incident.COLLISION

@@ -24,7 +24,16 @@ from __future__ import annotations
 
 import numpy as np
 
-from observers.core import ControllerSample, FloatArray, LoadGain, LowVelocityBand, as_vector
+from observers.core import (
+    ControllerSample,
+    FloatArray,
+    LoadGain,
+    LowVelocityBand,
+    PerSampleArray,
+    as_vector,
+    floats,
+    matvec,
+)
 
 __all__ = ["DisturbanceObserver"]
 
@@ -58,6 +67,8 @@ class DisturbanceObserver:
     20.0
     """
 
+    gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
+
     def __init__(
         self,
         kd_rad_s: object,
@@ -79,6 +90,7 @@ class DisturbanceObserver:
         self.load_gain = load_gain
         self.band = band
         self.alpha = 1.0 - np.exp(-self.kd * self.sample_time_s)
+        self._alpha = self.alpha.tolist()
         self._initial = np.broadcast_to(np.asarray(initial_Nm, dtype=float), (n,)).copy()
         self.estimate = self._initial.copy()
         self.gain = np.zeros(n)
@@ -91,12 +103,37 @@ class DisturbanceObserver:
         self.observable = self.band.observable
 
     def step(self, sample: ControllerSample) -> FloatArray:
-        """Advance one sample; returns the load estimate (held in the band)."""
-        self.observable = self.band.update(sample.qdot)
-        self.gain = self.load_gain(sample.qdot)
-        torque = sample.inertia @ sample.tau_pid  # H(q) tau_PID of eq 12
-        ok = self.observable & (self.gain != 0.0)
-        raw = np.divide(torque, self.gain, out=np.zeros(self.n), where=ok)
-        # tauhat += alpha (F_L^-1 H tau_PID - tauhat), only where observable
-        self.estimate += np.where(ok, self.alpha * (raw - self.estimate), 0.0)
+        """Advance one sample; returns the load estimate (held in the band).
+
+        ``estimate`` is updated in place (the same array every sample);
+        ``gain`` and ``observable`` are new arrays.
+        """
+        self.advance(sample)
         return self.estimate
+
+    def advance(self, sample: ControllerSample) -> tuple[list[float], list[float], list[bool]]:
+        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists.
+
+        On Python floats, joint by joint; the sample is read once.
+        """
+        try:
+            qdot, H = sample.qdot.tolist(), sample.inertia.tolist()
+            tau_pid = sample.tau_pid.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            qdot, H, tau_pid = floats(sample.qdot), floats(sample.inertia), floats(sample.tau_pid)
+        observable = self.band.advance(qdot)
+        self.observable = self.band.observable
+        gain = self.load_gain.values(qdot)
+        self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
+        estimate = self.estimate.tolist()
+        if True in observable:
+            torque = matvec(H, tau_pid)  # H(q) tau_PID of eq 12
+            estimate_out = self.estimate
+            for i, alpha in enumerate(self._alpha):
+                g = gain[i]
+                if observable[i] and g != 0.0:
+                    # tauhat += alpha (F_L^-1 H tau_PID - tauhat) (eq 14, discretised);
+                    # held in the band.
+                    e = estimate[i]
+                    estimate[i] = estimate_out[i] = e + alpha * (torque[i] / g - e)
+        return estimate, gain, observable

@@ -8,6 +8,8 @@ import numpy as np
 
 from observers.core import BoolArray, ControllerSample, FloatArray
 from observers.detector import ConstantThreshold, EnvelopeThreshold, OverloadDetector
+from observers.dob import DisturbanceObserver
+from observers.pi import PIObserver
 
 __all__ = ["LoadEstimator", "LoadMonitor"]
 
@@ -40,6 +42,15 @@ class LoadMonitor:
         The ``tau_Lmax`` rule.
     detector:
         The decision logic.
+
+    Notes
+    -----
+    With this package's own estimator, threshold and detector classes, a step
+    hands their values from one to the next as Python lists (their
+    ``advance`` methods) instead of converting the arrays of their public
+    ``step``, ``limits`` and ``update`` at every hand-over; the arrays they
+    expose are the same.  Any other part (a subclass, another estimator) is
+    run through its public methods.
     """
 
     def __init__(
@@ -52,20 +63,66 @@ class LoadMonitor:
         if detector.n != estimator.n:
             raise ValueError(f"detector has {detector.n} joints, estimator {estimator.n}")
         self.name = name
-        self.estimator = estimator
-        self.threshold = threshold
-        self.detector = detector
+        self._estimator = estimator
+        self._threshold = threshold
+        self._detector = detector
+        self._bind()
         self.limits: FloatArray = np.zeros(estimator.n)
+
+    def _bind(self) -> None:
+        self._lists = (type(self._estimator) in _LIST_ESTIMATORS
+                       and type(self._threshold) in _LIST_THRESHOLDS
+                       and type(self._detector) is OverloadDetector)
+
+    @property
+    def estimator(self) -> LoadEstimator:
+        """The load observer."""
+        return self._estimator
+
+    @estimator.setter
+    def estimator(self, value: LoadEstimator) -> None:
+        self._estimator = value
+        self._bind()
+
+    @property
+    def threshold(self) -> ConstantThreshold | EnvelopeThreshold:
+        """The ``tau_Lmax`` rule."""
+        return self._threshold
+
+    @threshold.setter
+    def threshold(self, value: ConstantThreshold | EnvelopeThreshold) -> None:
+        self._threshold = value
+        self._bind()
+
+    @property
+    def detector(self) -> OverloadDetector:
+        """The decision logic."""
+        return self._detector
+
+    @detector.setter
+    def detector(self, value: OverloadDetector) -> None:
+        self._detector = value
+        self._bind()
 
     def reset(self) -> None:
         """Reset estimator, threshold state and detector."""
-        self.estimator.reset()
-        self.threshold.reset()
-        self.detector.reset()
+        self._estimator.reset()
+        self._threshold.reset()
+        self._detector.reset()
 
     def step(self, sample: ControllerSample) -> BoolArray:
         """Advance one sample; returns the alarms."""
-        est = self.estimator.step(sample)
-        observable = self.estimator.observable
-        self.limits = self.threshold.limits(sample, self.estimator.gain, observable)
-        return self.detector.update(est, self.limits, observable)
+        if self._lists:
+            estimate, gain, observable = self._estimator.advance(sample)  # type: ignore[attr-defined]
+            self.limits, limits = self._threshold.advance(sample, gain, observable)
+            return self._detector.advance(estimate, limits, observable)
+        est = self._estimator.step(sample)
+        observable = self._estimator.observable
+        self.limits = self._threshold.limits(sample, self._estimator.gain, observable)
+        return self._detector.update(est, self.limits, observable)
+
+
+# The parts whose values a step hands over as lists (exact types: a subclass
+# may override the public methods).
+_LIST_ESTIMATORS = (DisturbanceObserver, PIObserver)
+_LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold)

@@ -26,18 +26,36 @@ about 1e6, so adding small numbers to large absolute angles would put their
 last digit (4e-16 rad at 3 rad) into the estimate.  The chain's position
 block feeds only itself, so ``G_c`` acts on ``dq`` in place of ``q_hat`` and
 returns ``q_hat+ - q``.
+
+Everything around that product -- the band, ``F_L``, the cell lookup, the
+change of coordinates -- works on Python floats joint by joint: on two or
+three joints a numpy call costs more than its arithmetic.  The product itself
+stays one numpy call on preallocated buffers (a 3n x 6n matrix is where numpy
+pays), so it is the same call on the same numbers as before.
 """
 
 from __future__ import annotations
 
 import json
 import math
+from bisect import bisect_right
+from itertools import chain
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from observers.core import BoolArray, ControllerSample, FloatArray, LoadGain, LowVelocityBand
+from observers.core import (
+    BoolArray,
+    ControllerSample,
+    FloatArray,
+    LoadGain,
+    LowVelocityBand,
+    PerSampleArray,
+    divide,
+    floats,
+    matvec,
+)
 
 __all__ = ["GAINS_SCHEMA_VERSION", "ArtifactError", "PIObserver", "load_gains"]
 
@@ -57,10 +75,6 @@ def load_gains(path: str | Path) -> dict[str, Any]:
         raise ArtifactError(f"{path}: not a readable gains file ({exc})") from exc
 
 
-def _wrap(angle: float) -> float:
-    return (angle + math.pi) % _TWO_PI - math.pi
-
-
 class _Axis:
     """Interval lookup with hysteresis at the borders."""
 
@@ -70,24 +84,29 @@ class _Axis:
         self.h = hysteresis
         self.periodic = periodic
         self.last = len(self.bp) - 2
+        self.count = self.last + 1  # intervals
+        # The widened bounds of every interval, once, as Python floats (the
+        # same expressions locate() used to evaluate every sample).
+        edges = zip(self.bp[:-1].tolist(), self.bp[1:].tolist(), self.width.tolist(), strict=True)
+        self.bounds = [(lo - self.h * w, hi + self.h * w) for lo, hi, w in edges]
+        self._bp = self.bp.tolist()
 
     def locate(self, value: float, current: int) -> tuple[int, bool]:
         """``(interval, in_range)``; keeps ``current`` while inside its widened bounds."""
         if current >= 0:
-            lo = self.bp[current] - self.h * self.width[current]
-            hi = self.bp[current + 1] + self.h * self.width[current]
+            lo, hi = self.bounds[current]
             if lo <= value <= hi or (
                 self.periodic and (lo <= value - _TWO_PI <= hi or lo <= value + _TWO_PI <= hi)
             ):
                 return current, True
-        i = int(np.searchsorted(self.bp, value, side="right")) - 1
+        i = bisect_right(self._bp, value) - 1  # numpy.searchsorted(bp, value, "right") - 1
         if 0 <= i <= self.last:
             return i, True
         return (0 if i < 0 else self.last), False
 
 
 class _Cell:
-    __slots__ = ("G", "index", "out", "z")
+    __slots__ = ("G", "index")
 
     def __init__(self, record: dict[str, Any], n: int) -> None:
         self.index = int(record["index"])
@@ -99,8 +118,20 @@ class _Cell:
             )
         if not np.all(np.isfinite(self.G)):
             raise ArtifactError(f"cell {self.index}: non-finite gains")
-        self.z = np.zeros(6 * n)
-        self.out = np.zeros(3 * n)
+
+
+def _whole(value: Any) -> int | None:
+    """``value`` as an int if it equals one (as a dict key it then matches that int)."""
+    try:
+        i = int(value)
+    except (TypeError, ValueError, OverflowError):
+        return None
+    return i if i == value else None
+
+
+def _all_finite(*vectors: list[float]) -> bool:
+    """Every number of every vector finite, checked one by one."""
+    return all(map(math.isfinite, chain(*vectors)))
 
 
 class PIObserver:
@@ -137,6 +168,8 @@ class PIObserver:
     ArtifactError
         On a schema version, spec hash, sample time or shape mismatch.
     """
+
+    gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
 
     def __init__(
         self,
@@ -197,8 +230,9 @@ class PIObserver:
                 tuple((s["sign"], s["index"]) for s in rec["speed"]),
             )
             self._cells[key] = _Cell(rec, n)
-        self._q_ref = np.zeros(n)  # the last measured positions
-        self._dq = np.zeros(n)  # q_hat - q_ref
+        self._lookup = self._cell_codes()
+        self._q_ref = [0.0] * n  # the last measured positions
+        self._dq = [0.0] * n  # q_hat - q_ref
         self.v_hat = np.zeros(n)
         self.estimate = np.zeros(n)
         self.disturbance = np.zeros(n)  # band joints' friction torque, Nm
@@ -212,28 +246,70 @@ class PIObserver:
         self._speed_idx = [-1] * n
         if self.schedule_floor.shape != (n,) or not np.all(self.schedule_floor > 0):
             raise ArtifactError("gains file schedule_floor_rad_s: expected n positive speeds")
-        self._f = np.zeros(n)
-        self._tau = np.zeros(n)
-        self._xi = np.zeros(n)
-        self._was_observable = np.zeros(n, dtype=bool)
+        self._floor = self.schedule_floor.tolist()
+        # The step's buffers: [dq; v_hat; xi_tau; u; y - C xi] and xi+.
+        self._z = np.zeros(6 * n)
+        self._out = np.zeros(3 * n)
+        self._was_observable = [False] * n
         self._started = False
+
+    def _cell_codes(self) -> dict[int, _Cell]:
+        """The cells by an integer code of what the lookup finds, built once.
+
+        A cell's key is (observable joints, configuration intervals, (sign,
+        interval) per observable joint); the code packs the configuration
+        intervals and, per joint, 0 in the band or ``1 + interval`` (``+``) or
+        ``1 + count + interval`` (``-``) in mixed radix, like the lookup key
+        of observer.c.
+        A record the lookup can never produce (an index outside its axis, a
+        sign other than +-1, joints out of order) gets no code: it could not
+        be found before either.
+        """
+        n = self.n
+        codes: dict[int, _Cell] = {}
+        for (obs, config, speed), cell in self._cells.items():
+            joints = [_whole(j) for j in obs]
+            if (not joints or None in joints or joints != sorted(set(joints))
+                    or not 0 <= joints[0] <= joints[-1] < n or len(config) != n - 1
+                    or len(speed) != len(joints)):
+                continue
+            code = 0
+            for axis, i in zip(self._config_axes, config, strict=True):
+                i = _whole(i)
+                if i is None or not 0 <= i <= axis.last:
+                    break
+                code = code * axis.count + i
+            else:
+                per_joint = dict(zip(joints, speed, strict=True))
+                for j, axis in enumerate(self._speed_axes):
+                    if j not in per_joint:
+                        code = code * (2 * axis.count + 1)
+                        continue
+                    sign, i = per_joint[j]  # (sign, interval), as __init__ made the key
+                    i = _whole(i)
+                    if sign not in (1, -1) or i is None or not 0 <= i <= axis.last:
+                        break
+                    code = code * (2 * axis.count + 1) + 1 + i + (0 if sign == 1 else axis.count)
+                else:
+                    codes[code] = cell
+        return codes
 
     @property
     def q_hat(self) -> FloatArray:
         """Position estimate (rad)."""
-        return self._q_ref + self._dq
+        return np.array([r + d for r, d in zip(self._q_ref, self._dq, strict=True)])
 
-    def _sync(self, q: FloatArray, qdot: FloatArray) -> None:
+    def _sync(self, q: list[float], qdot: list[float]) -> None:
         """Motion states onto the measurements."""
-        self._q_ref[:] = q
-        self._dq[:] = 0.0
+        self._q_ref = q
+        self._dq = [0.0] * self.n
         self.v_hat[:] = qdot
 
     def reset(self) -> None:
         """Forget the state; the next sample re-initialises the motion states."""
         self.estimate[:] = 0.0
         self.disturbance[:] = 0.0
-        self._was_observable[:] = False
+        self._was_observable = [False] * self.n
         self.band.reset()
         self.observable = self.band.observable
         self._config_idx = [-1] * (self.n - 1)
@@ -241,91 +317,157 @@ class PIObserver:
         self._started = False
         self.cell = -1
 
-    def _to_torque(self, inertia: FloatArray) -> None:
-        """``xi_tau = H^-1 (F~ tau~)`` into its buffer (``F~`` in ``_f``, ``tau~`` in ``_tau``)."""
-        rhs = self._f * self._tau
-        if self.n == 2:
-            a, b, c, d = inertia[0, 0], inertia[0, 1], inertia[1, 0], inertia[1, 1]
-            inv_det = 1.0 / (a * d - b * c)
-            self._xi[0] = (d * rhs[0] - b * rhs[1]) * inv_det
-            self._xi[1] = (a * rhs[1] - c * rhs[0]) * inv_det
-        else:
-            self._xi[:] = np.linalg.solve(inertia, rhs)
+    def _find_cell(self, q: list[float], qdot: list[float], observable: list[bool]) -> _Cell | None:
+        """The cell of this sample, with hysteresis on every axis; sets ``in_range``.
+
+        Most samples stay in their cell: each axis first checks the widened
+        bounds of its current interval inline and asks :meth:`_Axis.locate`
+        only when the value left them.  The intervals found are packed into
+        the code of :meth:`_cell_codes`.
+        """
+        in_range = True
+        code = 0
+        config_idx = self._config_idx
+        for a, axis in enumerate(self._config_axes):
+            # The angle wrapped to [-pi, pi) (Python's % takes the divisor's sign).
+            value = (q[a + 1] + math.pi) % _TWO_PI - math.pi
+            i = config_idx[a]
+            if i < 0 or not axis.bounds[i][0] <= value <= axis.bounds[i][1]:
+                i, ok = axis.locate(value, i)
+                config_idx[a] = i
+                in_range = in_range and ok
+            code = code * axis.count + i
+        speed_idx = self._speed_idx
+        for j, axis in enumerate(self._speed_axes):
+            code *= 2 * axis.count + 1
+            if observable[j]:
+                v = qdot[j]
+                value = abs(v)
+                i = speed_idx[j]
+                if i < 0 or not axis.bounds[i][0] <= value <= axis.bounds[i][1]:
+                    i, ok = axis.locate(value, i)
+                    speed_idx[j] = i
+                    in_range = in_range and ok
+                code += 1 + i + (0 if v > 0 else axis.count)
+        self.in_range = in_range
+        return self._lookup.get(code)
 
     def step(self, sample: ControllerSample) -> FloatArray:
-        """Advance one sample; returns the load estimate (Nm)."""
-        q, qdot, u, H = sample.q, sample.qdot, sample.u, sample.inertia
-        self.valid = bool(
-            np.all(np.isfinite(q)) and np.all(np.isfinite(qdot)) and np.all(np.isfinite(u))
-            and np.all(np.isfinite(H))
-        )
+        """Advance one sample; returns the load estimate (Nm).
+
+        ``estimate``, ``disturbance`` and ``v_hat`` are updated in place (the
+        same arrays every sample); ``gain`` and ``observable`` are new arrays.
+        """
+        self.advance(sample)
+        return self.estimate
+
+    def advance(self, sample: ControllerSample) -> tuple[list[float], list[float], list[bool]]:
+        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists."""
+        try:
+            q, qdot, u = sample.q.tolist(), sample.qdot.tolist(), sample.u.tolist()
+            H = sample.inertia.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            q, qdot, u = floats(sample.q), floats(sample.qdot), floats(sample.u)
+            H = floats(sample.inertia)
+        # A sum with an infinity or a NaN in it is not finite, so a finite sum
+        # proves every input finite; only a sum of finite inputs that
+        # overflows needs the check one by one.
+        total = sum([*q, *qdot, *u]) + sum(map(sum, H))
+        self.valid = math.isfinite(total) or _all_finite(q, qdot, u, *H)
         if not self.valid:
-            return self.estimate
-        self.observable = observable = self.band.update(qdot)
-        self.gain = self.load_gain(qdot)
-        # F_L at max(|q'|, 5 qs): the scheduled gain of the torque coordinates.
-        scheduled = self.load_gain(np.where(np.abs(qdot) < self.schedule_floor,
-                                            np.copysign(self.schedule_floor, qdot), qdot))
-        # A joint entering the band hands its modelled load friction to its
-        # disturbance state; a joint leaving it drops the disturbance.
-        entering = self._was_observable & ~observable
-        self.disturbance[:] = np.where(
-            observable, 0.0, np.where(entering, scheduled * self.estimate, self.disturbance)
-        )
-        self._was_observable[:] = observable
+            return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
+        n = self.n
+        observable = self.band.advance(qdot)
+        self.observable = self.band.observable
+        gain = self.load_gain.values(qdot)
+        self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
+        estimate = self.estimate.tolist()
+        disturbance = self.disturbance.tolist()
+        was_observable = self._was_observable
+        self._was_observable = observable
+        # Per joint: the scheduled gain F~ (1 for band joints) and F~ tau~.
+        f = [1.0] * n
+        rhs = [0.0] * n
+        any_observable = False
+        for j, floor in enumerate(self._floor):
+            if observable[j] or was_observable[j]:
+                # F_L at max(|q'|, 5 qs): the scheduled gain of the torque
+                # coordinates.  At or above the floor it is the gain itself (the
+                # same expression of the same speed).
+                v = qdot[j]
+                if abs(v) < floor:
+                    scheduled = self.load_gain.value(j, math.copysign(floor, v))
+                else:
+                    scheduled = gain[j]
+            if observable[j]:
+                any_observable = True
+                disturbance[j] = 0.0  # a joint leaving the band drops its disturbance
+                f[j] = scheduled
+                rhs[j] = scheduled * estimate[j]
+            else:
+                if was_observable[j]:
+                    # A joint entering the band hands its modelled load friction
+                    # to its disturbance state.
+                    disturbance[j] = scheduled * estimate[j]
+                rhs[j] = disturbance[j]  # 1.0 * disturbance
         if not self._started:
             self._sync(q, qdot)
             self._started = True
-        obs = tuple(int(j) for j in np.flatnonzero(observable))
-        if not obs:
+        if not any_observable:
             # Nothing to estimate: keep the motion states on the measurements.
+            self.disturbance[:] = disturbance
             self._sync(q, qdot)
             self.cell = -1
             self.in_range = True
             self.has_gain = True
-            return self.estimate
-        in_range = True
-        config = []
-        for a, axis in enumerate(self._config_axes):
-            i, ok = axis.locate(_wrap(float(q[a + 1])), self._config_idx[a])
-            self._config_idx[a] = i
-            config.append(i)
-            in_range &= ok
-        speed = []
-        for j in obs:
-            i, ok = self._speed_axes[j].locate(abs(float(qdot[j])), self._speed_idx[j])
-            self._speed_idx[j] = i
-            speed.append((1 if qdot[j] > 0 else -1, i))
-            in_range &= ok
-        self.in_range = in_range
-        cell = self._cells.get((obs, tuple(config), tuple(speed)))
+            return estimate, gain, observable
+        cell = self._find_cell(q, qdot, observable)
         if cell is None:
             # No certified gain here: hold the loads, keep the motion states on
             # the measurements so that the next certified cell starts clean.
+            self.disturbance[:] = disturbance
             self.has_gain = False
             self.cell = -1
             self._sync(q, qdot)
-            return self.estimate
+            return estimate, gain, observable
         self.has_gain = True
         self.cell = cell.index
-        np.copyto(self._f, np.where(observable, scheduled, 1.0))
-        np.copyto(self._tau, np.where(observable, self.estimate, self.disturbance))
-        self._to_torque(H)  # xi_tau = M tau~
-        n = self.n
-        z = cell.z
-        # dq = q_hat - q = (q_ref - q) + dq_pred: the measured step is exact.
-        np.subtract(self._q_ref, q, out=z[:n])
-        z[:n] += self._dq
-        z[n : 2 * n] = self.v_hat
-        z[2 * n : 3 * n] = self._xi
-        z[3 * n : 4 * n] = u
-        np.negative(z[:n], out=z[4 * n : 5 * n])  # q - q_hat
-        np.subtract(qdot, self.v_hat, out=z[5 * n :])
-        np.dot(cell.G, z, out=cell.out)  # xi+ = [A_d, B_d, L_d] [xi; u; y - C xi]
-        self._q_ref[:] = q
-        self._dq[:] = cell.out[:n]  # q_hat+ - q
-        self.v_hat[:] = cell.out[n : 2 * n]
-        new = (H @ cell.out[2 * n :]) / self._f  # tau~ = diag(F~)^-1 H xi_tau
-        np.copyto(self.estimate, new, where=observable)
-        np.copyto(self.disturbance, new, where=~observable)
-        return self.estimate
+        # xi_tau = M tau~ = H^-1 (F~ tau~): Cramer's rule on two joints, else LAPACK.
+        if n == 2:
+            (a, b), (c, d) = H
+            det = a * d - b * c
+            inv_det = 1.0 / det if det else divide(1.0, det)
+            xi = [(d * rhs[0] - b * rhs[1]) * inv_det, (a * rhs[1] - c * rhs[0]) * inv_det]
+        else:
+            xi = np.linalg.solve(sample.inertia, np.array(rhs)).tolist()
+        # z = [dq; v_hat; xi_tau; u; y - C xi], with dq = q_hat - q =
+        # (q_ref - q) + dq_pred: the measured step is exact.
+        v_hat = self.v_hat.tolist()
+        q_ref, dq_pred = self._q_ref, self._dq
+        dq = [0.0] * n
+        neg_dq = [0.0] * n
+        innovation = [0.0] * n
+        for j, v in enumerate(v_hat):
+            e = (q_ref[j] - q[j]) + dq_pred[j]
+            dq[j] = e
+            neg_dq[j] = -e  # q - q_hat
+            innovation[j] = qdot[j] - v
+        self._z[:] = [*dq, *v_hat, *xi, *u, *neg_dq, *innovation]
+        cell.G.dot(self._z, out=self._out)  # xi+ = [A_d, B_d, L_d] [xi; u; y - C xi]
+        out = self._out.tolist()
+        self._q_ref = q
+        self._dq = out[:n]  # q_hat+ - q
+        # tau~ = diag(F~)^-1 H xi_tau: the loads of observable joints, the
+        # disturbances of the others.  Written element by element: on a few
+        # joints that is cheaper than a slice assignment.
+        estimate_out, disturbance_out, v_hat_out = self.estimate, self.disturbance, self.v_hat
+        for i, t in enumerate(matvec(H, out[2 * n :])):
+            v_hat_out[i] = out[n + i]
+            fi = f[i]
+            value = t / fi if fi else divide(t, fi)
+            if observable[i]:
+                estimate[i] = estimate_out[i] = value
+                disturbance_out[i] = 0.0
+            else:
+                disturbance_out[i] = value
+        return estimate, gain, observable
