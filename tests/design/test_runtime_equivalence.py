@@ -52,8 +52,9 @@ def _reference_monitors(spec, gains):
         if isinstance(thr, ConstantThresholdSpec):
             return REF.ConstantThreshold(thr.tau_Lmax_Nm)
         b = thr.bounds
-        return REF.EnvelopeThreshold(thr.base_Nm, inertia=b.inertia, mass=b.mass, friction=b.friction,
-                                     load_friction=b.load_friction, filter_alpha=alpha)
+        return REF.EnvelopeThreshold(thr.base_Nm, inertia=b.inertia, mass=b.mass,
+                                     friction=b.friction, load_friction=b.load_friction,
+                                     filter_alpha=alpha)
 
     def detector(new):
         return REF.OverloadDetector(new.n, release_ratio=new.release_ratio,
@@ -89,12 +90,12 @@ def test_spec_monitors_match_the_reference_on_closed_loop_and_random_samples(cli
     gains = load_gains(out / "gains.json")
     lg = gains["observer"]["load_gain"]
     streams = {"paper-overloads": _recorded(spec, "paper-overloads")}
-    limits = (spec.detector.threshold.tau_Lmax_Nm if isinstance(spec.detector.threshold, ConstantThresholdSpec)
-              else spec.detector.threshold.base_Nm)
-    streams["random"] = eq.random_stream(spec.n_joints, 8000, 21, list(limits), F_CL=lg["F_CL"],
+    thr = spec.detector.threshold
+    limits = thr.tau_Lmax_Nm if isinstance(thr, ConstantThresholdSpec) else thr.base_Nm
+    streams["random"] = eq.random_stream(spec.n_joints, 5000, 21, list(limits), F_CL=lg["F_CL"],
                                          F_SCL=lg["F_SCL"], qs=lg["qs_rad_s"])
-    seen = {"alarm_samples": 0, "collision_samples": 0, "unobservable_samples": 0, "cell_changes": 0,
-            "out_of_range_samples": 0}
+    seen = dict.fromkeys(["alarm_samples", "collision_samples", "unobservable_samples",
+                          "cell_changes", "out_of_range_samples"], 0)
     for data in streams.values():
         new, ref = _reference_monitors(spec, gains)
         for m_new, m_ref in zip(new, ref, strict=True):

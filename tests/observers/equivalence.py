@@ -19,6 +19,7 @@ design stack).  The tests load this file by path, as they load
 from __future__ import annotations
 
 import importlib.util
+import itertools
 import math
 import sys
 from pathlib import Path
@@ -113,8 +114,8 @@ def synthetic_gains(
     n_config = len(config_breakpoints) - 1
     for pattern in range(1, 1 << n):
         obs = [j for j in range(n) if pattern >> j & 1]
-        configs = np.array(np.meshgrid(*[range(n_config)] * (n - 1), indexing="ij")).reshape(n - 1, -1).T
-        speeds = np.array(np.meshgrid(*[range(len(codes))] * len(obs), indexing="ij")).reshape(len(obs), -1).T
+        configs = itertools.product(range(n_config), repeat=n - 1)
+        speeds = list(itertools.product(range(len(codes)), repeat=len(obs)))
         for config in configs:
             for speed in speeds:
                 index += 1
@@ -152,7 +153,8 @@ def synthetic_gains(
             "hysteresis": 0.02,
         },
         "detector": {
-            "threshold": threshold or {"kind": "constant", "tau_Lmax_Nm": [30.0 - 5.0 * j for j in range(n)]},
+            "threshold": threshold or {"kind": "constant",
+                                       "tau_Lmax_Nm": [30.0 - 5.0 * j for j in range(n)]},
             "release_ratio": 0.9,
             "persistence_samples": 3,
             "collision_window_samples": 20,
@@ -174,21 +176,23 @@ def monitors(runtime: Any, gains: dict[str, Any], *, envelope: bool) -> list[Any
 
     def band() -> Any:
         b = obs["band"]
-        return runtime.LowVelocityBand.from_seconds(b["enter_rad_s"], b["exit_rad_s"], b["exit_dwell_s"], ts)
+        return runtime.LowVelocityBand.from_seconds(b["enter_rad_s"], b["exit_rad_s"],
+                                                    b["exit_dwell_s"], ts)
 
     def threshold(alpha: np.ndarray) -> Any:
         if not envelope:
             return runtime.ConstantThreshold(det["threshold"]["tau_Lmax_Nm"])
-        return runtime.EnvelopeThreshold([10.0 + 2.0 * j for j in range(n)], inertia=0.05, mass=0.04,
-                                         friction=0.1, load_friction=0.05, filter_alpha=alpha)
+        return runtime.EnvelopeThreshold([10.0 + 2.0 * j for j in range(n)], inertia=0.05,
+                                         mass=0.04, friction=0.1, load_friction=0.05,
+                                         filter_alpha=alpha)
 
     def detector() -> Any:
         return runtime.OverloadDetector(n, release_ratio=det["release_ratio"],
                                         persistence_samples=det["persistence_samples"],
                                         collision_window_samples=det["collision_window_samples"])
 
-    dob = runtime.DisturbanceObserver(obs["dob_kd_rad_s"], ts,
-                                      runtime.LoadGain(lg["F_CL"], lg["F_SCL"], lg["qs_rad_s"]), band())
+    load_gain = runtime.LoadGain(lg["F_CL"], lg["F_SCL"], lg["qs_rad_s"])
+    dob = runtime.DisturbanceObserver(obs["dob_kd_rad_s"], ts, load_gain, band())
     pi = runtime.PIObserver(gains, sample_time_s=ts)
     pi_alpha = np.full(n, 1.0 - np.exp(-det["envelope_filter_rate_rad_s"] * ts))
     return [runtime.LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
@@ -277,6 +281,38 @@ def random_stream(n: int, N: int, seed: int, limits: list[float], *, F_CL: list[
     }
 
 
+def cell_sweep(gains: dict[str, Any], hold: int = 25) -> dict[str, np.ndarray]:
+    """Samples that visit the centre of every cell of a gains file in turn.
+
+    Each record's state is held for ``hold`` samples (longer than the band's
+    dwell): its observable joints at the middle of their speed interval with
+    their sign, the others at rest, the configuration at the middle of its
+    intervals.
+    """
+    n = int(gains["n_joints"])
+    part = gains["partition"]
+    config_bp = [a["breakpoints_rad"] for a in part["configuration"]]
+    speed_bp = [a["breakpoints_rad_s"] for a in part["speed"]]
+    rows = []
+    for rec in gains["cells"]:
+        q = np.zeros(n)
+        for a, i in enumerate(rec["config_index"]):
+            i = min(max(int(i), 0), len(config_bp[a]) - 2)
+            q[a + 1] = 0.5 * (config_bp[a][i] + config_bp[a][i + 1])
+        v = np.zeros(n)
+        for j, entry in zip(rec["observable"], rec["speed"], strict=False):
+            bp = speed_bp[int(j) - 1]
+            i = min(max(int(entry["index"]), 0), len(bp) - 2)
+            v[int(j) - 1] = (1.0 if entry["sign"] > 0 else -1.0) * 0.5 * (bp[i] + bp[i + 1])
+        rows += [(q, v)] * hold
+    N = len(rows)
+    q = np.array([r[0] for r in rows])
+    v = np.array([r[1] for r in rows])
+    zeros = np.zeros((N, n))
+    return {"q": q, "qdot": v, "qdd_d": zeros, "tau_pid": zeros, "u": zeros, "inertia": inertia(q),
+            "coriolis": zeros, "gravity": zeros, "static_friction": zeros}
+
+
 # ------------------------------------------------------------------ comparison
 def _pi_flags(est: Any) -> tuple[Any, ...]:
     return (bool(est.valid), bool(est.in_range), bool(est.has_gain), int(est.cell))
@@ -334,8 +370,11 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
         assert np.array_equal(finite, np.isfinite(a)), f"{name}: non-finite values differ"
         assert np.array_equal(np.isnan(a), np.isnan(b)), f"{name}: NaNs differ"
         assert np.array_equal(a[~finite], b[~finite], equal_nan=True), f"{name}: infinities differ"
-        scale = max(1.0, float(np.abs(b[finite]).max())) if finite.any() else 1.0
-        deviations[name] = float(np.abs(a[finite] - b[finite]).max() / scale) if finite.any() else 0.0
+        if not finite.any():
+            deviations[name] = 0.0
+            continue
+        scale = max(1.0, float(np.abs(b[finite]).max()))
+        deviations[name] = float(np.abs(a[finite] - b[finite]).max() / scale)
     deviations["samples"] = N
     for name in ("alarm", "incident"):
         deviations[f"{name}_samples"] = int(np.count_nonzero(np.array(rec["ref"][name])))
@@ -346,6 +385,7 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
         deviations["out_of_range_samples"] = int(np.count_nonzero(flags[:, 1] == 0))
         deviations["no_gain_samples"] = int(np.count_nonzero(flags[:, 2] == 0))
         deviations["cell_changes"] = int(np.count_nonzero(np.diff(flags[:, 3]) != 0))
+        deviations["cells_found"] = sorted(set(flags[:, 3].tolist()) - {-1})
     return deviations
 
 

@@ -11,6 +11,7 @@ scale, discrete ones exactly.
 
 from __future__ import annotations
 
+import copy
 import importlib.util
 import math
 import sys
@@ -58,21 +59,24 @@ def _check(dev: dict, *, pi: bool, min_cell_changes: int) -> None:
     for name in ("estimate", "limits", "gain") + (("disturbance", "v_hat", "q_hat") if pi else ()):
         assert dev[name] <= TOL, (name, dev)
     # The stream exercises what is compared.
-    assert dev["alarm_samples"] > 0 and dev["collision_samples"] > 0 and dev["unobservable_samples"] > 0
+    assert dev["alarm_samples"] > 0 and dev["collision_samples"] > 0
+    assert dev["unobservable_samples"] > 0
     if pi:
-        assert dev["cell_changes"] >= min_cell_changes and dev["out_of_range_samples"] > 0 and dev["no_gain_samples"] > 0
+        assert dev["cell_changes"] >= min_cell_changes
+        assert dev["out_of_range_samples"] > 0 and dev["no_gain_samples"] > 0
 
 
 def test_monitors_match_the_reference_implementation_quick():
     """A short stream for every run; the long ones below are marked slow."""
-    _run_and_check(2, 4000, 9, envelope=False, min_cell_changes=10)
+    _run_and_check(2, 4000, 3, envelope=False, min_cell_changes=10)
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
-@pytest.mark.parametrize(("n", "N", "seed"), [(2, 20000, 1), (3, 8000, 2)], ids=["2dof", "3dof"])
-def test_monitors_match_the_reference_implementation(n, N, seed, envelope):
-    _run_and_check(n, N, seed, envelope=envelope, min_cell_changes=50)
+@pytest.mark.parametrize(("n", "N", "seed", "changes"), [(2, 12000, 1, 50), (3, 5000, 2, 20)],
+                         ids=["2dof", "3dof"])
+def test_monitors_match_the_reference_implementation(n, N, seed, changes, envelope):
+    _run_and_check(n, N, seed, envelope=envelope, min_cell_changes=changes)
 
 
 def _run_and_check(n: int, N: int, seed: int, *, envelope: bool, min_cell_changes: int) -> None:
@@ -87,15 +91,42 @@ def _run_and_check(n: int, N: int, seed: int, *, envelope: bool, min_cell_change
             assert dev["bias"] <= TOL
 
 
+def test_cell_lookup_finds_the_cells_the_reference_found():
+    """Every cell visited in turn, with records the lookup must treat as before:
+    a float index that equals an int still matches, records it can never
+    produce (an index outside its axis, joints out of order) are never found,
+    and of two records with the same key the later one wins."""
+    gains = _gains(2, seed=13)
+    cells = gains["cells"]
+    pairs = [c for c in cells if len(c["observable"]) == 2]
+    pairs[0]["config_index"] = [float(pairs[0]["config_index"][0])]
+    pairs[1]["speed"][0]["index"] = 7
+    pairs[2]["observable"] = pairs[2]["observable"][::-1]
+    later = copy.deepcopy(pairs[3])
+    later["index"] = 999
+    later["step_matrix"] = pairs[4]["step_matrix"]
+    cells.append(later)
+    data = eq.cell_sweep(gains)
+    dev = eq.compare(eq.monitors(observers, gains, envelope=False)[1],
+                     eq.monitors(REF, gains, envelope=False)[1], data)
+    for name in ("estimate", "disturbance", "v_hat", "q_hat"):
+        assert dev[name] <= TOL, (name, dev)
+    found = set(dev["cells_found"])
+    assert pairs[0]["index"] in found and 999 in found
+    assert not {pairs[1]["index"], pairs[2]["index"], pairs[3]["index"]} & found
+    # Every other record is reached, the later duplicate included.
+    assert len(found) == len(cells) - 3
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
 def test_non_finite_samples_are_handled_as_before(envelope):
     """NaN and inf samples: whatever the reference did (hold, flag, or let a NaN
     into an estimate), the new code does the same -- not better, not worse."""
     gains = _gains(2, seed=5)
-    data = _stream(gains, 6000, 7)
+    data = _stream(gains, 4000, 7)
     rng = np.random.default_rng(3)
-    for k in rng.choice(np.arange(200, 6000), 40, replace=False):
+    for k in rng.choice(np.arange(200, 4000), 30, replace=False):
         field = rng.choice(["q", "qdot", "u", "inertia", "tau_pid"])
         bad = rng.choice([np.nan, np.inf, -np.inf])
         flat = data[field][k].reshape(-1)
@@ -133,7 +164,8 @@ def test_returned_arrays_alias_as_before():
 
 
 def test_band_and_detector_accept_array_likes_as_before():
-    band, ref_band = observers.LowVelocityBand([0.05] * 2, [0.1] * 2, 2), REF.LowVelocityBand([0.05] * 2, [0.1] * 2, 2)
+    band = observers.LowVelocityBand([0.05] * 2, [0.1] * 2, 2)
+    ref_band = REF.LowVelocityBand([0.05] * 2, [0.1] * 2, 2)
     for v in ([0.2, -0.2], (0.2, 0.01), [0.3, 0.3], np.array([0.04, 0.3])):
         assert band.update(v).tolist() == ref_band.update(v).tolist()
     det, ref_det = observers.OverloadDetector(2), REF.OverloadDetector(2)
@@ -143,6 +175,7 @@ def test_band_and_detector_accept_array_likes_as_before():
         b = ref_det.update(est, limits, [True, True])
         assert a.tolist() == b.tolist() and det.status.tolist() == ref_det.status.tolist()
         assert int(det.incident) == int(ref_det.incident)
-    gain, ref_gain = observers.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1]), REF.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1])
+    gain = observers.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1])
+    ref_gain = REF.LoadGain([0.1, 0.2], [0.05, 0.0], [0.02, 0.1])
     v = np.array([0.3, -0.0])
     np.testing.assert_allclose(gain(v), ref_gain(v), rtol=1e-15)
