@@ -8,9 +8,10 @@ three joints.  At that size a numpy call costs far more than its arithmetic
 (about a microsecond, against tens of nanoseconds for a float operation), so
 the per-sample code works on Python floats and lists: it reads each input
 array once (``tolist``), computes joint by joint, and writes each output
-array once.  The arrays of the public API are kept as they were: arrays
-updated in place stay the same objects, arrays that were new every sample
-still are.
+array once -- or, for outputs nobody may read (:class:`PerSampleArray`),
+builds it when it is read.  The arrays of the public API are kept as they
+were: arrays updated in place stay the same objects, arrays that were new
+every sample still are.
 """
 
 from __future__ import annotations
@@ -267,11 +268,11 @@ class LowVelocityBand:
             # A comparison with NaN is false and ``< inf`` excludes infinities:
             # a non-finite speed is never above exit, nor outside the band.
             speed = abs(qdot[j])
-            run[j] = run[j] + 1 if exit_ < speed < _INF else 0
+            r = run[j] = run[j] + 1 if exit_ < speed < _INF else 0
             if observable[j]:
                 observable[j] = enter <= speed < _INF  # into the band at once below enter
             else:
-                observable[j] = run[j] >= dwell  # out of it after dwell samples above exit
+                observable[j] = r >= dwell  # out of it after dwell samples above exit
         # A new array, copied from one kept per distinct value: flags and
         # statuses take few values (2^n, 3^n), and copying a small array costs
         # about half of building one from a list.

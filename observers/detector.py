@@ -285,19 +285,24 @@ class OverloadDetector:
         rising = None  # joints whose alarm rises this sample, if any
         status = [_S_UNOBSERVABLE] * self.n
         for i, obs in enumerate(observable):
-            magnitude = abs(estimate[i])
-            limit = limits[i]
             if obs:
-                run[i] = run[i] + 1 if magnitude > limit else 0
-            # The run of a joint in the band is held, and can still raise its alarm.
-            if not alarm[i] and run[i] >= persistence:
+                magnitude = abs(estimate[i])
+                limit = limits[i]
+                r = run[i] = run[i] + 1 if magnitude > limit else 0
+                if alarm[i]:
+                    if magnitude < release * limit:
+                        alarm[i] = False  # hysteresis: cleared below release_ratio * limit
+                elif r >= persistence:
+                    alarm[i] = True
+                    rising = rising or [False] * self.n
+                    rising[i] = True
+                status[i] = _S_OVERLOAD if alarm[i] else _S_NORMAL
+            elif not alarm[i] and run[i] >= persistence:
+                # In the band the run is held, and can still raise the alarm
+                # (the decision is held: it is never cleared there).
                 alarm[i] = True
                 rising = rising or [False] * self.n
                 rising[i] = True
-            elif alarm[i] and obs and magnitude < release * limit:
-                alarm[i] = False  # hysteresis: cleared below release_ratio * limit
-            if obs:
-                status[i] = _S_OVERLOAD if alarm[i] else _S_NORMAL
         # A new array, copied from one kept per distinct value: copying a small
         # array costs about half of building one from a list.
         arr = self._alarm_arrays.get(key := tuple(alarm))

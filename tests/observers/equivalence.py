@@ -33,11 +33,14 @@ HERE = Path(__file__).resolve().parent
 FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")
 
 # The new runtime must agree with the reference to this fraction of the
-# quantity's scale (``max(1, max |reference|)`` over the run): the brief's
-# 1e-12.  What separates the two is rounding only -- math.exp against
-# numpy's exp and numpy's fused small matrix products against Python's
-# sequential sums, each within an ulp -- so the deviations found are
-# 1e-16..1e-14 of the scale, far inside it.
+# quantity's scale (``max(1, max |reference|)`` over the run), the bound the
+# C export is held to as well.  What separates the two is rounding only --
+# math.exp against numpy's exp, numpy's small matrix products (fused
+# multiply-adds in BLAS) against Python's sequential sums, each within an
+# ulp.  The DOB and the thresholds stay within a few ulps (1e-16 of the
+# scale); the PI observer's feedback, with its gain of about 1e6 from a
+# position error to the load, carries such differences to 1e-14..1e-13 of
+# the estimate scale on the runs of these tests.
 RELATIVE_TOLERANCE = 1e-12
 
 
