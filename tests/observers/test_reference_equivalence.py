@@ -119,6 +119,9 @@ def test_cell_lookup_finds_the_cells_the_reference_found():
 
 
 @pytest.mark.slow
+# numpy warns when a NaN enters the reference's array arithmetic; the Python
+# float arithmetic of the new code computes the same values without warning.
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 @pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
 def test_non_finite_samples_are_handled_as_before(envelope):
     """NaN and inf samples: whatever the reference did (hold, flag, or let a NaN
