@@ -505,6 +505,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in ("dob", "pi")}
     for obs, label in (("pi", "PI observer"), ("dob", "DOB")):
         rows.append(row(g, f"{label} step from Python, numpy runtime", "us", times[f"numpy-{obs}"],
+                        target={"pi": 10.0, "dob": 5.0}[obs],
                         note="whole monitor: estimator, threshold, detector"))
         rows.append(row(g, f"{label} step from Python, compiled export (ctypes)", "us",
                         times[f"c-{obs}"], target=3.0,

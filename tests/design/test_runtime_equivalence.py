@@ -19,7 +19,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from design.assemble import build_controller, build_monitors, build_numeric_models, build_scenario
+from design.assembly.monitors import build_monitors
+from design.assembly.plant import build_controller, build_numeric_models
+from design.assembly.scenarios import build_scenario
 from design.spec import ConstantThreshold as ConstantThresholdSpec
 from design.spec import load_spec
 from observers import load_gains
