@@ -46,6 +46,7 @@ __all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 
 SCHEMA_VERSION = 1
 MAX_JOINTS = 6
+MAX_PLANT_STEPS = 1000
 # Names become folder and file names: a safe alphabet, no separators, no leading dot.
 _FILE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
 _FILE_NAME_TEXT = "letters, digits, '-', '_' or '.', starting with a letter or digit (a file name)"
@@ -117,7 +118,7 @@ class JointFrictionSpec(_Rules):
     Fv_Nms_rad: Number(unit="Nm s/rad", ge=0, le=1e4, doc="viscous coefficient")
     Fc_Nm: Number(unit="Nm", gt=0, le=1e4, doc="Coulomb level")
     Fs_Nm: Number(unit="Nm", gt=0, le=1e4, doc="static (breakaway) level")
-    qs_rad_s: Number(unit="rad/s", gt=0, le=100, doc="Stribeck velocity")
+    qs_rad_s: Number(unit="rad/s", ge=1e-6, le=100, doc="Stribeck velocity")
     F_CL: Number(unit="Nm/Nm", ge=0, le=10, doc="Coulomb level per unit joint load")
     F_SCL: Number(unit="Nm/Nm", ge=0, le=10, doc="Stribeck excess per unit joint load")
 
@@ -186,7 +187,7 @@ class ControllerSpec(Section):
     """Computed-torque control (eq 2) at a fixed sample time with zero-order hold."""
 
     law: Choice("computed_torque") = "computed_torque"
-    sample_time_s: Number(unit="s", gt=0, le=1.0)
+    sample_time_s: Number(unit="s", ge=1e-6, le=1.0)
     gains: ControllerGains
     mismatch: MismatchSpec = MismatchSpec()
 
@@ -271,7 +272,7 @@ class DetectorSpec(Section):
 class PhaseSpec(Section):
     """Move the desired velocity to ``to_rad_s`` over ``duration_s`` (raised cosine)."""
 
-    duration_s: Number(unit="s", gt=0, le=1e5)
+    duration_s: Number(unit="s", ge=1e-6, le=1e5)
     to_rad_s: Number(unit="rad/s", ge=-100, le=100)
 
 
@@ -358,7 +359,7 @@ class SimulationSpec(Section):
     """Closed-loop simulation: sampled controller, finer plant steps, seeded noise."""
 
     duration_s: Number(unit="s", gt=0, le=3600)
-    plant_step_s: Number(unit="s", gt=0, le=1.0)
+    plant_step_s: Number(unit="s", ge=1e-7, le=1.0)
     seed: Integer(ge=0, le=2**63 - 1)
     trajectory: TrajectorySpec
     loads: LoadSpec
@@ -642,6 +643,11 @@ def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
             sim.plant_step_s,
             f"a step that divides controller.sample_time_s = {ts:g} s into a whole number",
         )
+    elif ts / sim.plant_step_s > MAX_PLANT_STEPS:
+        # Each controller sample runs its plant steps as one folded function.
+        out.add("simulation.plant_step_s", sim.plant_step_s,
+                f"at most {MAX_PLANT_STEPS} plant steps per controller sample "
+                f"(>= {ts / MAX_PLANT_STEPS:g} s)")
     if not _is_multiple(sim.duration_s, ts):
         out.add(
             "simulation.duration_s",

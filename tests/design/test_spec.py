@@ -349,6 +349,13 @@ _BAD_VALUES: list[tuple[str, tuple[Token, ...], Any, str, str | None]] = [
     ("no-controller-gains", ("controller", "gains"), {}, "controller.gains", "{}"),
     ("no-scenarios", ("simulation", "scenarios"), [], "simulation.scenarios", "[]"),
     ("schema-version-2", ("schema_version",), 2, "schema_version", "2"),
+    # Positive but meaningless: a NaN trajectory, an infinite 1/qs, an unbounded loop.
+    ("phase-of-a-denormal", ("simulation", "trajectory", "joints", 0, "phases", 0, "duration_s"),
+     5e-324, "simulation.trajectory.joints[0].phases[0].duration_s", "5e-324"),
+    ("stribeck-velocity-denormal", ("friction", "joints", 0, "qs_rad_s"), 5e-324,
+     "friction.joints[0].qs_rad_s", "5e-324"),
+    ("sample-time-denormal", ("controller", "sample_time_s"), 1e-300,
+     "controller.sample_time_s", "1e-300"),
 ]
 
 
@@ -378,6 +385,8 @@ def test_invalid_value_is_reported_with_path_and_value(tokens, value, path, rece
         (1e-3, 1e-4, 15.0005, "simulation.duration_s", "15.0005"),
         (2e-3, 1e-4, 15.001, "simulation.duration_s", "15.001"),
         (1e-4, 1e-4, 3000.0, "simulation.duration_s", "3000.0"),
+        (1e-3, 1e-7, 15.0, "simulation.plant_step_s", "1e-07"),  # 10000 plant steps per sample
+        (1e-3, 1e-300, 15.0, "simulation.plant_step_s", "1e-300"),
     ],
 )
 def test_timing_rules(sample, plant, duration, path, received):
@@ -1109,25 +1118,33 @@ def _mutations(draw: st.DrawFn) -> tuple[str, tuple[Token, ...], Any]:
     return op, draw(st.sampled_from(_DELETABLE)), None
 
 
-@settings(
+def _mutated(mutation: tuple[str, tuple[Token, ...], Any]) -> tuple[dict[str, Any], str]:
+    """The base document with ``mutation`` applied, and the dotted path it touches."""
+    op, tokens, value = mutation
+    doc = _base()
+    if op == "add":
+        _get(doc, tokens)["zz_unknown"] = value
+        return doc, _dotted(tokens + ("zz_unknown",))
+    if op == "delete":
+        _delete(doc, tokens)
+    else:
+        _set(doc, tokens, value)
+    return doc, _dotted(tokens)
+
+
+_PROPERTY = settings(
     max_examples=150,
     deadline=None,
     derandomize=True,
     suppress_health_check=[HealthCheck.too_slow],
 )
+
+
+@_PROPERTY
 @given(_mutations())
 def test_property_any_invalid_mutation_is_reported_at_its_path(mutation):
     op, tokens, value = mutation
-    doc = _base()
-    if op == "add":
-        _get(doc, tokens)["zz_unknown"] = value
-        path = _dotted(tokens + ("zz_unknown",))
-    elif op == "delete":
-        _delete(doc, tokens)
-        path = _dotted(tokens)
-    else:
-        _set(doc, tokens, value)
-        path = _dotted(tokens)
+    doc, path = _mutated(mutation)
     with tempfile.TemporaryDirectory() as tmp:
         spec_path = _write(Path(tmp) / "spec.yaml", doc)
         rc, out, err = _run_check(["check", str(spec_path)])
@@ -1153,12 +1170,7 @@ def _negative_leaf(draw: st.DrawFn) -> tuple[tuple[Token, ...], float | int]:
     return tokens, value
 
 
-@settings(
-    max_examples=150,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+@_PROPERTY
 @given(_negative_leaf())
 def test_property_negative_number_is_accepted_exactly_within_bounds(case):
     tokens, value = case
@@ -1264,12 +1276,7 @@ def test_schema_of_a_file_that_extends_another(tmp_path):
     assert list(_VALIDATOR.iter_errors({"extends": " "}))
 
 
-@settings(
-    max_examples=150,
-    deadline=None,
-    derandomize=True,
-    suppress_health_check=[HealthCheck.too_slow],
-)
+@_PROPERTY
 @given(_mutations())
 def test_property_schema_refuses_what_check_refuses_at_the_same_path(mutation):
     """Two routes to the same verdict: the validating models and the published schema.
@@ -1280,16 +1287,10 @@ def test_property_schema_refuses_what_check_refuses_at_the_same_path(mutation):
     op, tokens, value = mutation
     if isinstance(value, float) and math.isnan(value):
         return
-    doc = _base()
-    if op == "add":
-        _get(doc, tokens)["zz_unknown"] = value
-        path = _dotted(tokens)  # additionalProperties is reported at the mapping
-    elif op == "delete":
-        _delete(doc, tokens)
-        path = _dotted(tokens[:-1])  # a missing key is reported at its mapping
-    else:
-        _set(doc, tokens, value)
-        path = _dotted(tokens)
+    doc, path = _mutated(mutation)
+    if op in ("add", "delete"):
+        # An unknown key or a missing one is reported at its mapping.
+        path = path.rpartition(".")[0] if "." in path else ""
     with pytest.raises(SpecError):
         spec_from_mapping(doc)
     found = _schema_paths(_VALIDATOR, doc)
