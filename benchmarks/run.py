@@ -420,44 +420,15 @@ def _scaling_figure(sizes: list[int], walls: list[float], slope: float) -> None:
 
 
 # ---------------------------------------------------------------- runtime
-_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")
-
-
-class _Recorder:
-    """A monitor that keeps every controller sample it is given."""
-
-    name = "record"
-
-    def __init__(self, n: int, N: int) -> None:
-        from types import SimpleNamespace
-
-        self.data = {f: np.zeros((N, n, n) if f == "inertia" else (N, n)) for f in _FIELDS}
-        self.estimator = SimpleNamespace(estimate=np.zeros(n), observable=np.zeros(n, dtype=bool))
-        self.limits = np.zeros(n)
-        self.detector = SimpleNamespace(incident=0)
-        self._alarm = np.zeros(n, dtype=bool)
-        self.k = 0
-
-    def reset(self) -> None:
-        self.k = 0
-
-    def step(self, sample) -> np.ndarray:
-        for f in _FIELDS:
-            self.data[f][self.k] = getattr(sample, f)
-        self.k += 1
-        return self._alarm
-
-
-def _python_step_times(monitor, data: dict[str, np.ndarray], sample) -> tuple[float, np.ndarray]:
+def _python_step_times(monitor, rec, sample) -> tuple[float, np.ndarray]:
     """Mean step time (s) over the recorded samples, the sample updated in place (untimed)."""
-    N = data["q"].shape[0]
+    N = rec.k
     monitor.reset()
     est = np.zeros(N)
     clock = time.perf_counter_ns
     total = 0
     for k in range(N):
-        for f in _FIELDS:
-            getattr(sample, f)[...] = data[f][k]
+        rec.load(k, sample)
         t0 = clock()
         monitor.step(sample)
         total += clock() - t0
@@ -474,6 +445,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     from observers import ControllerSample
     from observers.native import NativeMonitor
     from sim.closed_loop import run_closed_loop
+    from sim.recording import SAMPLE_FIELDS, SampleRecorder
 
     g = "runtime"
     spec = _paper_spec()
@@ -482,7 +454,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     models = build_numeric_models(spec)
     scen = _scenario(spec)
     N = scen.signals()["t"].size
-    rec = _Recorder(n, N)
+    rec = SampleRecorder(n, N)
     run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), [rec], scen)
     data = rec.data
     sources = observer_sources(gains)
@@ -499,7 +471,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     for _ in range(repeats):
         for key, mon in (("numpy-dob", numpy_dob), ("numpy-pi", numpy_pi),
                          ("c-dob", native["dob"]), ("c-pi", native["pi"])):
-            t, est = _python_step_times(mon, data, sample)
+            t, est = _python_step_times(mon, rec, sample)
             times[key].append(t * 1e6)
             estimates[key] = est
     agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in ("dob", "pi")}
@@ -518,7 +490,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     bench_lib = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver}, "lw_bench_step")))
     fn = bench_lib.lw_bench_steps
     fn.restype = ctypes.c_int
-    arrays = [np.ascontiguousarray(data[f]) for f in _FIELDS]
+    arrays = [np.ascontiguousarray(data[f]) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
     for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB")):
         ns = np.zeros(reps)

@@ -1,17 +1,42 @@
-"""JSON records: atomic writes and a stable number format."""
+"""JSON records: atomic writes, a stable number format, and the names records and files carry."""
 
 from __future__ import annotations
 
 import json
 import math
 import os
+import re
 import tempfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-__all__ = ["atomic_write_bytes", "atomic_write_json", "clean_json", "read_json"]
+__all__ = [
+    "SAFE_NAME_MAX",
+    "SAFE_NAME_PATTERN",
+    "SAFE_NAME_TEXT",
+    "atomic_write_bytes",
+    "atomic_write_json",
+    "clean_json",
+    "is_safe_name",
+    "read_json",
+]
+
+# Spec and scenario names become folder and file names and appear in generated
+# C: a safe alphabet (no separator, no leading dot, nothing that ends a C
+# comment or string), bounded in length.
+SAFE_NAME_PATTERN = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
+SAFE_NAME_MAX = 100
+SAFE_NAME_TEXT = (f"letters, digits, '-', '_' or '.', starting with a letter or digit, "
+                  f"at most {SAFE_NAME_MAX} (a file name)")
+_SAFE_NAME = re.compile(SAFE_NAME_PATTERN)
+
+
+def is_safe_name(value: object) -> bool:
+    """Whether ``value`` is a safe name (:data:`SAFE_NAME_PATTERN`, :data:`SAFE_NAME_MAX`)."""
+    return isinstance(value, str) and len(value) <= SAFE_NAME_MAX and bool(
+        _SAFE_NAME.fullmatch(value))
 
 
 def clean_json(value: Any, digits: int = 6) -> Any:

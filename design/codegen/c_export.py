@@ -20,7 +20,7 @@ import jinja2
 import numpy as np
 
 from design.errors import UsageError
-from design.records import atomic_write_bytes
+from design.records import SAFE_NAME_TEXT, atomic_write_bytes, is_safe_name
 from observers import LowVelocityBand
 from observers.pi import ArtifactError, PIObserver, load_gains
 
@@ -28,17 +28,16 @@ __all__ = ["closed_loop_source", "export_c", "observer_sources"]
 
 
 # Text of a gains file that reaches the C sources: a spec name in comments and
-# the spec hash in a string literal.  Only these alphabets can: nothing in
-# them closes a comment, ends a string or starts a line.
-_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.-]{0,99}")
+# the spec hash in a string literal.  Only a safe name and hex digits can:
+# nothing in them closes a comment, ends a string or starts a line.
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
 def _text_for_c(gains: dict[str, Any]) -> tuple[str, str]:
     name, digest = gains.get("spec_name"), gains.get("spec_sha256")
-    if not (isinstance(name, str) and _NAME.fullmatch(name)):
-        raise ArtifactError(f"spec_name: got {str(name)[:40]!r}; expected letters, digits, '-', "
-                            "'_' or '.' (at most 100), as a spec's name is")
+    if not is_safe_name(name):
+        raise ArtifactError(f"spec_name: got {str(name)[:40]!r}; expected {SAFE_NAME_TEXT}, "
+                            "as a spec's name is")
     if not (isinstance(digest, str) and _SHA256.fullmatch(digest)):
         raise ArtifactError(f"spec_sha256: got {str(digest)[:72]!r}; expected 64 lowercase hex "
                             "digits")

@@ -27,6 +27,7 @@ from typing import Annotated, Any
 from pydantic import Field, ValidationError, ValidationInfo, model_validator
 
 from design.errors import SpecError
+from design.records import SAFE_NAME_MAX, SAFE_NAME_PATTERN, SAFE_NAME_TEXT
 from design.spec.fields import (
     RULE_ERROR,
     Choice,
@@ -47,9 +48,6 @@ __all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 SCHEMA_VERSION = 1
 MAX_JOINTS = 6
 MAX_PLANT_STEPS = 1000
-# Names become folder and file names: a safe alphabet, no separators, no leading dot.
-_FILE_NAME = r"^[A-Za-z0-9][A-Za-z0-9_.-]*$"
-_FILE_NAME_TEXT = "letters, digits, '-', '_' or '.', starting with a letter or digit (a file name)"
 
 
 class _Found(list[RuleProblem]):
@@ -349,7 +347,7 @@ Fault = Annotated[StepFault | RampFault | CollisionFault, Field(discriminator="k
 class ScenarioSpec(Section):
     """One simulated situation; each is run with every controller variant."""
 
-    name: Text(pattern=_FILE_NAME, max_length=100, expected=_FILE_NAME_TEXT + ", at most 100",
+    name: Text(pattern=SAFE_NAME_PATTERN, max_length=SAFE_NAME_MAX, expected=SAFE_NAME_TEXT,
                doc="names the scenario's figures and records")
     description: Text(allow_empty=True) = ""
     faults: tuple[Fault, ...]
@@ -546,7 +544,7 @@ class DesignSpec(Section):
     """A complete Loadwatch design problem."""
 
     schema_version: Integer(ge=1, le=1)
-    name: Text(pattern=_FILE_NAME, max_length=100, expected=_FILE_NAME_TEXT + ", at most 100",
+    name: Text(pattern=SAFE_NAME_PATTERN, max_length=SAFE_NAME_MAX, expected=SAFE_NAME_TEXT,
                doc="names the output folder (loadwatch-out/NAME) and the records")
     description: Text(allow_empty=True) = ""
     robot: RobotSpec

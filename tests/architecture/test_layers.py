@@ -49,7 +49,8 @@ def test_static_imports_stay_inside_the_layer(package):
 
 def test_runtime_import_pulls_in_no_heavy_package():
     code = (
-        "import sys, observers, sim, sim.closed_loop, sim.metrics, sim.native, sim.trajectory;"
+        "import sys, observers, sim, sim.closed_loop, sim.metrics, sim.native, sim.recording,"
+        " sim.trajectory;"
         f"heavy = [m for m in {HEAVY!r} if m in sys.modules];"
         "print(','.join(heavy))"
     )

@@ -26,6 +26,7 @@ from design.spec import ConstantThreshold as ConstantThresholdSpec
 from design.spec import load_spec
 from observers import load_gains
 from sim.closed_loop import run_closed_loop
+from sim.recording import SampleRecorder
 
 EXAMPLES = ["paper-2dof", "paper-2dof-vertical-mass"]
 
@@ -78,7 +79,7 @@ def _reference_monitors(spec, gains):
 def _recorded(spec, scenario: str) -> dict[str, np.ndarray]:
     models = build_numeric_models(spec)
     scen = build_scenario(spec, next(s for s in spec.simulation.scenarios if s.name == scenario))
-    rec = eq.Recorder(spec.n_joints, scen.signals()["t"].size)
+    rec = SampleRecorder(spec.n_joints, scen.signals()["t"].size)
     run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), [rec], scen)
     return rec.data
 

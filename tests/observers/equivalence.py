@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 
 import observers
+from sim.recording import SAMPLE_FIELDS as FIELDS
 
 HERE = Path(__file__).resolve().parent
-FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")
 
 # The new runtime must agree with the reference to this fraction of the
 # quantity's scale (``max(1, max |reference|)`` over the run), the bound the
@@ -390,27 +390,3 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
         deviations["cell_changes"] = int(np.count_nonzero(np.diff(flags[:, 3]) != 0))
         deviations["cells_found"] = sorted(set(flags[:, 3].tolist()) - {-1})
     return deviations
-
-
-class Recorder:
-    """A stand-in monitor that keeps every controller sample of a closed-loop run."""
-
-    def __init__(self, n: int, N: int, name: str = "record") -> None:
-        from types import SimpleNamespace
-
-        self.name = name
-        self.data = {f: np.zeros((N, n, n) if f == "inertia" else (N, n)) for f in FIELDS}
-        self.estimator = SimpleNamespace(estimate=np.zeros(n), observable=np.zeros(n, dtype=bool))
-        self.limits = np.zeros(n)
-        self.detector = SimpleNamespace(incident=0)
-        self._alarm = np.zeros(n, dtype=bool)
-        self.k = 0
-
-    def reset(self) -> None:
-        self.k = 0
-
-    def step(self, sample: Any) -> np.ndarray:
-        for f in FIELDS:
-            self.data[f][self.k] = getattr(sample, f)
-        self.k += 1
-        return self._alarm
