@@ -20,6 +20,7 @@ from typing import Any
 
 from design import __version__
 from design.errors import SpecError, UsageError
+from design.records import RecordError
 from design.spec import DesignSpec, example_names, example_text, load_spec, spec_json_schema
 from observers.pi import ArtifactError
 
@@ -329,7 +330,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except SpecError as exc:
         print(f"loadwatch: {exc}", file=sys.stderr)
         return EXIT_USAGE
-    except (UsageError, ArtifactError) as exc:
+    except (UsageError, ArtifactError, RecordError) as exc:
         print(f"loadwatch: error: {exc}", file=sys.stderr)
         return EXIT_USAGE
     except FileNotFoundError as exc:

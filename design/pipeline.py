@@ -17,6 +17,7 @@ from typing import Any
 from tqdm import tqdm
 
 from design.errors import UsageError
+from design.records import check_gains_pair
 from design.report.render import write_report
 from design.spec import DesignSpec
 from design.synthesis.cells import SynthesisResult
@@ -96,6 +97,8 @@ def find_gains(out_dir: Path, gains: Path | None) -> dict[str, Any] | None:
     path = gains if gains is not None else Path(out_dir) / "gains.json"
     if gains is None and not path.is_file():
         return None
+    if gains is None:
+        check_gains_pair(Path(out_dir))
     return load_gains(path)
 
 

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -16,11 +17,17 @@ __all__ = [
     "SAFE_NAME_MAX",
     "SAFE_NAME_PATTERN",
     "SAFE_NAME_TEXT",
+    "RecordError",
     "atomic_write_bytes",
     "atomic_write_json",
+    "check_gains_pair",
     "clean_json",
+    "file_sha256",
     "is_safe_name",
+    "json_bytes",
     "read_json",
+    "read_record",
+    "remove_stale_parts",
 ]
 
 # Spec and scenario names become folder and file names and appear in generated
@@ -63,11 +70,50 @@ def clean_json(value: Any, digits: int = 6) -> Any:
     return value
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # alive, another user's
+        return True
+    return True
+
+
+def remove_stale_parts(folder: Path) -> list[Path]:
+    """Delete the temporary files of writers that died (``.NAME.PID.*.part``).
+
+    A write killed before its rename leaves its temporary file behind; one
+    whose process is gone is removed, one of a live process is kept (another
+    writer may be at work).  Returns the files removed.
+    """
+    removed = []
+    try:
+        entries = list(Path(folder).glob(".*.part"))
+    except OSError:
+        return removed
+    for tmp in entries:
+        # .NAME.PID.RANDOM.part: the random part holds no dot.
+        parts = tmp.name.split(".")
+        pid = int(parts[-3]) if len(parts) >= 5 and parts[-3].isdigit() else None
+        if pid is not None and not _pid_alive(pid):
+            tmp.unlink(missing_ok=True)
+            removed.append(tmp)
+    return removed
+
+
 def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` via a temporary file and a rename."""
+    """Write ``data`` to ``path`` via a temporary file and a rename.
+
+    The temporary file's name carries the writer's process id, so that a
+    later write into the folder removes what a killed writer left
+    (:func:`remove_stale_parts`).
+    """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".part")
+    remove_stale_parts(path.parent)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.{os.getpid()}.",
+                               suffix=".part")
     try:
         with os.fdopen(fd, "wb") as fh:
             fh.write(data)
@@ -88,15 +134,61 @@ def atomic_write_json(
 
     ``digits=None`` keeps every float exactly (``repr`` round trip).
     """
+    atomic_write_bytes(Path(path), json_bytes(record, digits, compact=compact))
+
+
+def json_bytes(record: Any, digits: int | None = 6, *, compact: bool = False) -> bytes:
+    """The bytes :func:`atomic_write_json` writes for ``record``."""
     data = clean_json(record, digits) if digits is not None else record
     if compact:
         text = json.dumps(data, sort_keys=True, separators=(",", ":"), allow_nan=False)
     else:
         text = json.dumps(data, indent=1, sort_keys=True, allow_nan=False)
-    text += "\n"
-    atomic_write_bytes(Path(path), text.encode())
+    return (text + "\n").encode()
+
+
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes (hex)."""
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
+
+
+class RecordError(ValueError):
+    """A record that is damaged or does not belong with the others; the message says which."""
 
 
 def read_json(path: Path) -> Any:
     """Read a JSON file."""
     return json.loads(Path(path).read_text())
+
+
+def read_record(path: Path, kind: str) -> dict[str, Any]:
+    """A record of ``kind`` (``"loadwatch.sim"``, ...) or a :class:`RecordError` saying why not."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+        raise RecordError(f"{path.name}: damaged record ({str(exc)[:80]}); re-run the command "
+                          "that writes it") from exc
+    if not isinstance(data, dict) or data.get("kind") != kind:
+        got = data.get("kind") if isinstance(data, dict) else type(data).__name__
+        raise RecordError(f"{path.name}: expected a {kind} record, got {str(got)[:40]!r}")
+    return data
+
+
+def check_gains_pair(folder: Path) -> None:
+    """Refuse a ``gains.json`` that is not the one its ``design.json`` was written with.
+
+    Synthesis writes both, the gains file first; ``design.json`` names the
+    gains file's SHA-256.  A write interrupted between the two, or a gains
+    file copied in from another run, leaves a pair that disagrees.
+    """
+    folder = Path(folder)
+    gains, design = folder / "gains.json", folder / "design.json"
+    if not (gains.is_file() and design.is_file()):
+        return
+    expected = read_record(design, "loadwatch.design").get("gains_sha256")
+    if expected is not None and file_sha256(gains) != expected:
+        raise RecordError(
+            f"{folder}: gains.json is not the gains file design.json was written with "
+            "(an interrupted synthesis, or a file from another run): re-run loadwatch synthesize"
+        )

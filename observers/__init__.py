@@ -11,7 +11,7 @@ gain-scheduled PI observer of eq 11 (:class:`PIObserver`), which runs the
 certified gains of a ``gains.json`` written by ``loadwatch synthesize``.
 """
 
-from observers.core import ControllerSample, LoadGain, LowVelocityBand
+from observers.core import SAMPLE_LIMIT, ControllerSample, LoadGain, LowVelocityBand, SampleFault
 from observers.detector import (
     ConstantThreshold,
     EnvelopeThreshold,
@@ -20,10 +20,12 @@ from observers.detector import (
     OverloadDetector,
 )
 from observers.dob import DisturbanceObserver
-from observers.monitor import LoadEstimator, LoadMonitor
+from observers.gains import VerifiedGains, verify_gains
+from observers.monitor import LoadEstimator, LoadMonitor, monitors_from_gains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = [
+    "SAMPLE_LIMIT",
     "ArtifactError",
     "ConstantThreshold",
     "ControllerSample",
@@ -37,5 +39,9 @@ __all__ = [
     "LowVelocityBand",
     "OverloadDetector",
     "PIObserver",
+    "SampleFault",
+    "VerifiedGains",
     "load_gains",
+    "monitors_from_gains",
+    "verify_gains",
 ]

@@ -16,7 +16,10 @@ every sample still are.
 
 from __future__ import annotations
 
+import enum
 import math
+import operator
+from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -27,7 +30,19 @@ BoolArray = NDArray[np.bool_]
 
 _INF = math.inf
 
-__all__ = ["ControllerSample", "LoadGain", "LowVelocityBand", "as_vector"]
+__all__ = [
+    "INERTIA_FLOOR",
+    "PIVOT_RATIO",
+    "SAMPLE_FIELDS",
+    "SAMPLE_LIMIT",
+    "ControllerSample",
+    "LoadGain",
+    "LowVelocityBand",
+    "SampleFault",
+    "as_vector",
+    "read_sample",
+    "sample_fault",
+]
 
 
 def as_vector(values: object, n: int, name: str) -> FloatArray:
@@ -123,6 +138,58 @@ class PerSampleArray:
         obj.__dict__[self.array] = value
 
 
+class SampleFault(enum.IntEnum):
+    """Why a monitor rejected a controller sample (``NONE``: it was used).
+
+    A rejected sample is dropped whole: no estimate, threshold, band or
+    detector state moves, the decision is held and every joint reports
+    :attr:`observers.JointStatus.INVALID` for that sample.  The next good
+    sample continues from the last good state, as if the bad one never came.
+    """
+
+    NONE = 0
+    NON_FINITE = 1  # a NaN or an infinity in some field
+    OUT_OF_RANGE = 2  # a magnitude above SAMPLE_LIMIT
+    INERTIA = 3  # H(q) not positive definite (or too close to singular)
+    NUMERIC = 4  # the estimator's arithmetic overflowed: it restarted, as after reset()
+
+
+# What no robot's controller produces (rad, rad/s, rad/s^2, Nm, kg m^2): a
+# value beyond it is a corrupted sample, not a measurement.  Far above any
+# real joint, and far enough below the float range that nothing derived from
+# accepted values can overflow.
+SAMPLE_LIMIT = 1e6
+# Every pivot of H(q)'s elimination (no row exchanges) must exceed this
+# fraction of its diagonal entry: a mass matrix is positive definite, and one
+# this close to singular turns F_L^-1 H tau_PID and H^-1 F_L tau into noise.
+PIVOT_RATIO = 1e-9
+# ... and at least this (kg m^2): the reflected rotor inertia alone puts a real
+# joint's far above it, and it bounds H^-1 so that H^-1 F_L tau of accepted
+# values stays finite.
+INERTIA_FLOOR = 1e-6
+
+# The controller sample's fields, and those each part of a monitor reads.
+SAMPLE_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
+                 "static_friction")
+_VECTOR_FIELDS = tuple(f for f in SAMPLE_FIELDS if f != "inertia")
+
+
+def _sample_field(name: str) -> property:
+    """A field of :class:`ControllerSample`: read the buffer, assign by copying into it."""
+    slot = f"_{name}"
+
+    def assign(self: ControllerSample, value: object) -> None:
+        buf = getattr(self, slot)
+        arr = np.asarray(value, dtype=float)
+        if arr.shape != buf.shape:
+            raise ValueError(f"ControllerSample.{name}: expected shape {buf.shape}, "
+                             f"got {np.shape(value)}")
+        buf[...] = arr
+
+    return property(operator.attrgetter(slot), assign,
+                    doc=f"``{name}`` (a buffer of fixed shape; assigning copies into it).")
+
+
 class ControllerSample:
     """What the computed-torque controller knows at one sample (eq 2).
 
@@ -131,30 +198,127 @@ class ControllerSample:
     the commanded acceleration (the input ``u`` of eq 11), and ``inertia``,
     ``coriolis`` (``C(q,q') q'``), ``gravity`` and ``static_friction``
     (``tau_FSS``) the model terms the controller evaluated.
+
+    Every field is a float64 buffer of fixed shape (``(n,)``; ``(n, n)`` for
+    ``inertia``) owned by the sample.  Assigning a field (``sample.q = q``)
+    copies the values into its buffer, after checking the shape: a wrong
+    length raises ``ValueError`` instead of broadcasting, and a monitor that
+    holds pointers to the buffers (the compiled one) never reads an old
+    array.
     """
 
-    __slots__ = (
-        "coriolis",
-        "gravity",
-        "inertia",
-        "q",
-        "qdd_d",
-        "qdot",
-        "static_friction",
-        "tau_pid",
-        "u",
-    )
+    __slots__ = ("n", *(f"_{f}" for f in SAMPLE_FIELDS))
+
+    q = _sample_field("q")
+    qdot = _sample_field("qdot")
+    qdd_d = _sample_field("qdd_d")
+    tau_pid = _sample_field("tau_pid")
+    u = _sample_field("u")
+    inertia = _sample_field("inertia")
+    coriolis = _sample_field("coriolis")
+    gravity = _sample_field("gravity")
+    static_friction = _sample_field("static_friction")
 
     def __init__(self, n: int) -> None:
-        self.q = np.zeros(n)
-        self.qdot = np.zeros(n)
-        self.qdd_d = np.zeros(n)
-        self.tau_pid = np.zeros(n)
-        self.u = np.zeros(n)
-        self.inertia = np.eye(n)
-        self.coriolis = np.zeros(n)
-        self.gravity = np.zeros(n)
-        self.static_friction = np.zeros(n)
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise ValueError(f"n: expected a number of joints >= 1, got {n!r}")
+        self.n = int(n)
+        for f in _VECTOR_FIELDS:
+            object.__setattr__(self, f"_{f}", np.zeros(self.n))
+        self._inertia = np.eye(self.n)
+
+
+def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[Any]]:
+    """The fields ``names`` of a controller sample as Python floats (``inertia`` as rows).
+
+    A :class:`ControllerSample` of ``n`` joints is read with ``tolist``; any
+    other object's fields go through ``numpy.asarray`` and must have ``n``
+    values (``n x n`` for ``inertia``).
+
+    Raises
+    ------
+    ValueError
+        Naming the field, on a wrong number of joints or a wrong shape: that
+        is a wiring error, found at the first sample, not a bad measurement.
+    """
+    if type(sample) is ControllerSample:
+        if sample.n != n:
+            raise ValueError(f"ControllerSample: expected {n} joints, got {sample.n}")
+        return [getattr(sample, f).tolist() for f in names]
+    out = []
+    for f in names:
+        arr = np.asarray(getattr(sample, f), dtype=float)
+        shape = (n, n) if f == "inertia" else (n,)
+        if arr.shape != shape:
+            raise ValueError(f"sample.{f}: expected shape {shape}, got {arr.shape}")
+        out.append(arr.tolist())
+    return out
+
+
+def values_fault(vectors: list[list[float]]) -> int:
+    """:class:`SampleFault` of a sample's vectors (matrices as their rows), by magnitude.
+
+    ``NON_FINITE`` if any value is a NaN or an infinity, else
+    ``OUT_OF_RANGE`` if any magnitude exceeds :data:`SAMPLE_LIMIT`, else
+    ``NONE``.  observer.c's ``lw_sample_fault`` decides the same way.
+    """
+    flat = list(chain.from_iterable(vectors))
+    # A sum with an infinity or a NaN in it is not finite; a sum of finite
+    # values that is not finite overflowed, so some value was out of range.
+    if not math.isfinite(sum(flat)):
+        return _NON_FINITE if not all(map(math.isfinite, flat)) else _OUT_OF_RANGE
+    if max(flat) > SAMPLE_LIMIT or min(flat) < -SAMPLE_LIMIT:
+        return _OUT_OF_RANGE
+    return _NONE
+
+
+def inertia_fault(H: list[list[float]]) -> int:
+    """``SampleFault.INERTIA`` unless ``H`` is safely positive definite, else ``NONE``.
+
+    Gaussian elimination without row exchanges (Sylvester's criterion for a
+    symmetric ``H``): every pivot must exceed :data:`PIVOT_RATIO` times its
+    diagonal entry's magnitude and :data:`INERTIA_FLOOR`.  ``H`` must be
+    finite (check :func:`values_fault` first).  observer.c's
+    ``lw_inertia_fault`` does the same operations in the same order.
+    """
+    n = len(H)
+    if n == 2:
+        (a, b), (c, d) = H
+        if not (a > PIVOT_RATIO * abs(a) and a >= INERTIA_FLOOR):
+            return _INERTIA
+        pivot = d - (c / a) * b
+        return _NONE if pivot > PIVOT_RATIO * abs(d) and pivot >= INERTIA_FLOOR else _INERTIA
+    M = [list(row) for row in H]
+    for k in range(n):
+        pivot = M[k][k]
+        if not (pivot > PIVOT_RATIO * abs(H[k][k]) and pivot >= INERTIA_FLOOR):
+            return _INERTIA
+        row_k = M[k]
+        for i in range(k + 1, n):
+            row_i = M[i]
+            f = row_i[k] / pivot
+            for j in range(k + 1, n):
+                row_i[j] = row_i[j] - f * row_k[j]
+    return _NONE
+
+
+def sample_fault(values: list[list[Any]], names: tuple[str, ...]) -> int:
+    """:class:`SampleFault` of the fields ``names`` read by :func:`read_sample`."""
+    vectors = []
+    H = None
+    for f, v in zip(names, values, strict=True):
+        if f == "inertia":
+            H = v
+            vectors.extend(v)
+        else:
+            vectors.append(v)
+    fault = values_fault(vectors)
+    if fault or H is None:
+        return fault
+    return inertia_fault(H)
+
+
+_NONE, _NON_FINITE, _OUT_OF_RANGE, _INERTIA, _NUMERIC = (int(f) for f in SampleFault)
 
 
 class LoadGain:

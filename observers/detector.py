@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Any
 
 import numpy as np
 
@@ -21,11 +22,17 @@ from observers.core import (
     ControllerSample,
     FloatArray,
     PerSampleArray,
+    SampleFault,
     as_vector,
     flags,
     floats,
     matvec,
+    read_sample,
+    values_fault,
 )
+
+# The sample fields the envelope threshold reads.
+_ENVELOPE_FIELDS = ("inertia", "qdd_d", "coriolis", "gravity", "static_friction")
 
 __all__ = [
     "ConstantThreshold",
@@ -42,6 +49,7 @@ class JointStatus(enum.IntEnum):
     NORMAL = 0
     OVERLOAD = 1
     UNOBSERVABLE = 2
+    INVALID = 3  # this sample was rejected (see SampleFault); the decision is held
 
 
 class Incident(enum.IntEnum):
@@ -74,6 +82,11 @@ class ConstantThreshold:
         self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
     ) -> tuple[FloatArray, list[float]]:
         """:meth:`limits` on Python values: the array it returns, and its values."""
+        return self.value, self.value.tolist()
+
+    def update_from(self, values: list[list[Any]], load_gain: list[float],
+                    observable: list[bool]) -> tuple[FloatArray, list[float]]:
+        """:meth:`advance` from a checked sample's values."""
         return self.value, self.value.tolist()
 
 
@@ -163,19 +176,32 @@ class EnvelopeThreshold:
     ) -> tuple[FloatArray, list[float]]:
         """:meth:`limits` on Python values: the array it returns, and its values.
 
+        A sample with a non-finite or absurd value in the fields the envelope
+        reads, or in ``load_gain``, leaves the filtered bias as it was.
+        """
+        H, qdd_d, coriolis, gravity, friction = read_sample(sample, self.floor.size,
+                                                            _ENVELOPE_FIELDS)
+        if values_fault([*H, qdd_d, coriolis, gravity, friction, load_gain]):
+            return self._value, self._value.tolist()
+        return self.update(H, qdd_d, coriolis, gravity, friction, load_gain, observable)
+
+    def update_from(self, values: list[list[Any]], load_gain: list[float],
+                    observable: list[bool]) -> tuple[FloatArray, list[float]]:
+        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
+        return self.update(values[5], values[2], values[6], values[7], values[8], load_gain,
+                           observable)
+
+    def update(self, H: list[list[float]], qdd_d: list[float], coriolis: list[float],
+               gravity: list[float], friction: list[float], load_gain: list[float],
+               observable: list[bool]) -> tuple[FloatArray, list[float]]:
+        """One step on values already checked (finite, in range).
+
         Joint by joint on Python floats: ``|H| |q''_d| + |C q'|`` and the
         numerator of ``b_i`` in the order of the formula above, the filtered
         bias updated only where the joint is observable and ``F_L`` non-zero
-        (held in the band), then ``floor + bias``.
+        (held in the band), then ``floor + bias``.  A bias that would not be
+        finite (a gain ``F_L`` that underflowed) is held instead.
         """
-        try:
-            H, qdd_d = sample.inertia.tolist(), sample.qdd_d.tolist()
-            coriolis, gravity = sample.coriolis.tolist(), sample.gravity.tolist()
-            friction = sample.static_friction.tolist()
-        except AttributeError:  # array-likes other than numpy arrays
-            H, qdd_d = floats(sample.inertia), floats(sample.qdd_d)
-            coriolis, gravity = floats(sample.coriolis), floats(sample.gravity)
-            friction = floats(sample.static_friction)
         # |H| |q''_d|
         inertial = matvec([[abs(h) for h in row] for row in H], [abs(a) for a in qdd_d])
         bias = self.bias.tolist()
@@ -188,7 +214,10 @@ class EnvelopeThreshold:
                 numer = (eps_inertial * (inertial[i] + abs(coriolis[i]))
                          + eps_mass * abs(gravity[i]) + eps_friction * abs(friction[i]))
                 b = bias[i] + alpha * (numer / mag - bias[i])
-                bias_out[i] = b
+                if b - b == 0.0:  # finite
+                    bias_out[i] = b
+                else:
+                    b = bias[i]
             else:
                 b = bias[i]  # held
             limits[i] = value_out[i] = floor + b
@@ -213,6 +242,10 @@ class OverloadDetector:
     i.e. an external force.  Otherwise it is an ``OVERLOAD`` of the alarmed
     joint.  A collision that loads one joint only, against its motion, is
     indistinguishable from that joint's overload and is reported as one.
+
+    A sample whose estimates or limits are not all finite is rejected
+    (:meth:`hold`): alarms, runs and the incident are held, every joint's
+    status is ``INVALID`` for that sample, and ``rejected_samples`` counts it.
 
     Parameters
     ----------
@@ -252,9 +285,24 @@ class OverloadDetector:
         self._incident_external = False
         self._incident_age = 0
         self._alarm_arrays: dict[tuple[bool, ...], BoolArray] = {}  # one per value, to copy from
+        self.sample_fault = SampleFault.NONE  # of the last sample
+        self.rejected_samples = 0  # since construction or reset()
+
+    def hold(self, fault: int) -> BoolArray:
+        """Reject this sample: hold every decision, report each joint ``INVALID``.
+
+        Returns the alarms (a new array, with the held values).
+        """
+        self.sample_fault = SampleFault(fault)
+        self.rejected_samples += 1
+        self.alarm = self.alarm.copy()
+        self._status_values, self._status_array = [_S_INVALID] * self.n, None
+        return self.alarm
 
     def reset(self) -> None:
-        """Clear every alarm and incident."""
+        """Clear every alarm and incident; the rejected-sample count restarts."""
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
         self.alarm[:] = False
         self.status[:] = JointStatus.UNOBSERVABLE
         self.incident = Incident.NONE
@@ -279,6 +327,10 @@ class OverloadDetector:
         self, estimate: list[float], limits: list[float], observable: list[bool]
     ) -> BoolArray:
         """:meth:`update` on Python values, joint by joint."""
+        if not math.isfinite(sum(estimate) + sum(limits)) and not all(
+                map(math.isfinite, [*estimate, *limits])):
+            return self.hold(_NON_FINITE)
+        self.sample_fault = _FAULT_NONE
         alarm = self.alarm.tolist()
         run = self._run
         persistence, release = self.persistence, self.release_ratio
@@ -346,5 +398,6 @@ class OverloadDetector:
 
 # Members bound once: attribute access on an enum class is slow in the
 # per-sample code, and IntEnum members compare and convert as their ints.
-_S_NORMAL, _S_OVERLOAD, _S_UNOBSERVABLE = (int(s) for s in JointStatus)
+_S_NORMAL, _S_OVERLOAD, _S_UNOBSERVABLE, _S_INVALID = (int(s) for s in JointStatus)
+_FAULT_NONE, _NON_FINITE = SampleFault.NONE, int(SampleFault.NON_FINITE)
 _I_NONE, _I_OVERLOAD, _I_COLLISION = Incident.NONE, Incident.OVERLOAD, Incident.COLLISION

@@ -18,9 +18,17 @@ discretisation is
 
 ``F_L`` vanishes at ``q' = 0``: inside the low-velocity band the estimate is
 held, and the joint is reported unobservable.
+
+A sample with a non-finite or absurd value, or an inertia matrix that is not
+positive definite, is rejected (:class:`~observers.SampleFault`): nothing
+moves, ``valid`` is false for it and ``rejected_samples`` counts it.  No
+non-finite number ever enters the estimate.
 """
 
 from __future__ import annotations
+
+import math
+from typing import Any
 
 import numpy as np
 
@@ -30,10 +38,16 @@ from observers.core import (
     LoadGain,
     LowVelocityBand,
     PerSampleArray,
+    SampleFault,
     as_vector,
-    floats,
     matvec,
+    read_sample,
+    sample_fault,
 )
+
+# The sample fields the DOB reads.
+_FIELDS = ("qdot", "inertia", "tau_pid")
+_NUMERIC = int(SampleFault.NUMERIC)
 
 __all__ = ["DisturbanceObserver"]
 
@@ -95,9 +109,18 @@ class DisturbanceObserver:
         self.estimate = self._initial.copy()
         self.gain = np.zeros(n)
         self.observable = band.observable
+        self.valid = True  # the last sample was used
+        self.sample_fault = SampleFault.NONE  # why it was not
+        self.rejected_samples = 0  # since construction or reset()
 
     def reset(self) -> None:
-        """Back to the initial estimate, every joint unobservable."""
+        """Back to the initial estimate, every joint unobservable; the counters restart."""
+        self._restart()
+        self.valid = True
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
+
+    def _restart(self) -> None:
         self.estimate[:] = self._initial
         self.band.reset()
         self.observable = self.band.observable
@@ -106,21 +129,53 @@ class DisturbanceObserver:
         """Advance one sample; returns the load estimate (held in the band).
 
         ``estimate`` is updated in place (the same array every sample);
-        ``gain`` and ``observable`` are new arrays.
+        ``gain`` and ``observable`` are new arrays.  A rejected sample
+        (``valid`` false, :attr:`sample_fault` says why) changes nothing.
+
+        Raises
+        ------
+        ValueError
+            If a field of ``sample`` has the wrong shape.
         """
         self.advance(sample)
         return self.estimate
 
     def advance(self, sample: ControllerSample) -> tuple[list[float], list[float], list[bool]]:
-        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists.
+        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists."""
+        values = read_sample(sample, self.n, _FIELDS)
+        fault = sample_fault(values, _FIELDS)
+        if fault:
+            self.reject(fault)
+            return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
+        qdot, H, tau_pid = values
+        result = self.update(qdot, H, tau_pid)
+        if result is None:
+            return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
+        return result
 
-        On Python floats, joint by joint; the sample is read once.
+    def reject(self, fault: int) -> None:
+        """Drop this sample: the state is kept, ``valid`` is false, the count grows."""
+        self.valid = False
+        self.sample_fault = SampleFault(fault)
+        self.rejected_samples += 1
+
+    def update_from(
+        self, values: list[list[Any]]
+    ) -> tuple[list[float], list[float], list[bool]] | None:
+        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
+        return self.update(values[1], values[5], values[3])
+
+    def update(self, qdot: list[float], H: list[list[float]],
+               tau_pid: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
+        """One step on a sample already checked (finite, in range, ``H`` positive definite).
+
+        On Python floats, joint by joint.  Returns ``estimate``, ``gain`` and
+        ``observable`` as lists, or None if the arithmetic overflowed (a gain
+        ``F_L`` that underflowed, say): the estimator then restarts as after
+        :meth:`reset` and the sample counts as rejected (``NUMERIC``).
         """
-        try:
-            qdot, H = sample.qdot.tolist(), sample.inertia.tolist()
-            tau_pid = sample.tau_pid.tolist()
-        except AttributeError:  # array-likes other than numpy arrays
-            qdot, H, tau_pid = floats(sample.qdot), floats(sample.inertia), floats(sample.tau_pid)
+        self.valid = True
+        self.sample_fault = SampleFault.NONE
         observable = self.band.advance(qdot)
         self.observable = self.band.observable
         gain = self.load_gain.values(qdot)
@@ -128,12 +183,20 @@ class DisturbanceObserver:
         estimate = self.estimate.tolist()
         if True in observable:
             torque = matvec(H, tau_pid)  # H(q) tau_PID of eq 12
-            estimate_out = self.estimate
+            updated = []
             for i, alpha in enumerate(self._alpha):
                 g = gain[i]
                 if observable[i] and g != 0.0:
                     # tauhat += alpha (F_L^-1 H tau_PID - tauhat) (eq 14, discretised);
                     # held in the band.
                     e = estimate[i]
-                    estimate[i] = estimate_out[i] = e + alpha * (torque[i] / g - e)
+                    estimate[i] = e + alpha * (torque[i] / g - e)
+                    updated.append(i)
+            if not math.isfinite(sum(estimate)):
+                self._restart()
+                self.reject(_NUMERIC)
+                return None
+            estimate_out = self.estimate
+            for i in updated:
+                estimate_out[i] = estimate[i]
         return estimate, gain, observable

@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
-from typing import Protocol
+from pathlib import Path
+from typing import Any, Protocol
 
 import numpy as np
 
-from observers.core import BoolArray, ControllerSample, FloatArray
+from observers.core import (
+    SAMPLE_FIELDS,
+    BoolArray,
+    ControllerSample,
+    FloatArray,
+    LoadGain,
+    LowVelocityBand,
+    SampleFault,
+    read_sample,
+    sample_fault,
+)
 from observers.detector import ConstantThreshold, EnvelopeThreshold, OverloadDetector
 from observers.dob import DisturbanceObserver
+from observers.gains import VerifiedGains, load_gains, verify_gains
 from observers.pi import PIObserver
 
-__all__ = ["LoadEstimator", "LoadMonitor"]
+__all__ = ["LoadEstimator", "LoadMonitor", "monitors_from_gains"]
 
 
 class LoadEstimator(Protocol):
@@ -43,8 +55,24 @@ class LoadMonitor:
     detector:
         The decision logic.
 
+    Attributes
+    ----------
+    sample_fault:
+        :class:`~observers.SampleFault` of the last sample (``NONE``: used).
+    rejected_samples:
+        Samples rejected since construction or :meth:`reset`.
+
     Notes
     -----
+    Every sample is checked whole before any part sees it: a NaN or an
+    infinity anywhere, a magnitude above :data:`~observers.core.SAMPLE_LIMIT`
+    or an inertia matrix that is not positive definite rejects it.  A rejected
+    sample moves nothing -- estimate, band, threshold and detector keep their
+    state, the alarms are held -- and the detector reports every joint
+    ``INVALID`` for it; the next good sample continues as if it never came.
+    A monitor fed only bad samples says so at every sample: it never reads
+    ``NORMAL``.
+
     With this package's own estimator, threshold and detector classes, a step
     hands their values from one to the next as Python lists (their
     ``advance`` methods) instead of converting the arrays of their public
@@ -68,6 +96,8 @@ class LoadMonitor:
         self._detector = detector
         self._bind()
         self.limits: FloatArray = np.zeros(estimator.n)
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
 
     def _bind(self) -> None:
         self._lists = (type(self._estimator) in _LIST_ESTIMATORS
@@ -105,24 +135,95 @@ class LoadMonitor:
         self._bind()
 
     def reset(self) -> None:
-        """Reset estimator, threshold state and detector."""
+        """Reset estimator, threshold state and detector; the counts restart."""
         self._estimator.reset()
         self._threshold.reset()
         self._detector.reset()
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
 
     def step(self, sample: ControllerSample) -> BoolArray:
-        """Advance one sample; returns the alarms."""
+        """Advance one sample; returns the alarms (held on a rejected sample).
+
+        Raises
+        ------
+        ValueError
+            If a field of ``sample`` has the wrong shape (a wiring error).
+        """
+        values = read_sample(sample, self._estimator.n, SAMPLE_FIELDS)
+        fault = sample_fault(values, SAMPLE_FIELDS)
+        if fault:
+            return self._reject(fault)
         if self._lists:
-            estimate, gain, observable = self._estimator.advance(sample)  # type: ignore[attr-defined]
-            self.limits, limits = self._threshold.advance(sample, gain, observable)
-            return self._detector.advance(estimate, limits, observable)
-        est = self._estimator.step(sample)
-        observable = self._estimator.observable
-        self.limits = self._threshold.limits(sample, self._estimator.gain, observable)
-        return self._detector.update(est, self.limits, observable)
+            result = self._estimator.update_from(values)  # type: ignore[attr-defined]
+            if result is None:  # the estimator's arithmetic overflowed; it restarted
+                return self._reject(self._estimator.sample_fault, counted=True)  # type: ignore[attr-defined]
+            estimate, gain, observable = result
+            self.limits, limits = self._threshold.update_from(values, gain, observable)
+            alarm = self._detector.advance(estimate, limits, observable)
+        else:
+            est = self._estimator.step(sample)
+            observable = self._estimator.observable
+            self.limits = self._threshold.limits(sample, self._estimator.gain, observable)
+            alarm = self._detector.update(est, self.limits, observable)
+        self.sample_fault = self._detector.sample_fault
+        if self.sample_fault:
+            self.rejected_samples += 1
+        return alarm
+
+    def _reject(self, fault: int, counted: bool = False) -> BoolArray:
+        """Drop the sample: every part holds, the detector reports ``INVALID``."""
+        self.sample_fault = SampleFault(fault)
+        self.rejected_samples += 1
+        if not counted and type(self._estimator) in _LIST_ESTIMATORS:
+            self._estimator.reject(fault)  # type: ignore[attr-defined]
+        return self._detector.hold(fault)
 
 
 # The parts whose values a step hands over as lists (exact types: a subclass
 # may override the public methods).
 _LIST_ESTIMATORS = (DisturbanceObserver, PIObserver)
 _LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold)
+
+
+def monitors_from_gains(gains: dict[str, Any] | str | Path | VerifiedGains) -> list[LoadMonitor]:
+    """The ``[dob, pi]`` monitors a gains file configures, from the file alone.
+
+    The same settings observer.c is generated from (``loadwatch export-c``):
+    the DOB of eq 14 with the file's load gain, bandwidths and band, the PI
+    observer of eq 11 with its cells, each with the file's threshold rule
+    (eq 10) and detector.  The envelope threshold of the PI monitor filters
+    at ``envelope_filter_rate_rad_s``.
+
+    Raises
+    ------
+    ArtifactError
+        If the file fails verification (:func:`observers.gains.verify_gains`).
+    """
+    if isinstance(gains, VerifiedGains):
+        table = gains
+    else:
+        table = verify_gains(load_gains(gains) if isinstance(gains, (str, Path)) else gains)
+    ts = table.sample_time_s
+
+    def band() -> LowVelocityBand:
+        return LowVelocityBand.from_seconds(table.band_enter_rad_s, table.band_exit_rad_s,
+                                            table.band_exit_dwell_s, ts)
+
+    def threshold(alpha: object) -> ConstantThreshold | EnvelopeThreshold:
+        thr = table.threshold
+        if thr["kind"] == "constant":
+            return ConstantThreshold(thr["tau_Lmax_Nm"])
+        return EnvelopeThreshold(thr["base_Nm"], filter_alpha=alpha, **thr["bounds"])
+
+    def detector() -> OverloadDetector:
+        return OverloadDetector(table.n, release_ratio=table.release_ratio,
+                                persistence_samples=table.persistence_samples,
+                                collision_window_samples=table.collision_window_samples)
+
+    load_gain = LoadGain(table.F_CL, table.F_SCL, table.qs_rad_s)
+    dob = DisturbanceObserver(table.dob_kd_rad_s, ts, load_gain, band())
+    pi = PIObserver(table)
+    pi_alpha = np.full(table.n, 1.0 - np.exp(-table.envelope_filter_rate_rad_s * ts))
+    return [LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
+            LoadMonitor("pi", pi, threshold(pi_alpha), detector())]

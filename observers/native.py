@@ -15,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from observers.core import ControllerSample
+from observers.core import SAMPLE_FIELDS, ControllerSample, SampleFault
 
 __all__ = ["NativeMonitor", "monitor_structures"]
 
@@ -28,8 +28,7 @@ _PD = ctypes.POINTER(ctypes.c_double)
 class LwSample(ctypes.Structure):
     """``lw_sample`` of observer.h."""
 
-    _fields_ = [(name, _PD) for name in
-                ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")]
+    _fields_ = [(name, _PD) for name in SAMPLE_FIELDS]
 
 
 def monitor_structures(n: int) -> dict[str, type[ctypes.Structure]]:
@@ -50,9 +49,12 @@ def monitor_structures(n: int) -> dict[str, type[ctypes.Structure]]:
         ("gain", _D * n), ("band", band), ("was_observable", _I * n), ("config_idx", _I * nc),
         ("speed_idx", _I * n), ("started", _I), ("cell", _I), ("in_range", _I),
         ("has_gain", _I), ("valid", _I)])
+    checks = [("sample_fault", _I), ("rejected_samples", _L)]
     return {
-        "dob": struct("lw_dob_monitor", [("obs", dob), ("threshold", threshold), ("detector", detector)]),
-        "pi": struct("lw_pi_monitor", [("obs", pi), ("threshold", threshold), ("detector", detector)]),
+        "dob": struct("lw_dob_monitor", [("obs", dob), ("threshold", threshold), ("detector", detector),
+                                         *checks]),
+        "pi": struct("lw_pi_monitor", [("obs", pi), ("threshold", threshold), ("detector", detector),
+                                       *checks]),
     }
 
 
@@ -126,8 +128,17 @@ class NativeMonitor:
         self.limits = np.ctypeslib.as_array(self._state.threshold.value)
         self._sample: ControllerSample | None = None
         self._c_sample = LwSample()
-        self._keep: list[np.ndarray] = []
         self.reset()
+
+    @property
+    def sample_fault(self) -> SampleFault:
+        """Why the last sample was rejected (``SampleFault.NONE``: it was used)."""
+        return SampleFault(self._state.sample_fault)
+
+    @property
+    def rejected_samples(self) -> int:
+        """Samples rejected since :meth:`reset`."""
+        return int(self._state.rejected_samples)
 
     @property
     def state(self) -> ctypes.Structure:
@@ -139,14 +150,20 @@ class NativeMonitor:
         self._init(self._ptr)
 
     def _bind(self, sample: ControllerSample) -> None:
-        arrays = [np.ascontiguousarray(getattr(sample, f), dtype=np.float64) for f in
-                  ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity", "static_friction")]
-        for a, f in zip(arrays, ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
-                                 "static_friction"), strict=True):
-            if a is not getattr(sample, f):
-                raise ValueError(f"ControllerSample.{f}: expected a contiguous float64 array")
+        # The C code reads n (n x n) doubles through each pointer: only a
+        # ControllerSample of this size guarantees them, and its buffers never
+        # change (assigning a field copies into its buffer), so the pointers
+        # taken here stay right for every later sample.
+        if type(sample) is not ControllerSample:
+            raise TypeError(f"sample: expected an observers.ControllerSample, got {type(sample).__name__}")
+        if sample.n != self.n:
+            raise ValueError(f"ControllerSample: expected {self.n} joints, got {sample.n}")
+        for f in SAMPLE_FIELDS:
+            a = getattr(sample, f)
+            shape = (self.n, self.n) if f == "inertia" else (self.n,)
+            if a.shape != shape or a.dtype != np.float64 or not a.flags.c_contiguous:
+                raise ValueError(f"ControllerSample.{f}: expected a contiguous float64 array of shape {shape}")
             setattr(self._c_sample, f, a.ctypes.data_as(_PD))
-        self._keep = arrays
         self._sample = sample
         self._sample_ptr = ctypes.addressof(self._c_sample)
 

@@ -36,10 +36,8 @@ pays), so it is the same call on the same numbers as before.
 
 from __future__ import annotations
 
-import json
 import math
 from bisect import bisect_right
-from itertools import chain
 from pathlib import Path
 from typing import Any
 
@@ -52,27 +50,24 @@ from observers.core import (
     LoadGain,
     LowVelocityBand,
     PerSampleArray,
+    SampleFault,
     divide,
-    floats,
     matvec,
+    read_sample,
+    sample_fault,
+)
+from observers.gains import (
+    GAINS_SCHEMA_VERSION,
+    ArtifactError,
+    GainsCell,
+    VerifiedGains,
+    load_gains,
+    verify_gains,
 )
 
 __all__ = ["GAINS_SCHEMA_VERSION", "ArtifactError", "PIObserver", "load_gains"]
 
-GAINS_SCHEMA_VERSION = 1
 _TWO_PI = 2.0 * math.pi
-
-
-class ArtifactError(ValueError):
-    """A gains file that cannot be used, with the reason."""
-
-
-def load_gains(path: str | Path) -> dict[str, Any]:
-    """Read a gains file (JSON) with the standard library."""
-    try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ArtifactError(f"{path}: not a readable gains file ({exc})") from exc
 
 
 class _Axis:
@@ -108,30 +103,14 @@ class _Axis:
 class _Cell:
     __slots__ = ("G", "index")
 
-    def __init__(self, record: dict[str, Any], n: int) -> None:
-        self.index = int(record["index"])
-        self.G = np.asarray(record["step_matrix"], dtype=float)
-        expected = (3 * n, 6 * n)
-        if self.G.shape != expected:
-            raise ArtifactError(
-                f"cell {self.index}: step_matrix shape {self.G.shape}, expected {expected}"
-            )
-        if not np.all(np.isfinite(self.G)):
-            raise ArtifactError(f"cell {self.index}: non-finite gains")
+    def __init__(self, cell: GainsCell) -> None:
+        self.index = cell.index
+        self.G = cell.step_matrix
 
 
-def _whole(value: Any) -> int | None:
-    """``value`` as an int if it equals one (as a dict key it then matches that int)."""
-    try:
-        i = int(value)
-    except (TypeError, ValueError, OverflowError):
-        return None
-    return i if i == value else None
-
-
-def _all_finite(*vectors: list[float]) -> bool:
-    """Every number of every vector finite, checked one by one."""
-    return all(map(math.isfinite, chain(*vectors)))
+# The sample fields the PI observer reads.
+_FIELDS = ("q", "qdot", "u", "inertia")
+_NUMERIC = int(SampleFault.NUMERIC)
 
 
 class PIObserver:
@@ -140,7 +119,10 @@ class PIObserver:
     Parameters
     ----------
     gains:
-        The gains file's content (:func:`load_gains`) or its path.
+        The gains file's content (:func:`load_gains`), its path, or a table
+        :func:`~observers.gains.verify_gains` returned; a file is verified
+        (types, ranges, coverage of the partition, stability of every cell)
+        before anything is built from it.
     expected_spec_sha256:
         Refuse a gains file designed for another spec.
     sample_time_s:
@@ -159,77 +141,56 @@ class PIObserver:
     has_gain:
         A verified gain exists for the current cell (else the estimate is held).
     valid:
-        The inputs were finite (else nothing was updated).
+        The last sample was used.  A sample with a non-finite or absurd value
+        or an inertia matrix that is not positive definite is rejected
+        (nothing moves); :attr:`sample_fault` says why, and
+        ``rejected_samples`` counts them.
     cell:
         Index of the current cell (-1 when no joint is observable).
 
     Raises
     ------
     ArtifactError
-        On a schema version, spec hash, sample time or shape mismatch.
+        On a gains file that fails verification, or a spec hash or sample
+        time other than the expected one.
     """
 
     gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
 
     def __init__(
         self,
-        gains: dict[str, Any] | str | Path,
+        gains: dict[str, Any] | str | Path | VerifiedGains,
         *,
         expected_spec_sha256: str | None = None,
         sample_time_s: float | None = None,
     ) -> None:
-        data = load_gains(gains) if isinstance(gains, (str, Path)) else gains
-        if not isinstance(data, dict):
-            raise ArtifactError("gains file: expected a JSON object")
-        version = data.get("schema_version")
-        if version != GAINS_SCHEMA_VERSION:
+        if isinstance(gains, VerifiedGains):
+            table = gains
+        else:
+            table = verify_gains(load_gains(gains) if isinstance(gains, (str, Path)) else gains)
+        if expected_spec_sha256 is not None and table.spec_sha256 != expected_spec_sha256:
             raise ArtifactError(
-                f"gains file schema_version {version!r}, this runtime reads {GAINS_SCHEMA_VERSION}"
+                f"gains file was designed for spec {table.spec_sha256}, "
+                f"not {expected_spec_sha256}: re-run synthesis"
             )
-        if expected_spec_sha256 is not None and data.get("spec_sha256") != expected_spec_sha256:
-            raise ArtifactError(
-                f"gains file was designed for spec {str(data.get('spec_sha256'))[:12]}, "
-                f"not {expected_spec_sha256[:12]}: re-run synthesis"
-            )
-        ts = data.get("sample_time_s")
-        if not isinstance(ts, (int, float)) or not ts > 0:
-            raise ArtifactError(f"gains file sample_time_s {ts!r}: expected a positive number")
+        ts = table.sample_time_s
         if sample_time_s is not None and abs(ts - sample_time_s) > 1e-12 * max(ts, sample_time_s):
             raise ArtifactError(
                 f"gains file sample time {ts} s differs from the controller's {sample_time_s} s"
             )
-        try:
-            n = int(data["n_joints"])
-            obs = data["observer"]
-            self.load_gain = LoadGain(obs["load_gain"]["F_CL"], obs["load_gain"]["F_SCL"],
-                                      obs["load_gain"]["qs_rad_s"])
-            self.schedule_floor = np.asarray(obs["schedule_floor_rad_s"], dtype=float)
-            band = obs["band"]
-            self.band = LowVelocityBand.from_seconds(
-                band["enter_rad_s"], band["exit_rad_s"], band["exit_dwell_s"], ts
-            )
-            part = data["partition"]
-            h = float(part["hysteresis"])
-            self._config_axes = [_Axis(a["breakpoints_rad"], h, True) for a in part["configuration"]]
-            self._speed_axes = [_Axis(a["breakpoints_rad_s"], h, False) for a in part["speed"]]
-            records = data["cells"]
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ArtifactError(f"gains file is missing or has a malformed field: {exc}") from exc
-        if len(self._speed_axes) != n or len(self._config_axes) != n - 1:
-            raise ArtifactError("gains file partition does not match n_joints")
+        n = table.n
+        self.table = table
+        self.load_gain = LoadGain(table.F_CL, table.F_SCL, table.qs_rad_s)
+        self.schedule_floor = np.array(table.schedule_floor_rad_s)
+        self.band = LowVelocityBand.from_seconds(table.band_enter_rad_s, table.band_exit_rad_s,
+                                                 table.band_exit_dwell_s, ts)
+        h = table.hysteresis
+        self._config_axes = [_Axis(list(bp), h, True) for bp in table.config_breakpoints]
+        self._speed_axes = [_Axis(list(bp), h, False) for bp in table.speed_breakpoints]
         self.n = n
         self.sample_time_s = float(ts)
-        self.spec_sha256 = data.get("spec_sha256")
-        self._cells: dict[tuple[Any, ...], _Cell] = {}
-        for rec in records:
-            if rec.get("status") != "verified":
-                raise ArtifactError(f"cell {rec.get('index')}: status {rec.get('status')!r} exported")
-            key = (
-                tuple(j - 1 for j in rec["observable"]),
-                tuple(rec["config_index"]),
-                tuple((s["sign"], s["index"]) for s in rec["speed"]),
-            )
-            self._cells[key] = _Cell(rec, n)
+        self.spec_sha256 = table.spec_sha256
+        self._cells: dict[tuple[Any, ...], _Cell] = {c.key: _Cell(c) for c in table.cells}
         self._lookup = self._cell_codes()
         self._q_ref = [0.0] * n  # the last measured positions
         self._dq = [0.0] * n  # q_hat - q_ref
@@ -241,11 +202,11 @@ class PIObserver:
         self.in_range = True
         self.has_gain = True
         self.valid = True
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
         self.cell = -1
         self._config_idx = [-1] * (n - 1)
         self._speed_idx = [-1] * n
-        if self.schedule_floor.shape != (n,) or not np.all(self.schedule_floor > 0):
-            raise ArtifactError("gains file schedule_floor_rad_s: expected n positive speeds")
         self._floor = self.schedule_floor.tolist()
         # The step's buffers: [dq; v_hat; xi_tau; u; y - C xi] and xi+.
         self._z = np.zeros(6 * n)
@@ -257,41 +218,23 @@ class PIObserver:
         """The cells by an integer code of what the lookup finds, built once.
 
         A cell's key is (observable joints, configuration intervals, (sign,
-        interval) per observable joint); the code packs the configuration
-        intervals and, per joint, 0 in the band or ``1 + interval`` (``+``) or
-        ``1 + count + interval`` (``-``) in mixed radix, like the lookup key
-        of observer.c.
-        A record the lookup can never produce (an index outside its axis, a
-        sign other than +-1, joints out of order) gets no code: it could not
-        be found before either.
+        interval) per observable joint), every index within its axis (the
+        file was verified); the code packs the configuration intervals and,
+        per joint, 0 in the band or ``1 + interval`` (``+``) or ``1 + count +
+        interval`` (``-``) in mixed radix, like the lookup key of observer.c.
         """
-        n = self.n
         codes: dict[int, _Cell] = {}
         for (obs, config, speed), cell in self._cells.items():
-            joints = [_whole(j) for j in obs]
-            if (not joints or None in joints or joints != sorted(set(joints))
-                    or not 0 <= joints[0] <= joints[-1] < n or len(config) != n - 1
-                    or len(speed) != len(joints)):
-                continue
             code = 0
             for axis, i in zip(self._config_axes, config, strict=True):
-                i = _whole(i)
-                if i is None or not 0 <= i <= axis.last:
-                    break
                 code = code * axis.count + i
-            else:
-                per_joint = dict(zip(joints, speed, strict=True))
-                for j, axis in enumerate(self._speed_axes):
-                    if j not in per_joint:
-                        code = code * (2 * axis.count + 1)
-                        continue
-                    sign, i = per_joint[j]  # (sign, interval), as __init__ made the key
-                    i = _whole(i)
-                    if sign not in (1, -1) or i is None or not 0 <= i <= axis.last:
-                        break
-                    code = code * (2 * axis.count + 1) + 1 + i + (0 if sign == 1 else axis.count)
-                else:
-                    codes[code] = cell
+            per_joint = dict(zip(obs, speed, strict=True))
+            for j, axis in enumerate(self._speed_axes):
+                code *= 2 * axis.count + 1
+                if j in per_joint:
+                    sign, i = per_joint[j]
+                    code += 1 + i + (0 if sign == 1 else axis.count)
+            codes[code] = cell
         return codes
 
     @property
@@ -306,7 +249,22 @@ class PIObserver:
         self.v_hat[:] = qdot
 
     def reset(self) -> None:
-        """Forget the state; the next sample re-initialises the motion states."""
+        """Forget the state; the next sample re-initialises the motion states.
+
+        The rejected-sample count restarts too.
+        """
+        self._restart()
+        self.valid = True
+        self.sample_fault = SampleFault.NONE
+        self.rejected_samples = 0
+
+    def reject(self, fault: int) -> None:
+        """Drop this sample: the state is kept, ``valid`` is false, the count grows."""
+        self.valid = False
+        self.sample_fault = SampleFault(fault)
+        self.rejected_samples += 1
+
+    def _restart(self) -> None:
         self.estimate[:] = 0.0
         self.disturbance[:] = 0.0
         self._was_observable = [False] * self.n
@@ -362,20 +320,41 @@ class PIObserver:
         return self.estimate
 
     def advance(self, sample: ControllerSample) -> tuple[list[float], list[float], list[bool]]:
-        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists."""
-        try:
-            q, qdot, u = sample.q.tolist(), sample.qdot.tolist(), sample.u.tolist()
-            H = sample.inertia.tolist()
-        except AttributeError:  # array-likes other than numpy arrays
-            q, qdot, u = floats(sample.q), floats(sample.qdot), floats(sample.u)
-            H = floats(sample.inertia)
-        # A sum with an infinity or a NaN in it is not finite, so a finite sum
-        # proves every input finite; only a sum of finite inputs that
-        # overflows needs the check one by one.
-        total = sum([*q, *qdot, *u]) + sum(map(sum, H))
-        self.valid = math.isfinite(total) or _all_finite(q, qdot, u, *H)
-        if not self.valid:
+        """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists.
+
+        Raises
+        ------
+        ValueError
+            If a field of ``sample`` has the wrong shape.
+        """
+        values = read_sample(sample, self.n, _FIELDS)
+        fault = sample_fault(values, _FIELDS)
+        result = None
+        if fault:
+            self.reject(fault)
+        else:
+            q, qdot, u, H = values
+            result = self.update(q, qdot, u, H)
+        if result is None:
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
+        return result
+
+    def update_from(
+        self, values: list[list[Any]]
+    ) -> tuple[list[float], list[float], list[bool]] | None:
+        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
+        return self.update(values[0], values[1], values[4], values[5])
+
+    def update(self, q: list[float], qdot: list[float], u: list[float],
+               H: list[list[float]]) -> tuple[list[float], list[float], list[bool]] | None:
+        """One step on a sample already checked (finite, in range, ``H`` positive definite).
+
+        Returns ``estimate``, ``gain`` and ``observable`` as lists, or None if
+        the arithmetic overflowed: the observer then restarts as after
+        :meth:`reset` and the sample counts as rejected (``NUMERIC``).
+        """
+        self.valid = True
+        self.sample_fault = SampleFault.NONE
         n = self.n
         observable = self.band.advance(qdot)
         self.observable = self.band.observable
@@ -439,7 +418,7 @@ class PIObserver:
             inv_det = 1.0 / det if det else divide(1.0, det)
             xi = [(d * rhs[0] - b * rhs[1]) * inv_det, (a * rhs[1] - c * rhs[0]) * inv_det]
         else:
-            xi = np.linalg.solve(sample.inertia, np.array(rhs)).tolist()
+            xi = np.linalg.solve(np.array(H), np.array(rhs)).tolist()
         # z = [dq; v_hat; xi_tau; u; y - C xi], with dq = q_hat - q =
         # (q_ref - q) + dq_pred: the measured step is exact.
         v_hat = self.v_hat.tolist()
@@ -455,16 +434,21 @@ class PIObserver:
         self._z[:] = [*dq, *v_hat, *xi, *u, *neg_dq, *innovation]
         cell.G.dot(self._z, out=self._out)  # xi+ = [A_d, B_d, L_d] [xi; u; y - C xi]
         out = self._out.tolist()
+        # tau~ = diag(F~)^-1 H xi_tau: the loads of observable joints, the
+        # disturbances of the others.
+        torque = matvec(H, out[2 * n :])
+        values = [t / fi if fi else divide(t, fi) for t, fi in zip(torque, f, strict=True)]
+        if not math.isfinite(sum(out) + sum(values)):
+            self._restart()
+            self.reject(_NUMERIC)
+            return None
         self._q_ref = q
         self._dq = out[:n]  # q_hat+ - q
-        # tau~ = diag(F~)^-1 H xi_tau: the loads of observable joints, the
-        # disturbances of the others.  Written element by element: on a few
-        # joints that is cheaper than a slice assignment.
+        # Written element by element: on a few joints that is cheaper than a
+        # slice assignment.
         estimate_out, disturbance_out, v_hat_out = self.estimate, self.disturbance, self.v_hat
-        for i, t in enumerate(matvec(H, out[2 * n :])):
+        for i, value in enumerate(values):
             v_hat_out[i] = out[n + i]
-            fi = f[i]
-            value = t / fi if fi else divide(t, fi)
             if observable[i]:
                 estimate[i] = estimate_out[i] = value
                 disturbance_out[i] = 0.0

@@ -14,10 +14,9 @@ from typing import Any
 
 import numpy as np
 
-__all__ = ["SAMPLE_FIELDS", "SampleRecorder"]
+from observers.core import SAMPLE_FIELDS
 
-SAMPLE_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
-                 "static_friction")
+__all__ = ["SAMPLE_FIELDS", "SampleRecorder"]
 
 
 class SampleRecorder:

@@ -1,8 +1,10 @@
 """The runtime monitors of a spec: the DOB of eq 14, the PI observer of eq 11,
 the low-velocity band, the threshold rule and the detector of eq 10.
 
-These are the very ``observers`` objects that ship to a robot, configured
-from the spec; the gains export writes the same settings into ``gains.json``.
+These are the very ``observers`` objects that ship to a robot.  The settings
+come from one place, :func:`runtime_settings`: the gains export writes them
+into ``gains.json``, and with a gains file the monitors are built from the
+file (as observer.c is) after checking that the spec gives the same settings.
 """
 
 from __future__ import annotations
@@ -23,7 +25,11 @@ from observers import (
     LowVelocityBand,
     OverloadDetector,
     PIObserver,
+    VerifiedGains,
+    monitors_from_gains,
+    verify_gains,
 )
+from observers.gains import ArtifactError
 
 __all__ = [
     "build_band",
@@ -31,6 +37,7 @@ __all__ = [
     "build_monitors",
     "build_threshold",
     "observer_load_gain",
+    "runtime_settings",
     "samples",
 ]
 
@@ -83,21 +90,92 @@ def build_detector(spec: DesignSpec) -> OverloadDetector:
     )
 
 
-def build_monitors(spec: DesignSpec, gains: dict[str, Any] | None = None) -> list[LoadMonitor]:
-    """The load monitors: the DOB of eq 14, and the PI observer of eq 11 if ``gains`` are given.
+def runtime_settings(spec: DesignSpec) -> dict[str, Any]:
+    """The monitors' settings a spec gives, in the gains file's layout.
 
-    The PI observer's envelope threshold (if any) filters the bias bound at the
-    observer's fastest allowed rate, twice the pole-disk radius: its estimate
-    follows a bias change at least that fast.
+    ``observer``: ``F_L`` of the observers' model (eq 8), the DOB bandwidths
+    (eq 14), the band; ``detector``: the threshold rule and the decision
+    logic of eq 10 in samples, and the rate at which the PI monitor's
+    envelope filters its bias bound (twice the pole-disk radius: the
+    observer's estimate follows a bias change at least that fast).
     """
     ts = spec.controller.sample_time_s
+    load_gain = observer_load_gain(spec)
+    det = build_detector(spec)
+    band = spec.observers.band
+    rate = 2.0 * (spec.lmi.pole_disk_radius_rad_s if spec.lmi else 1.0 / ts)
+    return {
+        "observer": {
+            "load_gain": {"F_CL": load_gain.F_CL.tolist(), "F_SCL": load_gain.F_SCL.tolist(),
+                          "qs_rad_s": load_gain.qs.tolist()},
+            "dob_kd_rad_s": [float(k) for k in spec.observers.dob.kd_rad_s],
+            "band": {"enter_rad_s": [float(v) for v in band.enter_rad_s],
+                     "exit_rad_s": [float(v) for v in band.exit_rad_s],
+                     "exit_dwell_s": float(band.exit_dwell_s)},
+        },
+        "detector": {
+            "threshold": spec.detector.threshold.to_mapping(),
+            "release_ratio": det.release_ratio,
+            "persistence_samples": det.persistence,
+            "collision_window_samples": det.window,
+            "envelope_filter_rate_rad_s": rate,
+        },
+    }
+
+
+def _first_difference(expected: Any, got: Any, path: str) -> tuple[str, Any, Any] | None:
+    if isinstance(expected, dict) and isinstance(got, dict):
+        for key in sorted(set(expected) | set(got)):
+            found = _first_difference(expected.get(key), got.get(key), f"{path}.{key}")
+            if found:
+                return found
+        return None
+    if isinstance(expected, list) and isinstance(got, list) and len(expected) == len(got):
+        for i, (e, g) in enumerate(zip(expected, got, strict=True)):
+            found = _first_difference(e, g, f"{path}[{i}]")
+            if found:
+                return found
+        return None
+    return None if expected == got else (path, expected, got)
+
+
+def check_gains_settings(spec: DesignSpec, table: VerifiedGains) -> None:
+    """Refuse a gains file whose monitor settings are not the spec's.
+
+    The spec hash ties a gains file to its spec; this catches a file whose
+    settings were edited after synthesis (the monitors run the file's).
+    """
+    found = _first_difference(runtime_settings(spec), table.runtime_settings(), "")
+    if found:
+        path, expected, got = found
+        raise ArtifactError(
+            f"gains file {path[1:]}: got {str(got)[:60]}; the spec gives {str(expected)[:60]} "
+            "(edited after synthesis?): re-run loadwatch synthesize"
+        )
+
+
+def build_monitors(
+    spec: DesignSpec, gains: dict[str, Any] | VerifiedGains | None = None
+) -> list[LoadMonitor]:
+    """The load monitors: the DOB of eq 14, and the PI observer of eq 11 if ``gains`` are given.
+
+    Without gains, the DOB monitor is configured from the spec.  With gains,
+    both monitors are built from the verified file, as observer.c is, once
+    the file is shown to belong to this spec (hash, sample time) and to hold
+    the settings the spec gives (:func:`check_gains_settings`).
+
+    Raises
+    ------
+    ArtifactError
+        On a gains file that fails verification or does not match the spec.
+    """
+    ts = spec.controller.sample_time_s
+    if gains is not None:
+        table = gains if isinstance(gains, VerifiedGains) else verify_gains(gains)
+        PIObserver(table, expected_spec_sha256=spec.sha256, sample_time_s=ts)
+        check_gains_settings(spec, table)
+        return monitors_from_gains(table)
     dob = DisturbanceObserver(
         spec.observers.dob.kd_rad_s, ts, observer_load_gain(spec), build_band(spec)
     )
-    monitors = [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec))]
-    if gains is not None:
-        pi = PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=ts)
-        rate = 2.0 * (spec.lmi.pole_disk_radius_rad_s if spec.lmi else 1.0 / ts)
-        alpha = np.full(spec.n_joints, 1.0 - np.exp(-rate * ts))
-        monitors.append(LoadMonitor("pi", pi, build_threshold(spec, alpha), build_detector(spec)))
-    return monitors
+    return [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec))]

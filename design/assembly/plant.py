@@ -12,11 +12,13 @@ from typing import Any
 
 import numpy as np
 
+from design.assembly.monitors import build_monitors
 from design.codegen.c_export import closed_loop_source, observer_sources
 from design.errors import CompilerUnavailable
 from design.model.arm import ArmModel, model_parameters, parameter_vector, true_parameters
 from design.model.native import casadi_source, compile_library, numeric_functions
 from design.spec import DesignSpec, PIDGains
+from observers import verify_gains
 from sim.closed_loop import CompiledPlant
 from sim.controller import ComputedTorqueController, ModelTerms
 from sim.fast import CompiledLoop
@@ -69,13 +71,18 @@ def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop
     the PI observer, at compiled speed.
     """
     ts = spec.controller.sample_time_s
+    # The observers compiled in take their settings from the gains file: it
+    # must be this spec's, with the settings the spec gives (as the Python
+    # loop's monitors are checked).
+    table = verify_gains(gains)
+    build_monitors(spec, table)
     substeps = int(round(ts / spec.simulation.plant_step_s))
     truth = true_parameters(spec)
     tag = f"loadwatch_{spec.sha256[:12]}"
     functions = [ArmModel.parametric(truth).plant_sample_fun(ts, substeps),
                  ArmModel(model_parameters(spec)).controller_terms_fun()]
     sources = {f"{tag}.c": casadi_source(functions, tag), "closed_loop.c": closed_loop_source(),
-               **observer_sources(gains)}
+               **observer_sources(gains, table)}
     try:
         lib = compile_library(sources, f"{tag}_loop")
     except CompilerUnavailable:

@@ -20,8 +20,10 @@ import jinja2
 import numpy as np
 
 from design.errors import UsageError
-from design.records import SAFE_NAME_TEXT, atomic_write_bytes, is_safe_name
+from design.records import SAFE_NAME_TEXT, atomic_write_bytes, check_gains_pair, is_safe_name
 from observers import LowVelocityBand
+from observers.core import INERTIA_FLOOR, PIVOT_RATIO, SAMPLE_LIMIT
+from observers.gains import VerifiedGains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = ["closed_loop_source", "export_c", "observer_sources"]
@@ -55,17 +57,21 @@ def _list(values: Any) -> str:
     return ", ".join(_c(v) for v in np.ravel(values))
 
 
-def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
+def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = None) -> dict[str, str]:
     """``{"observer.h": ..., "observer.c": ...}`` for a gains file's content.
+
+    ``verified`` is the table :func:`~observers.verify_gains` returned for
+    ``gains``, if the caller has it; otherwise the file is verified here.
 
     Raises
     ------
     ArtifactError
-        If the gains file does not load in the numpy runtime (it is validated
-        the same way first), or its spec name or hash is not of the alphabet
-        that may appear in C source.
+        If the gains file fails the runtime's verification (types, ranges,
+        coverage, stability: the size of every table is bounded there), or
+        its spec name or hash is not of the alphabet that may appear in C
+        source.
     """
-    PIObserver(gains)  # same validation as the runtime
+    PIObserver(verified if verified is not None else gains)  # the runtime's verification
     spec_name, spec_sha256 = _text_for_c(gains)
     n = int(gains["n_joints"])
     ts = float(gains["sample_time_s"])
@@ -186,6 +192,10 @@ def observer_sources(gains: dict[str, Any]) -> dict[str, str]:
         "step_cols": step_cols,
         "step_nnz": nnz,
         "exp_cut": ", ".join(exp_cut),
+        # The runtime's sample checks, so that C rejects exactly what numpy does.
+        "sample_limit": _c(SAMPLE_LIMIT),
+        "pivot_ratio": _c(PIVOT_RATIO),
+        "inertia_floor": _c(INERTIA_FLOOR),
     }
     env = _templates()
     return {
@@ -218,6 +228,7 @@ def export_c(run_dir: Path, out_dir: Path) -> list[Path]:
     gains_path = Path(run_dir) / "gains.json"
     if not gains_path.is_file():
         raise UsageError(f"{str(gains_path)!r} not found: run `loadwatch synthesize` first")
+    check_gains_pair(Path(run_dir))
     sources = observer_sources(load_gains(gains_path))
     files = []
     for name, text in sources.items():

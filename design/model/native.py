@@ -54,10 +54,25 @@ def _compiler() -> str:
     return cc
 
 
+def dense_function(f: ca.Function) -> ca.Function:
+    """``f`` with dense outputs (structural zeros stored as zeros); ``f`` itself if they are.
+
+    A term can be structurally zero for some parameters -- the gravity of a
+    link whose centre of mass sits on its joint axis (``com_m: 0``) -- and
+    CasADi then stores that output sparse, while the callers' buffers are dense.
+    """
+    if all(f.sparsity_out(i).is_dense() for i in range(f.n_out())):
+        return f
+    ins = [ca.MX.sym(f.name_in(i), f.sparsity_in(i)) for i in range(f.n_in())]
+    outs = f.call(ins)
+    return ca.Function(f.name(), ins, [ca.densify(o) for o in outs], f.name_in(), f.name_out())
+
+
 def casadi_source(functions: Sequence[ca.Function], tag: str) -> str:
-    """C source for ``functions`` from CasADi's code generator."""
+    """C source for ``functions`` (outputs made dense) from CasADi's code generator."""
     if not tag.isidentifier():
         raise ValueError(f"tag: expected a C identifier, got {tag!r}")
+    functions = [dense_function(f) for f in functions]
     with tempfile.TemporaryDirectory(prefix="loadwatch-cg-") as tmp:
         cwd = os.getcwd()
         os.chdir(tmp)
@@ -180,5 +195,5 @@ def numeric_functions(
         lib = compile_functions(functions, tag)
     except CompilerUnavailable as exc:
         print(f"loadwatch: warning: {exc}; using the slow symbolic evaluation", file=sys.stderr)
-        return [SymbolicFunction(f) for f in functions], False
+        return [SymbolicFunction(dense_function(f)) for f in functions], False
     return [NativeFunction(str(lib), f.name()) for f in functions], True

@@ -31,7 +31,13 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from design import __version__  # noqa: E402
-from design.records import atomic_write_bytes, read_json  # noqa: E402
+from design.records import (  # noqa: E402
+    RecordError,
+    atomic_write_bytes,
+    check_gains_pair,
+    read_json,
+    read_record,
+)
 from design.report.figures import loads_figure, tracking_figure, trajectory_figure  # noqa: E402
 
 __all__ = ["FOOTER_MARK", "Report", "render_report", "sanity_flags"]
@@ -274,9 +280,52 @@ class Report:
     passed: bool
 
 
+_RECORD_KINDS = {"design.json": "loadwatch.design", "sim.json": "loadwatch.sim",
+                 "campaign.json": "loadwatch.campaign"}
+# What the report reads of each record, checked before rendering.
+_RECORD_KEYS = {"design.json": ("spec", "spec_sha256", "summary", "cells", "footer"),
+                "sim.json": ("spec", "spec_sha256", "checks", "controllers", "observers", "footer"),
+                "campaign.json": ("spec", "spec_sha256", "observers", "false_alarm_target")}
+
+
 def _load(run_dir: Path, name: str) -> dict[str, Any] | None:
     path = run_dir / name
-    return read_json(path) if path.is_file() else None
+    if not path.is_file():
+        return None
+    if name == "traces.json":
+        try:
+            data = read_json(path)
+        except (OSError, UnicodeDecodeError, ValueError, RecursionError) as exc:
+            raise RecordError(f"{name}: damaged record ({str(exc)[:80]}); re-run loadwatch "
+                              "validate") from exc
+        if not (isinstance(data, dict) and isinstance(data.get("runs"), dict)):
+            raise RecordError(f"{name}: damaged record (no runs); re-run loadwatch validate")
+        return data
+    record = read_record(path, _RECORD_KINDS[name])
+    missing = [k for k in _RECORD_KEYS[name] if k not in record]
+    if missing or not isinstance(record["spec"], dict):
+        raise RecordError(f"{name}: damaged record (missing {', '.join(missing) or 'spec'}); "
+                          "re-run the command that writes it")
+    return record
+
+
+def _load_records(run_dir: Path) -> dict[str, dict[str, Any] | None]:
+    """The run's records, refused unless they belong together.
+
+    Every record names the SHA-256 of the spec it was made from: records of
+    different specs in one folder (a run into a folder another spec wrote)
+    would make one report of two designs, so they are refused, naming them.
+    The gains file must be the one ``design.json`` was written with.
+    """
+    records = {name: _load(run_dir, name) for name in (*_RECORD_KINDS, "traces.json")}
+    specs = {name: r["spec_sha256"] for name, r in records.items()
+             if r is not None and name in _RECORD_KINDS}
+    if len(set(specs.values())) > 1:
+        listing = ", ".join(f"{name} spec {str(h)[:16]}" for name, h in sorted(specs.items()))
+        raise RecordError(f"{run_dir}: records of different specs ({listing}): re-run them into "
+                          "one folder, or report each folder on its own")
+    check_gains_pair(run_dir)
+    return records
 
 
 def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
@@ -312,10 +361,9 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
 def render_report(run_dir: Path, *, command: str = "") -> Report:
     """Render the report of ``run_dir`` from its records (nothing is written)."""
     run_dir = Path(run_dir)
-    design = _load(run_dir, "design.json")
-    sim = _load(run_dir, "sim.json")
-    campaign = _load(run_dir, "campaign.json")
-    traces = _load(run_dir, "traces.json")
+    records = _load_records(run_dir)
+    design, sim, campaign = records["design.json"], records["sim.json"], records["campaign.json"]
+    traces = records["traces.json"]
     spec = next((r["spec"] for r in (sim, design, campaign) if r is not None and "spec" in r), None)
     if spec is None:
         raise FileNotFoundError(f"{run_dir}: no design.json, sim.json or campaign.json to report on")

@@ -7,6 +7,7 @@ Both files are written atomically (temporary file, then rename).
 
 from __future__ import annotations
 
+import hashlib
 import platform
 from pathlib import Path
 from typing import Any
@@ -16,11 +17,11 @@ import cvxpy
 import numpy as np
 
 from design import __version__
-from design.assembly.monitors import build_detector
-from design.records import atomic_write_json
+from design.assembly.monitors import runtime_settings
+from design.records import atomic_write_bytes, json_bytes
 from design.synthesis.cells import CellDesign, SynthesisResult
 from design.synthesis.lmi import chain_matrices
-from observers.pi import GAINS_SCHEMA_VERSION
+from observers.gains import GAINS_SCHEMA_VERSION
 
 __all__ = ["DESIGN_SCHEMA_VERSION", "design_record", "gains_record", "write_design"]
 
@@ -64,10 +65,14 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
     spec = result.spec
     lpv = result.lpv
     assert spec.scheduling is not None and spec.lmi is not None
-    band = spec.observers.band
-    cells = []
+    cells, uncertified = [], []
     for d in result.cells:
         if not d.exported:
+            # Listed so that the file covers its partition: a missing cell is
+            # then a removed one, and the runtime refuses the file.
+            common = _cell_common(d)
+            uncertified.append({k: common[k] for k in ("index", "key", "observable", "config_index",
+                                                       "speed", "status")})
             continue
         rec = _cell_common(d)
         rec.update(
@@ -82,6 +87,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
                     "contraction_with_rate": d.verification["contraction_with_rate"],
                 },
                 "rate_bound_1_s": d.polytope.rate_bound,
+                "time_scale_rad_s": d.scaling["time_scale_rad_s"],
                 "solver": {
                     "status": d.solution.status,
                     "iterations": d.solution.iterations,
@@ -91,14 +97,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             }
         )
         cells.append(rec)
-    runtime_detector = build_detector(spec)  # the sample counts the runtime uses
-    detector = {
-        "threshold": spec.detector.threshold.to_mapping(),
-        "release_ratio": runtime_detector.release_ratio,
-        "persistence_samples": runtime_detector.persistence,
-        "collision_window_samples": runtime_detector.window,
-        "envelope_filter_rate_rad_s": 2.0 * spec.lmi.pole_disk_radius_rad_s,
-    }
+    settings = runtime_settings(spec)  # what the runtime monitors are built from
     return {
         "schema_version": GAINS_SCHEMA_VERSION,
         "kind": "loadwatch.gains",
@@ -108,14 +107,8 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
         "sample_time_s": spec.controller.sample_time_s,
         "n_joints": spec.n_joints,
         "formulation": spec.lmi.formulation,
-        "observer": {
-            "load_gain": {"F_CL": lpv.F_CL.tolist(), "F_SCL": lpv.F_SCL.tolist(),
-                          "qs_rad_s": lpv.qs.tolist()},
-            "schedule_floor_rad_s": lpv.schedule_floor.tolist(),
-            "dob_kd_rad_s": list(spec.observers.dob.kd_rad_s),
-            "band": {"enter_rad_s": list(band.enter_rad_s), "exit_rad_s": list(band.exit_rad_s),
-                     "exit_dwell_s": band.exit_dwell_s},
-        },
+        "observer": {**settings["observer"],
+                     "schedule_floor_rad_s": lpv.schedule_floor.tolist()},
         "partition": {
             "configuration": [{"joint": j + 2, "breakpoints_rad": list(bp)}
                               for j, bp in enumerate(result.partition.config_breakpoints)],
@@ -123,9 +116,10 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
                       for j, bp in enumerate(result.partition.speed_breakpoints)],
             "hysteresis": result.partition.hysteresis,
         },
-        "detector": detector,
+        "detector": settings["detector"],
         "solver": _solver_versions(),
         "cells": cells,
+        "uncertified": uncertified,
     }
 
 
@@ -266,10 +260,20 @@ def _continuous_closed_loop(d: CellDesign) -> np.ndarray:
 
 
 def write_design(result: SynthesisResult, out_dir: Path, command: str = "") -> list[Path]:
-    """Write ``gains.json`` (exact floats) and ``design.json``; returns the paths."""
+    """Write ``gains.json`` (exact floats) and ``design.json``; returns the paths.
+
+    Each file is written atomically, the gains file first; ``design.json``
+    holds the gains file's SHA-256 (``gains_sha256``), so a pair torn by a
+    kill between the two renames -- a new gains file beside an old design
+    record -- is recognised and refused (:func:`design.records.check_gains_pair`).
+    """
     out_dir = Path(out_dir)
     gains_path = out_dir / "gains.json"
     design_path = out_dir / "design.json"
-    atomic_write_json(gains_path, gains_record(result), digits=None)
-    atomic_write_json(design_path, design_record(result, command), digits=8)
+    gains_bytes = json_bytes(gains_record(result), digits=None)
+    record = design_record(result, command)
+    record["gains_sha256"] = hashlib.sha256(gains_bytes).hexdigest()
+    design_bytes = json_bytes(record, digits=8)
+    atomic_write_bytes(gains_path, gains_bytes)
+    atomic_write_bytes(design_path, design_bytes)
     return [gains_path, design_path]

@@ -39,6 +39,7 @@ from design.synthesis.lmi import LMIData, LMISolution, lmi_digest, problem_for
 from design.synthesis.lpv import LPVData, build_lpv_data, cell_polytope
 from design.synthesis.partition import Cell, Partition, build_partition
 from design.synthesis.verify import verify_cell
+from design.workers import exit_with_parent
 
 __all__ = ["diagnose_infeasible", "finish_cell", "synthesize"]
 
@@ -50,6 +51,7 @@ def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
 
 
 def _init_worker(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
+    exit_with_parent()  # a killed synthesis leaves no solver running
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"

@@ -23,14 +23,16 @@ identifies the campaign); ``resume`` completes an interrupted campaign.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
 import json
 import math
 import os
+import sys
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -50,6 +52,8 @@ from design.errors import UsageError
 from design.model.arm import PLANT_PARAMETERS, model_parameters, parameter_vector
 from design.records import atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
+from design.workers import exit_with_parent
+from observers import VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
@@ -75,10 +79,18 @@ def scales(camp: CampaignSpec) -> np.ndarray:
 
 
 def campaign_id(spec: DesignSpec, gains: dict[str, Any] | None) -> str:
-    """Identity of a campaign: spec (campaign section included) and gains."""
+    """Identity of a campaign: spec (campaign section included) and the gains' numbers.
+
+    What a run's result depends on: the solver's timings and versions in the
+    gains file do not (a repeated synthesis writes other timings and the same
+    gains), so they are left out.
+    """
     h = hashlib.sha256(spec.sha256.encode())
     if gains is not None:
-        h.update(json.dumps(gains, sort_keys=True).encode())
+        operative = {k: v for k, v in gains.items() if k not in ("solver", "package_version")}
+        operative["cells"] = [{k: v for k, v in c.items() if k != "solver"}
+                              for c in gains.get("cells", [])]
+        h.update(json.dumps(operative, sort_keys=True).encode())
     return h.hexdigest()[:20]
 
 
@@ -160,8 +172,9 @@ def _sustained(ratio: np.ndarray, p: int) -> np.ndarray:
     return out
 
 
-def simulate_run(spec: DesignSpec, models: NumericModels, gains: dict[str, Any] | None,
-                 index: int, loop: CompiledLoop | None = None) -> dict[str, Any]:
+def simulate_run(spec: DesignSpec, models: NumericModels,
+                 gains: dict[str, Any] | VerifiedGains | None, index: int,
+                 loop: CompiledLoop | None = None) -> dict[str, Any]:
     """Simulate run ``index`` and keep its threshold-curve statistics.
 
     ``loop`` is the compiled closed loop (same results as the Python loop,
@@ -279,16 +292,29 @@ def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> 
     spec = spec_from_mapping(spec_mapping)
     models = build_numeric_models(spec)
     loop = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
-    _WORKER.update(spec=spec, gains=gains, models=models, loop=loop)
+    # Verified once per worker; every run builds its monitors from the table.
+    table = verify_gains(gains) if gains is not None else None
+    _WORKER.update(spec=spec, gains=table, models=models, loop=loop)
+
+
+def _pool_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
+    exit_with_parent()  # a killed campaign leaves no simulation running
+    _init_worker(spec_mapping, gains)
 
 
 def _worker_run(index: int) -> dict[str, Any]:
     return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index, _WORKER["loop"])
 
 
-def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int) -> dict[str, Any]:
-    """One run on a Dask worker (models built once per worker process)."""
-    key = json.dumps(spec_mapping, sort_keys=True)
+def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int,
+             ident: str) -> dict[str, Any]:
+    """One run on a Dask worker (models built once per worker process and campaign).
+
+    ``ident`` is the campaign's :func:`campaign_id` (spec and gains): a
+    long-lived worker that ran another campaign -- another spec, or the same
+    spec without gains -- rebuilds its models and monitors.
+    """
+    key = ident
     if _WORKER.get("key") != key:
         _init_worker(spec_mapping, gains)
         _WORKER["key"] = key
@@ -306,26 +332,70 @@ class CampaignOutcome:
     total: int
 
 
-def _read_runs(path: Path, ident: str) -> dict[int, dict[str, Any]]:
+def _read_runs(path: Path, ident: str, total: int) -> tuple[dict[int, dict[str, Any]], int]:
+    """The runs of campaign ``ident`` in ``path``, and how many lines were dropped.
+
+    Every line is checked on its own: a run is kept only if it parses, names
+    this campaign (spec, campaign section and gains) and has an index in
+    ``[0, total)`` not seen before.  Anything else -- a line torn by a kill,
+    a run of another campaign appended by a second writer, a damaged index --
+    is dropped, and that run is done again.
+    """
     runs: dict[int, dict[str, Any]] = {}
     if not path.is_file():
-        return runs
-    lines = path.read_text().splitlines()
+        return runs, 0
+    try:
+        lines = path.read_text(encoding="utf-8").splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise UsageError(f"{path}: unreadable ({exc}); run without --resume to start anew") from exc
     if not lines:
-        return runs
-    head = json.loads(lines[0])
+        return runs, 0
+    try:
+        head = json.loads(lines[0])
+    except (ValueError, RecursionError):
+        head = None
+    if not isinstance(head, dict) or "campaign_id" not in head:
+        raise UsageError(f"{path}: damaged header line; run without --resume to start anew")
     if head.get("campaign_id") != ident:
         raise UsageError(
-            f"{path}: belongs to another campaign ({head.get('campaign_id')}), not {ident}; "
-            "run without --resume to start a new one"
+            f"{path}: belongs to another campaign ({str(head.get('campaign_id'))[:16]}), not "
+            f"{ident[:16]}; run without --resume to start a new one"
         )
+    dropped = 0
     for line in lines[1:]:
         try:
             rec = json.loads(line)
-        except json.JSONDecodeError:
-            break  # a run cut short while being written: it is redone
-        runs[int(rec["index"])] = rec
-    return runs
+        except (ValueError, RecursionError):
+            rec = None
+        index = rec.get("index") if isinstance(rec, dict) else None
+        if (not isinstance(rec, dict) or rec.get("campaign_id") != ident
+                or isinstance(index, bool) or not isinstance(index, int)
+                or not 0 <= index < total or index in runs):
+            dropped += 1
+            continue
+        runs[index] = rec
+    return runs, dropped
+
+
+@contextlib.contextmanager
+def _exclusive(path: Path) -> Iterator[None]:
+    """Hold an exclusive lock on ``path`` (created if needed) while writing runs.
+
+    Two campaigns writing one folder would interleave their runs; the second
+    is refused instead.
+    """
+    import fcntl
+
+    with path.open("a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            raise UsageError(f"{path.parent}: another campaign is writing here; wait for it "
+                             "or use another --out") from exc
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def run_campaign(
@@ -360,12 +430,25 @@ def run_campaign(
     limit:
         Stop after this many new runs (the campaign stays resumable).
     """
-    camp = _campaign(spec)
+    _campaign(spec)  # refuses a spec without a campaign section
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     ident = campaign_id(spec, gains)
     path = out_dir / RUNS_FILE
-    done = _read_runs(path, ident) if resume else {}
+    with _exclusive(out_dir / ".campaign.lock"):
+        return _run_locked(spec, out_dir, path, ident, gains, workers, dask_scheduler, resume,
+                           progress, limit)
+
+
+def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
+                gains: dict[str, Any] | None, workers: int, dask_scheduler: str | None,
+                resume: bool, progress: Callable[[int, int], None] | None,
+                limit: int | None) -> CampaignOutcome:
+    camp = _campaign(spec)
+    done, dropped = _read_runs(path, ident, camp.runs) if resume else ({}, 0)
+    if dropped:
+        print(f"campaign: {dropped} run line(s) in {path.name} were damaged, of another "
+              "campaign or out of range; those runs are done again", file=sys.stderr)
     header = {"campaign_id": ident, "spec_sha256": spec.sha256, "runs": camp.runs,
               "schema_version": CAMPAIGN_SCHEMA_VERSION}
     # Rewrite the valid part (drops a torn last line), then append.
@@ -381,6 +464,7 @@ def run_campaign(
     count = len(done)
     with path.open("a") as fh:
         for rec in _execute(spec, gains, todo, workers, dask_scheduler):
+            rec = {**rec, "campaign_id": ident}  # each line says whose run it is
             fh.write(json.dumps(rec, sort_keys=True) + "\n")
             fh.flush()
             done[int(rec["index"])] = rec
@@ -411,8 +495,9 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
             raise UsageError("--dask-scheduler needs the 'distributed' package "
                              "(pip install 'loadwatch[dask]')") from exc
         with Client(dask_scheduler) as client:
+            ident = campaign_id(spec, gains)
             futures = client.map(dask_run, [mapping] * len(todo), [gains] * len(todo), todo,
-                                 pure=False)
+                                 [ident] * len(todo), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
         return
@@ -425,7 +510,7 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
     from concurrent.futures import ProcessPoolExecutor
     from concurrent.futures import as_completed as done_first
 
-    with ProcessPoolExecutor(max_workers=n_workers, initializer=_init_worker,
+    with ProcessPoolExecutor(max_workers=n_workers, initializer=_pool_worker,
                              initargs=(mapping, gains)) as pool:
         futures = [pool.submit(_worker_run, i) for i in todo]
         for fut in done_first(futures):

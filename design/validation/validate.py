@@ -26,6 +26,7 @@ from design.assembly.scenarios import build_scenario
 from design.records import atomic_write_json
 from design.report.figures import loads_figure, tracking_figure, trajectory_figure
 from design.spec import ChecksSpec, DesignSpec
+from observers import verify_gains
 from sim.closed_loop import SimResult, run_closed_loop
 from sim.metrics import evaluate_monitor
 
@@ -172,8 +173,11 @@ def validate(
     """
     out_dir = Path(out_dir)
     start = time.perf_counter()
-    if gains is not None:
-        build_monitors(spec, gains)  # refuse a mismatched gains file before simulating
+    fast = None
+    # Verified once; each run builds its monitors from the table.
+    table = verify_gains(gains) if gains is not None else None
+    if table is not None:
+        build_monitors(spec, table)  # refuse a mismatched gains file before simulating
     models = build_numeric_models(spec)
     variants = [name for name, _ in spec.controller_variants()]
     tasks = [(s, v) for s in spec.simulation.scenarios for v in variants]
@@ -184,7 +188,8 @@ def validate(
     runs: list[dict[str, Any]] = []
     traces: dict[str, dict[str, Any]] = {}
     timing: list[dict[str, Any]] = []
-    fast = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
+    if gains is not None and models.compiled:
+        fast = build_compiled_loop(spec, gains)
     for scen_spec, variant in tasks:
         bar.set_postfix_str(f"{scen_spec.name} / {variant}")
         scenario = build_scenario(spec, scen_spec)
@@ -197,7 +202,7 @@ def validate(
                 controller_name=variant,
             )
         else:
-            monitors = build_monitors(spec, gains)
+            monitors = build_monitors(spec, table)
             result = run_closed_loop(models.plant, controller, monitors, scenario,
                                      controller_name=variant)
         names = list(result.monitors)
@@ -221,7 +226,7 @@ def validate(
         bar.update(1)
     bar.close()
 
-    observers = [m.name for m in build_monitors(spec, gains)]
+    observers = [m.name for m in build_monitors(spec, table)]
     figures = _draw_figures(spec, traces, variants, observers, out_dir)
     summary = _summarise(runs)
     record = {

@@ -25,7 +25,7 @@ ROOT = Path(__file__).resolve().parents[2]
 PROJECT = ("design", "observers", "sim")
 
 # Stages of ``design`` (top-level modules stand for themselves), bottom up.
-FOUNDATION = {"design", "design.errors", "design.records"}
+FOUNDATION = {"design", "design.errors", "design.records", "design.workers"}
 STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "report",
           "validation", "pipeline", "cli")
 # What each stage may import besides itself and the standard library.

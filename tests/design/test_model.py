@@ -732,3 +732,29 @@ def test_explicit_rk4_is_unstable_on_the_stiff_bristles(paper_model, ode_referen
     err_1e3 = np.abs(xs[:4] - ref[:4]).max()
     err_1e4 = np.abs(_integrate_substeps(paper_model, 1e-4)[:4] - ref[:4]).max()
     assert err_1e3 <= 1.5 * 100 * err_1e4, (err_1e3, err_1e4)
+
+
+def test_a_structurally_zero_term_compiles_dense(cache_env, spec_v):
+    """A link whose centre of mass sits on its joint axis (``com_m: 0``) zeroes
+    ``b = m2 l1 lc2``, so the Coriolis vector c = (-b sin q2 (2 q1' q2' + q2'^2),
+    b sin q2 q1'^2) is structurally zero in part; CasADi stores that output
+    sparse, which crashed the compiled functions.  Outputs are made dense:
+    c = 0, and g = ((m1 lc1 + m2 l1) g cos q1, 0) (Spong et al. 2006, sec. 7.4.2)."""
+    mapping = spec_v.to_mapping()
+    mapping["robot"]["links"][1]["com_m"] = 0.0
+    from design.spec import spec_from_mapping
+
+    spec = spec_from_mapping(mapping)
+    p = model_parameters(spec)
+    terms = ArmModel(p).controller_terms_fun()
+    assert not terms.sparsity_out(1).is_dense()
+    ((n_terms,), compiled) = numeric_functions([terms], tag="lwtest_com0")
+    assert compiled and n_terms.outputs[1].shape == (2,)
+    (m1, m2), (lc1, _), (l1, _) = p.mass_kg, p.com_m, p.length_m
+    g0 = float(np.linalg.norm(p.gravity_m_s2))
+    assert lc1 > 0 and g0 > 9.0
+    for q1 in (0.0, 0.7, -2.0):
+        _, c, g, _, _ = n_terms(np.array([q1, 0.4]), np.array([0.3, -0.2]))
+        np.testing.assert_allclose(c.reshape(-1), [0.0, 0.0], atol=1e-12)
+        np.testing.assert_allclose(g.reshape(-1), [(m1 * lc1 + m2 * l1) * g0 * math.cos(q1), 0.0],
+                                   rtol=1e-12, atol=1e-12)

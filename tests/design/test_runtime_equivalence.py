@@ -68,7 +68,9 @@ def _reference_monitors(spec, gains):
     lg, band = est.load_gain, est.band
     dob = REF.DisturbanceObserver(est.kd, est.sample_time_s, REF.LoadGain(lg.F_CL, lg.F_SCL, lg.qs),
                                   REF.LowVelocityBand(band.enter, band.exit, band.dwell))
-    pi = REF.PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=est.sample_time_s)
+    # The reference reads the gains schema of its time (the fields it reads are unchanged).
+    pi = REF.PIObserver({**gains, "schema_version": 1}, expected_spec_sha256=spec.sha256,
+                        sample_time_s=est.sample_time_s)
     return [new_dob, new_pi], [
         REF.LoadMonitor("dob", dob, threshold(est.alpha), detector(new_dob.detector)),
         REF.LoadMonitor("pi", pi, threshold(getattr(new_pi.threshold, "alpha", None)),

@@ -18,7 +18,7 @@ from design.synthesis.lpv import build_lpv_data, cell_polytope
 from design.synthesis.partition import build_partition
 from design.synthesis.solve import synthesize
 from design.synthesis.verify import verify_cell
-from observers import ArtifactError, ControllerSample, PIObserver, load_gains
+from observers import ArtifactError, ControllerSample, PIObserver, load_gains, verify_gains
 
 # ------------------------------------------------------------ analytic optima
 R, B, C_OUT = 50.0, 2.0, 3.0
@@ -274,13 +274,24 @@ def test_pi_runtime_refuses_mismatched_gains(paper_design):
         PIObserver(gains, expected_spec_sha256="0" * 64)
     with pytest.raises(ArtifactError, match="sample time"):
         PIObserver(gains, expected_spec_sha256=spec.sha256, sample_time_s=2e-3)
-    bad = dict(gains, schema_version=2)
-    with pytest.raises(ArtifactError, match="schema_version 2"):
+    bad = dict(gains, schema_version=1)
+    with pytest.raises(ArtifactError, match="schema_version: got 1"):
         PIObserver(bad)
     broken = copy.deepcopy(gains)
     broken["cells"][0]["step_matrix"][0][0] = float("nan")
-    with pytest.raises(ArtifactError, match="non-finite"):
+    with pytest.raises(ArtifactError, match=r"cells\[0\]\.step_matrix\[0\]\[0\]: got nan"):
         PIObserver(broken)
+
+
+def test_an_exported_gains_file_passes_the_runtime_verification(paper_design):
+    """What synthesis exports is what the runtime accepts: every cell covered
+    once, every claimed radius and contraction reproduced in numpy."""
+    gains = gains_record(paper_design)
+    table = verify_gains(gains)
+    assert len(table.cells) + len(table.uncertified) == len(paper_design.cells)
+    for cell, d in zip(table.cells, (d for d in paper_design.cells if d.exported), strict=True):
+        assert cell.index == d.cell.index
+        assert cell.spectral_radius == pytest.approx(d.verification["spectral_radius"], abs=1e-12)
 
 
 def test_pi_runtime_flags_bad_inputs_and_out_of_partition_states(paper_design):

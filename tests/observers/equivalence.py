@@ -28,6 +28,7 @@ from typing import Any
 import numpy as np
 
 import observers
+import observers.gains
 from sim.recording import SAMPLE_FIELDS as FIELDS
 
 HERE = Path(__file__).resolve().parent
@@ -105,13 +106,15 @@ def synthetic_gains(
 ) -> dict[str, Any]:
     """A schema-1 gains file with a stable gain in (almost) every cell.
 
-    ``drop_fraction`` of the cells are left out: the runtime then holds the
-    loads there (``has_gain`` false), as it does for a cell that failed
-    verification.
+    ``drop_fraction`` of the cells are left out (listed as ``uncertified``):
+    the runtime then holds the loads there (``has_gain`` false), as it does
+    for a cell that failed verification.  Each cell's margins are computed
+    as the synthesis states them, with a time scale of 30 rad/s and a rate
+    bound of 0.5 1/s.
     """
     rng = np.random.default_rng(seed)
     ts = 1e-3
-    cells = []
+    cells, uncertified = [], []
     index = 0
     codes = [(s, i) for s in (1, -1) for i in range(len(speed_breakpoints) - 1)]
     n_config = len(config_breakpoints) - 1
@@ -122,19 +125,21 @@ def synthetic_gains(
         for config in configs:
             for speed in speeds:
                 index += 1
-                if rng.uniform() < drop_fraction:
-                    continue
-                cells.append({
+                where = {
                     "index": index - 1,
                     "observable": [j + 1 for j in obs],
                     "config_index": [int(c) for c in config],
                     "speed": [{"joint": j + 1, "sign": codes[c][0], "index": codes[c][1]}
                               for j, c in zip(obs, speed, strict=True)],
-                    "status": "verified",
-                    "step_matrix": _chain_step(n, _continuous_gain(n, rng), ts).tolist(),
-                })
+                }
+                if rng.uniform() < drop_fraction:
+                    uncertified.append({**where, "status": "infeasible"})
+                    continue
+                G = _chain_step(n, _continuous_gain(n, rng), ts)
+                cells.append({**where, "status": "verified", "step_matrix": G.tolist(),
+                              **_margins(G, n, ts)})
     return {
-        "schema_version": 1,
+        "schema_version": observers.gains.GAINS_SCHEMA_VERSION,
         "kind": "loadwatch.gains",
         "spec_name": f"synthetic-{n}dof",
         "spec_sha256": "0" * 64,
@@ -164,7 +169,21 @@ def synthetic_gains(
             "envelope_filter_rate_rad_s": 200.0,
         },
         "cells": cells,
+        "uncertified": uncertified,
     }
+
+
+_TIME_SCALE, _RATE_BOUND = 30.0, 0.5
+
+
+def _margins(G: np.ndarray, n: int, ts: float) -> dict[str, Any]:
+    """The fields of a cell the runtime re-checks, computed from its step matrix."""
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
+    radius = float(np.max(np.abs(np.linalg.eigvals(Phi))))
+    contraction = observers.gains._contraction(Phi, radius, _TIME_SCALE, _RATE_BOUND, ts, n)
+    return {"margins": {"spectral_radius": radius, "contraction_with_rate": contraction},
+            "time_scale_rad_s": _TIME_SCALE, "rate_bound_1_s": _RATE_BOUND}
 
 
 # ------------------------------------------------------------------ monitors
@@ -196,6 +215,8 @@ def monitors(runtime: Any, gains: dict[str, Any], *, envelope: bool) -> list[Any
 
     load_gain = runtime.LoadGain(lg["F_CL"], lg["F_SCL"], lg["qs_rad_s"])
     dob = runtime.DisturbanceObserver(obs["dob_kd_rad_s"], ts, load_gain, band())
+    if runtime is not observers:  # the reference reads the schema of its time
+        gains = {**gains, "schema_version": 1}
     pi = runtime.PIObserver(gains, sample_time_s=ts)
     pi_alpha = np.full(n, 1.0 - np.exp(-det["envelope_filter_rate_rad_s"] * ts))
     return [runtime.LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
@@ -321,12 +342,20 @@ def _pi_flags(est: Any) -> tuple[Any, ...]:
     return (bool(est.valid), bool(est.in_range), bool(est.has_gain), int(est.cell))
 
 
-def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]:
+def compare(new: Any, ref: Any, data: dict[str, np.ndarray],
+            hostile: dict[int, int] | None = None) -> dict[str, float]:
     """Step two monitors on the same samples; returns the largest deviations.
 
     Deviations are relative to each quantity's scale.  Discrete outputs must
     be identical at every sample (asserted here, with the sample index).
+
+    ``hostile`` maps sample indices to the :class:`observers.SampleFault`
+    the new monitor must reject them with; the reference never sees those
+    samples.  At each of them the new monitor must hold its alarms, report
+    every joint ``INVALID`` and count the rejection; everywhere else it must
+    match the reference, which ran as if the hostile samples never came.
     """
+    hostile = hostile or {}
     n = data["q"].shape[1]
     N = data["q"].shape[0]
     new.reset()
@@ -335,10 +364,17 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
     sample_ref = load_reference().ControllerSample(n)
     is_pi = hasattr(ref.estimator, "has_gain")
     rec: dict[str, dict[str, list[Any]]] = {"new": {}, "ref": {}}
+    held = new.detector.alarm.tolist()
     for k in range(N):
         for f in FIELDS:
             getattr(sample_new, f)[...] = data[f][k]
             getattr(sample_ref, f)[...] = data[f][k]
+        if k in hostile:
+            alarm = new.step(sample_new)
+            assert int(new.sample_fault) == hostile[k], (k, new.sample_fault, hostile[k])
+            assert alarm.tolist() == held, f"sample {k}: a rejected sample moved the alarms"
+            assert new.detector.status.tolist() == [int(observers.JointStatus.INVALID)] * n
+            continue
         for key, mon, sample in (("new", new, sample_new), ("ref", ref, sample_ref)):
             alarm = mon.step(sample)
             est = mon.estimator
@@ -364,6 +400,8 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
             if name in rec["ref"]:
                 a, b = rec["new"][name][-1], rec["ref"][name][-1]
                 assert a == b, f"sample {k}: {name} {a} != reference {b}"
+        held = rec["new"]["alarm"][-1]
+    assert new.rejected_samples == len(hostile), (new.rejected_samples, len(hostile))
     deviations = {}
     for name in ("estimate", "limits", "gain", "disturbance", "v_hat", "q_hat", "bias"):
         if name not in rec["ref"]:
@@ -390,3 +428,123 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray]) -> dict[str, float]
         deviations["cell_changes"] = int(np.count_nonzero(np.diff(flags[:, 3]) != 0))
         deviations["cells_found"] = sorted(set(flags[:, 3].tolist()) - {-1})
     return deviations
+
+
+# ------------------------------------------------------------------ hostile samples
+def overload_stream(gains: dict[str, Any], N: int, onset: int) -> dict[str, np.ndarray]:
+    """Two joints at constant speed (0.9 and -0.7 rad/s) with healthy loads of
+    6 and 4 Nm, and a step to 60 Nm on joint 1 at sample ``onset`` (twice its
+    30 Nm limit in :func:`synthetic_gains`); commands as in :func:`random_stream`."""
+    n = 2
+    ts = float(gains["sample_time_s"])
+    t = np.arange(N) * ts
+    v = np.column_stack([np.full(N, 0.9), np.full(N, -0.7)])
+    q = np.column_stack([0.3 + 0.9 * t, -1.0 - 0.7 * t])
+    H = inertia(q)
+    lg = gains["observer"]["load_gain"]
+    F_L = (np.asarray(lg["F_CL"]) + np.asarray(lg["F_SCL"]) * np.exp(
+        -np.abs(v) / np.asarray(lg["qs_rad_s"]))) * np.sign(v)
+    load = np.tile([6.0, 4.0], (N, 1))
+    load[onset:, 0] = 60.0
+    u = np.linalg.solve(H, (F_L * load)[..., None])[..., 0]
+    zeros = np.zeros((N, n))
+    return {"q": q, "qdot": v, "qdd_d": zeros.copy(), "tau_pid": u.copy(), "u": u, "inertia": H,
+            "coriolis": zeros.copy(), "gravity": zeros.copy(), "static_friction": zeros.copy()}
+
+
+def corrupt(data: dict[str, np.ndarray], rng: np.random.Generator, k: int) -> int:
+    """Make sample ``k`` hostile in place; returns the :class:`observers.SampleFault`
+    a monitor must reject it with.
+
+    A NaN or an infinity in any field, a magnitude above the runtime's limit
+    (just above it, or 1e300), an inertia matrix that is zero, negative,
+    singular, indefinite or below the inertia floor, or several at once (a
+    NaN is reported first, then a magnitude, then the inertia)."""
+    fault = observers.SampleFault
+    n = data["q"].shape[1]
+    kind = rng.choice(["nan", "inf", "huge", "inertia", "many"])
+    if kind == "inertia":
+        H = data["inertia"][k]
+        H[...] = [np.zeros((n, n)), -np.eye(n), np.ones((n, n)), 1e-7 * H,
+                  np.diag([1.0] + [-1.0] * (n - 1))][int(rng.integers(5))]
+        return int(fault.INERTIA)
+    if kind == "many":
+        data["inertia"][k][...] = 0.0
+        data["u"][k][0] = 1e300
+        data["q"][k][-1] = np.nan
+        return int(fault.NON_FINITE)
+    field = str(rng.choice(FIELDS))
+    flat = data[field][k].reshape(-1)
+    i = int(rng.integers(flat.size))
+    if kind == "huge":
+        flat[i] = rng.choice([1e300, -1e300, observers.SAMPLE_LIMIT * (1 + 1e-9), -3e7])
+        return int(fault.OUT_OF_RANGE)
+    flat[i] = np.nan if kind == "nan" else rng.choice([np.inf, -np.inf])
+    return int(fault.NON_FINITE)
+
+
+def detections(monitors: list[Any], data: dict[str, np.ndarray], onset: int,
+               hostile: dict[int, int] | None = None) -> list[int | None]:
+    """First sample at or after ``onset`` at which each monitor alarms on joint 1.
+
+    Asserts, at every hostile sample, that each monitor rejected it with the
+    expected fault, held its alarms and reported every joint ``INVALID``;
+    that no alarm rose before the onset (a rejected sample never makes a
+    false alarm); and at the end that it counted exactly the hostile samples.
+    """
+    hostile = hostile or {}
+    N, n = data["q"].shape
+    sample = observers.ControllerSample(n)
+    invalid = [int(observers.JointStatus.INVALID)] * n
+    for m in monitors:
+        m.reset()
+    first: list[int | None] = [None] * len(monitors)
+    held = [m.detector.alarm.tolist() for m in monitors]
+    for k in range(N):
+        for f in FIELDS:
+            getattr(sample, f)[...] = data[f][k]
+        for i, m in enumerate(monitors):
+            alarm = m.step(sample).tolist()
+            if k in hostile:
+                assert int(m.sample_fault) == hostile[k], (k, m.name, m.sample_fault)
+                assert alarm == held[i], (k, m.name)
+                assert m.detector.status.tolist() == invalid, (k, m.name)
+            else:
+                assert int(m.sample_fault) == 0, (k, m.name, m.sample_fault)
+            held[i] = alarm
+            if k < onset:
+                assert not any(alarm), (k, m.name, "false alarm before the onset")
+            elif first[i] is None and alarm[0]:
+                first[i] = k
+    for m in monitors:
+        assert m.rejected_samples == len(hostile), (m.name, m.rejected_samples, len(hostile))
+    return first
+
+
+def hostile_cases(data: dict[str, np.ndarray], rng: np.random.Generator, lo: int, hi: int
+                  ) -> tuple[dict[str, np.ndarray], dict[int, int]]:
+    """A copy of ``data`` with one to three bursts of hostile samples in
+    ``[lo, hi)``: single samples mostly, runs of 3 and 20 too."""
+    data = {f: a.copy() for f, a in data.items()}
+    hostile: dict[int, int] = {}
+    for _ in range(int(rng.integers(1, 4))):
+        start = int(rng.integers(lo, hi))
+        length = int(rng.choice([1, 1, 1, 3, 20]))
+        for k in range(start, min(start + length, hi)):
+            if k not in hostile:  # bursts may overlap: one corruption per sample
+                hostile[k] = corrupt(data, rng, k)
+    return data, hostile
+
+
+# Samples a gap may cost beyond its own length: the estimators skip the
+# rejected samples, so the next good one carries the motion of the whole gap
+# (a 20 ms gap at 0.9 rad/s is an 18 mrad position step into the PI
+# observer's innovation), and its transient settles in a few samples.
+GAP_SLACK_SAMPLES = 10
+
+
+def allowed_delay(reference: int, hostile: dict[int, int], onset: int, detected: int) -> bool:
+    """Detection is later than the clean run's by at most the hostile samples
+    between the onset and the detection, plus :data:`GAP_SLACK_SAMPLES`."""
+    late = sum(1 for k in hostile if onset <= k <= detected)
+    return detected <= reference + late + GAP_SLACK_SAMPLES

@@ -20,7 +20,6 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
-
 # ======================================================================
 # observers/core.py
 # ======================================================================

@@ -11,7 +11,6 @@ scale, discrete ones exactly.
 
 from __future__ import annotations
 
-import copy
 import importlib.util
 import math
 import sys
@@ -92,54 +91,60 @@ def _run_and_check(n: int, N: int, seed: int, *, envelope: bool, min_cell_change
 
 
 def test_cell_lookup_finds_the_cells_the_reference_found():
-    """Every cell visited in turn, with records the lookup must treat as before:
-    a float index that equals an int still matches, records it can never
-    produce (an index outside its axis, joints out of order) are never found,
-    and of two records with the same key the later one wins."""
+    """Every cell visited in turn is found, as the reference found it.
+
+    (Records the reference tolerated -- a float index, an index outside its
+    axis, joints out of order, two records for one cell -- are refused on
+    load now: see ``test_gains_verification.py``.)
+    """
     gains = _gains(2, seed=13)
     cells = gains["cells"]
-    pairs = [c for c in cells if len(c["observable"]) == 2]
-    pairs[0]["config_index"] = [float(pairs[0]["config_index"][0])]
-    pairs[1]["speed"][0]["index"] = 7
-    pairs[2]["observable"] = pairs[2]["observable"][::-1]
-    later = copy.deepcopy(pairs[3])
-    later["index"] = 999
-    later["step_matrix"] = pairs[4]["step_matrix"]
-    cells.append(later)
     data = eq.cell_sweep(gains)
     dev = eq.compare(eq.monitors(observers, gains, envelope=False)[1],
                      eq.monitors(REF, gains, envelope=False)[1], data)
     for name in ("estimate", "disturbance", "v_hat", "q_hat"):
         assert dev[name] <= TOL, (name, dev)
-    found = set(dev["cells_found"])
-    assert pairs[0]["index"] in found and 999 in found
-    assert not {pairs[1]["index"], pairs[2]["index"], pairs[3]["index"]} & found
-    # Every other record is reached, the later duplicate included.
-    assert len(found) == len(cells) - 3
+    assert set(dev["cells_found"]) == {c["index"] for c in cells}
 
 
-@pytest.mark.slow
-# numpy warns when a NaN enters the reference's array arithmetic; the Python
-# float arithmetic of the new code computes the same values without warning.
-@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 @pytest.mark.parametrize("envelope", [False, True], ids=["constant", "envelope"])
-def test_non_finite_samples_are_handled_as_before(envelope):
-    """NaN and inf samples: whatever the reference did (hold, flag, or let a NaN
-    into an estimate), the new code does the same -- not better, not worse."""
-    gains = _gains(2, seed=5)
-    data = _stream(gains, 4000, 7)
-    rng = np.random.default_rng(3)
-    for k in rng.choice(np.arange(200, 4000), 30, replace=False):
-        field = rng.choice(["q", "qdot", "u", "inertia", "tau_pid"])
-        bad = rng.choice([np.nan, np.inf, -np.inf])
+@pytest.mark.parametrize("n", [2, 3], ids=["2dof", "3dof"])
+def test_hostile_samples_are_dropped_as_if_they_never_came(n, envelope):
+    """NaN, infinities, absurd magnitudes and inertia matrices that are not
+    positive definite, in any field: the monitor rejects the sample (with the
+    right :class:`~observers.SampleFault`), and on every other sample it is the
+    reference run on the stream without them -- so a later overload is
+    detected exactly when it would have been."""
+    gains = _gains(n, seed=5)
+    N = 3000
+    data = _stream(gains, N, 7)
+    rng = np.random.default_rng(3 + n)
+    hostile = {}
+    fault = observers.SampleFault
+    for k in rng.choice(np.arange(200, N), 60, replace=False):
+        k = int(k)
+        kind = rng.choice(["nan", "inf", "huge", "inertia"])
+        if kind == "inertia":
+            H = data["inertia"][k]
+            H[...] = rng.choice([np.zeros((n, n)), -np.eye(n), np.ones((n, n)), 1e-7 * H])
+            hostile[k] = fault.INERTIA
+            continue
+        field = str(rng.choice(eq.FIELDS))
         flat = data[field][k].reshape(-1)
-        flat[rng.integers(flat.size)] = bad
+        if kind == "huge":
+            flat[rng.integers(flat.size)] = rng.choice([1e300, -1e300, 2e6, -1e7])
+            hostile[k] = fault.OUT_OF_RANGE
+        else:
+            flat[rng.integers(flat.size)] = np.nan if kind == "nan" else rng.choice([np.inf, -np.inf])
+            hostile[k] = fault.NON_FINITE
     new = eq.monitors(observers, gains, envelope=envelope)
     ref = eq.monitors(REF, gains, envelope=envelope)
     for m_new, m_ref in zip(new, ref, strict=True):
-        dev = eq.compare(m_new, m_ref, data)
+        # compare() steps the reference on the other samples only.
+        dev = eq.compare(m_new, m_ref, data, hostile=hostile)
         for name in ("estimate", "limits", "gain"):
             assert dev[name] <= TOL, (name, dev)
+        assert dev["alarm_samples"] > 0  # the stream's overloads are detected
 
 
 def test_returned_arrays_alias_as_before():

@@ -1,0 +1,266 @@
+"""A gains file is verified on load, not trusted (numpy only).
+
+Each tampering the runtime used to accept is refused with an
+:class:`~observers.ArtifactError` that names the field; the property test
+mutates a gains file a thousand ways and finds no other exception and no
+accepted file with an unstable or missing cell -- judged by a second route
+(powers of every cell's error transition, and a count of the partition's
+cells written out by hand).
+"""
+
+from __future__ import annotations
+
+import copy
+import importlib.util
+import itertools
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from observers import ArtifactError, PIObserver, load_gains, monitors_from_gains, verify_gains
+
+
+def _load(name: str):
+    key = f"loadwatch_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return sys.modules[key]
+
+
+eq = _load("equivalence")
+
+
+def _gains(n: int = 2, **kw):
+    kw.setdefault("config_breakpoints", [-math.pi, 0.0, math.pi])
+    kw.setdefault("speed_breakpoints", [0.05, 0.5, 1.5])
+    return eq.synthetic_gains(n, seed=kw.pop("seed", 4), **kw)
+
+
+def test_a_synthesised_file_passes_and_its_claims_are_reproduced():
+    gains = _gains()
+    table = verify_gains(gains)
+    assert len(table.cells) == len(gains["cells"])
+    assert len(table.uncertified) == len(gains["uncertified"]) > 0
+    for cell, rec in zip(table.cells, gains["cells"], strict=True):
+        assert cell.spectral_radius == pytest.approx(rec["margins"]["spectral_radius"], abs=1e-12)
+        assert not cell.step_matrix.flags.writeable
+
+
+def _scale_step(g):
+    g["cells"][3]["step_matrix"] = (np.array(g["cells"][3]["step_matrix"]) * 1.5).tolist()
+
+
+def _scale_step_and_claim(g):
+    _scale_step(g)
+    cell = g["cells"][3]
+    n = g["n_joints"]
+    G = np.array(cell["step_matrix"])
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    cell["margins"]["spectral_radius"] = float(max(abs(np.linalg.eigvals(G[:, : 3 * n] - G[:, 4 * n :] @ C))))
+
+
+def _set(path, value):
+    def mutate(g):
+        obj = g
+        for key in path[:-1]:
+            obj = obj[key]
+        obj[path[-1]] = value
+    return mutate
+
+
+def _delete(path):
+    def mutate(g):
+        obj = g
+        for key in path[:-1]:
+            obj = obj[key]
+        del obj[path[-1]]
+    return mutate
+
+
+TAMPERED = {
+    # (mutation, words the message must contain)
+    "step matrix x1.5, claim kept": (_scale_step, "cells[3]"),
+    "step matrix x1.5, claim updated": (_scale_step_and_claim, "cells[3]"),
+    "cell removed": (lambda g: g["cells"].pop(5), "removed"),
+    "cell duplicated": (lambda g: g["cells"].append(copy.deepcopy(g["cells"][2])), "already given"),
+    "uncertified cell dropped": (lambda g: g["uncertified"].pop(0), "removed"),
+    "gain 1e300": (_set(["cells", 0, "step_matrix", 0, 0], 1e300), "step_matrix[0][0]"),
+    "gain NaN": (_set(["cells", 0, "step_matrix", 1, 1], math.nan), "step_matrix[1][1]"),
+    "negative threshold": (_set(["detector", "threshold", "tau_Lmax_Nm", 0], -5.0), "tau_Lmax_Nm[0]"),
+    "persistence -3": (_set(["detector", "persistence_samples"], -3), "persistence_samples"),
+    "release ratio 5": (_set(["detector", "release_ratio"], 5), "release_ratio"),
+    "decreasing breakpoints": (_set(["partition", "speed", 0, "breakpoints_rad_s"], [0.05, 1.5, 0.5]),
+                               "breakpoints_rad_s[2]"),
+    "NaN breakpoint": (_set(["partition", "speed", 1, "breakpoints_rad_s", 1], math.nan),
+                       "breakpoints_rad_s[1]"),
+    "hysteresis 100": (_set(["partition", "hysteresis"], 100), "hysteresis"),
+    "ragged step matrix": (lambda g: g["cells"][1]["step_matrix"][2].pop(), "step_matrix[2]"),
+    "string step matrix": (_set(["cells", 1, "step_matrix"], "eye"), "step_matrix"),
+    "string gain": (_set(["cells", 1, "step_matrix", 0, 3], "1.0"), "step_matrix[0][3]"),
+    "cell not an object": (_set(["cells", 2], [1, 2, 3]), "cells[2]"),
+    "missing observable": (_delete(["cells", 2, "observable"]), "observable"),
+    "config_index 100": (_set(["cells", 2, "config_index"], [100]), "config_index[0]"),
+    "float config_index": (_set(["cells", 2, "config_index"], [0.0]), "config_index[0]"),
+    "joints out of order": (lambda g: g["cells"][-1]["observable"].reverse(), "observable"),
+    "missing detector": (_delete(["detector"]), "detector"),
+    "missing spec_sha256": (_delete(["spec_sha256"]), "spec_sha256"),
+    "missing uncertified": (_delete(["uncertified"]), "uncertified"),
+    "status failed": (_set(["cells", 0, "status"], "failed_verification"), "status"),
+    "bool as a count": (_set(["detector", "collision_window_samples"], True),
+                        "collision_window_samples"),
+    "5000 breakpoints": (_set(["partition", "speed", 0, "breakpoints_rad_s"],
+                              [0.05 + 1e-3 * k for k in range(5000)]), "breakpoints"),
+    "old schema": (_set(["schema_version"], 1), "schema_version"),
+    "top level list": (lambda g: g.clear(), "schema_version"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(TAMPERED))
+def test_tampered_gains_files_are_refused_with_the_field_named(case):
+    mutate, words = TAMPERED[case]
+    gains = _gains()
+    mutate(gains)
+    with pytest.raises(ArtifactError, match=None) as info:
+        PIObserver(gains)
+    assert words in str(info.value), str(info.value)
+    with pytest.raises(ArtifactError):
+        monitors_from_gains(gains)
+
+
+def test_a_partition_too_large_for_the_c_lookup_is_refused():
+    gains = _gains(3, config_breakpoints=[-math.pi, 0.0, math.pi], speed_breakpoints=[0.05, 1.5])
+    for axis in gains["partition"]["configuration"]:
+        axis["breakpoints_rad"] = np.linspace(-math.pi, math.pi, 200).tolist()
+    with pytest.raises(ArtifactError, match="lookup entries"):
+        verify_gains(gains)
+
+
+def test_file_level_damage_is_an_artifact_error(tmp_path):
+    good = _gains()
+    for name, text in {"truncated": json.dumps(good)[:-40], "nan": '{"schema_version": NaN}',
+                       "binary": b"\xff\xfe\x00".decode("latin-1"), "deep": "[" * 100000,
+                       "list": "[1, 2]", "empty": ""}.items():
+        path = tmp_path / f"{name}.json"
+        path.write_text(text, encoding="latin-1" if name == "binary" else "utf-8")
+        with pytest.raises(ArtifactError):
+            PIObserver(path)
+    with pytest.raises(ArtifactError, match="readable"):
+        load_gains(tmp_path / "missing.json")
+
+
+def test_a_spec_hash_mismatch_shows_both_hashes_in_full():
+    gains = _gains()
+    other = "0" * 12 + "f" * 52
+    with pytest.raises(ArtifactError) as info:
+        PIObserver(gains, expected_spec_sha256=other)
+    assert other in str(info.value) and gains["spec_sha256"] in str(info.value)
+
+
+# ------------------------------------------------------------------ property test
+def _paths(obj, prefix=()):
+    """Every (container, key) of a JSON tree, leaves and containers alike."""
+    if isinstance(obj, dict):
+        for k, v in obj.items():
+            yield obj, k, prefix + (k,)
+            yield from _paths(v, prefix + (k,))
+    elif isinstance(obj, list):
+        for i, v in enumerate(obj):
+            yield obj, i, prefix + (i,)
+            yield from _paths(v, prefix + (i,))
+
+
+_HOSTILE_VALUES = [None, True, "x", "", [], {}, [1, 2], -1, 0, 1, 2, 3, 1e300, -1e300, math.nan,
+                   math.inf, 1e-300, 0.5, -0.5, 100, 10**30, [[1.0]]]
+
+
+def _mutate(gains, rng):
+    """One to three random edits anywhere in the file (replace, delete,
+    duplicate, scale, perturb a number)."""
+    for _ in range(int(rng.integers(1, 4))):
+        sites = list(_paths(gains))
+        if not sites:
+            return
+        parent, key, _ = sites[int(rng.integers(len(sites)))]
+        value = parent[key]
+        op = rng.choice(["replace", "delete", "duplicate", "scale", "perturb"])
+        if op == "replace":
+            parent[key] = copy.deepcopy(_HOSTILE_VALUES[int(rng.integers(len(_HOSTILE_VALUES)))])
+        elif op == "delete":
+            del parent[key]
+        elif op == "duplicate" and isinstance(parent, list):
+            parent.insert(int(key), copy.deepcopy(value))
+        elif isinstance(value, (int, float)) and not isinstance(value, bool):
+            parent[key] = value * float(rng.choice([-1.0, 0.0, 1.5, 10.0, 1e-9])) if op == "scale" \
+                else value + float(rng.normal(0.0, 1e-3 * (abs(value) + 1e-3)))
+        elif _is_matrix(value):  # a step matrix: scale it whole
+            parent[key] = (np.asarray(value, dtype=float) * float(rng.choice([0.9, 1.5, 3.0]))).tolist()
+
+
+def _is_matrix(value):
+    return (isinstance(value, list) and value and all(isinstance(v, list) for v in value)
+            and len({len(v) for v in value}) == 1
+            and all(isinstance(x, (int, float)) and not isinstance(x, bool) for v in value for x in v))
+
+
+def _cell_count(gains):
+    """The partition's cells, written out: every set of observable joints,
+    configuration cell, and (sign, interval) of each observable joint."""
+    n = gains["n_joints"]
+    config = [len(a["breakpoints_rad"]) - 1 for a in gains["partition"]["configuration"]]
+    speed = [len(a["breakpoints_rad_s"]) - 1 for a in gains["partition"]["speed"]]
+    keys = set()
+    for pattern in range(1, 1 << n):
+        obs = [j for j in range(n) if pattern >> j & 1]
+        for c in itertools.product(*[range(m) for m in config]):
+            for s in itertools.product(*[[(sg, i) for sg in (1, -1) for i in range(speed[j])]
+                                         for j in obs]):
+                keys.add((tuple(obs), c, s))
+    return len(keys)
+
+
+def _unstable_by_powers(G, n):
+    """Second route to stability: ``||Phi^k||`` must shrink below 1e-3 within
+    20,000 steps (squaring), whatever the eigenvalue solver says."""
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
+    M = Phi.copy()
+    for _ in range(15):  # Phi^(2^15)
+        M = M @ M
+        if not np.all(np.isfinite(M)):
+            return True
+    return np.linalg.norm(M, 2) > 1e-3
+
+
+def test_mutated_gains_files_are_refused_or_sound():
+    """1000 mutated files: an ArtifactError or an accepted file, never
+    another exception; an accepted file has every cell of its partition
+    exactly once and every certified cell stable (checked independently)."""
+    base = _gains(2, config_breakpoints=[-math.pi, math.pi], speed_breakpoints=[0.05, 1.5],
+                  seed=9, drop_fraction=0.2)
+    assert base["uncertified"] and base["cells"]
+    rng = np.random.default_rng(123)
+    refused = accepted = 0
+    for case in range(1000):
+        gains = copy.deepcopy(base)
+        _mutate(gains, rng)
+        try:
+            table = verify_gains(gains)
+        except ArtifactError:
+            refused += 1
+            continue
+        accepted += 1
+        n = table.n
+        assert len(table.cells) + len(table.uncertified) == _cell_count(gains), case
+        for cell in table.cells:
+            assert not _unstable_by_powers(cell.step_matrix, n), (case, cell.index)
+        PIObserver(table)
+    # Both outcomes are exercised (most edits break something; edits of
+    # descriptive fields, small perturbations and deletions of unread keys do not).
+    assert refused > 500 and accepted > 50, (refused, accepted)

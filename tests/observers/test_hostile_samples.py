@@ -1,0 +1,154 @@
+"""No single bad sample switches detection off (numpy runtime).
+
+Every monitor checks each controller sample whole: a NaN or an infinity in
+any field, a magnitude above ``SAMPLE_LIMIT`` or an inertia matrix that is
+not positive definite rejects it (:class:`observers.SampleFault`), with the
+alarms held and every joint ``INVALID``; the next good sample continues from
+the last good state.  The same checks in observer.c are held to these
+numbers in ``tests/design/test_hostile_samples_c.py``.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import observers
+from observers import (
+    ControllerSample,
+    DisturbanceObserver,
+    JointStatus,
+    LoadGain,
+    LowVelocityBand,
+    SampleFault,
+    monitors_from_gains,
+)
+
+
+def _load(name: str):
+    key = f"loadwatch_{name}"
+    if key not in sys.modules:
+        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[key] = module
+        spec.loader.exec_module(module)
+    return sys.modules[key]
+
+
+eq = _load("equivalence")
+N, ONSET = 300, 160
+
+
+def _gains():
+    return eq.synthetic_gains(2, seed=21, config_breakpoints=[-math.pi + k * math.pi / 2
+                                                              for k in range(4)] + [math.pi],
+                              speed_breakpoints=[0.05, 0.5, 1.5])
+
+
+def test_one_nan_no_longer_switches_detection_off():
+    """The case that blinded the old runtime: one NaN tau_PID (and one NaN
+    inertia entry) long before an overload.  Both monitors reject those samples
+    and detect the overload; their estimates never hold a NaN."""
+    gains = _gains()
+    data = eq.overload_stream(gains, N, ONSET)
+    monitors = monitors_from_gains(gains)
+    reference = eq.detections(monitors, data, ONSET)
+    assert all(k is not None and k - ONSET < 80 for k in reference), reference
+    data["tau_pid"][60, 0] = math.nan
+    data["inertia"][90, 1, 0] = math.nan
+    hostile = {60: int(SampleFault.NON_FINITE), 90: int(SampleFault.NON_FINITE)}
+    got = eq.detections(monitors, data, ONSET, hostile)
+    assert got == reference
+    for m in monitors:
+        assert np.all(np.isfinite(m.estimator.estimate))
+
+
+def test_a_stream_of_bad_samples_never_reads_normal():
+    """A sensor stuck at NaN: every sample is rejected and says so; when it
+    recovers, the monitor carries on and detects the overload."""
+    gains = _gains()
+    data = eq.overload_stream(gains, N, ONSET)
+    data["qdot"][40:120, 1] = math.nan
+    hostile = {k: int(SampleFault.NON_FINITE) for k in range(40, 120)}
+    monitors = monitors_from_gains(gains)
+    got = eq.detections(monitors, data, ONSET, hostile)
+    assert all(k is not None for k in got)
+
+
+@pytest.mark.parametrize("value", [1e300, -1e300, math.inf, math.nan])
+def test_the_disturbance_observer_alone_rejects_what_it_reads(value):
+    """Used without a monitor, the DOB checks the fields it reads (q', H,
+    tau_PID): the estimate stays finite and ``valid`` says what happened."""
+    dob = DisturbanceObserver([25.0], 1e-3, LoadGain([0.15], [0.05], [0.02]),
+                              LowVelocityBand([0.05], [0.1], 1))
+    s = ControllerSample(1)
+    s.qdot[:] = 1.0
+    s.inertia[:] = 2.0
+    s.tau_pid[:] = 1.5
+    for _ in range(500):
+        dob.step(s)
+    before = dob.estimate.copy()
+    s.tau_pid[:] = value
+    dob.step(s)
+    assert not dob.valid and dob.rejected_samples == 1
+    assert dob.estimate.tolist() == before.tolist()
+    s.tau_pid[:] = 1.5
+    s.gravity[:] = math.nan  # not read by the DOB
+    dob.step(s)
+    assert dob.valid and dob.sample_fault == SampleFault.NONE
+
+
+def test_wrong_shapes_fail_loudly_and_rebinding_copies():
+    gains = _gains()
+    monitor = monitors_from_gains(gains)[1]
+    s = ControllerSample(2)
+    with pytest.raises(ValueError, match=r"ControllerSample\.u: expected shape \(2,\)"):
+        s.u = np.array([1.0])
+    with pytest.raises(ValueError, match="inertia"):
+        s.inertia = np.eye(3)
+    with pytest.raises(ValueError, match="expected 2 joints"):
+        monitor.step(ControllerSample(3))
+
+    class Loose:  # any object with the fields is read, shapes checked
+        q = qdot = qdd_d = tau_pid = u = coriolis = gravity = static_friction = np.zeros(2)
+        inertia = np.eye(2)
+
+    loose = Loose()
+    monitor.step(loose)
+    loose.u = np.zeros(1)
+    with pytest.raises(ValueError, match=r"sample\.u: expected shape \(2,\)"):
+        monitor.step(loose)
+    buffer = s.q
+    s.q = np.array([0.5, -0.5])  # rebinding copies into the same buffer
+    assert s.q is buffer and s.q.tolist() == [0.5, -0.5]
+
+
+def test_mutated_sample_streams_never_blind_a_monitor():
+    """1000 streams with hostile samples (single, in runs of 3 and 20, in every
+    field, of every kind) before and after an overload's onset: every hostile
+    sample is rejected with the right fault and counted, every other sample is
+    used, no alarm rises before the onset, and both monitors detect the
+    overload no later than the rejected samples delay them (plus the slack
+    of a gap's transient, 10 ms)."""
+    gains = _gains()
+    clean = eq.overload_stream(gains, N, ONSET)
+    monitors = monitors_from_gains(gains)
+    reference = eq.detections(monitors, clean, ONSET)
+    rng = np.random.default_rng(2024)
+    for case in range(1000):
+        data, hostile = eq.hostile_cases(clean, rng, 20, N - 30)
+        got = eq.detections(monitors, data, ONSET, hostile)
+        for i, k in enumerate(got):
+            assert k is not None, (case, i, sorted(hostile))
+            assert eq.allowed_delay(reference[i], hostile, ONSET, k), (case, i, k, reference[i])
+
+
+def test_invalid_is_its_own_status():
+    assert int(JointStatus.INVALID) not in (int(JointStatus.NORMAL), int(JointStatus.OVERLOAD),
+                                            int(JointStatus.UNOBSERVABLE))
+    assert observers.SAMPLE_LIMIT == 1e6
