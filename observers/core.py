@@ -39,6 +39,7 @@ __all__ = [
     "LoadGain",
     "LowVelocityBand",
     "SampleFault",
+    "SampleReader",
     "as_vector",
     "read_sample",
     "sample_fault",
@@ -207,7 +208,7 @@ class ControllerSample:
     array.
     """
 
-    __slots__ = ("n", *(f"_{f}" for f in SAMPLE_FIELDS))
+    __slots__ = ("_block", "n", *(f"_{f}" for f in SAMPLE_FIELDS))
 
     q = _sample_field("q")
     qdot = _sample_field("qdot")
@@ -223,9 +224,17 @@ class ControllerSample:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
             raise ValueError(f"n: expected a number of joints >= 1, got {n!r}")
         self.n = int(n)
-        for f in _VECTOR_FIELDS:
-            object.__setattr__(self, f"_{f}", np.zeros(self.n))
-        self._inertia = np.eye(self.n)
+        # One block holds every field, in SAMPLE_FIELDS order (each field a
+        # contiguous view): a monitor reads and checks the whole sample in one
+        # call before it looks at fields one by one.
+        self._block = np.zeros(sum(n * n if f == "inertia" else n for f in SAMPLE_FIELDS))
+        start = 0
+        for f in SAMPLE_FIELDS:
+            size = n * n if f == "inertia" else n
+            view = self._block[start : start + size]
+            setattr(self, f"_{f}", view.reshape(n, n) if f == "inertia" else view)
+            start += size
+        self._inertia[...] = np.eye(n)
 
 
 def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[Any]]:
@@ -316,6 +325,85 @@ def sample_fault(values: list[list[Any]], names: tuple[str, ...]) -> int:
     if fault or H is None:
         return fault
     return inertia_fault(H)
+
+
+class SampleReader:
+    """Reads the fields a monitor uses from each sample and checks them, in few calls.
+
+    Parameters
+    ----------
+    names:
+        The fields to read; they are read in :data:`SAMPLE_FIELDS` order
+        (``names`` keeps that order).
+    n:
+        Number of joints.
+    """
+
+    def __init__(self, names: Any, n: int) -> None:
+        wanted = set(names)
+        unknown = wanted - set(SAMPLE_FIELDS)
+        if unknown:
+            raise ValueError(f"names: unknown sample fields {sorted(unknown)}")
+        self.names = tuple(f for f in SAMPLE_FIELDS if f in wanted)
+        self.n = int(n)
+        slots = [f"_{f}" for f in self.names]
+        get = operator.attrgetter(*slots)
+        self._buffers = get if len(slots) > 1 else (lambda s: (get(s),))
+        self._inertia = self.names.index("inertia") if "inertia" in wanted else -1
+        # Where each field lies in a ControllerSample's block.
+        offsets, start = {}, 0
+        for f in SAMPLE_FIELDS:
+            size = self.n * self.n if f == "inertia" else self.n
+            offsets[f] = slice(start, start + size)
+            start += size
+        self._slices = [offsets[f] for f in self.names]
+        self._row = self.n
+        vectors = [i for i, f in enumerate(self.names) if f != "inertia"]
+        pick = operator.itemgetter(*vectors) if vectors else None
+        self._vectors = ((lambda v: ()) if pick is None else
+                         pick if len(vectors) > 1 else (lambda v: (pick(v),)))
+
+    def read(self, sample: object) -> list[list[Any]]:
+        """The fields' values as Python floats (see :func:`read_sample`)."""
+        if type(sample) is ControllerSample and sample.n == self.n:
+            return [a.tolist() for a in self._buffers(sample)]
+        return read_sample(sample, self.n, self.names)
+
+    def read_checked(self, sample: object) -> tuple[list[list[Any]], int]:
+        """:meth:`read` and :meth:`fault` at once.
+
+        A :class:`ControllerSample` is read in one call (its block); if every
+        value of the whole sample is finite and in range -- nearly always --
+        only the inertia matrix is left to check, else the fields read are
+        judged one by one, so that a bad value in a field no part reads does
+        not count.
+        """
+        if type(sample) is not ControllerSample or sample.n != self.n:
+            values = self.read(sample)
+            return values, self.fault(values)
+        flat = sample._block.tolist()
+        values = [flat[sl] for sl in self._slices]
+        h = self._inertia
+        if h >= 0:
+            row = self._row
+            block = values[h]
+            values[h] = [block[i : i + row] for i in range(0, len(block), row)]
+        if math.isfinite(sum(flat)) and max(map(abs, flat)) <= SAMPLE_LIMIT:
+            return values, (inertia_fault(values[h]) if h >= 0 else _NONE)
+        return values, self.fault(values)
+
+    def fault(self, values: list[list[Any]]) -> int:
+        """:class:`SampleFault` of values :meth:`read` returned (as :func:`sample_fault`)."""
+        h = self._inertia
+        H = values[h] if h >= 0 else []
+        flat = sum(self._vectors(values), sum(H, []))  # one list, in C-level calls
+        # A sum with an infinity or a NaN in it is not finite; a sum of finite
+        # values that is not finite overflowed, so some value was out of range.
+        if not math.isfinite(sum(flat)):
+            return _NON_FINITE if not all(map(math.isfinite, flat)) else _OUT_OF_RANGE
+        if max(map(abs, flat), default=0.0) > SAMPLE_LIMIT:  # all finite here
+            return _OUT_OF_RANGE
+        return inertia_fault(H) if h >= 0 else _NONE
 
 
 _NONE, _NON_FINITE, _OUT_OF_RANGE, _INERTIA, _NUMERIC = (int(f) for f in SampleFault)

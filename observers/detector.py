@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import enum
 import math
-from typing import Any
 
 import numpy as np
 
@@ -23,16 +22,13 @@ from observers.core import (
     FloatArray,
     PerSampleArray,
     SampleFault,
+    SampleReader,
     as_vector,
     flags,
     floats,
     matvec,
-    read_sample,
     values_fault,
 )
-
-# The sample fields the envelope threshold reads.
-_ENVELOPE_FIELDS = ("inertia", "qdd_d", "coriolis", "gravity", "static_friction")
 
 __all__ = [
     "ConstantThreshold",
@@ -63,6 +59,8 @@ class Incident(enum.IntEnum):
 class ConstantThreshold:
     """``tau_Lmax,i`` constant (eq 10)."""
 
+    FIELDS: tuple[str, ...] = ()  # the sample fields it reads
+
     def __init__(self, tau_Lmax_Nm: object) -> None:
         n = np.asarray(tau_Lmax_Nm, dtype=float).size
         self.value = as_vector(tau_Lmax_Nm, n, "tau_Lmax_Nm")
@@ -84,9 +82,8 @@ class ConstantThreshold:
         """:meth:`limits` on Python values: the array it returns, and its values."""
         return self.value, self.value.tolist()
 
-    def update_from(self, values: list[list[Any]], load_gain: list[float],
-                    observable: list[bool]) -> tuple[FloatArray, list[float]]:
-        """:meth:`advance` from a checked sample's values."""
+    def update(self, load_gain: list[float], observable: list[bool]) -> tuple[FloatArray, list[float]]:
+        """:meth:`advance` on a checked sample (the constant reads no field)."""
         return self.value, self.value.tolist()
 
 
@@ -125,6 +122,9 @@ class EnvelopeThreshold:
         Per-sample filter gain of the estimator (``1 - exp(-k_d T_s)``).
     """
 
+    # The sample fields it reads, as update() takes them.
+    FIELDS = ("qdd_d", "inertia", "coriolis", "gravity", "static_friction")
+
     def __init__(
         self,
         base_Nm: object,
@@ -150,6 +150,7 @@ class EnvelopeThreshold:
         self.floor = self.base / (1.0 - load_friction)
         self.bias = np.zeros(n)
         self._value = self.floor.copy()
+        self._reader = SampleReader(self.FIELDS, n)
         # Per joint (alpha, floor) as Python floats for the per-sample code.
         self._joints = list(zip(self.alpha.tolist(), self.floor.tolist(), strict=True))
 
@@ -179,19 +180,12 @@ class EnvelopeThreshold:
         A sample with a non-finite or absurd value in the fields the envelope
         reads, or in ``load_gain``, leaves the filtered bias as it was.
         """
-        H, qdd_d, coriolis, gravity, friction = read_sample(sample, self.floor.size,
-                                                            _ENVELOPE_FIELDS)
-        if values_fault([*H, qdd_d, coriolis, gravity, friction, load_gain]):
+        values, fault = self._reader.read_checked(sample)
+        if fault or values_fault([load_gain]):
             return self._value, self._value.tolist()
-        return self.update(H, qdd_d, coriolis, gravity, friction, load_gain, observable)
+        return self.update(*values, load_gain, observable)
 
-    def update_from(self, values: list[list[Any]], load_gain: list[float],
-                    observable: list[bool]) -> tuple[FloatArray, list[float]]:
-        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
-        return self.update(values[5], values[2], values[6], values[7], values[8], load_gain,
-                           observable)
-
-    def update(self, H: list[list[float]], qdd_d: list[float], coriolis: list[float],
+    def update(self, qdd_d: list[float], H: list[list[float]], coriolis: list[float],
                gravity: list[float], friction: list[float], load_gain: list[float],
                observable: list[bool]) -> tuple[FloatArray, list[float]]:
         """One step on values already checked (finite, in range).

@@ -28,7 +28,6 @@ non-finite number ever enters the estimate.
 from __future__ import annotations
 
 import math
-from typing import Any
 
 import numpy as np
 
@@ -39,15 +38,13 @@ from observers.core import (
     LowVelocityBand,
     PerSampleArray,
     SampleFault,
+    SampleReader,
     as_vector,
     matvec,
-    read_sample,
-    sample_fault,
 )
 
-# The sample fields the DOB reads.
-_FIELDS = ("qdot", "inertia", "tau_pid")
 _NUMERIC = int(SampleFault.NUMERIC)
+_FAULT_NONE = SampleFault.NONE  # bound once: enum attribute access is slow per sample
 
 __all__ = ["DisturbanceObserver"]
 
@@ -82,6 +79,7 @@ class DisturbanceObserver:
     """
 
     gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
+    FIELDS = ("qdot", "inertia", "tau_pid")  # the sample fields it reads, as update() takes them
 
     def __init__(
         self,
@@ -112,6 +110,7 @@ class DisturbanceObserver:
         self.valid = True  # the last sample was used
         self.sample_fault = SampleFault.NONE  # why it was not
         self.rejected_samples = 0  # since construction or reset()
+        self._reader = SampleReader(self.FIELDS, n)
 
     def reset(self) -> None:
         """Back to the initial estimate, every joint unobservable; the counters restart."""
@@ -142,12 +141,11 @@ class DisturbanceObserver:
 
     def advance(self, sample: ControllerSample) -> tuple[list[float], list[float], list[bool]]:
         """:meth:`step`, also returning ``estimate``, ``gain`` and ``observable`` as lists."""
-        values = read_sample(sample, self.n, _FIELDS)
-        fault = sample_fault(values, _FIELDS)
+        values, fault = self._reader.read_checked(sample)
         if fault:
             self.reject(fault)
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
-        qdot, H, tau_pid = values
+        qdot, tau_pid, H = values  # read in SAMPLE_FIELDS order
         result = self.update(qdot, H, tau_pid)
         if result is None:
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
@@ -159,12 +157,6 @@ class DisturbanceObserver:
         self.sample_fault = SampleFault(fault)
         self.rejected_samples += 1
 
-    def update_from(
-        self, values: list[list[Any]]
-    ) -> tuple[list[float], list[float], list[bool]] | None:
-        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
-        return self.update(values[1], values[5], values[3])
-
     def update(self, qdot: list[float], H: list[list[float]],
                tau_pid: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
         """One step on a sample already checked (finite, in range, ``H`` positive definite).
@@ -175,7 +167,7 @@ class DisturbanceObserver:
         :meth:`reset` and the sample counts as rejected (``NUMERIC``).
         """
         self.valid = True
-        self.sample_fault = SampleFault.NONE
+        self.sample_fault = _FAULT_NONE
         observable = self.band.advance(qdot)
         self.observable = self.band.observable
         gain = self.load_gain.values(qdot)

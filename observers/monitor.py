@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import operator
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -15,8 +16,7 @@ from observers.core import (
     LoadGain,
     LowVelocityBand,
     SampleFault,
-    read_sample,
-    sample_fault,
+    SampleReader,
 )
 from observers.detector import ConstantThreshold, EnvelopeThreshold, OverloadDetector
 from observers.dob import DisturbanceObserver
@@ -64,9 +64,11 @@ class LoadMonitor:
 
     Notes
     -----
-    Every sample is checked whole before any part sees it: a NaN or an
-    infinity anywhere, a magnitude above :data:`~observers.core.SAMPLE_LIMIT`
-    or an inertia matrix that is not positive definite rejects it.  A rejected
+    Every sample is checked before any part sees it, every field that some
+    part reads (the estimator's and the threshold's ``FIELDS``; all of them
+    for parts of other types): a NaN or an infinity, a magnitude above
+    :data:`~observers.core.SAMPLE_LIMIT` or an inertia matrix that is not
+    positive definite rejects it.  A rejected
     sample moves nothing -- estimate, band, threshold and detector keep their
     state, the alarms are held -- and the detector reports every joint
     ``INVALID`` for it; the next good sample continues as if it never came.
@@ -103,6 +105,19 @@ class LoadMonitor:
         self._lists = (type(self._estimator) in _LIST_ESTIMATORS
                        and type(self._threshold) in _LIST_THRESHOLDS
                        and type(self._detector) is OverloadDetector)
+        if self._lists:
+            est_fields, thr_fields = self._estimator.FIELDS, self._threshold.FIELDS  # type: ignore[attr-defined]
+            self._reader = SampleReader((*est_fields, *thr_fields), self._estimator.n)
+            names = self._reader.names
+            self._est_args = _getter([names.index(f) for f in est_fields])
+            self._thr_args = _getter([names.index(f) for f in thr_fields])
+        else:
+            self._reader = SampleReader(SAMPLE_FIELDS, self._estimator.n)
+
+    @property
+    def fields(self) -> tuple[str, ...]:
+        """The sample fields this monitor checks (those its parts read), in sample order."""
+        return self._reader.names
 
     @property
     def estimator(self) -> LoadEstimator:
@@ -150,16 +165,16 @@ class LoadMonitor:
         ValueError
             If a field of ``sample`` has the wrong shape (a wiring error).
         """
-        values = read_sample(sample, self._estimator.n, SAMPLE_FIELDS)
-        fault = sample_fault(values, SAMPLE_FIELDS)
+        values, fault = self._reader.read_checked(sample)
         if fault:
             return self._reject(fault)
         if self._lists:
-            result = self._estimator.update_from(values)  # type: ignore[attr-defined]
+            result = self._estimator.update(*self._est_args(values))  # type: ignore[attr-defined]
             if result is None:  # the estimator's arithmetic overflowed; it restarted
                 return self._reject(self._estimator.sample_fault, counted=True)  # type: ignore[attr-defined]
             estimate, gain, observable = result
-            self.limits, limits = self._threshold.update_from(values, gain, observable)
+            self.limits, limits = self._threshold.update(  # type: ignore[union-attr]
+                *self._thr_args(values), gain, observable)
             alarm = self._detector.advance(estimate, limits, observable)
         else:
             est = self._estimator.step(sample)
@@ -178,6 +193,14 @@ class LoadMonitor:
         if not counted and type(self._estimator) in _LIST_ESTIMATORS:
             self._estimator.reject(fault)  # type: ignore[attr-defined]
         return self._detector.hold(fault)
+
+
+def _getter(positions: list[int]) -> Any:
+    """``values -> tuple of values[i] for i in positions`` (a C-level itemgetter)."""
+    if not positions:
+        return lambda values: ()
+    get = operator.itemgetter(*positions)
+    return get if len(positions) > 1 else (lambda values: (get(values),))
 
 
 # The parts whose values a step hands over as lists (exact types: a subclass

@@ -117,6 +117,13 @@ class NativeMonitor:
         if int(size()) != ctypes.sizeof(struct):
             raise ValueError(f"{library}: generated for another number of joints or layout")
         self._state = struct()
+        uses_envelope = getattr(self._lib, "lw_uses_envelope")
+        uses_envelope.restype = ctypes.c_int
+        read = {"dob": ("qdot", "inertia", "tau_pid"), "pi": ("q", "qdot", "u", "inertia")}[kind]
+        if uses_envelope():
+            read += ("qdd_d", "inertia", "coriolis", "gravity", "static_friction")
+        #: The sample fields the compiled monitor checks (those it reads), in sample order.
+        self.fields = tuple(f for f in SAMPLE_FIELDS if f in read)
         self._init = getattr(self._lib, f"lw_{kind}_monitor_init")
         self._step = getattr(self._lib, f"lw_{kind}_monitor_step")
         self._init.argtypes = [ctypes.c_void_p]

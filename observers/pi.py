@@ -51,10 +51,9 @@ from observers.core import (
     LowVelocityBand,
     PerSampleArray,
     SampleFault,
+    SampleReader,
     divide,
     matvec,
-    read_sample,
-    sample_fault,
 )
 from observers.gains import (
     GAINS_SCHEMA_VERSION,
@@ -108,9 +107,8 @@ class _Cell:
         self.G = cell.step_matrix
 
 
-# The sample fields the PI observer reads.
-_FIELDS = ("q", "qdot", "u", "inertia")
 _NUMERIC = int(SampleFault.NUMERIC)
+_FAULT_NONE = SampleFault.NONE  # bound once: enum attribute access is slow per sample
 
 
 class PIObserver:
@@ -156,6 +154,7 @@ class PIObserver:
     """
 
     gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
+    FIELDS = ("q", "qdot", "u", "inertia")  # the sample fields it reads, as update() takes them
 
     def __init__(
         self,
@@ -213,6 +212,7 @@ class PIObserver:
         self._out = np.zeros(3 * n)
         self._was_observable = [False] * n
         self._started = False
+        self._reader = SampleReader(self.FIELDS, n)
 
     def _cell_codes(self) -> dict[int, _Cell]:
         """The cells by an integer code of what the lookup finds, built once.
@@ -327,8 +327,7 @@ class PIObserver:
         ValueError
             If a field of ``sample`` has the wrong shape.
         """
-        values = read_sample(sample, self.n, _FIELDS)
-        fault = sample_fault(values, _FIELDS)
+        values, fault = self._reader.read_checked(sample)  # q, qdot, u, inertia
         result = None
         if fault:
             self.reject(fault)
@@ -339,12 +338,6 @@ class PIObserver:
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
         return result
 
-    def update_from(
-        self, values: list[list[Any]]
-    ) -> tuple[list[float], list[float], list[bool]] | None:
-        """:meth:`update` from every field of a checked sample (``SAMPLE_FIELDS`` order)."""
-        return self.update(values[0], values[1], values[4], values[5])
-
     def update(self, q: list[float], qdot: list[float], u: list[float],
                H: list[list[float]]) -> tuple[list[float], list[float], list[bool]] | None:
         """One step on a sample already checked (finite, in range, ``H`` positive definite).
@@ -354,7 +347,7 @@ class PIObserver:
         :meth:`reset` and the sample counts as rejected (``NUMERIC``).
         """
         self.valid = True
-        self.sample_fault = SampleFault.NONE
+        self.sample_fault = _FAULT_NONE
         n = self.n
         observable = self.band.advance(qdot)
         self.observable = self.band.observable

@@ -103,12 +103,17 @@ def test_compiled_monitors_reject_hostile_samples_as_numpy_does(n, envelope):
     native = [NativeMonitor(str(lib), "dob", n), NativeMonitor(str(lib), "pi", n)]
     rows = _step_both(numpy_monitors, native, data, N, n)
     invalid = [int(JointStatus.INVALID)] * n
-    for k, expected in hostile.items():
-        for m, (fault, alarm, status) in enumerate(rows[k]):
-            assert fault == expected, (k, m, fault, expected)
-            assert status == invalid and alarm == rows[k - 1][m][1], (k, m)
     for mon_py, mon_c in zip(numpy_monitors, native, strict=True):
-        assert mon_py.rejected_samples == mon_c.rejected_samples == len(hostile)
+        assert mon_py.fields == mon_c.fields
+    for k, corruptions in hostile.items():
+        for m, (fault, alarm, status) in enumerate(rows[k]):
+            expected = eq.expected_fault(corruptions, numpy_monitors[m].fields)
+            assert fault == expected, (k, m, fault, expected)
+            if expected:
+                assert status == invalid and alarm == rows[k - 1][m][1], (k, m)
+    for m, (mon_py, mon_c) in enumerate(zip(numpy_monitors, native, strict=True)):
+        count = sum(1 for c in hostile.values() if eq.expected_fault(c, mon_py.fields))
+        assert mon_py.rejected_samples == mon_c.rejected_samples == count > 20, m
     # The stream's overloads are still detected, by both monitors.
     for m in range(2):
         assert any(any(row[m][1]) for row in rows)
@@ -162,7 +167,8 @@ def test_mutated_sample_streams_never_blind_the_compiled_monitors():
         got = eq.detections(native, data, onset, hostile)
         for i, k in enumerate(got):
             assert k is not None, (case, i)
-            assert eq.allowed_delay(reference[i], hostile, onset, k), (case, i, k, reference[i])
+            assert eq.allowed_delay(reference[i], hostile, onset, k, native[i].fields), (
+                case, i, k, reference[i])
 
 
 @needs_cc

@@ -349,11 +349,12 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray],
     Deviations are relative to each quantity's scale.  Discrete outputs must
     be identical at every sample (asserted here, with the sample index).
 
-    ``hostile`` maps sample indices to the :class:`observers.SampleFault`
-    the new monitor must reject them with; the reference never sees those
-    samples.  At each of them the new monitor must hold its alarms, report
-    every joint ``INVALID`` and count the rejection; everywhere else it must
-    match the reference, which ran as if the hostile samples never came.
+    ``hostile`` maps sample indices to their corruptions (:func:`corrupt`).
+    A sample the new monitor must reject (a field it reads was corrupted:
+    :func:`expected_fault`) the reference never sees; at each of them the new
+    monitor must hold its alarms, report every joint ``INVALID`` and count the
+    rejection.  Everywhere else it must match the reference, which ran as if
+    the rejected samples never came.
     """
     hostile = hostile or {}
     n = data["q"].shape[1]
@@ -365,15 +366,18 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray],
     is_pi = hasattr(ref.estimator, "has_gain")
     rec: dict[str, dict[str, list[Any]]] = {"new": {}, "ref": {}}
     held = new.detector.alarm.tolist()
+    rejected = 0
     for k in range(N):
         for f in FIELDS:
             getattr(sample_new, f)[...] = data[f][k]
             getattr(sample_ref, f)[...] = data[f][k]
-        if k in hostile:
+        expected = expected_fault(hostile.get(k, []), new.fields)
+        if expected:
             alarm = new.step(sample_new)
-            assert int(new.sample_fault) == hostile[k], (k, new.sample_fault, hostile[k])
+            assert int(new.sample_fault) == expected, (k, new.sample_fault, expected)
             assert alarm.tolist() == held, f"sample {k}: a rejected sample moved the alarms"
             assert new.detector.status.tolist() == [int(observers.JointStatus.INVALID)] * n
+            rejected += 1
             continue
         for key, mon, sample in (("new", new, sample_new), ("ref", ref, sample_ref)):
             alarm = mon.step(sample)
@@ -401,7 +405,7 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray],
                 a, b = rec["new"][name][-1], rec["ref"][name][-1]
                 assert a == b, f"sample {k}: {name} {a} != reference {b}"
         held = rec["new"]["alarm"][-1]
-    assert new.rejected_samples == len(hostile), (new.rejected_samples, len(hostile))
+    assert new.rejected_samples == rejected, (new.rejected_samples, rejected)
     deviations = {}
     for name in ("estimate", "limits", "gain", "disturbance", "v_hat", "q_hat", "bias"):
         if name not in rec["ref"]:
@@ -452,45 +456,62 @@ def overload_stream(gains: dict[str, Any], N: int, onset: int) -> dict[str, np.n
             "coriolis": zeros.copy(), "gravity": zeros.copy(), "static_friction": zeros.copy()}
 
 
-def corrupt(data: dict[str, np.ndarray], rng: np.random.Generator, k: int) -> int:
-    """Make sample ``k`` hostile in place; returns the :class:`observers.SampleFault`
-    a monitor must reject it with.
+def corrupt(data: dict[str, np.ndarray], rng: np.random.Generator, k: int
+            ) -> list[tuple[str, str]]:
+    """Make sample ``k`` hostile in place; returns what was done, as (field, kind) pairs.
 
     A NaN or an infinity in any field, a magnitude above the runtime's limit
     (just above it, or 1e300), an inertia matrix that is zero, negative,
-    singular, indefinite or below the inertia floor, or several at once (a
-    NaN is reported first, then a magnitude, then the inertia)."""
-    fault = observers.SampleFault
+    singular, indefinite or below the inertia floor, or several at once.
+    :func:`expected_fault` says what a monitor reading given fields must
+    report."""
     n = data["q"].shape[1]
     kind = rng.choice(["nan", "inf", "huge", "inertia", "many"])
     if kind == "inertia":
         H = data["inertia"][k]
         H[...] = [np.zeros((n, n)), -np.eye(n), np.ones((n, n)), 1e-7 * H,
                   np.diag([1.0] + [-1.0] * (n - 1))][int(rng.integers(5))]
-        return int(fault.INERTIA)
+        return [("inertia", "inertia")]
     if kind == "many":
         data["inertia"][k][...] = 0.0
         data["u"][k][0] = 1e300
         data["q"][k][-1] = np.nan
-        return int(fault.NON_FINITE)
+        return [("inertia", "inertia"), ("u", "huge"), ("q", "nan")]
     field = str(rng.choice(FIELDS))
     flat = data[field][k].reshape(-1)
     i = int(rng.integers(flat.size))
     if kind == "huge":
         flat[i] = rng.choice([1e300, -1e300, observers.SAMPLE_LIMIT * (1 + 1e-9), -3e7])
+    else:
+        flat[i] = np.nan if kind == "nan" else rng.choice([np.inf, -np.inf])
+    return [(field, str(kind))]
+
+
+def expected_fault(corruptions: list[tuple[str, str]], fields: tuple[str, ...]) -> int:
+    """The :class:`observers.SampleFault` of a sample corrupted so, for a monitor
+    that reads ``fields``: a NaN or an infinity first, then a magnitude, then
+    the inertia; a corruption of a field it does not read does not count."""
+    kinds = {kind for field, kind in corruptions if field in fields}
+    fault = observers.SampleFault
+    if kinds & {"nan", "inf"}:
+        return int(fault.NON_FINITE)
+    if "huge" in kinds:
         return int(fault.OUT_OF_RANGE)
-    flat[i] = np.nan if kind == "nan" else rng.choice([np.inf, -np.inf])
-    return int(fault.NON_FINITE)
+    if "inertia" in kinds:
+        return int(fault.INERTIA)
+    return int(fault.NONE)
 
 
 def detections(monitors: list[Any], data: dict[str, np.ndarray], onset: int,
-               hostile: dict[int, int] | None = None) -> list[int | None]:
+               hostile: dict[int, list[tuple[str, str]]] | None = None) -> list[int | None]:
     """First sample at or after ``onset`` at which each monitor alarms on joint 1.
 
-    Asserts, at every hostile sample, that each monitor rejected it with the
-    expected fault, held its alarms and reported every joint ``INVALID``;
-    that no alarm rose before the onset (a rejected sample never makes a
-    false alarm); and at the end that it counted exactly the hostile samples.
+    ``hostile`` maps samples to their corruptions (:func:`corrupt`).  Asserts,
+    at every sample, that each monitor rejected it exactly when a field it
+    reads (``monitor.fields``) was corrupted, with the expected fault, holding
+    its alarms and reporting every joint ``INVALID``; that no alarm rose
+    before the onset (a rejected sample never makes a false alarm); and at
+    the end that it counted exactly the samples it rejected.
     """
     hostile = hostile or {}
     N, n = data["q"].shape
@@ -500,33 +521,34 @@ def detections(monitors: list[Any], data: dict[str, np.ndarray], onset: int,
         m.reset()
     first: list[int | None] = [None] * len(monitors)
     held = [m.detector.alarm.tolist() for m in monitors]
+    rejected = [0] * len(monitors)
     for k in range(N):
         for f in FIELDS:
             getattr(sample, f)[...] = data[f][k]
         for i, m in enumerate(monitors):
             alarm = m.step(sample).tolist()
-            if k in hostile:
-                assert int(m.sample_fault) == hostile[k], (k, m.name, m.sample_fault)
+            expected = expected_fault(hostile.get(k, []), m.fields)
+            assert int(m.sample_fault) == expected, (k, m.name, m.sample_fault, expected)
+            if expected:
+                rejected[i] += 1
                 assert alarm == held[i], (k, m.name)
                 assert m.detector.status.tolist() == invalid, (k, m.name)
-            else:
-                assert int(m.sample_fault) == 0, (k, m.name, m.sample_fault)
             held[i] = alarm
             if k < onset:
                 assert not any(alarm), (k, m.name, "false alarm before the onset")
             elif first[i] is None and alarm[0]:
                 first[i] = k
-    for m in monitors:
-        assert m.rejected_samples == len(hostile), (m.name, m.rejected_samples, len(hostile))
+    for m, count in zip(monitors, rejected, strict=True):
+        assert m.rejected_samples == count, (m.name, m.rejected_samples, count)
     return first
 
 
 def hostile_cases(data: dict[str, np.ndarray], rng: np.random.Generator, lo: int, hi: int
-                  ) -> tuple[dict[str, np.ndarray], dict[int, int]]:
+                  ) -> tuple[dict[str, np.ndarray], dict[int, list[tuple[str, str]]]]:
     """A copy of ``data`` with one to three bursts of hostile samples in
     ``[lo, hi)``: single samples mostly, runs of 3 and 20 too."""
     data = {f: a.copy() for f, a in data.items()}
-    hostile: dict[int, int] = {}
+    hostile: dict[int, list[tuple[str, str]]] = {}
     for _ in range(int(rng.integers(1, 4))):
         start = int(rng.integers(lo, hi))
         length = int(rng.choice([1, 1, 1, 3, 20]))
@@ -543,8 +565,11 @@ def hostile_cases(data: dict[str, np.ndarray], rng: np.random.Generator, lo: int
 GAP_SLACK_SAMPLES = 10
 
 
-def allowed_delay(reference: int, hostile: dict[int, int], onset: int, detected: int) -> bool:
-    """Detection is later than the clean run's by at most the hostile samples
-    between the onset and the detection, plus :data:`GAP_SLACK_SAMPLES`."""
-    late = sum(1 for k in hostile if onset <= k <= detected)
+def allowed_delay(reference: int, hostile: dict[int, list[tuple[str, str]]], onset: int,
+                  detected: int, fields: tuple[str, ...]) -> bool:
+    """Detection is later than the clean run's by at most the samples rejected
+    (by a monitor reading ``fields``) between the onset and the detection,
+    plus :data:`GAP_SLACK_SAMPLES`."""
+    late = sum(1 for k, c in hostile.items()
+               if onset <= k <= detected and expected_fault(c, fields))
     return detected <= reference + late + GAP_SLACK_SAMPLES

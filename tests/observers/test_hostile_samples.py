@@ -61,7 +61,7 @@ def test_one_nan_no_longer_switches_detection_off():
     assert all(k is not None and k - ONSET < 80 for k in reference), reference
     data["tau_pid"][60, 0] = math.nan
     data["inertia"][90, 1, 0] = math.nan
-    hostile = {60: int(SampleFault.NON_FINITE), 90: int(SampleFault.NON_FINITE)}
+    hostile = {60: [("tau_pid", "nan")], 90: [("inertia", "nan")]}
     got = eq.detections(monitors, data, ONSET, hostile)
     assert got == reference
     for m in monitors:
@@ -74,7 +74,7 @@ def test_a_stream_of_bad_samples_never_reads_normal():
     gains = _gains()
     data = eq.overload_stream(gains, N, ONSET)
     data["qdot"][40:120, 1] = math.nan
-    hostile = {k: int(SampleFault.NON_FINITE) for k in range(40, 120)}
+    hostile = {k: [("qdot", "nan")] for k in range(40, 120)}
     monitors = monitors_from_gains(gains)
     got = eq.detections(monitors, data, ONSET, hostile)
     assert all(k is not None for k in got)
@@ -131,8 +131,8 @@ def test_wrong_shapes_fail_loudly_and_rebinding_copies():
 def test_mutated_sample_streams_never_blind_a_monitor():
     """1000 streams with hostile samples (single, in runs of 3 and 20, in every
     field, of every kind) before and after an overload's onset: every hostile
-    sample is rejected with the right fault and counted, every other sample is
-    used, no alarm rises before the onset, and both monitors detect the
+    sample that hits a field the monitor reads is rejected with the right
+    fault and counted, every other sample is used, no alarm rises before the onset, and both monitors detect the
     overload no later than the rejected samples delay them (plus the slack
     of a gap's transient, 10 ms)."""
     gains = _gains()
@@ -145,7 +145,21 @@ def test_mutated_sample_streams_never_blind_a_monitor():
         got = eq.detections(monitors, data, ONSET, hostile)
         for i, k in enumerate(got):
             assert k is not None, (case, i, sorted(hostile))
-            assert eq.allowed_delay(reference[i], hostile, ONSET, k), (case, i, k, reference[i])
+            assert eq.allowed_delay(reference[i], hostile, ONSET, k, monitors[i].fields), (
+                case, i, k, reference[i])
+
+
+def test_a_monitor_checks_the_fields_its_parts_read():
+    dob, pi = monitors_from_gains(_gains())
+    assert dob.fields == ("qdot", "tau_pid", "inertia")
+    assert pi.fields == ("q", "qdot", "u", "inertia")
+    s = ControllerSample(2)
+    s.inertia[...] = np.eye(2)
+    s.gravity[0] = math.nan  # read by neither (constant thresholds)
+    s.u[1] = math.inf  # read by the PI observer only
+    dob.step(s)
+    pi.step(s)
+    assert dob.sample_fault == SampleFault.NONE and pi.sample_fault == SampleFault.NON_FINITE
 
 
 def test_invalid_is_its_own_status():

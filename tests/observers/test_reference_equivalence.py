@@ -111,40 +111,25 @@ def test_cell_lookup_finds_the_cells_the_reference_found():
 @pytest.mark.parametrize("n", [2, 3], ids=["2dof", "3dof"])
 def test_hostile_samples_are_dropped_as_if_they_never_came(n, envelope):
     """NaN, infinities, absurd magnitudes and inertia matrices that are not
-    positive definite, in any field: the monitor rejects the sample (with the
-    right :class:`~observers.SampleFault`), and on every other sample it is the
-    reference run on the stream without them -- so a later overload is
-    detected exactly when it would have been."""
+    positive definite, in any field: a monitor rejects the sample when a field
+    it reads was hit (with the right :class:`~observers.SampleFault`), and on
+    every other sample it is the reference run on the stream without the
+    rejected ones -- so a later overload is detected as it would have been."""
     gains = _gains(n, seed=5)
     N = 3000
     data = _stream(gains, N, 7)
     rng = np.random.default_rng(3 + n)
-    hostile = {}
-    fault = observers.SampleFault
-    for k in rng.choice(np.arange(200, N), 60, replace=False):
-        k = int(k)
-        kind = rng.choice(["nan", "inf", "huge", "inertia"])
-        if kind == "inertia":
-            H = data["inertia"][k]
-            H[...] = rng.choice([np.zeros((n, n)), -np.eye(n), np.ones((n, n)), 1e-7 * H])
-            hostile[k] = fault.INERTIA
-            continue
-        field = str(rng.choice(eq.FIELDS))
-        flat = data[field][k].reshape(-1)
-        if kind == "huge":
-            flat[rng.integers(flat.size)] = rng.choice([1e300, -1e300, 2e6, -1e7])
-            hostile[k] = fault.OUT_OF_RANGE
-        else:
-            flat[rng.integers(flat.size)] = np.nan if kind == "nan" else rng.choice([np.inf, -np.inf])
-            hostile[k] = fault.NON_FINITE
+    hostile = {int(k): eq.corrupt(data, rng, int(k))
+               for k in rng.choice(np.arange(200, N), 60, replace=False)}
     new = eq.monitors(observers, gains, envelope=envelope)
     ref = eq.monitors(REF, gains, envelope=envelope)
     for m_new, m_ref in zip(new, ref, strict=True):
-        # compare() steps the reference on the other samples only.
+        # compare() steps the reference on the samples the new monitor uses only.
         dev = eq.compare(m_new, m_ref, data, hostile=hostile)
         for name in ("estimate", "limits", "gain"):
             assert dev[name] <= TOL, (name, dev)
         assert dev["alarm_samples"] > 0  # the stream's overloads are detected
+        assert m_new.rejected_samples >= 30  # most corruptions hit a field it reads
 
 
 def test_returned_arrays_alias_as_before():
