@@ -24,9 +24,9 @@ import json
 from collections.abc import Mapping
 from typing import Annotated, Any
 
-from pydantic import Field, ValidationError, ValidationInfo, model_validator
+from pydantic import Field, TypeAdapter, ValidationError, ValidationInfo, model_validator
 
-from design.errors import SpecError
+from design.errors import Problem, SpecError
 from design.records import SAFE_NAME_MAX, SAFE_NAME_PATTERN, SAFE_NAME_TEXT
 from design.spec.fields import (
     RULE_ERROR,
@@ -41,7 +41,7 @@ from design.spec.fields import (
     broken_rules,
     local_rules_apply,
 )
-from design.spec.problems import capped, problems_from
+from design.spec.problems import capped, problems_from, show
 
 __all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 
@@ -603,38 +603,69 @@ def _is_multiple(big: float, small: float) -> bool:
     return abs(ratio - round(ratio)) <= 1e-9 * max(1.0, ratio) and round(ratio) >= 1
 
 
-def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
+def _semantic_checks(spec: DesignSpec, out: _Found, *, partial: bool = False) -> None:
+    """The rules across sections.
+
+    With ``partial``, ``spec`` holds only the sections that validated on their
+    own (:func:`_valid_sections`): a rule that needs a missing section is
+    skipped, every other one runs, so that a structural problem in one section
+    does not hide the cross-section problems of the others.
+    """
+    for rule in _ACROSS_SECTIONS:
+        if not partial:
+            rule(spec, out)
+            continue
+        try:
+            rule(spec, out)
+        except AttributeError:  # a section this rule reads did not validate
+            continue
+
+
+def _joint_count(spec: DesignSpec, out: _Found) -> None:
     n = spec.n_joints
     if n > MAX_JOINTS:
         out.add("robot.links", f"{n} links", f"at most {MAX_JOINTS} links")
 
-    def per_joint(path: str, values: tuple[Any, ...]) -> None:
-        if len(values) != n:
-            out.add(path, list(values), f"one entry per joint ({n}, from robot.links)")
 
-    per_joint("friction.joints", spec.friction.joints)
+def _per_joint(spec: DesignSpec, out: _Found, path: str, values: tuple[Any, ...]) -> None:
+    n = spec.n_joints
+    if len(values) != n:
+        out.add(path, list(values), f"one entry per joint ({n}, from robot.links)")
 
+
+def _friction_per_joint(spec: DesignSpec, out: _Found) -> None:
+    _per_joint(spec, out, "friction.joints", spec.friction.joints)
+
+
+def _gains_per_joint(spec: DesignSpec, out: _Found) -> None:
     ctrl = spec.controller
     if ctrl.gains.pd is not None:
-        per_joint("controller.gains.pd.kp_1_s2", ctrl.gains.pd.kp_1_s2)
-        per_joint("controller.gains.pd.kd_1_s", ctrl.gains.pd.kd_1_s)
+        _per_joint(spec, out, "controller.gains.pd.kp_1_s2", ctrl.gains.pd.kp_1_s2)
+        _per_joint(spec, out, "controller.gains.pd.kd_1_s", ctrl.gains.pd.kd_1_s)
     if ctrl.gains.pid is not None:
         g = ctrl.gains.pid
         for name in ("kp_1_s2", "kd_1_s", "ki_1_s3"):
-            per_joint(f"controller.gains.pid.{name}", getattr(g, name))
+            _per_joint(spec, out, f"controller.gains.pid.{name}", getattr(g, name))
 
+
+def _observers_per_joint(spec: DesignSpec, out: _Found) -> None:
     obs = spec.observers
-    per_joint("observers.dob.kd_rad_s", obs.dob.kd_rad_s)
-    per_joint("observers.band.enter_rad_s", obs.band.enter_rad_s)
-    per_joint("observers.band.exit_rad_s", obs.band.exit_rad_s)
+    _per_joint(spec, out, "observers.dob.kd_rad_s", obs.dob.kd_rad_s)
+    _per_joint(spec, out, "observers.band.enter_rad_s", obs.band.enter_rad_s)
+    _per_joint(spec, out, "observers.band.exit_rad_s", obs.band.exit_rad_s)
+
+
+def _threshold_per_joint(spec: DesignSpec, out: _Found) -> None:
     thr = spec.detector.threshold
     if isinstance(thr, ConstantThreshold):
-        per_joint("detector.threshold.tau_Lmax_Nm", thr.tau_Lmax_Nm)
+        _per_joint(spec, out, "detector.threshold.tau_Lmax_Nm", thr.tau_Lmax_Nm)
     else:
-        per_joint("detector.threshold.base_Nm", thr.base_Nm)
+        _per_joint(spec, out, "detector.threshold.base_Nm", thr.base_Nm)
 
+
+def _timing(spec: DesignSpec, out: _Found) -> None:
     sim = spec.simulation
-    ts = ctrl.sample_time_s
+    ts = spec.controller.sample_time_s
     if sim.plant_step_s > ts or not _is_multiple(ts, sim.plant_step_s):
         out.add(
             "simulation.plant_step_s",
@@ -654,10 +685,18 @@ def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
         )
     elif sim.duration_s / ts > 2e7:
         out.add("simulation.duration_s", sim.duration_s, "at most 2e7 controller samples")
-    per_joint("simulation.trajectory.joints", sim.trajectory.joints)
-    per_joint("simulation.loads.nominal_Nm", sim.loads.nominal_Nm)
-    per_joint("simulation.loads.noise_std_Nm", sim.loads.noise_std_Nm)
 
+
+def _simulation_per_joint(spec: DesignSpec, out: _Found) -> None:
+    sim = spec.simulation
+    _per_joint(spec, out, "simulation.trajectory.joints", sim.trajectory.joints)
+    _per_joint(spec, out, "simulation.loads.nominal_Nm", sim.loads.nominal_Nm)
+    _per_joint(spec, out, "simulation.loads.noise_std_Nm", sim.loads.noise_std_Nm)
+
+
+def _scenarios(spec: DesignSpec, out: _Found) -> None:
+    sim = spec.simulation
+    n = spec.n_joints
     names: set[str] = set()
     for s_i, scen in enumerate(sim.scenarios):
         base = f"simulation.scenarios[{s_i}]"
@@ -675,10 +714,19 @@ def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
             if isinstance(fault, (StepFault, RampFault)) and fault.joint > n:
                 out.add(f"{fp}.joint", fault.joint, f"a joint number 1..{n}")
 
+
+def _scheduling(spec: DesignSpec, out: _Found) -> None:
     if spec.scheduling is not None:
         _check_scheduling(spec, out)
+
+
+def _campaign_rules(spec: DesignSpec, out: _Found) -> None:
     if spec.campaign is not None:
         _check_campaign(spec, out)
+
+
+def _pole_disk(spec: DesignSpec, out: _Found) -> None:
+    ts = spec.controller.sample_time_s
     if spec.lmi is not None and 2 * spec.lmi.pole_disk_radius_rad_s * ts > 1.0:
         out.add(
             "lmi.pole_disk_radius_rad_s",
@@ -686,6 +734,11 @@ def _semantic_checks(spec: DesignSpec, out: _Found) -> None:
             f"<= 1 / (2 controller.sample_time_s) = {0.5 / ts:g} rad/s, so the "
             "discretised observer stays well inside the unit circle",
         )
+
+
+_ACROSS_SECTIONS = (_joint_count, _friction_per_joint, _gains_per_joint, _observers_per_joint,
+                    _threshold_per_joint, _timing, _simulation_per_joint, _scenarios,
+                    _scheduling, _campaign_rules, _pole_disk)
 
 
 def _check_campaign(spec: DesignSpec, out: _Found) -> None:
@@ -768,4 +821,35 @@ def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
                 DesignSpec.model_validate(data, context={"local_rules": False})
             except ValidationError as across:
                 problems += [p for p in problems_from(across, DesignSpec) if p not in problems]
+        if not all(e["type"] == RULE_ERROR for e in exc.errors(include_url=False)):
+            # A structural problem stops the model before the rules across
+            # sections: run them on the sections that validate on their own.
+            partial = _valid_sections(data)
+            if partial is not None:
+                found = _Found()
+                _semantic_checks(partial, found, partial=True)
+                for rp in found:
+                    problem = Problem(rp.path or "<top level>", show(rp.received), rp.expected)
+                    if problem not in problems:
+                        problems.append(problem)
         raise SpecError(capped(problems), source) from None
+
+
+def _valid_sections(data: Any) -> DesignSpec | None:
+    """A :class:`DesignSpec` of the sections of ``data`` that validate on their own.
+
+    Built without validation (``model_construct``): a section that does not
+    validate is absent, and reading it raises ``AttributeError``.
+    """
+    if not isinstance(data, Mapping):
+        return None
+    sections: dict[str, Any] = {}
+    for name, field in DesignSpec.model_fields.items():
+        if name in data:
+            try:
+                sections[name] = TypeAdapter(field.annotation).validate_python(data[name])
+            except (ValidationError, TypeError, ValueError):
+                continue
+        elif not field.is_required():
+            sections[name] = field.get_default(call_default_factory=True)
+    return DesignSpec.model_construct(**sections)

@@ -1295,3 +1295,29 @@ def test_property_schema_refuses_what_check_refuses_at_the_same_path(mutation):
         spec_from_mapping(doc)
     found = _schema_paths(_VALIDATOR, doc)
     assert (path or "<top level>") in found, (op, path, value, found)
+
+
+def test_a_structural_problem_does_not_hide_the_cross_section_problems():
+    """A wrong type in one section used to stop the model before the rules
+    across sections: now they run on every section that validates alone, and
+    only the rules that need the broken section are left out."""
+    base = load_spec(example="paper-2dof").to_mapping()
+    doc = copy.deepcopy(base)
+    doc["controller"]["sample_time_s"] = "fast"  # structural, in controller
+    doc["observers"]["dob"]["kd_rad_s"] = [25.0]  # per joint: robot and observers are fine
+    doc["simulation"]["loads"]["nominal_Nm"] = [1.0, 2.0, 3.0]  # per joint as well
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(doc)
+    paths = [p.path for p in info.value.problems]
+    assert paths == ["controller.sample_time_s", "observers.dob.kd_rad_s",
+                     "simulation.loads.nominal_Nm"], paths
+    # A rule that needs the broken section is not guessed at: with the robot
+    # broken, nothing is known of the number of joints.
+    doc = copy.deepcopy(base)
+    doc["robot"]["links"][0]["mass_kg"] = "heavy"
+    doc["observers"]["dob"]["kd_rad_s"] = [25.0]
+    doc["simulation"]["plant_step_s"] = 0.0003  # timing needs controller and simulation only
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(doc)
+    paths = [p.path for p in info.value.problems]
+    assert paths == ["robot.links[0].mass_kg", "simulation.plant_step_s"], paths
