@@ -18,8 +18,10 @@ before it (``tests/architecture`` enforces the table there):
 ``cli``            the ``loadwatch`` command, a thin shell over the pipeline
 =================  ==========================================================
 
-:mod:`design.errors` (exception types) and :mod:`design.records` (JSON
-records, atomic writes) serve every stage.
+:mod:`design.errors` (exception types), :mod:`design.records` (JSON
+records, atomic writes, the checks that records belong together) and
+:mod:`design.workers` (pool workers that exit with their parent) serve every
+stage.
 """
 
 from importlib.metadata import PackageNotFoundError, version

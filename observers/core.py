@@ -19,7 +19,6 @@ from __future__ import annotations
 import enum
 import math
 import operator
-from itertools import chain
 from typing import Any
 
 import numpy as np
@@ -42,7 +41,6 @@ __all__ = [
     "SampleReader",
     "as_vector",
     "read_sample",
-    "sample_fault",
 ]
 
 
@@ -172,7 +170,6 @@ INERTIA_FLOOR = 1e-6
 # The controller sample's fields, and those each part of a monitor reads.
 SAMPLE_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
                  "static_friction")
-_VECTOR_FIELDS = tuple(f for f in SAMPLE_FIELDS if f != "inertia")
 
 
 def _sample_field(name: str) -> property:
@@ -264,19 +261,18 @@ def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[Any
     return out
 
 
-def values_fault(vectors: list[list[float]]) -> int:
-    """:class:`SampleFault` of a sample's vectors (matrices as their rows), by magnitude.
+def values_fault(values: list[float]) -> int:
+    """:class:`SampleFault` of a flat list of a sample's values, by magnitude.
 
     ``NON_FINITE`` if any value is a NaN or an infinity, else
     ``OUT_OF_RANGE`` if any magnitude exceeds :data:`SAMPLE_LIMIT`, else
     ``NONE``.  observer.c's ``lw_sample_fault`` decides the same way.
     """
-    flat = list(chain.from_iterable(vectors))
     # A sum with an infinity or a NaN in it is not finite; a sum of finite
     # values that is not finite overflowed, so some value was out of range.
-    if not math.isfinite(sum(flat)):
-        return _NON_FINITE if not all(map(math.isfinite, flat)) else _OUT_OF_RANGE
-    if max(flat) > SAMPLE_LIMIT or min(flat) < -SAMPLE_LIMIT:
+    if not math.isfinite(sum(values)):
+        return _NON_FINITE if not all(map(math.isfinite, values)) else _OUT_OF_RANGE
+    if max(map(abs, values), default=0.0) > SAMPLE_LIMIT:  # all finite here
         return _OUT_OF_RANGE
     return _NONE
 
@@ -309,22 +305,6 @@ def inertia_fault(H: list[list[float]]) -> int:
             for j in range(k + 1, n):
                 row_i[j] = row_i[j] - f * row_k[j]
     return _NONE
-
-
-def sample_fault(values: list[list[Any]], names: tuple[str, ...]) -> int:
-    """:class:`SampleFault` of the fields ``names`` read by :func:`read_sample`."""
-    vectors = []
-    H = None
-    for f, v in zip(names, values, strict=True):
-        if f == "inertia":
-            H = v
-            vectors.extend(v)
-        else:
-            vectors.append(v)
-    fault = values_fault(vectors)
-    if fault or H is None:
-        return fault
-    return inertia_fault(H)
 
 
 class SampleReader:
@@ -388,21 +368,21 @@ class SampleReader:
             row = self._row
             block = values[h]
             values[h] = [block[i : i + row] for i in range(0, len(block), row)]
-        if math.isfinite(sum(flat)) and max(map(abs, flat)) <= SAMPLE_LIMIT:
+        if not values_fault(flat):  # the whole sample is finite and in range
             return values, (inertia_fault(values[h]) if h >= 0 else _NONE)
         return values, self.fault(values)
 
     def fault(self, values: list[list[Any]]) -> int:
-        """:class:`SampleFault` of values :meth:`read` returned (as :func:`sample_fault`)."""
+        """:class:`SampleFault` of values :meth:`read` returned.
+
+        ``NON_FINITE`` first, then ``OUT_OF_RANGE`` (:func:`values_fault`),
+        then ``INERTIA`` (:func:`inertia_fault`) if ``inertia`` is read.
+        """
         h = self._inertia
         H = values[h] if h >= 0 else []
-        flat = sum(self._vectors(values), sum(H, []))  # one list, in C-level calls
-        # A sum with an infinity or a NaN in it is not finite; a sum of finite
-        # values that is not finite overflowed, so some value was out of range.
-        if not math.isfinite(sum(flat)):
-            return _NON_FINITE if not all(map(math.isfinite, flat)) else _OUT_OF_RANGE
-        if max(map(abs, flat), default=0.0) > SAMPLE_LIMIT:  # all finite here
-            return _OUT_OF_RANGE
+        fault = values_fault(sum(self._vectors(values), sum(H, [])))  # one flat list
+        if fault:
+            return fault
         return inertia_fault(H) if h >= 0 else _NONE
 
 

@@ -181,7 +181,7 @@ class EnvelopeThreshold:
         reads, or in ``load_gain``, leaves the filtered bias as it was.
         """
         values, fault = self._reader.read_checked(sample)
-        if fault or values_fault([load_gain]):
+        if fault or values_fault(load_gain):
             return self._value, self._value.tolist()
         return self.update(*values, load_gain, observable)
 

@@ -42,6 +42,7 @@ __all__ = [
     "GainsCell",
     "VerifiedGains",
     "cell_keys",
+    "contraction_with_rate",
     "load_gains",
     "verify_gains",
 ]
@@ -362,7 +363,7 @@ def verify_gains(data: Any) -> VerifiedGains:
                       lo_open=True)
         rate_bound = r.number(r.get(rec, path, "rate_bound_1_s"), f"{path}.rate_bound_1_s", 0.0,
                               1e9)
-        contraction = _contraction(Phi, radius, w0, rate_bound, ts, n)
+        contraction = contraction_with_rate(Phi, radius, w0, rate_bound, ts, n)
         if not contraction < 1.0 or abs(contraction - claimed_c) > CLAIM_TOLERANCE * max(
                 1.0, claimed_c):
             raise r.fail(f"{path}.margins.contraction_with_rate", claimed_c,
@@ -446,9 +447,13 @@ def _step_matrix(r: _Reader, value: Any, path: str, n: int) -> np.ndarray:
     return np.array(value, dtype=float)
 
 
-def _contraction(Phi: np.ndarray, radius: float, w0: float, rate_bound: float, ts: float,
-                 n: int) -> float:
+def contraction_with_rate(Phi: np.ndarray, radius: float, w0: float, rate_bound: float,
+                          ts: float, n: int) -> float:
     """``||Phi_s||_P + r T ||E E^T Phi_s||_P`` as the synthesis verifies it.
+
+    One sample of the error transition ``Phi`` (eq 11 discretised) with the
+    torque coordinates turning at ``rate_bound`` (1/s) must contract in the
+    Lyapunov norm of ``Phi`` itself (``design.synthesis.verify``).
 
     ``Phi_s`` is ``Phi`` in states scaled by ``(1, w0, w0^2)`` per joint;
     ``P`` solves ``G^T P G - P = -I`` for ``G = Phi_s / ((1 + radius) / 2)``

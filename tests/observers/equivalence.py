@@ -181,7 +181,7 @@ def _margins(G: np.ndarray, n: int, ts: float) -> dict[str, Any]:
     C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
     Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
     radius = float(np.max(np.abs(np.linalg.eigvals(Phi))))
-    contraction = observers.gains._contraction(Phi, radius, _TIME_SCALE, _RATE_BOUND, ts, n)
+    contraction = observers.gains.contraction_with_rate(Phi, radius, _TIME_SCALE, _RATE_BOUND, ts, n)
     return {"margins": {"spectral_radius": radius, "contraction_with_rate": contraction},
             "time_scale_rad_s": _TIME_SCALE, "rate_bound_1_s": _RATE_BOUND}
 
