@@ -12,6 +12,12 @@ array once -- or, for outputs nobody may read (:class:`PerSampleArray`),
 builds it when it is read.  The arrays of the public API are kept as they
 were: arrays updated in place stay the same objects, arrays that were new
 every sample still are.
+
+Every sample is hostile until checked (:class:`SampleReader`): a
+:class:`ControllerSample` keeps all its fields in one block, read in one
+call; if the whole block is finite and within :data:`SAMPLE_LIMIT` only the
+inertia matrix is left to check (:func:`inertia_fault`), else the fields a
+monitor reads are judged one by one (:class:`SampleFault`).
 """
 
 from __future__ import annotations

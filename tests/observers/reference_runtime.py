@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 from numpy.typing import NDArray
 
+
 # ======================================================================
 # observers/core.py
 # ======================================================================
