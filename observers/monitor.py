@@ -209,7 +209,12 @@ _LIST_ESTIMATORS = (DisturbanceObserver, PIObserver)
 _LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold)
 
 
-def monitors_from_gains(gains: dict[str, Any] | str | Path | VerifiedGains) -> list[LoadMonitor]:
+def monitors_from_gains(
+    gains: dict[str, Any] | str | Path | VerifiedGains,
+    *,
+    expected_spec_sha256: str | None = None,
+    sample_time_s: float | None = None,
+) -> list[LoadMonitor]:
     """The ``[dob, pi]`` monitors a gains file configures, from the file alone.
 
     The same settings observer.c is generated from (``loadwatch export-c``):
@@ -218,10 +223,14 @@ def monitors_from_gains(gains: dict[str, Any] | str | Path | VerifiedGains) -> l
     (eq 10) and detector.  The envelope threshold of the PI monitor filters
     at ``envelope_filter_rate_rad_s``.
 
+    ``expected_spec_sha256`` and ``sample_time_s`` are checked as
+    :class:`~observers.PIObserver` checks them.
+
     Raises
     ------
     ArtifactError
-        If the file fails verification (:func:`observers.gains.verify_gains`).
+        If the file fails verification (:func:`observers.gains.verify_gains`),
+        or belongs to another spec or sample time.
     """
     if isinstance(gains, VerifiedGains):
         table = gains
@@ -246,7 +255,7 @@ def monitors_from_gains(gains: dict[str, Any] | str | Path | VerifiedGains) -> l
 
     load_gain = LoadGain(table.F_CL, table.F_SCL, table.qs_rad_s)
     dob = DisturbanceObserver(table.dob_kd_rad_s, ts, load_gain, band())
-    pi = PIObserver(table)
+    pi = PIObserver(table, expected_spec_sha256=expected_spec_sha256, sample_time_s=sample_time_s)
     pi_alpha = np.full(table.n, 1.0 - np.exp(-table.envelope_filter_rate_rad_s * ts))
     return [LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
             LoadMonitor("pi", pi, threshold(pi_alpha), detector())]

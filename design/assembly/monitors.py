@@ -24,7 +24,6 @@ from observers import (
     LoadMonitor,
     LowVelocityBand,
     OverloadDetector,
-    PIObserver,
     VerifiedGains,
     monitors_from_gains,
     verify_gains,
@@ -172,9 +171,9 @@ def build_monitors(
     ts = spec.controller.sample_time_s
     if gains is not None:
         table = gains if isinstance(gains, VerifiedGains) else verify_gains(gains)
-        PIObserver(table, expected_spec_sha256=spec.sha256, sample_time_s=ts)
+        monitors = monitors_from_gains(table, expected_spec_sha256=spec.sha256, sample_time_s=ts)
         check_gains_settings(spec, table)
-        return monitors_from_gains(table)
+        return monitors
     dob = DisturbanceObserver(
         spec.observers.dob.kd_rad_s, ts, observer_load_gain(spec), build_band(spec)
     )

@@ -10,12 +10,10 @@ sample by sample.
 
 from __future__ import annotations
 
-import importlib.util
 import math
 import shutil
-import sys
-from pathlib import Path
 
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
@@ -26,20 +24,8 @@ from observers.native import NativeMonitor
 
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no system C compiler (cc)")
 
-_HERE = Path(__file__).resolve().parents[1] / "observers"
 
 
-def _equivalence():
-    name = "loadwatch_equivalence"
-    if name not in sys.modules:
-        spec = importlib.util.spec_from_file_location(name, _HERE / "equivalence.py")
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[name] = module
-        spec.loader.exec_module(module)
-    return sys.modules[name]
-
-
-eq = _equivalence()
 FIELDS = eq.FIELDS
 
 

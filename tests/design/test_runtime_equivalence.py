@@ -12,10 +12,7 @@ long random stream.  The numpy-only counterpart with hand-made gains is
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
@@ -31,18 +28,7 @@ from sim.recording import SampleRecorder
 EXAMPLES = ["paper-2dof", "paper-2dof-vertical-mass"]
 
 
-def _equivalence():
-    key = "loadwatch_equivalence"
-    if key not in sys.modules:
-        path = Path(__file__).resolve().parents[1] / "observers" / "equivalence.py"
-        spec = importlib.util.spec_from_file_location(key, path)
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key]
 
-
-eq = _equivalence()
 REF = eq.load_reference()
 
 

@@ -1,8 +1,9 @@
 """Helpers that compare the runtime with its reference copy, sample by sample.
 
 numpy only (the runtime-only CI job runs ``tests/observers`` without the
-design stack).  The tests load this file by path, as they load
-``reference_runtime.py``: neither is part of a package.
+design stack).  The tests import it as ``equivalence`` (``tests/observers``
+is on pytest's ``pythonpath``, see pyproject.toml); it loads
+``reference_runtime.py`` by path, under a name of its own.
 
 * :func:`synthetic_gains` builds a gains file by hand: a stable predictor
   observer per cell of a small partition, with some cells left out so that
@@ -561,7 +562,8 @@ def hostile_cases(data: dict[str, np.ndarray], rng: np.random.Generator, lo: int
 # Samples a gap may cost beyond its own length: the estimators skip the
 # rejected samples, so the next good one carries the motion of the whole gap
 # (a 20 ms gap at 0.9 rad/s is an 18 mrad position step into the PI
-# observer's innovation), and its transient settles in a few samples.
+# observer's innovation), and its transient settles in a few samples: 4 at
+# worst over the 1000 streams of the property tests, hence a slack of 10.
 GAP_SLACK_SAMPLES = 10
 
 

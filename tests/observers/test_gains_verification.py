@@ -11,30 +11,15 @@ cells written out by hand).
 from __future__ import annotations
 
 import copy
-import importlib.util
 import itertools
 import json
 import math
-import sys
-from pathlib import Path
 
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
 from observers import ArtifactError, PIObserver, load_gains, monitors_from_gains, verify_gains
-
-
-def _load(name: str):
-    key = f"loadwatch_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key]
-
-
-eq = _load("equivalence")
 
 
 def _gains(n: int = 2, **kw):

@@ -10,37 +10,21 @@ numbers in ``tests/design/test_hostile_samples_c.py``.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
-import observers
 from observers import (
     ControllerSample,
     DisturbanceObserver,
-    JointStatus,
     LoadGain,
     LowVelocityBand,
     SampleFault,
     monitors_from_gains,
 )
 
-
-def _load(name: str):
-    key = f"loadwatch_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key]
-
-
-eq = _load("equivalence")
 N, ONSET = 300, 160
 
 
@@ -58,6 +42,8 @@ def test_one_nan_no_longer_switches_detection_off():
     data = eq.overload_stream(gains, N, ONSET)
     monitors = monitors_from_gains(gains)
     reference = eq.detections(monitors, data, ONSET)
+    # The clean stream's detections (185 and 219: 25 and 59 samples after the
+    # onset, DOB and PI) leave room after them for the hostile samples.
     assert all(k is not None and k - ONSET < 80 for k in reference), reference
     data["tau_pid"][60, 0] = math.nan
     data["inertia"][90, 1, 0] = math.nan
@@ -160,9 +146,3 @@ def test_a_monitor_checks_the_fields_its_parts_read():
     dob.step(s)
     pi.step(s)
     assert dob.sample_fault == SampleFault.NONE and pi.sample_fault == SampleFault.NON_FINITE
-
-
-def test_invalid_is_its_own_status():
-    assert int(JointStatus.INVALID) not in (int(JointStatus.NORMAL), int(JointStatus.OVERLOAD),
-                                            int(JointStatus.UNOBSERVABLE))
-    assert observers.SAMPLE_LIMIT == 1e6

@@ -11,28 +11,14 @@ scale, discrete ones exactly.
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
-from pathlib import Path
 
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
 import observers
 
-
-def _load(name: str):
-    key = f"loadwatch_{name}"
-    if key not in sys.modules:
-        spec = importlib.util.spec_from_file_location(key, Path(__file__).with_name(f"{name}.py"))
-        module = importlib.util.module_from_spec(spec)
-        sys.modules[key] = module
-        spec.loader.exec_module(module)
-    return sys.modules[key]
-
-
-eq = _load("equivalence")
 REF = eq.load_reference()
 TOL = eq.RELATIVE_TOLERANCE
 
