@@ -21,7 +21,14 @@ from typing import Any
 from design import __version__
 from design.errors import SpecError, UsageError
 from design.records import RecordError
-from design.spec import DesignSpec, example_names, example_text, load_spec, spec_json_schema
+from design.spec import (
+    DesignSpec,
+    example_names,
+    example_text,
+    load_spec,
+    spec_json_schema,
+    spec_warnings,
+)
 from observers.pi import ArtifactError
 
 __all__ = ["main"]
@@ -129,8 +136,9 @@ def _print_validation(record: dict[str, Any]) -> None:
                 r["scenario"],
                 r["controller"],
                 r["observer"],
-                f"{det['value']}/{det['limit']}" if det else "-",
-                _fmt(delay["value"], "ms") if delay else "-",
+                (f"{det['value']}/{det['limit']}" + (f" ({det['masked']} masked)" if det.get("masked") else ""))
+                if det else "-",
+                f"{_fmt(delay['value'], 'ms')} from {delay['measured_from']}" if delay else "-",
                 str(r["false_alarms"]),
                 f"{iso['value']}/{iso['limit']}" if iso else "-",
                 "PASS" if r["passed"] else "FAIL",
@@ -152,6 +160,8 @@ def _cmd_check(args: argparse.Namespace) -> int:
     spec = _load(args)
     print(f"{spec.name}: valid (schema_version {spec.schema_version}, {spec.n_joints} joints, "
           f"{len(spec.simulation.scenarios)} scenarios, sha256 {spec.sha256[:12]})")
+    for w in spec_warnings(spec):
+        print(f"warning: {w.path}: {w.received}: expected {w.expected}")
     return EXIT_OK
 
 
@@ -198,12 +208,22 @@ def _print_comparison(record: dict[str, Any]) -> None:
     if len(comp) < 2:
         return
     print()
-    print("observer  median delay  max delay  estimate noise (Nm, per joint)  false alarms")
+    print("observer  step delay from onset  from observable  noise (Nm)    bias (Nm)     "
+          "false alarms  masked")
+    print("          median / max           median / max     per joint     per joint")
+
+    def pair(a: float | None, b: float | None) -> str:
+        return f"{_fmt(a, 'ms')} / {_fmt(b, 'ms')}"
+
+    def joints(values: list[float | None]) -> str:
+        return ", ".join("-" if v is None else f"{v:.3g}" for v in values)
+
     for c in comp:
-        med = "-" if c["median_detection_delay_s"] is None else f"{1e3 * c['median_detection_delay_s']:.0f} ms"
-        mx = "-" if c["max_detection_delay_s"] is None else f"{1e3 * c['max_detection_delay_s']:.0f} ms"
-        noise = ", ".join(f"{v:.3g}" for v in c["estimate_noise_std_Nm"])
-        print(f"{c['observer']:<8}  {med:<12}  {mx:<9}  {noise:<30}  {c['false_alarms']}")
+        print(f"{c['observer']:<8}  "
+              f"{pair(c['median_delay_from_onset_s'], c['max_delay_from_onset_s']):<21}  "
+              f"{pair(c['median_delay_from_observable_s'], c['max_delay_from_observable_s']):<15}  "
+              f"{joints(c['estimate_noise_std_Nm']):<12}  {joints(c['estimate_bias_rms_Nm']):<12}  "
+              f"{c['false_alarms']:<12}  {c['masked']}")
 
 
 def _check_workers(args: argparse.Namespace) -> None:

@@ -165,6 +165,9 @@ class MonitorLog:
     alarm: np.ndarray
     observable: np.ndarray
     incident: np.ndarray
+    #: Per sample: the estimator ran on a certified gain, or estimated
+    #: nothing (no joint observable).  ``None`` for a monitor without cells.
+    certified: np.ndarray | None = None
 
 
 @dataclass
@@ -236,6 +239,7 @@ def run_closed_loop(
             alarm=np.empty((N, n), dtype=bool),
             observable=np.empty((N, n), dtype=bool),
             incident=np.empty(N, dtype=np.int8),
+            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "has_gain") else None,
         )
         for m in monitors
     }
@@ -264,6 +268,8 @@ def run_closed_loop(
             log.limit[k] = m.limits
             log.observable[k] = m.estimator.observable
             log.incident[k] = m.detector.incident
+            if log.certified is not None:
+                log.certified[k] = m.estimator.in_range and m.estimator.has_gain
         tau_log[k] = tau
         pid_log[k] = sample.tau_pid
         x_next, tau_F = plant.advance(x, tau, tau_L[k], force[k])

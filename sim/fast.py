@@ -33,7 +33,7 @@ class _Loop(ctypes.Structure):
         *[(f, _PD) for f in ("q", "qd", "tau", "tau_pid", "tau_F", "dob_estimate", "dob_limit",
                              "pi_estimate", "pi_limit")],
         *[(f, _PI) for f in ("dob_alarm", "dob_observable", "dob_incident", "pi_alarm",
-                             "pi_observable", "pi_incident")],
+                             "pi_observable", "pi_incident", "pi_certified")],
     ]
 
 
@@ -88,6 +88,7 @@ class CompiledLoop:
                                                               "pi_alarm", "pi_observable")}
         flags["dob_incident"] = np.zeros(N, dtype=np.intc)
         flags["pi_incident"] = np.zeros(N, dtype=np.intc)
+        flags["pi_certified"] = np.zeros(N, dtype=np.intc)
         loop = _Loop(n_samples=N, sample_time_s=self.sample_time_s, use_dob=1,
                      use_pi=int(self.with_pi))
         for k, a in {**keep, **consts}.items():
@@ -107,6 +108,7 @@ class CompiledLoop:
                 alarm=flags[f"{name}_alarm"].astype(bool),
                 observable=flags[f"{name}_observable"].astype(bool),
                 incident=flags[f"{name}_incident"].astype(np.int8),
+                certified=flags["pi_certified"].astype(bool) if name == "pi" else None,
             )
         return SimResult(scenario=scenario, controller=controller_name, signals=sig, q=out["q"],
                          qd=out["qd"], tau=out["tau"], tau_pid=out["tau_pid"], tau_F=out["tau_F"],

@@ -250,6 +250,17 @@ class ArmModel:
         """End-effector position Jacobian ``J(q)`` (2 x n) in the plane."""
         return ca.Function("J", [self.q], [self.J], ["q"], ["J"])
 
+    def contact_load_fun(self) -> ca.Function:
+        """``(q, q', f) -> (J(q)^T f, F_L(q'))``: a contact force's joint torques and eq 8's gain.
+
+        What an observer that estimates ``tau_L`` through ``F_L`` makes of the
+        force is ``-(J^T f)_i / F_L,i`` (see :mod:`design.assembly.contact`).
+        """
+        f = ca.SX.sym("f", 2)
+        return ca.Function("contact_load", [self.q, self.qd, f],
+                           [ca.mtimes(self.J.T, f), self.load_gain(self.qd)],
+                           ["q", "qd", "f"], ["torque", "F_L"])
+
     def lugre_fun(self) -> ca.Function:
         """``(v, z, tau_L) -> (z', tau_F)``, eqs 4 and 7."""
         v, z, tl = (ca.SX.sym(s, self.n) for s in ("v", "z", "tau_L"))

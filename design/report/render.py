@@ -213,9 +213,11 @@ def delay_figure(campaign: dict[str, Any]) -> bytes | None:
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
     colors = {"dob": "tab:blue", "pi": "tab:green"}
     dashes = {"step": "-", "ramp": "--", "collision": ":"}
+    measured = {"ramp": "from detectable"}
     for name, kind, d in series:
         ax.step(1e3 * d, np.arange(1, d.size + 1) / d.size, where="post",
-                color=colors.get(name, "tab:purple"), ls=dashes.get(kind, "-."), label=f"{name} {kind}")
+                color=colors.get(name, "tab:purple"), ls=dashes.get(kind, "-."),
+                label=f"{name} {kind} ({measured.get(kind, 'from onset')})")
     ax.set_xscale("log")
     ax.set_xlabel("detection delay (ms)")
     ax.set_ylabel("fraction of detected faults")
@@ -226,8 +228,38 @@ def delay_figure(campaign: dict[str, Any]) -> bytes | None:
     return _fig_bytes(fig)
 
 
+def estimate_error_figure(sim: dict[str, Any]) -> bytes | None:
+    """Noise and bias of each observer's load estimate, per joint, side by side."""
+    comp = sim.get("observer_comparison") or []
+    if not comp:
+        return None
+    n = len(comp[0]["estimate_noise_std_Nm"])
+    fig, ax = plt.subplots(figsize=(6.5, 3.6))
+    colors = {"dob": "tab:blue", "pi": "tab:green"}
+    width = 0.8 / (2 * len(comp))
+    x = np.arange(n)
+    for k, c in enumerate(comp):
+        color = colors.get(c["observer"], "tab:purple")
+        noise = [np.nan if v is None else v for v in c["estimate_noise_std_Nm"]]
+        bias = [np.nan if v is None else v for v in c["estimate_bias_rms_Nm"]]
+        ax.bar(x + (2 * k - len(comp) + 0.5) * width, noise, width, color=color,
+               label=f"{c['observer']}: noise (std)")
+        ax.bar(x + (2 * k - len(comp) + 1.5) * width, bias, width, color=color, alpha=0.45,
+               hatch="//", edgecolor=color, label=f"{c['observer']}: bias (RMS)")
+    ax.set_xticks(x, [f"joint {j + 1}" for j in range(n)])
+    ax.set_ylabel("load-estimate error (Nm)")
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=7, ncol=2)
+    window = 1e3 * sim.get("noise_window_s", 0.0)
+    ax.set_title(f"Estimate noise (above a {window:.0f} ms moving average) and bias (below it)",
+                 fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
 # ------------------------------------------------------------------ checks and flags
-def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None) -> list[str]:
+def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
+                 sim: dict[str, Any] | None = None) -> list[str]:
     """Places where the spec's own claims or choices do not hold up."""
     flags = []
     kd = spec["observers"]["dob"]["kd_rad_s"]
@@ -266,6 +298,19 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None) -> list[st
         if bad:
             flags.append(f"{bad} of {design['summary']['cells']} cells have no verified gain: the PI "
                          "observer holds its estimate there (see Synthesis).")
+    if sim is not None:
+        off = [(r["scenario"], r["controller"], r["uncertified_fraction"]) for r in sim["runs"]
+               if r.get("uncertified_fraction")]
+        if off:
+            worst = max(off, key=lambda x: x[2])
+            flags.append(f"the PI observer ran off every certified cell in {len(off)} run(s), at most "
+                         f"{100 * worst[2]:.2g} % of the samples ({worst[0]} / {worst[1]}): its "
+                         "estimates there carry no certificate.")
+        masked = sum(e["status"] == "masked" for r in sim["runs"] for e in r["events"])
+        if masked:
+            flags.append(f"{masked} event(s) were masked: their joint was already in alarm when they "
+                         "began (or, for a ramp, before its load reached the threshold), so they were "
+                         "not detected by an alarm of their own (see Closed loop, false alarms).")
     return flags
 
 
@@ -379,6 +424,11 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "verified gain.", partition_map(design))
         add("poles", "Error-dynamics poles of every verified cell, with the pole disk and the "
             "decay rate the LMIs impose.", poles_figure(design))
+    if sim is not None:
+        add("estimate-error", "Load-estimate error split in two, per joint and observer (medians "
+            "over the runs): noise, the residual about a centred moving average; bias, that "
+            "average minus the true load -- mostly the model error, which no gain removes.",
+            estimate_error_figure(sim))
     if sim is not None and traces is not None:
         runs = traces["runs"]
         scen = [s["name"] for s in spec["simulation"]["scenarios"]]
@@ -411,7 +461,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "campaign": campaign,
         "checks": checks,
         "passed": passed,
-        "flags": sanity_flags(spec, design),
+        "flags": sanity_flags(spec, design, sim),
         "figures": {f.key: f for f in figures},
         "figure_list": figures,
         "num": num,

@@ -55,6 +55,9 @@ from design.spec.document import (
     ThresholdGrid,
     TrajectorySpec,
     spec_from_mapping,
+    spec_warnings,
+    trajectory_extent,
+    uncertified_trajectory,
 )
 from design.spec.loading import example_names, example_text, load_spec
 from design.spec.schema import spec_json_schema
@@ -107,5 +110,8 @@ __all__ = [
     "example_text",
     "load_spec",
     "spec_from_mapping",
+    "spec_warnings",
+    "trajectory_extent",
+    "uncertified_trajectory",
     "spec_json_schema",
 ]

@@ -21,6 +21,7 @@ generated faults in robot manipulators with friction" (see ``docs/method.md``).
 
 import hashlib
 import json
+import math
 from collections.abc import Mapping
 from typing import Annotated, Any
 
@@ -406,6 +407,11 @@ class SchedulingSpec(Section):
     speed: tuple[SpeedAxis, ...] = Field(min_length=1)
     max_acceleration_rad_s2: Vector(unit="rad/s^2", ge=0, le=1e4)
     hysteresis: Number(ge=0, lt=0.5, doc="fraction of a cell's width") = 0.02
+    uncertified_trajectory: Choice(
+        "error", "warning",
+        doc="a reference trajectory that leaves the scheduled range (where no gain is "
+            "certified): refused, or accepted with a warning",
+    ) = "error"
 
 
 class ModelErrorBounds(Section):
@@ -535,6 +541,11 @@ class ChecksSpec(Section):
     max_detection_delay_s: Number(unit="s", gt=0, le=1e4)
     max_false_alarms: Integer(ge=0, le=10**6)
     require_isolation: Flag = True
+    delay_measured_from: Choice(
+        "observable", "onset",
+        doc="the instant max_detection_delay_s counts from: the fault's onset, or the first "
+            "sample after it at which the joint is observable (outside the low-velocity band)",
+    ) = "observable"
     recovery_s: Number(
         unit="s", ge=0, le=1e4, doc="after a fault ends, alarms still belong to it"
     ) = 0.5
@@ -795,6 +806,122 @@ def _check_scheduling(spec: DesignSpec, out: _Found) -> None:
             list(sch.max_acceleration_rad_s2),
             f"one entry per joint ({n}, from robot.links)",
         )
+    if sch.uncertified_trajectory == "error":
+        for path, value, expected in uncertified_trajectory(spec):
+            out.add(path, value, expected + " -- or set scheduling.uncertified_trajectory: warning")
+
+
+def trajectory_extent(joint: JointTrajectorySpec, duration_s: float) -> dict[str, float]:
+    """Range of one joint's reference over ``[0, duration_s]``, in closed form.
+
+    The phases' raised-cosine velocity (see :mod:`sim.trajectory`) is monotone
+    within a phase, so the speed peaks at a phase end, the acceleration at a
+    phase's middle (``pi |dv| / (2 T)``, or where the run is cut short), and
+    the angle at a phase end or where the velocity crosses zero.  After its
+    last phase the joint keeps its final velocity.
+
+    Returns
+    -------
+    dict
+        ``q_min_rad``, ``q_max_rad``, ``max_speed_rad_s``, ``max_acceleration_rad_s2``.
+    """
+    q, v, t = joint.q0_rad, 0.0, 0.0
+    q_lo = q_hi = q
+    speed = acc = 0.0
+
+    def at(q_start: float, v0: float, dv: float, period: float, tau: float) -> tuple[float, float]:
+        # Exact integral of v0 + dv/2 (1 - cos(pi tau / T)), and the velocity.
+        x = math.pi * tau / period
+        return (q_start + v0 * tau + 0.5 * dv * (tau - period / math.pi * math.sin(x)),
+                v0 + 0.5 * dv * (1.0 - math.cos(x)))
+
+    for phase in joint.phases:
+        if t >= duration_s:
+            break
+        period, dv = phase.duration_s, phase.to_rad_s - v
+        tau_end = min(period, duration_s - t)
+        times = [tau_end]
+        if v * phase.to_rad_s < 0:  # the velocity crosses zero inside the phase
+            times.append(period / math.pi * math.acos(max(-1.0, min(1.0, 1.0 + 2.0 * v / dv))))
+        for tau in times:
+            if tau <= tau_end:
+                qt, vt = at(q, v, dv, period, tau)
+                q_lo, q_hi = min(q_lo, qt), max(q_hi, qt)
+        q_end, v_end = at(q, v, dv, period, tau_end)
+        speed = max(speed, abs(v_end))
+        acc = max(acc, 0.5 * abs(dv) * math.pi / period * math.sin(math.pi * min(tau_end, period / 2) / period))
+        q, v, t = q_end, v_end, t + tau_end
+    if t < duration_s:
+        q_end = q + v * (duration_s - t)
+        q_lo, q_hi = min(q_lo, q_end), max(q_hi, q_end)
+    return {"q_min_rad": q_lo, "q_max_rad": q_hi, "max_speed_rad_s": speed,
+            "max_acceleration_rad_s2": acc}
+
+
+def _wrapped_covered(lo: float, hi: float, breakpoints: tuple[float, ...]) -> bool:
+    """Whether every angle of ``[lo, hi]``, wrapped to ``[-pi, pi)``, lies in the breakpoints' span."""
+    b0, b1 = breakpoints[0], breakpoints[-1]
+    if b0 <= -math.pi + 1e-9 and b1 >= math.pi - 1e-9:
+        return True
+    if hi - lo >= 2 * math.pi:
+        return False
+    a = (lo + math.pi) % (2 * math.pi) - math.pi
+    b = a + (hi - lo)
+    if b >= math.pi:  # the interval wraps round: [a, pi) and [-pi, b - 2 pi]
+        return False
+    return b0 <= a and b <= b1
+
+
+def uncertified_trajectory(spec: DesignSpec) -> list[tuple[str, Any, str]]:
+    """Where the reference trajectory leaves the range the PI observer's gains cover.
+
+    Gains are certified on the scheduling partition only: speeds up to the last
+    speed breakpoint, accelerations up to ``max_acceleration_rad_s2`` (the
+    bound on the turning rate the certificate uses), angles within the
+    configuration breakpoints.  The real motion adds tracking error and noise
+    to the reference; the hysteresis margin of the cells covers some of that.
+
+    Returns
+    -------
+    list
+        ``(path, value, expected)`` per finding, empty when the trajectory is covered.
+    """
+    sch = spec.scheduling
+    if sch is None:
+        return []
+    found: list[tuple[str, Any, str]] = []
+    duration = spec.simulation.duration_s
+    if spec.campaign is not None and spec.campaign.duration_s is not None:
+        duration = max(duration, spec.campaign.duration_s)
+    joints = spec.simulation.trajectory.joints
+    config = {a.joint - 1: a.breakpoints_rad for a in sch.configuration}
+    for i, joint in enumerate(joints):
+        ext = trajectory_extent(joint, duration)
+        path = f"simulation.trajectory.joints[{i}]"
+        if i < len(sch.speed) and ext["max_speed_rad_s"] > sch.speed[i].breakpoints_rad_s[-1]:
+            found.append((path, f"peak speed {ext['max_speed_rad_s']:.4g} rad/s",
+                          f"at most the last speed breakpoint scheduling.speed[{i}] = "
+                          f"{sch.speed[i].breakpoints_rad_s[-1]:g} rad/s (no certified gain above it)"))
+        if (i < len(sch.max_acceleration_rad_s2)
+                and ext["max_acceleration_rad_s2"] > sch.max_acceleration_rad_s2[i] * (1 + 1e-9)):
+            found.append((path, f"peak acceleration {ext['max_acceleration_rad_s2']:.4g} rad/s^2",
+                          f"at most scheduling.max_acceleration_rad_s2[{i}] = "
+                          f"{sch.max_acceleration_rad_s2[i]:g} rad/s^2 (the bound the gains are certified for)"))
+        if i in config and not _wrapped_covered(ext["q_min_rad"], ext["q_max_rad"], config[i]):
+            bp = config[i]
+            found.append((path, f"angles {ext['q_min_rad']:.4g} to {ext['q_max_rad']:.4g} rad",
+                          f"within the configuration breakpoints of joint {i + 1}, "
+                          f"{bp[0]:g} to {bp[-1]:g} rad (wrapped)"))
+    return found
+
+
+def spec_warnings(spec: DesignSpec) -> list[Problem]:
+    """What a valid spec still does that a reader should know (``check`` prints these)."""
+    if spec.scheduling is None or spec.scheduling.uncertified_trajectory != "warning":
+        return []
+    return [Problem(path, show(value), expected + "; accepted as scheduling.uncertified_trajectory "
+                    "is 'warning': the PI observer runs uncertified there")
+            for path, value, expected in uncertified_trajectory(spec)]
 
 
 def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:

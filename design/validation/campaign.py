@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from design import __version__
+from design.assembly.contact import ApparentLoad, apparent_contact_load
 from design.assembly.monitors import build_detector, build_monitors
 from design.assembly.plant import (
     NumericModels,
@@ -60,7 +61,7 @@ from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joi
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
-CAMPAIGN_SCHEMA_VERSION = 1
+CAMPAIGN_SCHEMA_VERSION = 2
 RUNS_FILE = "campaign-runs.jsonl"
 _GROUPS = {"inertia": ("inertia_kg_m2",), "mass": ("mass_kg",), "friction": ("Fc", "Fs", "Fv"),
            "load_friction": ("F_CL", "F_SCL")}
@@ -174,11 +175,14 @@ def _sustained(ratio: np.ndarray, p: int) -> np.ndarray:
 
 def simulate_run(spec: DesignSpec, models: NumericModels,
                  gains: dict[str, Any] | VerifiedGains | None, index: int,
-                 loop: CompiledLoop | None = None) -> dict[str, Any]:
+                 loop: CompiledLoop | None = None,
+                 contact_load: ApparentLoad | None = None) -> dict[str, Any]:
     """Simulate run ``index`` and keep its threshold-curve statistics.
 
     ``loop`` is the compiled closed loop (same results as the Python loop,
-    at compiled speed); without it the Python loop runs.
+    at compiled speed); without it the Python loop runs.  ``contact_load``
+    is :func:`~design.assembly.contact.apparent_contact_load` of the spec
+    (built here when not given).
     """
     camp = _campaign(spec)
     t0 = time.perf_counter()
@@ -211,8 +215,6 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
     grid = scales(camp)
     persistence = build_detector(spec).persistence
     t = result.t
-    n = spec.n_joints
-    recovery = spec.checks.recovery_s
     observers: dict[str, Any] = {}
     for name, log in result.monitors.items():
         ratio = np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0)
@@ -226,37 +228,14 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
         else:
             fault = scenario.faults[0]
-            onset = int(np.searchsorted(t, fault.start_s - 1e-12))
-            stop = min(t.size, int(np.searchsorted(t, fault.end_s + recovery - 1e-12)))
-            joints = list(affected_joints(fault, n))
-            others = [j for j in range(n) if j not in joints]
-            window = r_p[onset:stop]
-            faulty = np.maximum.accumulate(window[:, joints].max(axis=1))
-            detect = np.searchsorted(faulty, grid, side="right")  # first index with max > s
-            delays: list[float | None] = []
-            isolated: list[bool] = []
-            if others:
-                other_max = np.maximum.accumulate(window[:, others].max(axis=1))
-            group = int(round(spec.detector.collision_window_s / ts))
-            neg_window = n_p[onset:stop]
-            for s, k in zip(grid, detect, strict=True):
-                if k >= window.shape[0]:
-                    delays.append(None)
-                    isolated.append(False)
-                    continue
-                delays.append(float(t[onset + k] - fault.start_s))
-                if isinstance(fault, CollisionFault):
-                    # Classified a collision as the detector does: several joints
-                    # over the threshold within its window, or a negative crossing.
-                    span = slice(k, min(window.shape[0], k + group + 1))
-                    joints_over = int((window[span] > s).any(axis=0).sum())
-                    isolated.append(joints_over >= 2 or bool((neg_window[span] > s).any()))
-                else:
-                    isolated.append(not others or bool(other_max[k] <= s))
-            rec["delay_s"] = delays
-            rec["isolated"] = isolated
-            pre = r_p[:onset]
-            rec["fa_peak_before_onset"] = [float(v) for v in (pre.max(axis=0) if pre.size else np.zeros(n))]
+            contact = None
+            if isinstance(fault, CollisionFault):
+                contact_load = contact_load or apparent_contact_load(spec)
+                contact = contact_load(result.q, result.qd, result.signals["force"])
+            rec.update(_faulty_run_scores(spec, fault, t, r_p, n_p, log,
+                                          result.signals["tau_L_clean"], grid, contact))
+        if log.certified is not None:
+            rec["uncertified_fraction"] = float(1.0 - log.certified.mean())
         observers[name] = rec
     return {
         "index": index,
@@ -269,6 +248,104 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         "observers": observers,
         "wall_time_s": time.perf_counter() - t0,
     }
+
+
+def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.ndarray,
+                       n_p: np.ndarray, log: Any, clean: np.ndarray, grid: np.ndarray,
+                       contact: np.ndarray | None = None) -> dict[str, Any]:
+    """Per threshold scale: detection (a new rise), delays, masking and isolation of the fault.
+
+    As in :func:`sim.metrics.evaluate_monitor`, at each scale ``s``: the
+    reference instant is the onset (step, collision) or, for a ramp, the first
+    observable sample whose true load reaches ``s`` times the threshold; the
+    fault is detected at the first sample from there at which ``r_p`` of a
+    faulted joint rises over ``s``; it is masked if such a joint was already
+    over ``s`` just before the reference instant and no new rise came.
+    For a collision with its apparent load ``contact`` (``(N, n)`` Nm), at each
+    scale: whether a joint-space observer can tell it from an overload at all
+    (two joints over ``s`` times the threshold, or one below ``-s`` times it,
+    at an observable sample), and whether any joint's apparent load reached
+    ``s`` times the threshold (else it is below the threshold).
+    """
+    ts = spec.controller.sample_time_s
+    n = spec.n_joints
+    onset = int(np.searchsorted(t, fault.start_s - 1e-12))
+    stop = min(t.size, int(np.searchsorted(t, fault.end_s + spec.checks.recovery_s - 1e-12)))
+    joints = list(affected_joints(fault, n))
+    others = [j for j in range(n) if j not in joints]
+    first = max(onset - 1, 0)  # one sample before the onset, for rises at the onset
+    window = r_p[first:stop]
+    above = window[:, joints, None] > grid[None, None, :]  # (samples, joints, scales)
+    previous = np.zeros_like(above)
+    previous[1:] = above[:-1]
+    rise = (above & ~previous).any(axis=1)  # (samples, scales)
+    over_before = above.any(axis=1)
+    if others:
+        other_max = np.maximum.accumulate(r_p[onset:stop][:, others].max(axis=1))
+    if isinstance(fault, RampFault):
+        j = fault.joint - 1
+        reach = np.where(log.observable[onset:stop, j], clean[onset:stop, j] / log.limit[onset:stop, j],
+                         -np.inf)
+        reached = np.maximum.accumulate(reach) if reach.size else reach
+        # First sample (from the onset) whose true-load ratio reaches each scale.
+        refs = np.searchsorted(reached, grid, side="left")
+    else:
+        refs = np.zeros(grid.size, dtype=int)
+    group = int(round(spec.detector.collision_window_s / ts))
+    neg_window = n_p[onset:stop]
+    offset = onset - first  # index of the onset in ``window``
+    span_n = stop - onset
+    delays: list[float | None] = []
+    detectable_delays: list[float | None] = []
+    masked: list[bool] = []
+    isolated: list[bool] = []
+    for g, s in enumerate(grid):
+        ref = int(refs[g])
+        if ref >= span_n:  # a ramp that never reaches this scale
+            delays.append(None)
+            detectable_delays.append(None)
+            masked.append(False)
+            isolated.append(False)
+            continue
+        hits = np.flatnonzero(rise[offset + ref:, g])
+        was_up = bool(onset + ref > 0 and over_before[offset + ref - 1, g])
+        if not hits.size:
+            delays.append(None)
+            detectable_delays.append(None)
+            masked.append(was_up)
+            isolated.append(False)
+            continue
+        k = ref + int(hits[0])  # from the onset
+        masked.append(False)
+        delays.append(float(t[onset + k] - fault.start_s))
+        detectable_delays.append(float(t[onset + k] - t[onset + ref])
+                                 if isinstance(fault, RampFault) else None)
+        if isinstance(fault, CollisionFault):
+            # Classified a collision as the detector does: several joints
+            # over the threshold within its window, or a negative crossing.
+            span = slice(k, min(span_n, k + group + 1))
+            joints_over = int((r_p[onset:stop][span][:, joints] > s).any(axis=0).sum())
+            isolated.append(joints_over >= 2 or bool((neg_window[span] > s).any()))
+        else:
+            isolated.append(not others or bool(other_max[k] <= s))
+    extra: dict[str, Any] = {}
+    if not isinstance(fault, CollisionFault):
+        j = fault.joint - 1
+        seen = log.observable[onset:stop, j]
+        peak_load = float(np.max(clean[onset:stop, j][seen] / log.limit[onset:stop, j][seen],
+                                 initial=-np.inf))
+        extra["load_reaches_threshold"] = [bool(peak_load >= s) for s in grid]
+    if contact is not None:
+        seen = log.observable[onset:stop] & np.isfinite(contact[onset:stop])
+        ratio = np.where(seen, contact[onset:stop] / log.limit[onset:stop], 0.0)
+        peak = np.abs(ratio).max(axis=0) if ratio.size else np.zeros(n)  # per joint
+        lowest = ratio.min() if ratio.size else 0.0
+        extra["distinguishable"] = [bool((peak >= s).sum() >= 2 or lowest <= -s) for s in grid]
+        extra["contact_reaches_threshold"] = [bool(peak.max() >= s) for s in grid]
+    pre = r_p[:onset]
+    return {"delay_from_onset_s": delays, "delay_from_detectable_s": detectable_delays,
+            "masked": masked, "isolated": isolated, **extra,
+            "fa_peak_before_onset": [float(v) for v in (pre.max(axis=0) if pre.size else np.zeros(n))]}
 
 
 # ---------------------------------------------------------------- workers
@@ -294,7 +371,8 @@ def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> 
     loop = build_compiled_loop(spec, gains) if gains is not None and models.compiled else None
     # Verified once per worker; every run builds its monitors from the table.
     table = verify_gains(gains) if gains is not None else None
-    _WORKER.update(spec=spec, gains=table, models=models, loop=loop)
+    _WORKER.update(spec=spec, gains=table, models=models, loop=loop,
+                   contact=apparent_contact_load(spec))
 
 
 def _pool_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
@@ -303,7 +381,8 @@ def _pool_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> 
 
 
 def _worker_run(index: int) -> dict[str, Any]:
-    return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index, _WORKER["loop"])
+    return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index, _WORKER["loop"],
+                        _WORKER["contact"])
 
 
 def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int,
@@ -356,6 +435,11 @@ def _read_runs(path: Path, ident: str, total: int) -> tuple[dict[int, dict[str, 
         head = None
     if not isinstance(head, dict) or "campaign_id" not in head:
         raise UsageError(f"{path}: damaged header line; run without --resume to start anew")
+    if head.get("schema_version") != CAMPAIGN_SCHEMA_VERSION:
+        raise UsageError(
+            f"{path}: runs of campaign schema {head.get('schema_version')!r}, not "
+            f"{CAMPAIGN_SCHEMA_VERSION} (scored another way); run without --resume to start anew"
+        )
     if head.get("campaign_id") != ident:
         raise UsageError(
             f"{path}: belongs to another campaign ({str(head.get('campaign_id'))[:16]}), not "
@@ -546,18 +630,27 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         peaks = np.array([r["observers"][name]["fa_peak"] for r in healthy]).reshape(-1, n)
         fa_joint = (peaks[:, :, None] > grid[None, None, :]).mean(axis=0) if len(healthy) else np.zeros((n, grid.size))
         fa_any = (peaks.max(axis=1)[:, None] > grid[None, :]).mean(axis=0) if len(healthy) else np.zeros(grid.size)
-        delays = np.array([[np.nan if d is None else d for d in r["observers"][name]["delay_s"]]
-                           for r in faulty]).reshape(-1, grid.size)
-        isolated = np.array([r["observers"][name]["isolated"] for r in faulty], dtype=bool).reshape(-1, grid.size)
-        detected = ~np.isnan(delays)
         kinds = np.array([r["fault"]["kind"] for r in faulty])
         mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
+
+        def table(key: str) -> np.ndarray:
+            return np.array([[np.nan if d is None else d for d in r["observers"][name][key]]
+                             for r in faulty], dtype=float).reshape(-1, grid.size)
+
+        from_onset = table("delay_from_onset_s")
+        # The delay each kind is judged by: from the onset, a ramp's from detectability.
+        delays = np.where((kinds == "ramp")[:, None], table("delay_from_detectable_s"), from_onset)
+        isolated = np.array([r["observers"][name]["isolated"] for r in faulty], dtype=bool).reshape(-1, grid.size)
+        masked = np.array([r["observers"][name]["masked"] for r in faulty], dtype=bool).reshape(-1, grid.size)
+        detected = ~np.isnan(from_onset)
+        steps = kinds == "step"
         roc = {
             "false_alarm_rate": fa_any.tolist(),
             "false_alarm_rate_per_joint": fa_joint.tolist(),
             "detection_rate": detected.mean(axis=0).tolist() if len(faulty) else [],
             "isolation_rate": (detected & isolated).mean(axis=0).tolist() if len(faulty) else [],
-            "median_delay_s": [_median(delays[:, k]) for k in range(grid.size)],
+            "masked_rate": masked.mean(axis=0).tolist() if len(faulty) else [],
+            "median_step_delay_from_onset_s": [_median(from_onset[steps, k]) for k in range(grid.size)],
         }
         # Threshold design: per joint the smallest scale whose false-alarm
         # rate on the healthy runs is at or below the target.
@@ -583,7 +676,7 @@ def _performance_at(spec: DesignSpec, faulty: list[dict[str, Any]], name: str, g
                     kinds: np.ndarray, mags: np.ndarray) -> dict[str, Any]:
     """Detection, delay and isolation at the chosen thresholds, per kind and magnitude."""
     if not faulty or any(c is None for c in chosen):
-        return {"by_kind": {}, "by_magnitude": [], "delays_s": {}}
+        return {"by_kind": {}, "by_magnitude": [], "delays_s": {}, "delay_measured_from": _MEASURED_FROM}
     # A fault on joint j is judged at joint j's chosen scale; a collision at the largest.
     cols = []
     for r in faulty:
@@ -598,22 +691,75 @@ def _performance_at(spec: DesignSpec, faulty: list[dict[str, Any]], name: str, g
     for kind in sorted(set(kinds.tolist())):
         m = kinds == kind
         dk = d[m]
+        reach = np.array([_reaches(faulty[i]["observers"][name], kind, cols[i]) for i in np.flatnonzero(m)],
+                         dtype=bool)
+        masked_k = np.array([faulty[i]["observers"][name]["masked"][cols[i]] for i in np.flatnonzero(m)],
+                            dtype=bool)
         by_kind[kind] = {
             "runs": int(m.sum()),
+            "delay_measured_from": _MEASURED_FROM[kind],
+            "masked_runs": int(masked_k.sum()),
+            # Runs whose true (collisions: apparent) load reached the threshold at all.
+            "detectable_runs": int(reach.sum()),
+            "detection_rate_of_detectable": (float(np.mean(~np.isnan(dk[reach]))) if reach.any()
+                                             else None),
             "detection_rate": float(np.mean(~np.isnan(dk))),
             "isolation_rate": float(np.mean(~np.isnan(dk) & iso[m])),
             "delay_quantiles_s": _quantiles(dk),
         }
         delays_by_kind[kind] = sorted(float(v) for v in dk[~np.isnan(dk)])
+        if kind == "collision":
+            by_kind[kind].update(_collision_classes(faulty, name, cols, m, d, iso))
     edges = [0.1, 0.25, 0.5, 1.0, 1.5, 2.0 + 1e-9]
     by_mag = []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        m = (kinds != "collision") & (mags >= lo) & (mags < hi)
+        m = (kinds == "step") & (mags >= lo) & (mags < hi)
         if m.any():
-            by_mag.append({"magnitude": [lo, min(hi, 2.0)], "runs": int(m.sum()),
+            by_mag.append({"kind": "step", "magnitude": [lo, min(hi, 2.0)], "runs": int(m.sum()),
                            "detection_rate": float(np.mean(~np.isnan(d[m]))),
-                           "median_delay_s": _median(d[m])})
-    return {"by_kind": by_kind, "by_magnitude": by_mag, "delays_s": delays_by_kind}
+                           "median_delay_from_onset_s": _median(d[m])})
+    return {"by_kind": by_kind, "by_magnitude": by_mag, "delays_s": delays_by_kind,
+            "delay_measured_from": _MEASURED_FROM}
+
+
+def _reaches(rec: dict[str, Any], kind: str, col: int) -> bool:
+    """Whether the run's load reached the threshold scale ``col`` (unknown: counted as reached)."""
+    key = "contact_reaches_threshold" if kind == "collision" else "load_reaches_threshold"
+    return bool(rec[key][col]) if key in rec else True
+
+
+#: The instant each fault kind's delay counts from (see :func:`_faulty_run_scores`).
+_MEASURED_FROM = {"step": "onset", "collision": "onset", "ramp": "detectable"}
+
+
+def _collision_classes(faulty: list[dict[str, Any]], name: str, cols: list[int], kind_mask: np.ndarray,
+                       delays: np.ndarray, classified: np.ndarray) -> dict[str, Any]:
+    """Collisions a joint-space observer can tell from an overload, and how many were classified.
+
+    ``ambiguous``: the contact loads one joint only, against its motion (on
+    a 2-link arm a force along link 2) -- by joint torques alone it is that
+    joint's overload; ``below_threshold``: no joint's apparent load reached
+    the threshold.  Each collision is in exactly one of the three groups.
+    """
+    groups = {"distinguishable": 0, "ambiguous": 0, "below_threshold": 0}
+    classified_ok = detected_ambiguous = 0
+    for i in np.flatnonzero(kind_mask):
+        o = faulty[i]["observers"][name]
+        if "distinguishable" not in o:
+            continue
+        k = cols[i]
+        if not o["contact_reaches_threshold"][k]:
+            groups["below_threshold"] += 1
+        elif o["distinguishable"][k]:
+            groups["distinguishable"] += 1
+            classified_ok += bool(not np.isnan(delays[i]) and classified[i])
+        else:
+            groups["ambiguous"] += 1
+            detected_ambiguous += bool(not np.isnan(delays[i]))
+    return {**{f"{g}_runs": v for g, v in groups.items()},
+            "classified_rate_of_distinguishable": (classified_ok / groups["distinguishable"]
+                                                   if groups["distinguishable"] else None),
+            "ambiguous_detected": detected_ambiguous}
 
 
 def _quantiles(values: np.ndarray) -> dict[str, float] | None:
@@ -659,9 +805,9 @@ def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any
     lvl, p_k, d_k = where
     faulty = [r for r in runs if r["fault"] is not None]
     diff = [r for r in faulty
-            if r["observers"]["dob"]["delay_s"][d_k] is not None
-            and r["observers"]["pi"]["delay_s"][p_k] is None]
-    late = [r["observers"]["dob"]["delay_s"][d_k] for r in diff]
+            if r["observers"]["dob"]["delay_from_onset_s"][d_k] is not None
+            and r["observers"]["pi"]["delay_from_onset_s"][p_k] is None]
+    late = [r["observers"]["dob"]["delay_from_onset_s"][d_k] for r in diff]
     mags = [r["fault"].get("magnitude") for r in diff if r["fault"].get("magnitude") is not None]
     out["largest_shortfall"] = {
         "false_alarm_rate": lvl, "detection_rate_difference": shortfall,
@@ -693,17 +839,19 @@ def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
     fields = ["index", "healthy", "fault_kind", "fault_joint", "fault_magnitude", "fault_start_s",
               "load_scale", "load_noise_scale", "measurement_noise_scale",
               "err_inertia", "err_mass", "err_friction", "err_load_friction", "observer",
-              "fa_peak_max", "delay_at_scale_1_s", "isolated_at_scale_1"]
+              "fa_peak_max", "delay_from_onset_at_scale_1_s", "masked_at_scale_1",
+              "isolated_at_scale_1"]
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(fields)
     for r in runs:
         f = r["fault"] or {}
         for name, o in sorted(r["observers"].items()):
             peak = max(o.get("fa_peak", o.get("fa_peak_before_onset", [0.0])))
-            delay = iso = ""
-            if "delay_s" in o:
-                delay = o["delay_s"]
+            delay = iso = masked = ""
+            if "delay_from_onset_s" in o:
+                delay = o["delay_from_onset_s"]
                 iso = o["isolated"]
+                masked = o["masked"]
             w.writerow([
                 r["index"], r["healthy"], f.get("kind", ""), f.get("joint", ""),
                 f"{f['magnitude']:.6g}" if "magnitude" in f else "", f"{f['start_s']:.6g}" if f else "",
@@ -712,6 +860,7 @@ def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
                 *(f"{r['plant_error'][g]:.6g}" for g in ("inertia", "mass", "friction", "load_friction")),
                 name, f"{peak:.6g}",
                 "" if delay == "" else ("" if delay[k] is None else f"{delay[k]:.6g}"),
+                "" if masked == "" else masked[k],
                 "" if iso == "" else iso[k],
             ])
     return buf.getvalue()

@@ -20,6 +20,7 @@ import numpy as np
 from tqdm import tqdm
 
 from design import __version__
+from design.assembly.contact import apparent_contact_load
 from design.assembly.monitors import build_monitors
 from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
 from design.assembly.scenarios import build_scenario
@@ -28,12 +29,16 @@ from design.report.figures import loads_figure, tracking_figure, trajectory_figu
 from design.spec import ChecksSpec, DesignSpec
 from observers import verify_gains
 from sim.closed_loop import SimResult, run_closed_loop
+from sim.faults import CollisionFault
 from sim.metrics import evaluate_monitor
 
 __all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
 
-SIM_SCHEMA_VERSION = 1
+SIM_SCHEMA_VERSION = 2
 TRACE_STRIDE_S = 0.01  # traces for figures: one point every 10 ms
+#: Which event field each choice of ``checks.delay_measured_from`` reads.
+NOISE_WINDOW_S = 0.2  # noise above, bias below a centred moving average this wide
+DELAY_FIELDS = {"onset": "delay_from_onset_s", "observable": "delay_from_observable_s"}
 
 
 @dataclass
@@ -52,27 +57,39 @@ class ValidationOutcome:
 def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[str, Any]]:
     """The spec's acceptance checks on one run's metrics.
 
-    ``detection_delay_s`` is the worst observable delay over step and collision
-    events (an undetected one fails it); ramps are incipient faults whose
-    detection time is set by how fast they grow, so they count in
-    ``events_detected`` but not in the delay.
+    ``events_detected`` counts detected events against every event that was
+    neither masked (its joint already in alarm: counted apart, as ``masked``;
+    the alarm that masked it is scored where it belongs) nor below the
+    threshold (its true load never reached it: ``below_threshold``).  ``detection_delay_s`` is the worst delay over step and
+    collision events, measured from what ``checks.delay_measured_from`` names
+    (an undetected event fails it); ramps are incipient faults whose detection
+    time is set by how fast they grow, so they count in ``events_detected``
+    but not in the delay.
     """
     events = metrics["events"]
     out: list[dict[str, Any]] = []
     if events:
-        detected = sum(e["detected_s"] is not None for e in events)
+        detected = sum(e["status"] == "detected" for e in events)
+        masked = sum(e["status"] == "masked" for e in events)
+        below = sum(e["status"] == "below_threshold" for e in events)
+        judged = len(events) - masked - below
         out.append(
-            {"name": "events_detected", "value": detected, "limit": len(events),
-             "passed": detected == len(events), "source": "all fault events"}
+            {"name": "events_detected", "value": detected, "limit": judged,
+             "masked": masked, "below_threshold": below, "passed": detected == judged,
+             "source": "fault events (masked and below-threshold ones apart)"}
         )
-    timed = [e for e in events if e["kind"] in ("step", "collision")]
+    timed = [e for e in events if e["kind"] in ("step", "collision")
+             and e["status"] not in ("masked", "below_threshold")]
     if timed:
-        delays = [e["observable_delay_s"] for e in timed]
+        key = DELAY_FIELDS[checks.delay_measured_from]
+        delays = [e[key] for e in timed]
         worst = None if any(d is None for d in delays) else max(delays)
         out.append(
             {"name": "detection_delay_s", "value": worst, "limit": checks.max_detection_delay_s,
              "passed": worst is not None and worst <= checks.max_detection_delay_s,
-             "source": "checks.max_detection_delay_s"}
+             "measured_from": checks.delay_measured_from,
+             "source": f"checks.max_detection_delay_s, from {checks.delay_measured_from} "
+                       "(step and collision events)"}
         )
     out.append(
         {"name": "false_alarms", "value": metrics["false_alarms"], "limit": checks.max_false_alarms,
@@ -80,10 +97,11 @@ def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[st
          "source": "checks.max_false_alarms"}
     )
     if checks.require_isolation and events:
-        isolated = sum(bool(e["isolated"]) for e in events)
+        judged = [e for e in events if e["status"] not in ("masked", "below_threshold")]
+        isolated = sum(bool(e["isolated"]) for e in judged)
         out.append(
-            {"name": "isolation", "value": isolated, "limit": len(events),
-             "passed": isolated == len(events), "source": "checks.require_isolation"}
+            {"name": "isolation", "value": isolated, "limit": len(judged),
+             "passed": isolated == len(judged), "source": "checks.require_isolation"}
         )
     return out
 
@@ -98,7 +116,7 @@ def _summarise(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     for name, cs in by_name.items():
         limit = cs[0]["limit"]
         if name in ("events_detected", "isolation"):
-            worst: float | None = min(c["value"] / c["limit"] for c in cs)
+            worst: float | None = min((c["value"] / c["limit"] if c["limit"] else 1.0) for c in cs)
             limit = 1.0
         elif name == "detection_delay_s":
             values = [c["value"] for c in cs]
@@ -129,23 +147,41 @@ def _traces(result: SimResult, stride: int) -> dict[str, Any]:
 
 
 def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Per observer: median delay of step events, median estimate noise, false alarms."""
+    """Per observer: delays of detected step events, estimate noise and bias, alarms, events.
+
+    Delays are medians and maxima over the detected *step* events of every
+    run, from the onset and from observability side by side; noise and bias
+    are medians over runs, per joint.
+    """
     out = []
     for name in sorted({r["observer"] for r in runs}):
         mine = [r for r in runs if r["observer"] == name]
-        delays = [e["observable_delay_s"] for r in mine for e in r["events"]
-                  if e["kind"] == "step" and e["observable_delay_s"] is not None]
-        noise = np.array([[np.nan if v is None else v for v in r["estimate_noise_std_Nm"]]
-                          for r in mine], dtype=float)
+        steps = [e for r in mine for e in r["events"] if e["kind"] == "step" and e["status"] == "detected"]
+
+        def stat(fn: Any, key: str) -> float | None:
+            values = [e[key] for e in steps if e[key] is not None]
+            return float(fn(values)) if values else None
+
+        def per_joint(key: str) -> list[float | None]:
+            table = np.array([[np.nan if v is None else v for v in r[key]] for r in mine], dtype=float)
+            return [None if np.all(np.isnan(col)) else float(np.nanmedian(col)) for col in table.T]
+
+        events = [e for r in mine for e in r["events"]]
         out.append(
             {
                 "observer": name,
-                "median_detection_delay_s": float(np.median(delays)) if delays else None,
-                "max_detection_delay_s": float(np.max(delays)) if delays else None,
-                "estimate_noise_std_Nm": [float(v) for v in np.nanmedian(noise, axis=0)],
+                "delay_events": "detected step events",
+                "median_delay_from_onset_s": stat(np.median, "delay_from_onset_s"),
+                "max_delay_from_onset_s": stat(np.max, "delay_from_onset_s"),
+                "median_delay_from_observable_s": stat(np.median, "delay_from_observable_s"),
+                "max_delay_from_observable_s": stat(np.max, "delay_from_observable_s"),
+                "estimate_noise_std_Nm": per_joint("estimate_noise_std_Nm"),
+                "estimate_bias_rms_Nm": per_joint("estimate_bias_rms_Nm"),
                 "false_alarms": int(sum(r["false_alarms"] for r in mine)),
-                "events": sum(len(r["events"]) for r in mine),
-                "isolated": sum(bool(e["isolated"]) for r in mine for e in r["events"]),
+                "events": len(events),
+                "detected": sum(e["status"] == "detected" for e in events),
+                "masked": sum(e["status"] == "masked" for e in events),
+                "isolated": sum(bool(e["isolated"]) for e in events),
             }
         )
     return out
@@ -179,6 +215,7 @@ def validate(
     if table is not None:
         build_monitors(spec, table)  # refuse a mismatched gains file before simulating
     models = build_numeric_models(spec)
+    contact_load = apparent_contact_load(spec)
     variants = [name for name, _ in spec.controller_variants()]
     tasks = [(s, v) for s in spec.simulation.scenarios for v in variants]
     bar = tqdm(total=len(tasks), desc="validate", unit="run", file=sys.stderr,
@@ -210,12 +247,15 @@ def validate(
         timing.append({"scenario": scen_spec.name, "controller": variant, "wall_time_s": wall,
                        "real_time_factor": spec.simulation.duration_s / wall,
                        "loop": "compiled" if fast is not None else "python"})
+        contact = (contact_load(result.q, result.qd, result.signals["force"])
+                   if any(isinstance(f, CollisionFault) for f in scenario.faults) else None)
         for name in names:
             metrics = evaluate_monitor(
                 result,
                 name,
                 recovery_s=spec.checks.recovery_s,
-                classification_window_s=spec.detector.collision_window_s,
+                noise_window_s=NOISE_WINDOW_S,
+                contact_load=contact,
             )
             checks = evaluate_checks(metrics, spec.checks)
             runs.append(
@@ -246,6 +286,7 @@ def validate(
         "runs": runs,
         "checks": summary,
         "observer_comparison": _observer_comparison(runs),
+        "noise_window_s": runs[0]["noise_window_s"] if runs else NOISE_WINDOW_S,
         "gains_spec_sha256": None if gains is None else gains.get("spec_sha256"),
         "passed": all(r["passed"] for r in runs),
         "figures": [str(p.relative_to(out_dir)) for p in figures],

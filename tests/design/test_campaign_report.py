@@ -327,3 +327,20 @@ def test_resume_refuses_another_campaigns_runs(campaign_setup, small_run, tmp_pa
     with pytest.raises(UsageError, match="belongs to another campaign"):
         run_campaign(spec, tmp_path, gains=None, workers=1, resume=True)
     del gains
+
+
+def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run, tmp_path):
+    """Runs written by the old scoring (schema 1: a 0 ms "detection" under an alarm already up)
+    are not mixed with runs of the current rules."""
+    from design.errors import UsageError
+    from design.validation.campaign import CAMPAIGN_SCHEMA_VERSION, run_campaign
+
+    spec, gains, _ = campaign_setup
+    _, _, out = small_run
+    lines = (out / "campaign-runs.jsonl").read_text().splitlines()
+    head = json.loads(lines[0])
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 2
+    head["schema_version"] = 1
+    (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
+    with pytest.raises(UsageError, match="campaign schema 1, not 2"):
+        run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)

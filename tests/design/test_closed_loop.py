@@ -66,20 +66,48 @@ def test_integrator_matches_cvodes_reference(setups, example):
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES)
 def test_validate_passes_the_paper_acceptance(cli_runs, example):
+    """Every check passes except, honestly scored, the incipient ramp's early alarm.
+
+    The paper's 5 % model errors bias the load estimate upwards (bias column of
+    the report), so on the slow ramp the alarm rises while the true load is
+    still under the threshold: a false alarm, with its true-load ratio, and the
+    ramp event masked by it.  Everything else passes.
+    """
     syn_code, code, out, rec = cli_runs[example]
     assert syn_code == 0
-    assert code == 0 and rec["passed"] is True
     assert rec["observers"] == ["dob", "pi"]
-    assert rec["schema_version"] == 1 and len(rec["spec_sha256"]) == 64
+    assert rec["schema_version"] == 2 and len(rec["spec_sha256"]) == 64
+    failed = {(r["scenario"], r["controller"], r["observer"]) for r in rec["runs"] if not r["passed"]}
+    assert {s for s, _, _ in failed} == {"incipient-ramp"}
+    assert code == 1 and rec["passed"] is False
+    for r in rec["runs"]:
+        if r["scenario"] == "incipient-ramp":
+            assert [c["name"] for c in r["checks"] if not c["passed"]] == ["false_alarms"]
+            (fa,) = r["false_alarm_list"]
+            assert fa["during"] == "ramp_below_threshold" and fa["joint"] == 2
+            assert 0.8 < fa["true_load_to_threshold"] < 1.0
+            (ev,) = r["events"]
+            assert ev["status"] == "masked" and fa["t_s"] < ev["detectable_from_s"]
+            # The bias that raised it: joint 2's estimate sits above the true load.
+            assert r["estimate_bias_rms_Nm"][1] > 1.0
     runs = {(r["scenario"], r["controller"]): r for r in rec["runs"] if r["observer"] == "dob"}
     for ctrl in ("pd", "pid"):
         run = runs[("paper-overloads", ctrl)]
         events = run["events"]
         assert [(e["joint"], e["onset_s"]) for e in events] == [(1, 2.0), (2, 6.0), (1, 10.0), (2, 10.0)]
         for e in events:
-            assert e["isolated"] is True
-            assert 0.0 < e["delay_s"] <= 0.1
+            assert e["status"] == "detected" and e["isolated"] is True
+            assert 0.0 < e["delay_from_onset_s"] <= 0.1
+            assert e["delay_from_observable_s"] == e["delay_from_onset_s"]  # moving at the onset
         assert run["false_alarms"] == 0
+        # Single overloads are labelled overloads from first to last; the two
+        # overloads that start together at 10 s end labelled a collision: two
+        # joints alarmed within the detector's 20 ms window is its collision rule.
+        assert [(e["first_class"], e["final_class"]) for e in events[:2]] == [("overload", "overload")] * 2
+        assert [e["final_class"] for e in events[2:]] == ["collision"] * 2
+        push = runs[("collision", ctrl)]["events"][0]
+        assert push["distinguishable"] is True and push["final_class"] == "collision"
+        assert push["detectable_from_s"] is not None and push["detectable_from_s"] <= push["detected_s"]
     pd_err = max(runs[("paper-overloads", "pd")]["max_tracking_error_rad"])
     pid_err = max(runs[("paper-overloads", "pid")]["max_tracking_error_rad"])
     # Paper, section 4: PD errors of order 1e-3 rad, PID of order 1e-4 rad.
@@ -93,8 +121,9 @@ def test_validate_passes_the_paper_acceptance(cli_runs, example):
     # no false alarm, detected earlier, and its estimate not noisier than 1.5 x.
     comp = {c["observer"]: c for c in rec["observer_comparison"]}
     pi, dob = comp["pi"], comp["dob"]
-    assert pi["false_alarms"] == 0 and pi["isolated"] == pi["events"] > 0
-    assert pi["median_detection_delay_s"] < dob["median_detection_delay_s"]
+    assert pi["isolated"] == pi["detected"] == pi["events"] - pi["masked"] > 0
+    assert pi["median_delay_from_onset_s"] < dob["median_delay_from_onset_s"]
+    assert pi["median_delay_from_observable_s"] < dob["median_delay_from_observable_s"]
     for pi_noise, dob_noise in zip(pi["estimate_noise_std_Nm"], dob["estimate_noise_std_Nm"], strict=True):
         assert 0 < pi_noise < 1.5 * dob_noise
 

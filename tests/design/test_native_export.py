@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import shutil
 import subprocess
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -26,6 +27,8 @@ from design.spec import load_spec
 from observers import load_gains
 from observers.native import NativeMonitor
 from sim.closed_loop import run_closed_loop
+from sim.metrics import evaluate_monitor
+from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 
 EXAMPLES = ["paper-2dof", "paper-2dof-vertical-mass"]
 
@@ -192,7 +195,40 @@ def test_compiled_loop_equals_the_python_loop(cli_runs, example, scenario, contr
         assert np.array_equal(g.alarm, r.alarm)
         assert np.array_equal(g.incident, r.incident)
         assert np.array_equal(g.observable, r.observable)
+    assert np.array_equal(got.monitors["pi"].certified, ref.monitors["pi"].certified)
+    assert ref.monitors["dob"].certified is None and got.monitors["dob"].certified is None
     # A perturbed plant through the parameter vector moves the result.
     perturbed = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None),
                          parameters=loop.default_parameters * 1.05)
     assert np.abs(perturbed.q - got.q).max() > 1e-6
+
+
+def test_both_loops_log_when_the_pi_observer_leaves_its_certified_cells(cli_runs):
+    """Joint 1 driven to 1.8 rad/s, over the last speed breakpoint (1.5 rad/s) of paper-2dof.
+
+    Above 1.5 rad/s (plus the 2 % hysteresis of the last cell's width) no gain
+    is certified; the share of samples logged uncertified must match the time
+    the measured speed spends there, in the Python and the compiled loop alike.
+    """
+    spec = load_spec(example="paper-2dof")
+    gains = _gains(cli_runs, "paper-2dof")
+    models = build_numeric_models(spec)
+    ctrl = build_controller(spec, "pd", models.terms)
+    base = _scenario(spec, "healthy")
+    fast = PhaseTrajectory([JointProfile(0.0, (Phase(0.5, 0.0), Phase(1.5, 1.8), Phase(2.0, 1.8),
+                                               Phase(1.0, 0.0))),
+                            JointProfile(0.5, (Phase(1.0, 0.6),))])
+    scen = replace(base, trajectory=fast, duration_s=5.0)
+    ref = run_closed_loop(models.plant, ctrl, build_monitors(spec, gains), scen)
+    loop = build_compiled_loop(spec, gains)
+    assert loop is not None
+    got = loop.run(scen, (ctrl.kp, ctrl.kd, None))
+    assert np.array_equal(got.monitors["pi"].certified, ref.monitors["pi"].certified)
+    top = 1.5 + 0.02 * (1.5 - 0.5)  # the last cell [0.5, 1.5] widened by its hysteresis
+    measured = np.abs(ref.qd[:, 0] + ref.signals["qd_noise"][:, 0])
+    expected = float(np.mean(measured > top))
+    fraction = evaluate_monitor(ref, "pi", recovery_s=0.5)["uncertified_fraction"]
+    assert 0.2 < expected < 0.6
+    # The cell lookup keeps its cell while inside the widened bounds: a few samples either way.
+    assert fraction == pytest.approx(expected, abs=0.01)
+    assert evaluate_monitor(ref, "dob", recovery_s=0.5)["uncertified_fraction"] is None

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+import numpy as np
 import pydantic
 import pytest
 import yaml
@@ -26,6 +27,7 @@ from design.spec import (
     ConstantThreshold,
     DesignSpec,
     EnvelopeThreshold,
+    JointTrajectorySpec,
     PIDGains,
     RampFault,
     StepFault,
@@ -34,8 +36,11 @@ from design.spec import (
     load_spec,
     spec_from_mapping,
     spec_json_schema,
+    spec_warnings,
+    trajectory_extent,
 )
 from design.spec.loading import parse_yaml
+from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 
 PAPER = "paper-2dof"
 VERTICAL = "paper-2dof-vertical-mass"
@@ -1072,7 +1077,7 @@ def test_property_node_sets_cover_the_document():
     assert ("detector", "threshold", "kind") in _STRINGS
     assert _FLAGS == [("checks", "require_isolation")]
     assert {t[-1] for t in _CHOICES} == {"plane", "law", "kind", "formulation", "lyapunov", "solver",
-                                              "controller"}
+                                         "controller", "uncertified_trajectory", "delay_measured_from"}
     assert {t[-1] for t in _TEXTS} == {"name", "description"}
     assert () in _MAPPINGS
     assert ("simulation", "scenarios", 0, "faults", 1, "kind") in _DELETABLE
@@ -1189,6 +1194,11 @@ def test_property_negative_number_is_accepted_exactly_within_bounds(case):
     relational = "breakpoints" in path
     if relational and accepted and rc == 2:
         assert "strictly increasing" in err, (path, value, err)
+        return
+    # A reference trajectory must also stay where the gains are certified.
+    if path.startswith("simulation.trajectory.") and accepted and rc == 2:
+        joint = ".".join(path.split(".")[:3])
+        assert f"\n  - {joint}: got " in err and "uncertified_trajectory" in err, (path, value, err)
         return
     assert rc == (0 if accepted else 2), (path, value, err)
     if rc == 2:
@@ -1321,3 +1331,71 @@ def test_a_structural_problem_does_not_hide_the_cross_section_problems():
         spec_from_mapping(doc)
     paths = [p.path for p in info.value.problems]
     assert paths == ["robot.links[0].mass_kg", "simulation.plant_step_s"], paths
+
+
+# --------------------------------------------------- trajectories outside the certified range
+def _faster(doc: dict[str, Any], joint: int, speed: float) -> dict[str, Any]:
+    """``doc`` with joint ``joint``'s first constant-speed phase at ``speed`` rad/s."""
+    phases = doc["simulation"]["trajectory"]["joints"][joint]["phases"]
+    for p in phases:
+        if abs(p["to_rad_s"]) == 1.0:
+            p["to_rad_s"] = math.copysign(speed, p["to_rad_s"])
+    return doc
+
+
+def test_a_trajectory_faster_than_the_scheduled_range_is_refused():
+    """The last speed breakpoint of joint 1 is 1.5 rad/s: a 1.8 rad/s reference leaves every cell."""
+    problems = _problems(_faster(_base(), 0, 1.8))
+    found = [p for p in problems if p.path == "simulation.trajectory.joints[0]"]
+    assert found, problems
+    assert "peak speed 1.8 rad/s" in found[0].received
+    assert "scheduling.speed[0] = 1.5 rad/s" in found[0].expected
+    assert "uncertified_trajectory: warning" in found[0].expected
+
+
+def test_an_acceleration_over_the_certified_bound_is_refused():
+    doc = _base()
+    doc["scheduling"]["max_acceleration_rad_s2"] = [1.0, 2.0]  # the reference peaks at pi/2
+    problems = _problems(doc)
+    found = [p for p in problems if p.path == "simulation.trajectory.joints[0]"]
+    assert found and "peak acceleration 1.571 rad/s^2" in found[0].received
+
+
+def test_the_flag_downgrades_the_finding_to_a_warning_that_check_prints(tmp_path):
+    doc = _faster(_base(), 0, 1.8)
+    doc["scheduling"]["uncertified_trajectory"] = "warning"
+    spec = spec_from_mapping(doc)
+    # 1.8 rad/s reached over the 1 s phase also accelerates at pi 1.8 / 2 = 2.83 > 2 rad/s^2.
+    warnings = spec_warnings(spec)
+    assert [w.path for w in warnings] == ["simulation.trajectory.joints[0]"] * 2
+    assert "peak acceleration 2.827 rad/s^2" in warnings[1].received
+    rc, out, _ = _run_check(["check", str(_write(tmp_path / "fast.yaml", doc))])
+    assert rc == 0
+    assert "warning: simulation.trajectory.joints[0]: 'peak speed 1.8 rad/s'" in out
+    assert "runs uncertified" in out
+
+
+def test_configuration_outside_the_breakpoints_is_refused():
+    doc = _base()
+    # Joint 2's cells cover only [-pi/4, pi/4]; its reference sweeps far wider.
+    doc["scheduling"]["configuration"][0]["breakpoints_rad"] = [-0.785398163397, 0.0, 0.785398163397]
+    found = [p for p in _problems(doc) if p.path == "simulation.trajectory.joints[1]"]
+    assert found and "configuration breakpoints of joint 2" in found[0].expected
+
+
+@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(st.tuples(st.floats(0.05, 3.0), st.floats(-2.0, 2.0)), min_size=1, max_size=6),
+       st.floats(-3.0, 3.0), st.floats(0.5, 12.0))
+def test_trajectory_extent_matches_the_sampled_trajectory(phases, q0, duration):
+    """Closed form of :func:`trajectory_extent` against the trajectory sampled at 0.1 ms."""
+    joint = JointTrajectorySpec.model_validate(
+        {"q0_rad": q0, "phases": [{"duration_s": d, "to_rad_s": v} for d, v in phases]})
+    ext = trajectory_extent(joint, duration)
+    traj = PhaseTrajectory([JointProfile(q0, tuple(Phase(d, v) for d, v in phases))])
+    t = np.linspace(0.0, duration, int(duration / 1e-4) + 1)
+    q, qd, qdd = (a[:, 0] for a in traj.evaluate(t))
+    # Sampling misses a peak by at most (step)^2 x curvature: 1e-8 x a few rad/s^3.
+    assert ext["q_min_rad"] == pytest.approx(q.min(), abs=1e-6)
+    assert ext["q_max_rad"] == pytest.approx(q.max(), abs=1e-6)
+    assert ext["max_speed_rad_s"] == pytest.approx(np.abs(qd).max(), abs=1e-6)
+    assert ext["max_acceleration_rad_s2"] == pytest.approx(np.abs(qdd).max(), abs=1e-4)

@@ -1,0 +1,121 @@
+"""Campaign scoring at every threshold scale, and the apparent load of a contact force.
+
+The per-scale rules of ``design.validation.campaign`` are the rules of
+``sim.metrics`` (a detection is a new rise after the reference instant; an
+alarm already up masks; a ramp is judged from when its load reaches the
+scaled threshold), checked on hand-made ratio traces whose answer follows
+from the construction.  The apparent load ``-(J^T f)_i / F_L,i`` is checked
+against the planar arm's Jacobian written out by hand.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from design.assembly.contact import apparent_contact_load
+from design.model.arm import model_parameters
+from design.spec import load_spec
+from design.validation.campaign import _faulty_run_scores, scales
+from sim.closed_loop import MonitorLog
+from sim.faults import CollisionFault, RampFault, StepFault
+
+TS = 0.001
+N = 3000
+
+
+@pytest.fixture(scope="module")
+def spec():
+    return load_spec(example="paper-2dof")
+
+
+def _log(limit=(30.0, 15.0)) -> MonitorLog:
+    return MonitorLog(estimate=np.zeros((N, 2)), limit=np.tile(limit, (N, 1)),
+                      alarm=np.zeros((N, 2), dtype=bool), observable=np.ones((N, 2), dtype=bool),
+                      incident=np.zeros(N, dtype=np.int8))
+
+
+def _scores(spec, fault, r_p, clean=None, contact=None):
+    t = np.arange(N) * TS
+    clean = np.tile([20.0, 10.0], (N, 1)) if clean is None else clean
+    grid = scales(spec.campaign)
+    out = _faulty_run_scores(spec, fault, t, r_p, np.zeros((N, 2)), _log(), clean, grid, contact)
+    return grid, out
+
+
+def test_an_alarm_up_at_onset_masks_and_only_a_new_rise_detects(spec):
+    """Joint 1's ratio is 1.2 from 0.8 s, then 2.0 from 1.1 s; the step starts at 1.0 s."""
+    r_p = np.zeros((N, 2))
+    r_p[800:, 0] = 1.2
+    r_p[1100:, 0] = 2.0
+    grid, out = _scores(spec, StepFault(1, 1.0, 2.0, 1.0), r_p)
+    for g, s in enumerate(grid):
+        if s < 1.2:  # up before the onset and never rising again
+            assert out["masked"][g] and out["delay_from_onset_s"][g] is None, s
+        elif s < 2.0:  # the rise to 2.0 at 1.1 s is new at these scales
+            assert not out["masked"][g] and out["delay_from_onset_s"][g] == pytest.approx(0.1), s
+        else:
+            assert not out["masked"][g] and out["delay_from_onset_s"][g] is None, s
+
+
+def test_a_ramp_is_judged_at_each_scale_from_when_its_load_reaches_it(spec):
+    """Joint 2's true load over the 15 Nm threshold grows as 0.5 + (t - 1) from 1 s.
+
+    The estimate ratio follows it 20 ms late, so at every scale the detection
+    comes 20 ms after the load reaches that scale.
+    """
+    t = np.arange(N) * TS
+    ratio = np.where(t >= 1.0, 0.5 + (t - 1.0), 0.5)
+    clean = np.tile([20.0, 10.0], (N, 1))
+    clean[:, 1] = 15.0 * ratio
+    r_p = np.zeros((N, 2))
+    r_p[20:, 1] = ratio[:-20]
+    grid, out = _scores(spec, RampFault(2, 1.0, 3.0, 2.0, 1.5), r_p, clean=clean)
+    checked = 0
+    for g, s in enumerate(grid):
+        assert not out["masked"][g]
+        if s < 0.5 + 1.98:
+            checked += 1
+            assert out["delay_from_detectable_s"][g] == pytest.approx(0.020 + TS, abs=1.5 * TS), s
+            assert out["delay_from_onset_s"][g] == pytest.approx(s - 0.5 + 0.020, abs=2 * TS), s
+        else:  # the ratio ends at 2.5 at 3 s: these scales are never reached
+            assert out["delay_from_onset_s"][g] is None, s
+    assert checked > 30
+
+
+def test_collision_groups_by_what_joint_torques_can_tell(spec):
+    """A contact whose apparent load is 1.4 x on joint 1 only, then 1.4 x on both."""
+    r_p = np.zeros((N, 2))
+    r_p[1005:, :] = 1.5
+    contact = np.zeros((N, 2))
+    contact[1000:1100, 0] = 1.4 * 30.0
+    grid, out = _scores(spec, CollisionFault(1.0, 1.1, (1.0, 0.0)), r_p, contact=contact)
+    g1 = int(np.argmin(np.abs(grid - 1.0)))
+    assert out["contact_reaches_threshold"][g1] and not out["distinguishable"][g1]
+    contact[1000:1100, 1] = 1.4 * 15.0
+    _, out = _scores(spec, CollisionFault(1.0, 1.1, (1.0, 0.0)), r_p, contact=contact)
+    assert out["distinguishable"][g1]
+    assert not out["contact_reaches_threshold"][int(np.searchsorted(grid, 1.45))]
+    contact[1000:1100] = [[-0.6 * 30.0, 0.0]]  # drives joint 1: no load can
+    _, out = _scores(spec, CollisionFault(1.0, 1.1, (1.0, 0.0)), r_p, contact=contact)
+    assert out["distinguishable"][int(np.argmin(np.abs(grid - 0.5)))]
+    assert not out["distinguishable"][g1]
+
+
+def test_apparent_contact_load_against_the_planar_jacobian(spec):
+    rng = np.random.default_rng(3)
+    q = rng.uniform(-np.pi, np.pi, (50, 2))
+    qd = rng.uniform(-1.5, 1.5, (50, 2))
+    force = rng.uniform(-80, 80, (50, 2))
+    force[::7] = 0.0  # no contact: no load
+    got = apparent_contact_load(spec)(q, qd, force)
+    l1, l2 = (link.length_m for link in spec.robot.links)
+    p = model_parameters(spec)
+    for k in range(50):
+        a, b = q[k]
+        jac = np.array([[-l1 * np.sin(a) - l2 * np.sin(a + b), -l2 * np.sin(a + b)],
+                        [l1 * np.cos(a) + l2 * np.cos(a + b), l2 * np.cos(a + b)]])
+        gain = (np.array(p.F_CL) + np.array(p.F_SCL) * np.exp(-np.abs(qd[k]) / np.array(p.qs))) * np.sign(qd[k])
+        np.testing.assert_allclose(got[k], -(jac.T @ force[k]) / gain, rtol=1e-12, atol=1e-9)
+    standstill = apparent_contact_load(spec)(q[:1], np.zeros((1, 2)), np.array([[10.0, 5.0]]))
+    assert np.all(np.isnan(standstill))
