@@ -386,9 +386,11 @@ class PIObserver:
             self._sync(q, qdot)
             self._started = True
         if not any_observable:
-            # Nothing to estimate: keep the motion states on the measurements.
+            # Nothing to estimate: keep the motion states on the measurements,
+            # and start them afresh on the next sample's own measurement.
             self.disturbance[:] = disturbance
             self._sync(q, qdot)
+            self._started = False
             self.cell = -1
             self.in_range = True
             self.has_gain = True
@@ -396,11 +398,13 @@ class PIObserver:
         cell = self._find_cell(q, qdot, observable)
         if cell is None:
             # No certified gain here: hold the loads, keep the motion states on
-            # the measurements so that the next certified cell starts clean.
+            # the measurements, and start them afresh on the next sample's own
+            # measurement so that the next certified cell starts clean.
             self.disturbance[:] = disturbance
             self.has_gain = False
             self.cell = -1
             self._sync(q, qdot)
+            self._started = False
             return estimate, gain, observable
         self.has_gain = True
         self.cell = cell.index

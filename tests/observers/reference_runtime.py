@@ -6,7 +6,11 @@ Not part of any package and never imported by ``observers``: the tests load
 it by path.  The five modules (core, detector, dob, monitor, pi) are
 concatenated in dependency order; only the imports between them are removed
 and each module's docstring is kept as a comment block.  Do not "fix" or
-speed up anything here: its value is that it does not change.
+speed up anything here: its value is that it does not change -- apart from
+deliberate changes of behaviour made since, each carried over here in the
+runtime's own words and marked (one so far: after a sample with nothing to
+estimate, or without a certified gain, the PI observer's motion states start
+afresh on the next sample's own measurement, lines marked "band hand-over").
 """
 
 from __future__ import annotations
@@ -825,6 +829,7 @@ class PIObserver:
         if not obs:
             # Nothing to estimate: keep the motion states on the measurements.
             self._sync(q, qdot)
+            self._started = False  # the band hand-over fix of the scoring issue, carried over
             self.cell = -1
             self.in_range = True
             self.has_gain = True
@@ -850,6 +855,7 @@ class PIObserver:
             self.has_gain = False
             self.cell = -1
             self._sync(q, qdot)
+            self._started = False  # the band hand-over fix of the scoring issue, carried over
             return self.estimate
         self.has_gain = True
         self.cell = cell.index

@@ -241,3 +241,59 @@ def test_negative_crossing_upgrades_an_ongoing_incident():
     assert det.incident == Incident.OVERLOAD
     _run(det, [-11.0, 12.0], [10.0, 10.0], [True, True])
     assert det.incident == Incident.COLLISION
+
+
+# ------------------------------------------------ PI observer: leaving a stretch with nothing to do
+def _pi_stream(n: int, samples: int, seed: int) -> dict[str, np.ndarray]:
+    """Joints observable, then all in the band for 60 samples, then joint 2 leaves it at 0.3 rad/s."""
+    import equivalence as eq
+
+    gains = eq.synthetic_gains(n, seed=seed, config_breakpoints=[-np.pi, 0.0, np.pi],
+                               speed_breakpoints=[0.05, 0.5, 1.5], drop_fraction=0.0)
+    lg = gains["observer"]["load_gain"]
+    data = eq.random_stream(n, samples, seed, [30.0] * n, F_CL=lg["F_CL"], F_SCL=lg["F_SCL"],
+                            qs=lg["qs_rad_s"])
+    data["qdot"][:300] = 0.4  # observable, inside the partition
+    data["qdot"][300:360] = 0.01  # every joint in the band: nothing to estimate
+    data["qdot"][360:] = 0.01
+    data["qdot"][360:, 1] = 0.3
+    data["q"][300:] = data["q"][300] + 1e-3 * np.cumsum(data["qdot"][300:], axis=0)
+    return gains, data
+
+
+def _pi_estimates(gains: dict, data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    from observers import PIObserver
+
+    pi = PIObserver(gains, sample_time_s=gains["sample_time_s"])
+    n = gains["n_joints"]
+    estimates, observable = [], []
+    for k in range(data["q"].shape[0]):
+        s = ControllerSample(n)
+        s.q, s.qdot, s.u, s.inertia = data["q"][k], data["qdot"][k], data["u"][k], data["inertia"][k]
+        estimates.append(pi.step(s).copy())
+        observable.append(pi.observable.copy())
+    return np.array(estimates), np.array(observable)
+
+
+def test_pi_motion_states_restart_on_the_first_measurement_after_a_stretch_with_nothing_to_estimate():
+    """After samples where no joint is observable, the position the observer last saw is forgotten.
+
+    Before the fix the first observable sample compared its position with the
+    one of the sample before, unmoved (a prediction without the ``q' T_s``
+    step), and the observer's position-to-load gain turned that stale
+    difference into a load transient.  Moving the last unobservable sample's
+    measured position by 1e-4 rad (0.3 rad/s for a third of a sample) must
+    leave every later estimate exactly as it was.
+    """
+    gains, data = _pi_stream(2, 600, seed=5)
+    base, observable = _pi_estimates(gains, data)
+    gap = np.flatnonzero(~observable.any(axis=1))
+    assert gap.size > 10 and gap[-1] + 1 < 600 and observable[gap[-1] + 1:].any()
+    moved = {k: v.copy() for k, v in data.items()}
+    moved["q"][gap[-1]] += 1e-4
+    other, _ = _pi_estimates(gains, moved)
+    np.testing.assert_array_equal(other[gap[-1] + 1:], base[gap[-1] + 1:])
+    # The estimate of the joint leaving the band starts from its held value.
+    k = gap[-1] + 1
+    assert observable[k, 1]
+    assert abs(base[k, 1] - base[k - 1, 1]) < 0.05 * max(1.0, abs(base[k - 1, 1]))
