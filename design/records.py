@@ -161,6 +161,13 @@ def read_json(path: Path) -> Any:
     return json.loads(Path(path).read_text())
 
 
+#: Schema of the scored records: a record of another schema scored its runs by
+#: other rules, and is refused rather than mixed with these.
+SIM_SCHEMA_VERSION = 2
+CAMPAIGN_SCHEMA_VERSION = 2
+RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
+
+
 def read_record(path: Path, kind: str) -> dict[str, Any]:
     """A record of ``kind`` (``"loadwatch.sim"``, ...) or a :class:`RecordError` saying why not."""
     path = Path(path)
@@ -172,6 +179,11 @@ def read_record(path: Path, kind: str) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("kind") != kind:
         got = data.get("kind") if isinstance(data, dict) else type(data).__name__
         raise RecordError(f"{path.name}: expected a {kind} record, got {str(got)[:40]!r}")
+    expected = RECORD_SCHEMA.get(kind)
+    if expected is not None and data.get("schema_version") != expected:
+        raise RecordError(f"{path.name}: schema_version {str(data.get('schema_version'))[:20]}, "
+                          f"expected {expected} (its runs were scored by other rules); re-run the "
+                          "command that writes it")
     return data
 
 

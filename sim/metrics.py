@@ -11,28 +11,30 @@ detector's eq 10 decision with persistence and hysteresis):
   Collisions: the same with the force's apparent load ``-(J^T f)_i / F_L,i``
   on any joint, when the caller gives it (``None`` otherwise); and
   ``distinguishable``: whether a joint-space observer can tell the collision
-  from an overload at all -- two joints over the threshold, or one driven
-  below ``-threshold`` -- during the contact.
+  from an overload at all -- two joints over the threshold at the same
+  sample, or one driven below ``-threshold`` -- during the contact.
 * The *reference instant* an event is judged from: its onset for a step or a
   collision (the fault is there in full), ``detectable_from_s`` for a ramp
   (its load grows: an alarm while it is still below the threshold is noise,
   not a detection).
 * ``detected_s``: the first sample in ``[reference, end + recovery)`` at which
-  an alarm *rises* on the event's joint (any joint, for a collision), or at
-  which the detector's incident class *changes* to the event's class while
-  the joint is in alarm (a collision during an overload).  An alarm that was
+  an alarm *rises* on the event's joint (any joint, for a collision), or --
+  for a collision -- at which the detector's incident class *changes* to a
+  collision while an alarm is up (a collision during an overload).  An alarm that was
   already up before the reference instant is not a detection.
 * ``status``: ``detected``; ``masked`` (not detected, and the event's joint was
   already in alarm just before the reference instant -- a false alarm in
   progress, an earlier fault: counted apart); ``below_threshold`` (not
-  detected, and the true -- or apparent -- load never reached the threshold:
-  by the threshold's own definition there was no overload to see);
-  ``missed`` otherwise.
+  detected, and the true -- or apparent -- load never reached the threshold
+  at any sample: by the threshold's own definition there was no overload to
+  see); ``missed`` otherwise (a load over the threshold that the band hid
+  throughout is missed, not excused).
 * Delays, side by side: ``delay_from_onset_s = detected_s - onset_s``;
   ``delay_from_observable_s`` from the first sample at or after the reference
   instant at which the joint is observable (a fault that starts at standstill
   is judged from when it could be seen); ``delay_from_detectable_s`` from
-  ``detectable_from_s``.  A delay is 0 only when the alarm rose in that sample.
+  ``detectable_from_s`` (negative when a step's alarm came before its load
+  reached the threshold).  A delay is 0 only when the alarm rose in that sample.
 * ``isolated``: at detection, every joint in alarm carries a fault (overload
   events), or the incident is classified a collision before the event's
   window closes (collision events; ``classified_s`` says when).
@@ -118,30 +120,36 @@ def _previous(values: np.ndarray) -> np.ndarray:
 
 
 def _detectable(fault: Fault, result: SimResult, monitor: str, onset: int, stop: int,
-                contact: np.ndarray | None) -> tuple[int | None, bool | None]:
-    """First observable sample in ``[onset, stop)`` with the true load at or over the threshold.
+                contact: np.ndarray | None) -> tuple[int | None, bool | None, bool | None]:
+    """When the fault became detectable, whether its load ever reached the threshold, and more.
 
-    For a collision, the load is the apparent one ``contact`` (``None``: not
-    known, and neither is the answer); the second value says whether a
-    joint-space observer can tell the collision from an overload: two joints
-    or more over the threshold, or one driven below ``-threshold`` (a torque no
-    load can make), at some observable sample of the contact.
+    Returns ``(k, reaches, distinguishable)``: ``k`` the first observable
+    sample in ``[onset, stop)`` with the true load at or over the threshold
+    the detector uses there; ``reaches`` whether the load reached it at any
+    sample, observable or not (a load the band hid is an overload all the
+    same); for a collision, whose load is the apparent one ``contact``
+    (``None``: not known, and neither are the answers), ``distinguishable``:
+    whether a joint-space observer can tell it from an overload -- two joints
+    over the threshold at the same sample, or one driven below
+    ``-threshold`` (a torque no load can make).
     """
     log = result.monitors[monitor]
+    limit = log.limit[onset:stop]
+    observable = log.observable[onset:stop]
     if isinstance(fault, CollisionFault):
         if contact is None:
-            return None, None
-        seen = log.observable[onset:stop] & np.isfinite(contact[onset:stop])
-        value = np.where(seen, contact[onset:stop], 0.0)
-        limit = log.limit[onset:stop]
+            return None, None, None
+        value = np.where(np.isfinite(contact[onset:stop]), contact[onset:stop], 0.0)
         over = np.abs(value) >= limit
-        hits = np.flatnonzero(over.any(axis=1))
-        several = int(over.any(axis=0).sum()) >= 2
+        hits = np.flatnonzero((over & observable).any(axis=1))
+        simultaneous = bool((over.sum(axis=1) >= 2).any())
         driving = bool((value <= -limit).any())
-        return (onset + int(hits[0]) if hits.size else None), several or driving
+        return ((onset + int(hits[0]) if hits.size else None), bool(over.any()),
+                simultaneous or driving)
     j = fault.joint - 1
-    reach = log.observable[:, j] & (result.signals["tau_L_clean"][:, j] >= log.limit[:, j])
-    return _first(reach, onset, stop), None
+    reach = result.signals["tau_L_clean"][onset:stop, j] >= limit[:, j]
+    hits = np.flatnonzero(reach & observable[:, j])
+    return (onset + int(hits[0]) if hits.size else None), bool(reach.any()), None
 
 
 def _class_span(incident: np.ndarray, start: int, t: np.ndarray) -> dict[str, Any]:
@@ -258,8 +266,8 @@ def evaluate_monitor(
         stop = min(t.size, int(np.searchsorted(t, f.end_s - 1e-12)) + recovery_n)
         collision = isinstance(f, CollisionFault)
         joints = list(affected_joints(f, n))
-        k_detectable, distinguishable = _detectable(f, result, monitor, onset, stop, contact_load)
-        knows_detectable = not (collision and contact_load is None)
+        k_detectable, reaches, distinguishable = _detectable(f, result, monitor, onset, stop,
+                                                             contact_load)
         k_ref = _reference(f, onset, k_detectable)
         if k_ref is not None:
             active[k_ref:stop, joints] = True
@@ -270,15 +278,17 @@ def evaluate_monitor(
             pre_alarm = False
         else:
             pre_alarm = bool(k_ref > 0 and alarm[k_ref - 1, joints].any())
-            wanted = Incident.COLLISION if collision else Incident.OVERLOAD
-            new_class = class_change & (incident == wanted) & alarm[:, joints].any(axis=1)
-            k_det = _first(rising[:, joints].any(axis=1) | new_class, k_ref, stop)
+            detects = rising[:, joints].any(axis=1)
+            if collision:  # relabelled a collision while in alarm: a collision during an overload
+                detects = detects | (class_change & (incident == Incident.COLLISION)
+                                     & alarm.any(axis=1))
+            k_det = _first(detects, k_ref, stop)
             k_obs = _first(log.observable[:, joints].any(axis=1), k_ref, stop)
         if k_det is not None:
             status = EventStatus.DETECTED
         elif pre_alarm:
             status = EventStatus.MASKED
-        elif k_ref is None or (knows_detectable and k_detectable is None):
+        elif reaches is False:
             status = EventStatus.BELOW_THRESHOLD
         else:
             status = EventStatus.MISSED

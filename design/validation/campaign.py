@@ -51,7 +51,7 @@ from design.assembly.plant import (
 from design.assembly.scenarios import build_trajectory
 from design.errors import UsageError
 from design.model.arm import PLANT_PARAMETERS, model_parameters, parameter_vector
-from design.records import atomic_write_bytes, atomic_write_json
+from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from design.workers import exit_with_parent
 from observers import VerifiedGains, verify_gains
@@ -61,7 +61,6 @@ from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joi
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
-CAMPAIGN_SCHEMA_VERSION = 2
 RUNS_FILE = "campaign-runs.jsonl"
 _GROUPS = {"inertia": ("inertia_kg_m2",), "mass": ("mass_kg",), "friction": ("Fc", "Fs", "Fv"),
            "load_friction": ("F_CL", "F_SCL")}
@@ -232,7 +231,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
             if isinstance(fault, CollisionFault):
                 contact_load = contact_load or apparent_contact_load(spec)
                 contact = contact_load(result.q, result.qd, result.signals["force"])
-            rec.update(_faulty_run_scores(spec, fault, t, r_p, n_p, log,
+            rec.update(_faulty_run_scores(spec, fault, t, r_p, n_p, ratio, log,
                                           result.signals["tau_L_clean"], grid, contact))
         if log.certified is not None:
             rec["uncertified_fraction"] = float(1.0 - log.certified.mean())
@@ -251,20 +250,23 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
 
 
 def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.ndarray,
-                       n_p: np.ndarray, log: Any, clean: np.ndarray, grid: np.ndarray,
-                       contact: np.ndarray | None = None) -> dict[str, Any]:
+                       n_p: np.ndarray, ratio: np.ndarray, log: Any, clean: np.ndarray,
+                       grid: np.ndarray, contact: np.ndarray | None = None) -> dict[str, Any]:
     """Per threshold scale: detection (a new rise), delays, masking and isolation of the fault.
 
     As in :func:`sim.metrics.evaluate_monitor`, at each scale ``s``: the
     reference instant is the onset (step, collision) or, for a ramp, the first
     observable sample whose true load reaches ``s`` times the threshold; the
-    fault is detected at the first sample from there at which ``r_p`` of a
-    faulted joint rises over ``s``; it is masked if such a joint was already
-    over ``s`` just before the reference instant and no new rise came.
+    fault is detected at the first sample from there at which the alarm of a
+    faulted joint rises; it is masked if such a joint was already in alarm
+    just before the reference instant and no new rise came.  The alarm at
+    scale ``s`` is the detector's (eq 10 with persistence and hysteresis): it
+    rises when ``r_p > s`` and clears on an observable sample with ``r <
+    release_ratio s``, held in the band.
     For a collision with its apparent load ``contact`` (``(N, n)`` Nm), at each
     scale: whether a joint-space observer can tell it from an overload at all
-    (two joints over ``s`` times the threshold, or one below ``-s`` times it,
-    at an observable sample), and whether any joint's apparent load reached
+    (two joints over ``s`` times the threshold at the same sample, or one
+    below ``-s`` times it), and whether any joint's apparent load reached
     ``s`` times the threshold (else it is below the threshold).
     """
     ts = spec.controller.sample_time_s
@@ -274,19 +276,21 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
     joints = list(affected_joints(fault, n))
     others = [j for j in range(n) if j not in joints]
     first = max(onset - 1, 0)  # one sample before the onset, for rises at the onset
-    window = r_p[first:stop]
-    above = window[:, joints, None] > grid[None, None, :]  # (samples, joints, scales)
-    previous = np.zeros_like(above)
-    previous[1:] = above[:-1]
-    rise = (above & ~previous).any(axis=1)  # (samples, scales)
-    over_before = above.any(axis=1)
+    up = _alarm_states(r_p[:stop, joints], ratio[:stop, joints], log.observable[:stop, joints],
+                       grid, spec.detector.release_ratio)[first:]  # (samples, joints, scales)
+    previous = np.zeros_like(up)
+    previous[1:] = up[:-1]
+    if first == onset - 1:
+        previous[0] = up[0]  # the sample before the window is not a rise of its own
+    rise = (up & ~previous).any(axis=1)  # (samples, scales)
+    over_before = up.any(axis=1)
     if others:
         other_max = np.maximum.accumulate(r_p[onset:stop][:, others].max(axis=1))
     if isinstance(fault, RampFault):
         j = fault.joint - 1
         reach = np.where(log.observable[onset:stop, j], clean[onset:stop, j] / log.limit[onset:stop, j],
                          -np.inf)
-        reached = np.maximum.accumulate(reach) if reach.size else reach
+        reached = np.fmax.accumulate(reach) if reach.size else reach
         # First sample (from the onset) whose true-load ratio reaches each scale.
         refs = np.searchsorted(reached, grid, side="left")
     else:
@@ -330,22 +334,39 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
             isolated.append(not others or bool(other_max[k] <= s))
     extra: dict[str, Any] = {}
     if not isinstance(fault, CollisionFault):
+        # Observable or not: a load the band hid is an overload all the same.
         j = fault.joint - 1
-        seen = log.observable[onset:stop, j]
-        peak_load = float(np.max(clean[onset:stop, j][seen] / log.limit[onset:stop, j][seen],
-                                 initial=-np.inf))
+        peak_load = float(np.max(clean[onset:stop, j] / log.limit[onset:stop, j], initial=-np.inf))
         extra["load_reaches_threshold"] = [bool(peak_load >= s) for s in grid]
     if contact is not None:
-        seen = log.observable[onset:stop] & np.isfinite(contact[onset:stop])
-        ratio = np.where(seen, contact[onset:stop] / log.limit[onset:stop], 0.0)
-        peak = np.abs(ratio).max(axis=0) if ratio.size else np.zeros(n)  # per joint
-        lowest = ratio.min() if ratio.size else 0.0
-        extra["distinguishable"] = [bool((peak >= s).sum() >= 2 or lowest <= -s) for s in grid]
-        extra["contact_reaches_threshold"] = [bool(peak.max() >= s) for s in grid]
+        apparent = contact[onset:stop] / log.limit[onset:stop]
+        apparent = np.where(np.isfinite(apparent), apparent, 0.0)
+        # The second largest |load| per sample: two joints over s at once when it is >= s.
+        second = np.sort(np.abs(apparent), axis=1)[:, -2] if n >= 2 and apparent.size else np.zeros(1)
+        peak = float(np.abs(apparent).max()) if apparent.size else 0.0
+        lowest = float(apparent.min()) if apparent.size else 0.0
+        both = float(second.max()) if second.size else 0.0
+        extra["distinguishable"] = [bool(both >= s or lowest <= -s) for s in grid]
+        extra["contact_reaches_threshold"] = [bool(peak >= s) for s in grid]
     pre = r_p[:onset]
     return {"delay_from_onset_s": delays, "delay_from_detectable_s": detectable_delays,
             "masked": masked, "isolated": isolated, **extra,
             "fa_peak_before_onset": [float(v) for v in (pre.max(axis=0) if pre.size else np.zeros(n))]}
+
+
+def _alarm_states(r_p: np.ndarray, ratio: np.ndarray, observable: np.ndarray, grid: np.ndarray,
+                  release: float) -> np.ndarray:
+    """The detector's alarm at every threshold scale, ``(samples, joints, scales)``.
+
+    Eq 10 with hysteresis: up from the last sample with ``r_p > s`` (persistence
+    met) until an observable sample with ``r < release s``; a joint in the band
+    holds its decision.  The state at sample ``k`` is decided by which of the
+    two came last.
+    """
+    index = np.arange(r_p.shape[0], dtype=np.int32)[:, None, None]
+    raise_at = np.where(r_p[:, :, None] > grid, index, -1)
+    clear_at = np.where(observable[:, :, None] & (ratio[:, :, None] < release * grid), index, -1)
+    return np.maximum.accumulate(raise_at, axis=0) > np.maximum.accumulate(clear_at, axis=0)
 
 
 # ---------------------------------------------------------------- workers
@@ -659,7 +680,15 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
             ok = np.flatnonzero(fa_joint[j] <= camp.false_alarm_target) if len(healthy) else np.array([])
             chosen.append(float(grid[ok[0]]) if ok.size else None)
         design = _performance_at(spec, faulty, name, grid, chosen, delays, isolated, kinds, mags)
-        out["observers"][name] = {"roc": roc, "threshold_design": {"scale_per_joint": chosen, **design}}
+        off = [r["observers"][name]["uncertified_fraction"] for r in runs
+               if "uncertified_fraction" in r["observers"][name]]
+        out["observers"][name] = {
+            "roc": roc, "threshold_design": {"scale_per_joint": chosen, **design},
+            # Share of samples the PI observer ran on no certified cell (None: no cells).
+            "uncertified_fraction": None if not off else {
+                "mean": float(np.mean(off)), "max": float(np.max(off)),
+                "runs_with_any": int(sum(v > 0 for v in off))},
+        }
     if has_pi and {"dob", "pi"} <= set(names):
         out["dominance"] = _dominance(out["observers"]["pi"]["roc"], out["observers"]["dob"]["roc"],
                                       runs, grid)

@@ -24,7 +24,7 @@ from design.assembly.contact import apparent_contact_load
 from design.assembly.monitors import build_monitors
 from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
 from design.assembly.scenarios import build_scenario
-from design.records import atomic_write_json
+from design.records import SIM_SCHEMA_VERSION, atomic_write_json
 from design.report.figures import loads_figure, tracking_figure, trajectory_figure
 from design.spec import ChecksSpec, DesignSpec
 from observers import verify_gains
@@ -34,10 +34,9 @@ from sim.metrics import evaluate_monitor
 
 __all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
 
-SIM_SCHEMA_VERSION = 2
 TRACE_STRIDE_S = 0.01  # traces for figures: one point every 10 ms
-#: Which event field each choice of ``checks.delay_measured_from`` reads.
 NOISE_WINDOW_S = 0.2  # noise above, bias below a centred moving average this wide
+#: Which event field each choice of ``checks.delay_measured_from`` reads.
 DELAY_FIELDS = {"onset": "delay_from_onset_s", "observable": "delay_from_observable_s"}
 
 

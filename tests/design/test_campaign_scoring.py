@@ -35,11 +35,13 @@ def _log(limit=(30.0, 15.0)) -> MonitorLog:
                       incident=np.zeros(N, dtype=np.int8))
 
 
-def _scores(spec, fault, r_p, clean=None, contact=None):
+def _scores(spec, fault, r_p, clean=None, contact=None, ratio=None):
+    """Scores of a run whose persistence-filtered ratio is ``r_p`` (and raw ratio ``ratio``)."""
     t = np.arange(N) * TS
     clean = np.tile([20.0, 10.0], (N, 1)) if clean is None else clean
     grid = scales(spec.campaign)
-    out = _faulty_run_scores(spec, fault, t, r_p, np.zeros((N, 2)), _log(), clean, grid, contact)
+    out = _faulty_run_scores(spec, fault, t, r_p, np.zeros((N, 2)), r_p if ratio is None else ratio,
+                             _log(), clean, grid, contact)
     return grid, out
 
 
@@ -84,7 +86,7 @@ def test_a_ramp_is_judged_at_each_scale_from_when_its_load_reaches_it(spec):
 
 
 def test_collision_groups_by_what_joint_torques_can_tell(spec):
-    """A contact whose apparent load is 1.4 x on joint 1 only, then 1.4 x on both."""
+    """A contact whose apparent load is 1.4 x on joint 1 only, then 1.4 x on both at once."""
     r_p = np.zeros((N, 2))
     r_p[1005:, :] = 1.5
     contact = np.zeros((N, 2))
@@ -96,6 +98,11 @@ def test_collision_groups_by_what_joint_torques_can_tell(spec):
     _, out = _scores(spec, CollisionFault(1.0, 1.1, (1.0, 0.0)), r_p, contact=contact)
     assert out["distinguishable"][g1]
     assert not out["contact_reaches_threshold"][int(np.searchsorted(grid, 1.45))]
+    contact[1000:1100, 1] = 0.0
+    contact[1100:1200, 1] = 1.4 * 15.0  # joint 2 only after joint 1's contact: never both at once
+    _, out = _scores(spec, CollisionFault(1.0, 1.3, (1.0, 0.0)), r_p, contact=contact)
+    assert not out["distinguishable"][g1]
+    contact[:] = 0.0
     contact[1000:1100] = [[-0.6 * 30.0, 0.0]]  # drives joint 1: no load can
     _, out = _scores(spec, CollisionFault(1.0, 1.1, (1.0, 0.0)), r_p, contact=contact)
     assert out["distinguishable"][int(np.argmin(np.abs(grid - 0.5)))]
@@ -119,3 +126,23 @@ def test_apparent_contact_load_against_the_planar_jacobian(spec):
         np.testing.assert_allclose(got[k], -(jac.T @ force[k]) / gain, rtol=1e-12, atol=1e-9)
     standstill = apparent_contact_load(spec)(q[:1], np.zeros((1, 2)), np.array([[10.0, 5.0]]))
     assert np.all(np.isnan(standstill))
+
+
+def test_the_alarm_at_each_scale_keeps_the_detectors_hysteresis(spec):
+    """Ratio 1.05 from 0.8 s, 0.95 from 0.9 s, 1.2 from 1.1 s; step at 1.0 s; release ratio 0.9.
+
+    At scale 1 the alarm raised at 0.8 s is not cleared by 0.95 (above 0.9):
+    it is still up at the onset, and 1.2 is no new rise -- masked, as the
+    detector would have it.  At scale 1.1 (release at 0.99) it cleared at
+    0.9 s and 1.2 rises anew at 1.1 s.
+    """
+    assert spec.detector.release_ratio == 0.9
+    r_p = np.zeros((N, 2))
+    r_p[800:, 0] = 1.05
+    r_p[900:, 0] = 0.95
+    r_p[1100:, 0] = 1.2
+    grid, out = _scores(spec, StepFault(1, 1.0, 2.0, 1.0), r_p)
+    g1, g11 = int(np.argmin(np.abs(grid - 1.0))), int(np.argmin(np.abs(grid - 1.1)))
+    assert grid[g1] == pytest.approx(1.0) and grid[g11] == pytest.approx(1.1)
+    assert out["masked"][g1] and out["delay_from_onset_s"][g1] is None
+    assert not out["masked"][g11] and out["delay_from_onset_s"][g11] == pytest.approx(0.1)

@@ -269,6 +269,24 @@ def test_a_damaged_record_is_a_usage_error(validated, tmp_path, capsys, name, da
     assert name in err and "Traceback" not in err and "internal error" not in err
 
 
+def test_a_sim_record_scored_by_the_old_rules_is_refused(validated, tmp_path, capsys):
+    """A schema-1 sim.json counted 0 ms "detections" under alarms already up: not reported on."""
+    _, out = validated
+    work = tmp_path / "out"
+    work.mkdir()
+    for f in ("gains.json", "design.json", "sim.json", "traces.json"):
+        (work / f).write_bytes((out / f).read_bytes())
+    record = json.loads((work / "sim.json").read_text())
+    assert record["schema_version"] == 2
+    record["schema_version"] = 1
+    (work / "sim.json").write_text(json.dumps(record))
+    capsys.readouterr()
+    assert main(["report", str(work)]) == 2
+    err = capsys.readouterr().err
+    assert "sim.json: schema_version 1, expected 2" in err and "Traceback" not in err
+    assert not (work / "report.html").exists()
+
+
 def test_a_long_lived_worker_runs_the_pi_observer_once_gains_come(synthesized):
     """A Dask worker keeps its models between tasks; keyed by the spec alone it
     ran a campaign with gains on the monitors of an earlier one without."""

@@ -266,3 +266,23 @@ def test_a_collision_is_detectable_when_its_apparent_load_reaches_a_threshold():
     assert ev["status"] == EventStatus.BELOW_THRESHOLD and ev["detectable_from_s"] is None
     ev = evaluate_monitor(quiet, "m", recovery_s=0.5)["events"][0]  # not known: not claimed
     assert ev["status"] == EventStatus.MISSED and ev["distinguishable"] is None
+
+
+def test_a_load_over_the_threshold_hidden_by_the_band_is_missed_not_excused():
+    """+100 % on joint 2 (20 Nm over 15 Nm) while the joint stands in the band throughout."""
+    clean = np.tile(NOMINAL, (N, 1))
+    clean[1000:2000, 1] *= 2.0
+    observable = np.ones((N, 2), dtype=bool)
+    observable[:, 1] = False
+    ev = _score(_result([StepFault(2, 1.0, 2.0, 1.0)], clean=clean, observable=observable))["events"][0]
+    assert ev["detectable_from_s"] is None and ev["status"] == EventStatus.MISSED
+
+
+def test_another_joints_rise_does_not_detect_a_masked_overload():
+    """Joint 1 in alarm from 0.8 s (masks its step at 1.0 s); joint 2's alarm at 1.2 s relabels
+    the incident, which is no detection of joint 1's overload."""
+    alarm, incident = _alarm({0: [(800, 2000)], 1: [(1200, 1300)]})
+    incident[1200:1300] = Incident.COLLISION
+    incident[1300:2000] = Incident.OVERLOAD
+    ev = _score(_result([StepFault(1, 1.0, 1.5, 1.0)], alarm=alarm, incident=incident))["events"][0]
+    assert ev["status"] == EventStatus.MASKED
