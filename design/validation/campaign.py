@@ -9,13 +9,21 @@ of workers, a Dask cluster, or a resumed campaign give the same records.
 Per run and observer only what threshold curves need is kept.  With
 ``r_i(k) = |tauhat_L,i(k)| / tau_Lmax,i(k)`` the estimate in units of the
 spec's threshold rule, and ``r_p`` its minimum over the detector's persistence
-window (an alarm at threshold scale ``s`` rises when ``r_p > s``):
+window of observable samples, the alarm at threshold scale ``s`` is the
+detector's: it rises when ``r_p > s`` and clears on an observable sample with
+``r < release_ratio s`` (at scale 1 the campaign's scores are those
+:func:`sim.metrics.evaluate_monitor` reads from the detector's own log):
 
 * healthy runs: the peak of ``r_p`` per joint over observable samples -- a
   false alarm at scale ``s`` if the peak exceeds ``s``;
-* faulty runs: for every scale of the grid, the detection delay (first
-  observable sample after the onset with ``r_p > s`` on a faulted joint) and
-  whether no other joint exceeded ``s`` before it (isolation).
+* faulty runs, for every scale of the grid, by the rules of ``sim.json``: the
+  delay of the first new rise on a faulted joint from the reference instant
+  (the onset; for a ramp, when its true load reaches ``s`` times the
+  threshold), whether the event was masked by an alarm already up, isolation
+  (no other joint over ``s`` before it; for a collision, labelled a collision
+  by the detector's two rules), and whether the load reached ``s`` times the
+  threshold at all (for a collision, its apparent load ``-(J^T f)_i / F_L,i``,
+  and whether two joints were over ``s`` at once, or one driven below it).
 
 Runs are appended to ``campaign-runs.jsonl`` as they finish (the first line
 identifies the campaign); ``resume`` completes an interrupted campaign.
@@ -55,7 +63,7 @@ from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_w
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from design.workers import exit_with_parent
 from observers import VerifiedGains, verify_gains
-from sim.closed_loop import Scenario, run_closed_loop
+from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
 
@@ -161,30 +169,32 @@ def true_parameters_of(spec: DesignSpec, errors: dict[str, float]) -> np.ndarray
     return parameter_vector(replace(model, **overrides))
 
 
-def _sustained(ratio: np.ndarray, p: int) -> np.ndarray:
-    """Minimum of each column over the last ``p`` samples (the persistence window)."""
+def _sustained(ratio: np.ndarray, p: int, observable: np.ndarray) -> np.ndarray:
+    """Minimum of each column over its last ``p`` observable samples (the persistence window).
+
+    The detector counts observable samples over the threshold and holds the
+    count in the band, so the window skips unobservable samples; those get 0
+    (nothing rises there).
+    """
     if p <= 1:
-        return ratio
-    out = ratio.copy()
-    for lag in range(1, p):
-        out[lag:] = np.minimum(out[lag:], ratio[:-lag])
-        out[:lag] = np.minimum(out[:lag], 0.0)
+        return np.where(observable, ratio, 0.0)
+    out = np.zeros_like(ratio)
+    for j in range(ratio.shape[1]):
+        seen = np.flatnonzero(observable[:, j])
+        seq = ratio[seen, j]
+        low = seq.copy()
+        for lag in range(1, p):
+            low[lag:] = np.minimum(low[lag:], seq[:-lag])
+            low[:lag] = np.minimum(low[:lag], 0.0)
+        out[seen, j] = low
     return out
 
 
-def simulate_run(spec: DesignSpec, models: NumericModels,
-                 gains: dict[str, Any] | VerifiedGains | None, index: int,
-                 loop: CompiledLoop | None = None,
-                 contact_load: ApparentLoad | None = None) -> dict[str, Any]:
-    """Simulate run ``index`` and keep its threshold-curve statistics.
-
-    ``loop`` is the compiled closed loop (same results as the Python loop,
-    at compiled speed); without it the Python loop runs.  ``contact_load``
-    is :func:`~design.assembly.contact.apparent_contact_load` of the spec
-    (built here when not given).
-    """
+def simulate_closed_loop(spec: DesignSpec, models: NumericModels,
+                         gains: dict[str, Any] | VerifiedGains | None, index: int,
+                         loop: CompiledLoop | None = None) -> tuple[RunDraw, SimResult]:
+    """Run ``index``'s draws and its closed-loop simulation (the whole log)."""
     camp = _campaign(spec)
-    t0 = time.perf_counter()
     draw = draw_run(spec, index)
     sim = spec.simulation
     duration = camp.duration_s if camp.duration_s is not None else sim.duration_s
@@ -211,6 +221,24 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         models.plant.set_parameters(params)
         result = run_closed_loop(models.plant, controller, build_monitors(spec, gains), scenario)
         models.plant.set_parameters(models.plant.default_parameters)
+    return draw, result
+
+
+def simulate_run(spec: DesignSpec, models: NumericModels,
+                 gains: dict[str, Any] | VerifiedGains | None, index: int,
+                 loop: CompiledLoop | None = None,
+                 contact_load: ApparentLoad | None = None) -> dict[str, Any]:
+    """Simulate run ``index`` and keep its threshold-curve statistics.
+
+    ``loop`` is the compiled closed loop (same results as the Python loop,
+    at compiled speed); without it the Python loop runs.  ``contact_load``
+    is :func:`~design.assembly.contact.apparent_contact_load` of the spec
+    (built here when not given).
+    """
+    camp = _campaign(spec)
+    t0 = time.perf_counter()
+    draw, result = simulate_closed_loop(spec, models, gains, index, loop)
+    scenario = result.scenario
     grid = scales(camp)
     persistence = build_detector(spec).persistence
     t = result.t
@@ -220,8 +248,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         # Friction cannot make the apparent load negative: below -limit is an
         # external force (the detector's collision rule).
         negative = np.where(log.observable, np.maximum(-log.estimate / log.limit, 0.0), 0.0)
-        r_p = _sustained(ratio, persistence)
-        n_p = _sustained(negative, persistence)
+        r_p = _sustained(ratio, persistence, log.observable)
+        n_p = _sustained(negative, persistence, log.observable)
         rec: dict[str, Any] = {}
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
@@ -295,14 +323,17 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
         refs = np.searchsorted(reached, grid, side="left")
     else:
         refs = np.zeros(grid.size, dtype=int)
-    group = int(round(spec.detector.collision_window_s / ts))
-    neg_window = n_p[onset:stop]
     offset = onset - first  # index of the onset in ``window``
+    if isinstance(fault, CollisionFault):
+        # Where the detector labels a collision, from the window's first sample.
+        collision_from = _collision_labels(up, up & ~previous, n_p[first:stop], grid,
+                                           int(round(spec.detector.collision_window_s / ts)))
     span_n = stop - onset
     delays: list[float | None] = []
     detectable_delays: list[float | None] = []
     masked: list[bool] = []
     isolated: list[bool] = []
+    classified: list[float | None] = [None] * grid.size  # collisions: labelled one, from onset
     for g, s in enumerate(grid):
         ref = int(refs[g])
         if ref >= span_n:  # a ramp that never reaches this scale
@@ -325,11 +356,10 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
         detectable_delays.append(float(t[onset + k] - t[onset + ref])
                                  if isinstance(fault, RampFault) else None)
         if isinstance(fault, CollisionFault):
-            # Classified a collision as the detector does: several joints
-            # over the threshold within its window, or a negative crossing.
-            span = slice(k, min(span_n, k + group + 1))
-            joints_over = int((r_p[onset:stop][span][:, joints] > s).any(axis=0).sum())
-            isolated.append(joints_over >= 2 or bool((neg_window[span] > s).any()))
+            labelled = np.flatnonzero(collision_from[offset + k:, g])
+            isolated.append(bool(labelled.size))
+            classified[g] = (float(t[onset + k + int(labelled[0])] - fault.start_s)
+                             if labelled.size else None)
         else:
             isolated.append(not others or bool(other_max[k] <= s))
     extra: dict[str, Any] = {}
@@ -348,6 +378,7 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
         both = float(second.max()) if second.size else 0.0
         extra["distinguishable"] = [bool(both >= s or lowest <= -s) for s in grid]
         extra["contact_reaches_threshold"] = [bool(peak >= s) for s in grid]
+        extra["classified_from_onset_s"] = classified
     pre = r_p[:onset]
     return {"delay_from_onset_s": delays, "delay_from_detectable_s": detectable_delays,
             "masked": masked, "isolated": isolated, **extra,
@@ -367,6 +398,26 @@ def _alarm_states(r_p: np.ndarray, ratio: np.ndarray, observable: np.ndarray, gr
     raise_at = np.where(r_p[:, :, None] > grid, index, -1)
     clear_at = np.where(observable[:, :, None] & (ratio[:, :, None] < release * grid), index, -1)
     return np.maximum.accumulate(raise_at, axis=0) > np.maximum.accumulate(clear_at, axis=0)
+
+
+def _collision_labels(up: np.ndarray, rises: np.ndarray, n_p: np.ndarray, grid: np.ndarray,
+                      window: int) -> np.ndarray:
+    """Samples at which the detector labels a collision, per scale: ``(samples, scales)``.
+
+    Its two rules (see :class:`observers.OverloadDetector`): a second joint's
+    alarm rising within ``window`` samples of another's, or an alarmed joint
+    whose sustained estimate is below ``-s`` times its threshold (``n_p > s``:
+    a torque no load can make).  ``up`` and ``rises`` are the per-joint alarm
+    states and their rising edges, ``(samples, joints, scales)``.
+    """
+    negative = (up & (n_p[:, :, None] > grid)).any(axis=1)
+    # Rises of each joint within the last ``window`` samples (a running count).
+    counts = np.cumsum(rises, axis=0, dtype=np.int32)
+    lagged = np.zeros_like(counts)
+    lagged[window + 1:] = counts[: counts.shape[0] - window - 1]
+    recent = (counts - lagged) > 0  # (samples, joints, scales)
+    several = recent.sum(axis=1) >= 2
+    return negative | several
 
 
 # ---------------------------------------------------------------- workers
@@ -772,6 +823,7 @@ def _collision_classes(faulty: list[dict[str, Any]], name: str, cols: list[int],
     """
     groups = {"distinguishable": 0, "ambiguous": 0, "below_threshold": 0}
     classified_ok = detected_ambiguous = 0
+    when: list[float] = []
     for i in np.flatnonzero(kind_mask):
         o = faulty[i]["observers"][name]
         if "distinguishable" not in o:
@@ -781,14 +833,21 @@ def _collision_classes(faulty: list[dict[str, Any]], name: str, cols: list[int],
             groups["below_threshold"] += 1
         elif o["distinguishable"][k]:
             groups["distinguishable"] += 1
-            classified_ok += bool(not np.isnan(delays[i]) and classified[i])
+            ok = bool(not np.isnan(delays[i]) and classified[i])
+            classified_ok += ok
+            at = o.get("classified_from_onset_s", [None] * (k + 1))[k]
+            if ok and at is not None:
+                when.append(at)
         else:
             groups["ambiguous"] += 1
             detected_ambiguous += bool(not np.isnan(delays[i]))
     return {**{f"{g}_runs": v for g, v in groups.items()},
             "classified_rate_of_distinguishable": (classified_ok / groups["distinguishable"]
                                                    if groups["distinguishable"] else None),
-            "ambiguous_detected": detected_ambiguous}
+            "ambiguous_detected": detected_ambiguous,
+            # When the detector first called them a collision: it may take a
+            # velocity reversal of a long push (the negative-load rule).
+            "classified_delay_quantiles_s": _quantiles(np.array(when, dtype=float))}
 
 
 def _quantiles(values: np.ndarray) -> dict[str, float] | None:

@@ -146,3 +146,51 @@ def test_the_alarm_at_each_scale_keeps_the_detectors_hysteresis(spec):
     assert grid[g1] == pytest.approx(1.0) and grid[g11] == pytest.approx(1.1)
     assert out["masked"][g1] and out["delay_from_onset_s"][g1] is None
     assert not out["masked"][g11] and out["delay_from_onset_s"][g11] == pytest.approx(0.1)
+
+
+@pytest.mark.slow
+def test_at_scale_1_the_campaign_scores_what_the_detector_did(cli_runs):
+    """The per-scale reconstruction against the detector's own log, run by run.
+
+    At threshold scale 1 the campaign's alarm states are the detector's: the
+    delays, masked events and collision classes it derives from the ratio
+    traces must be those :func:`sim.metrics.evaluate_monitor` reads from the
+    detector's alarms and incident labels, on the same simulated runs.
+    """
+    from design.assembly.plant import build_compiled_loop, build_numeric_models
+    from design.validation.campaign import draw_run, simulate_closed_loop, simulate_run
+    from observers import load_gains
+    from sim.metrics import evaluate_monitor
+
+    spec = load_spec(example="paper-2dof")
+    _, _, out, _ = cli_runs["paper-2dof"]
+    gains = load_gains(out / "gains.json")
+    models = build_numeric_models(spec)
+    loop = build_compiled_loop(spec, gains)
+    contact = apparent_contact_load(spec)
+    grid = scales(spec.campaign)
+    g1 = int(np.argmin(np.abs(grid - 1.0)))
+    assert grid[g1] == pytest.approx(1.0)
+    faulty = [i for i in range(spec.campaign.runs) if not draw_run(spec, i).healthy][:60]
+    kinds = set()
+    for i in faulty:
+        rec = simulate_run(spec, models, gains, i, loop, contact)
+        _, result = simulate_closed_loop(spec, models, gains, i, loop)
+        load = contact(result.q, result.qd, result.signals["force"])
+        for name in ("dob", "pi"):
+            ev = evaluate_monitor(result, name, recovery_s=spec.checks.recovery_s,
+                                  contact_load=load)["events"][0]
+            camp = rec["observers"][name]
+            kinds.add(ev["kind"])
+            delay = camp["delay_from_onset_s"][g1]
+            assert (delay is None) == (ev["status"] != "detected"), (i, name, ev["status"], delay)
+            if delay is not None:
+                assert delay == pytest.approx(ev["delay_from_onset_s"], abs=1e-9), (i, name)
+            assert camp["masked"][g1] == (ev["status"] == "masked"), (i, name)
+            if ev["kind"] == "collision" and delay is not None:
+                assert camp["isolated"][g1] == ev["isolated"], (i, name)
+                assert camp["distinguishable"][g1] == ev["distinguishable"], (i, name)
+                if ev["isolated"]:  # labelled a collision, at the same sample
+                    assert camp["classified_from_onset_s"][g1] == pytest.approx(
+                        ev["classified_s"] - ev["onset_s"], abs=1e-9), (i, name)
+    assert kinds == {"step", "ramp", "collision"}
