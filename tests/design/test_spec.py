@@ -1383,19 +1383,31 @@ def test_configuration_outside_the_breakpoints_is_refused():
     assert found and "configuration breakpoints of joint 2" in found[0].expected
 
 
-@settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=60, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.too_slow])
 @given(st.lists(st.tuples(st.floats(0.05, 3.0), st.floats(-2.0, 2.0)), min_size=1, max_size=6),
        st.floats(-3.0, 3.0), st.floats(0.5, 12.0))
 def test_trajectory_extent_matches_the_sampled_trajectory(phases, q0, duration):
-    """Closed form of :func:`trajectory_extent` against the trajectory sampled at 0.1 ms."""
+    """Closed form of :func:`trajectory_extent` against the trajectory sampled at 0.1 ms.
+
+    The samples bracket each peak: the closed form is never below them, and
+    above them by at most what the grid can miss -- the nearest sample is
+    within half a step of the peak, where a raised cosine of period ``T``
+    has fallen by at most ``1 - cos(pi dt / (2 T))``.
+    """
     joint = JointTrajectorySpec.model_validate(
         {"q0_rad": q0, "phases": [{"duration_s": d, "to_rad_s": v} for d, v in phases]})
     ext = trajectory_extent(joint, duration)
     traj = PhaseTrajectory([JointProfile(q0, tuple(Phase(d, v) for d, v in phases))])
     t = np.linspace(0.0, duration, int(duration / 1e-4) + 1)
     q, qd, qdd = (a[:, 0] for a in traj.evaluate(t))
-    # Sampling misses a peak by at most (step)^2 x curvature: 1e-8 x a few rad/s^3.
+    dt = float(t[1] - t[0])
+    shortest = min(d for d, _ in phases)
+    # Sampling misses a position or speed peak by at most (step)^2 x curvature: 1e-8 x a few.
     assert ext["q_min_rad"] == pytest.approx(q.min(), abs=1e-6)
     assert ext["q_max_rad"] == pytest.approx(q.max(), abs=1e-6)
     assert ext["max_speed_rad_s"] == pytest.approx(np.abs(qd).max(), abs=1e-6)
-    assert ext["max_acceleration_rad_s2"] == pytest.approx(np.abs(qdd).max(), abs=1e-4)
+    sampled = float(np.abs(qdd).max())
+    assert sampled <= ext["max_acceleration_rad_s2"] + 1e-9
+    missed = ext["max_acceleration_rad_s2"] * (1.0 - np.cos(np.pi * dt / (2.0 * shortest)))
+    assert ext["max_acceleration_rad_s2"] - sampled <= missed + 1e-9
