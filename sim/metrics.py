@@ -63,7 +63,7 @@ from observers import Incident
 from sim.closed_loop import SimResult
 from sim.faults import CollisionFault, Fault, RampFault, affected_joints
 
-__all__ = ["EventRecord", "EventStatus", "evaluate_monitor", "moving_average_split"]
+__all__ = ["EventRecord", "EventStatus", "evaluate_monitor", "event_window", "moving_average_split"]
 
 
 class EventStatus:
@@ -202,6 +202,14 @@ def moving_average_split(values: np.ndarray, mask: np.ndarray, window: int
     return np.concatenate(residual), np.concatenate(smooth)
 
 
+def event_window(fault: Fault, t: np.ndarray, sample_time_s: float,
+                 recovery_s: float) -> tuple[int, int]:
+    """Samples ``[onset, stop)`` that belong to ``fault``: from its onset to its end plus ``recovery_s``."""
+    onset = int(np.searchsorted(t, fault.start_s - 1e-12))
+    stop = min(t.size, int(np.searchsorted(t, fault.end_s - 1e-12)) + int(round(recovery_s / sample_time_s)))
+    return onset, stop
+
+
 def _reference(fault: Fault, onset: int, k_detectable: int | None) -> int | None:
     return k_detectable if isinstance(fault, RampFault) else onset
 
@@ -252,7 +260,6 @@ def evaluate_monitor(
     sig = result.signals
     clean = sig["tau_L_clean"]
     nominal = np.asarray(result.scenario.nominal_load_Nm, dtype=float)
-    recovery_n = int(round(recovery_s / ts))
     alarm = log.alarm
     rising = alarm & ~_previous(alarm)
     incident = log.incident.astype(np.int64)
@@ -262,8 +269,7 @@ def evaluate_monitor(
     early = np.zeros((t.size, n), dtype=bool)  # a ramp's joint before its load is detectable
     events: list[EventRecord] = []
     for f in result.scenario.faults:
-        onset = int(np.searchsorted(t, f.start_s - 1e-12))
-        stop = min(t.size, int(np.searchsorted(t, f.end_s - 1e-12)) + recovery_n)
+        onset, stop = event_window(f, t, ts, recovery_s)
         collision = isinstance(f, CollisionFault)
         joints = list(affected_joints(f, n))
         k_detectable, reaches, distinguishable = _detectable(f, result, monitor, onset, stop,
@@ -313,8 +319,8 @@ def evaluate_monitor(
             # The incident in progress, from where it began.
             before = np.flatnonzero(incident[:k_ref] == Incident.NONE)
             span_start = int(before[-1]) + 1 if before.size else 0
-        classes = (_class_span(incident, span_start, t) if span_start is not None
-                   else _class_span(incident, t.size, t))
+        # No incident to describe: an empty span gives every field as None.
+        classes = _class_span(incident, t.size if span_start is None else span_start, t)
         t_det = None if k_det is None else float(t[k_det])
         events.append(
             EventRecord(

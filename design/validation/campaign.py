@@ -66,6 +66,7 @@ from observers import VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
+from sim.metrics import event_window
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
@@ -299,8 +300,7 @@ def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.nd
     """
     ts = spec.controller.sample_time_s
     n = spec.n_joints
-    onset = int(np.searchsorted(t, fault.start_s - 1e-12))
-    stop = min(t.size, int(np.searchsorted(t, fault.end_s + spec.checks.recovery_s - 1e-12)))
+    onset, stop = event_window(fault, t, ts, spec.checks.recovery_s)  # as sim.json counts it
     joints = list(affected_joints(fault, n))
     others = [j for j in range(n) if j not in joints]
     first = max(onset - 1, 0)  # one sample before the onset, for rises at the onset

@@ -145,6 +145,16 @@ def _traces(result: SimResult, stride: int) -> dict[str, Any]:
     return tr
 
 
+def _statistic(events: list[dict[str, Any]], key: str, fn: Any) -> float | None:
+    values = [e[key] for e in events if e[key] is not None]
+    return float(fn(values)) if values else None
+
+
+def _median_per_joint(runs: list[dict[str, Any]], key: str) -> list[float | None]:
+    table = np.array([[np.nan if v is None else v for v in r[key]] for r in runs], dtype=float)
+    return [None if np.all(np.isnan(col)) else float(np.nanmedian(col)) for col in table.T]
+
+
 def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     """Per observer: delays of detected step events, estimate noise and bias, alarms, events.
 
@@ -155,27 +165,18 @@ def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     out = []
     for name in sorted({r["observer"] for r in runs}):
         mine = [r for r in runs if r["observer"] == name]
-        steps = [e for r in mine for e in r["events"] if e["kind"] == "step" and e["status"] == "detected"]
-
-        def stat(fn: Any, key: str) -> float | None:
-            values = [e[key] for e in steps if e[key] is not None]
-            return float(fn(values)) if values else None
-
-        def per_joint(key: str) -> list[float | None]:
-            table = np.array([[np.nan if v is None else v for v in r[key]] for r in mine], dtype=float)
-            return [None if np.all(np.isnan(col)) else float(np.nanmedian(col)) for col in table.T]
-
         events = [e for r in mine for e in r["events"]]
+        steps = [e for e in events if e["kind"] == "step" and e["status"] == "detected"]
         out.append(
             {
                 "observer": name,
                 "delay_events": "detected step events",
-                "median_delay_from_onset_s": stat(np.median, "delay_from_onset_s"),
-                "max_delay_from_onset_s": stat(np.max, "delay_from_onset_s"),
-                "median_delay_from_observable_s": stat(np.median, "delay_from_observable_s"),
-                "max_delay_from_observable_s": stat(np.max, "delay_from_observable_s"),
-                "estimate_noise_std_Nm": per_joint("estimate_noise_std_Nm"),
-                "estimate_bias_rms_Nm": per_joint("estimate_bias_rms_Nm"),
+                "median_delay_from_onset_s": _statistic(steps, "delay_from_onset_s", np.median),
+                "max_delay_from_onset_s": _statistic(steps, "delay_from_onset_s", np.max),
+                "median_delay_from_observable_s": _statistic(steps, "delay_from_observable_s", np.median),
+                "max_delay_from_observable_s": _statistic(steps, "delay_from_observable_s", np.max),
+                "estimate_noise_std_Nm": _median_per_joint(mine, "estimate_noise_std_Nm"),
+                "estimate_bias_rms_Nm": _median_per_joint(mine, "estimate_bias_rms_Nm"),
                 "false_alarms": int(sum(r["false_alarms"] for r in mine)),
                 "events": len(events),
                 "detected": sum(e["status"] == "detected" for e in events),
