@@ -110,6 +110,7 @@ class Scenario:
     velocity_noise_std_rad_s: float
     faults: tuple[Fault, ...]
     seed: int
+    force_dim: int = 2  # end-effector force entries: 2 in the plane, 3 for a spatial arm
 
     @property
     def n_samples(self) -> int:
@@ -150,7 +151,7 @@ class Scenario:
             "qdd_d": qdd_d,
             "tau_L": tau_L,
             "tau_L_clean": nominal,
-            "force": end_effector_force(self.faults, t),
+            "force": end_effector_force(self.faults, t, self.force_dim),
             "q_noise": q_noise,
             "qd_noise": v_noise,
         }

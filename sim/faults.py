@@ -62,11 +62,11 @@ class RampFault:
 
 @dataclass(frozen=True, slots=True)
 class CollisionFault:
-    """End-effector force ``force_N`` (in the plane) on ``[start_s, end_s)``."""
+    """End-effector force ``force_N`` (base frame: 2 entries in the plane, 3 in space) on ``[start_s, end_s)``."""
 
     start_s: float
     end_s: float
-    force_N: tuple[float, float]
+    force_N: tuple[float, ...]
     kind: str = "collision"
 
 
@@ -89,9 +89,9 @@ def load_multiplier(faults: tuple[Fault, ...], t: FloatArray, n: int) -> FloatAr
     return out
 
 
-def end_effector_force(faults: tuple[Fault, ...], t: FloatArray) -> FloatArray:
-    """Total collision force at times ``t``, shape ``(len(t), 2)``."""
-    out = np.zeros((t.size, 2))
+def end_effector_force(faults: tuple[Fault, ...], t: FloatArray, dim: int = 2) -> FloatArray:
+    """Total collision force at times ``t``, shape ``(len(t), dim)``."""
+    out = np.zeros((t.size, dim))
     for f in faults:
         if isinstance(f, CollisionFault):
             active = (t >= f.start_s) & (t < f.end_s)

@@ -48,4 +48,5 @@ def build_scenario(spec: DesignSpec, scenario: ScenarioSpec) -> Scenario:
         velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s,
         faults=tuple(fault_object(f) for f in scenario.faults),
         seed=sim.seed,
+        force_dim=spec.force_dim,
     )

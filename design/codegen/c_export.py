@@ -214,13 +214,16 @@ def _templates() -> jinja2.Environment:
     )
 
 
-def closed_loop_source() -> str:
+def closed_loop_source(force_dim: int = 2) -> str:
     """C driver that runs a whole sampled closed loop in one call (``closed_loop.c``).
 
     It links with CasADi's code for the plant and the controller's model terms
     and with :func:`observer_sources`; :class:`sim.fast.CompiledLoop` calls it.
+    ``force_dim`` is the number of end-effector force entries per sample.
     """
-    return _templates().get_template("closed_loop.c.j2").render()
+    if force_dim not in (2, 3):
+        raise ValueError(f"force_dim: got {force_dim!r}; expected 2 or 3")
+    return _templates().get_template("closed_loop.c.j2").render(force_dim=int(force_dim))
 
 
 def export_c(run_dir: Path, out_dir: Path) -> list[Path]:

@@ -5,8 +5,8 @@ the end-effector Jacobian, LuGre friction with the load-dependent levels of
 eqs 4 and 7, F_L(q') of eq 8 and the closed loop of eq 9
 (:mod:`design.model.arm`) -- its compilation to C callables
 (:mod:`design.model.native`) and the CVODES/IDAS reference closed loop that
-checks the simulator (:mod:`design.model.reference`).  Robot models read from
-URDF belong here too.
+checks the simulator (:mod:`design.model.reference`).  The rigid-body terms
+of a URDF robot come from adam-robotics (:mod:`design.model.urdf`).
 May import: :mod:`design.spec`, :mod:`design.errors`, ``sim`` (numeric types
-only), CasADi; the only stage that imports CasADi.
+only), CasADi, adam; the only stage that imports CasADi.
 """

@@ -17,6 +17,11 @@ The model is that of the paper:
 * eq 9, the closed loop under computed-torque control;
 * a collision force ``f`` at the end effector entering as ``J(q)^T f``.
 
+The rigid-body terms ``H``, ``h``, ``g`` and ``J`` come from closed forms
+for a planar arm (``robot.kind: planar``) or from a URDF through
+adam-robotics (``robot.kind: urdf``, :mod:`design.model.urdf`); friction,
+closed loop, LPV model and integrator are the same for both.
+
 References
 ----------
 .. [1] ICINCO 2011, "Detection of overload generated faults in robot
@@ -36,14 +41,17 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
-from design.spec import DesignSpec, MismatchSpec
+from design.model.urdf import UrdfBody, urdf_body, urdf_terms
+from design.spec import DesignSpec, MismatchSpec, UrdfRobotSpec
 
 __all__ = [
     "PLANT_PARAMETERS",
+    "URDF_PLANT_PARAMETERS",
     "ArmModel",
     "ArmParameters",
     "model_parameters",
     "parameter_vector",
+    "plant_parameter_names",
     "true_parameters",
     "with_parameter_vector",
 ]
@@ -52,17 +60,25 @@ __all__ = [
 # a new true plant without recompiling); lengths, centres of mass, bristle
 # dynamics, Stribeck velocities and gravity stay fixed.
 PLANT_PARAMETERS = ("mass_kg", "inertia_kg_m2", "Fc", "Fs", "Fv", "F_CL", "F_SCL")
+# A URDF robot's rigid body varies by two scale factors (see design.model.urdf).
+URDF_PLANT_PARAMETERS = ("mass_scale", "inertia_scale", "Fc", "Fs", "Fv", "F_CL", "F_SCL")
 
 
 @dataclass(frozen=True)
 class ArmParameters:
-    """Numeric parameters of the arm and its friction (arrays of length n)."""
+    """Numeric parameters of the arm and its friction (arrays of length n).
 
-    length_m: np.ndarray
-    com_m: np.ndarray
-    mass_kg: np.ndarray
-    inertia_kg_m2: np.ndarray
-    gravity_m_s2: np.ndarray  # (2,) in the plane of motion
+    A planar arm has ``length_m``, ``com_m``, ``mass_kg`` and
+    ``inertia_kg_m2`` per link and ``gravity_m_s2`` in its plane (2,); a URDF
+    robot has its ``body`` with gravity in the base frame, and ``mass_scale``,
+    ``inertia_scale`` (1,) on all link masses and rotational inertias.
+    """
+
+    length_m: np.ndarray | None
+    com_m: np.ndarray | None
+    mass_kg: np.ndarray | None
+    inertia_kg_m2: np.ndarray | None
+    gravity_m_s2: np.ndarray  # (2,) in the plane of motion, (3,) in a URDF's base frame
     sigma0: np.ndarray
     sigma1: np.ndarray
     Fv: np.ndarray
@@ -71,22 +87,35 @@ class ArmParameters:
     qs: np.ndarray
     F_CL: np.ndarray
     F_SCL: np.ndarray
+    body: UrdfBody | None = None
+    mass_scale: np.ndarray | None = None
+    inertia_scale: np.ndarray | None = None
 
     @property
     def n(self) -> int:
-        """Number of joints (lengths are always numeric)."""
-        return int(np.asarray(self.length_m).size)
+        """Number of joints (the friction of each is always numeric)."""
+        return int(np.asarray(self.qs).size)
+
+
+def plant_parameter_names(params: ArmParameters) -> tuple[str, ...]:
+    """The parameters a compiled plant takes as input: :data:`PLANT_PARAMETERS` or the URDF's."""
+    return PLANT_PARAMETERS if params.body is None else URDF_PLANT_PARAMETERS
 
 
 def parameter_vector(params: ArmParameters) -> np.ndarray:
-    """The :data:`PLANT_PARAMETERS` of ``params``, stacked (length 7 n)."""
-    return np.concatenate([np.asarray(getattr(params, name), dtype=float) for name in PLANT_PARAMETERS])
+    """The :func:`plant_parameter_names` of ``params``, stacked."""
+    return np.concatenate([np.asarray(getattr(params, name), dtype=float).ravel()
+                           for name in plant_parameter_names(params)])
 
 
 def with_parameter_vector(params: ArmParameters, vector: object) -> ArmParameters:
-    """``params`` with the :data:`PLANT_PARAMETERS` taken from ``vector`` (numbers or SX)."""
-    n = params.n
-    return replace(params, **{name: vector[i * n : (i + 1) * n] for i, name in enumerate(PLANT_PARAMETERS)})
+    """``params`` with its :func:`plant_parameter_names` taken from ``vector`` (numbers or SX)."""
+    out, start = {}, 0
+    for name in plant_parameter_names(params):
+        size = int(np.asarray(getattr(params, name)).size)
+        out[name] = vector[start : start + size]  # type: ignore[index]
+        start += size
+    return replace(params, **out)
 
 
 def _const(x: object) -> ca.SX | ca.DM:
@@ -96,20 +125,28 @@ def _const(x: object) -> ca.SX | ca.DM:
 
 def true_parameters(spec: DesignSpec) -> ArmParameters:
     """The plant's parameters, exactly as the spec gives them."""
-    links = spec.robot.links
     fr = spec.friction.joints
-    grav = spec.robot.gravity
-    g_vec = np.array([0.0, -grav.g_m_s2]) if grav.plane == "vertical" else np.zeros(2)
 
     def arr(values: list[float]) -> np.ndarray:
         return np.array(values, dtype=float)
 
+    robot = spec.robot
+    if isinstance(robot, UrdfRobotSpec):
+        rigid = dict(length_m=None, com_m=None, mass_kg=None, inertia_kg_m2=None,
+                     gravity_m_s2=arr(list(robot.gravity_m_s2)), body=urdf_body(robot),
+                     mass_scale=np.ones(1), inertia_scale=np.ones(1))
+    else:
+        links = robot.links
+        grav = robot.gravity
+        rigid = dict(
+            length_m=arr([lk.length_m for lk in links]),
+            com_m=arr([lk.com_m for lk in links]),
+            mass_kg=arr([lk.mass_kg for lk in links]),
+            inertia_kg_m2=arr([lk.inertia_kg_m2 for lk in links]),
+            gravity_m_s2=np.array([0.0, -grav.g_m_s2]) if grav.plane == "vertical" else np.zeros(2),
+        )
     return ArmParameters(
-        length_m=arr([lk.length_m for lk in links]),
-        com_m=arr([lk.com_m for lk in links]),
-        mass_kg=arr([lk.mass_kg for lk in links]),
-        inertia_kg_m2=arr([lk.inertia_kg_m2 for lk in links]),
-        gravity_m_s2=g_vec,
+        **rigid,  # type: ignore[arg-type]
         sigma0=arr([j.sigma0_Nm_rad for j in fr]),
         sigma1=arr([j.sigma1_Nms_rad for j in fr]),
         Fv=arr([j.Fv_Nms_rad for j in fr]),
@@ -129,10 +166,15 @@ def model_parameters(spec: DesignSpec, mismatch: MismatchSpec | None = None) -> 
     """
     mm = spec.controller.mismatch if mismatch is None else mismatch
     p = true_parameters(spec)
+    if p.body is not None:
+        rigid = dict(mass_scale=p.mass_scale * (1 + mm.mass),  # type: ignore[operator]
+                     inertia_scale=p.inertia_scale * (1 + mm.inertia))  # type: ignore[operator]
+    else:
+        rigid = dict(inertia_kg_m2=p.inertia_kg_m2 * (1 + mm.inertia),  # type: ignore[operator]
+                     mass_kg=p.mass_kg * (1 + mm.mass))  # type: ignore[operator]
     return replace(
         p,
-        inertia_kg_m2=p.inertia_kg_m2 * (1 + mm.inertia),
-        mass_kg=p.mass_kg * (1 + mm.mass),
+        **rigid,
         Fc=p.Fc * (1 + mm.friction),
         Fs=p.Fs * (1 + mm.friction),
         Fv=p.Fv * (1 + mm.friction),
@@ -170,7 +212,11 @@ class ArmModel:
 
     # ----------------------------------------------------------- rigid body
     def _build_rigid_body(self) -> None:
+        if self.p.body is not None:
+            self._build_urdf_body()
+            return
         p, n, q, qd = self.p, self.n, self.q, self.qd
+        self.force_dim = 2
         theta = ca.cumsum(q)  # absolute link angles in the plane
         H = ca.SX.zeros(n, n)
         potential = ca.SX(0)
@@ -189,8 +235,32 @@ class ArmModel:
         self.end_effector = joint_pos
         self.J = ca.jacobian(joint_pos, q)
         self.g = ca.gradient(potential, q)
-        # Christoffel symbols of the first kind (Spong et al. 2006, sec. 7.3):
-        # C_kj = sum_i 1/2 (dH_kj/dq_i + dH_ki/dq_j - dH_ij/dq_k) qd_i
+        self._C = self._christoffel()
+        self.c = self._C @ qd
+        self.h = self.c + self.g
+
+    def _build_urdf_body(self) -> None:
+        """Eq 1's terms from the URDF, scaled by the mass and inertia factors (:mod:`design.model.urdf`)."""
+        p = self.p
+        assert p.body is not None and p.mass_scale is not None and p.inertia_scale is not None
+        self.force_dim = 3
+        terms = urdf_terms(p.body, self.q, self.qd)
+        a, b = _const(p.mass_scale)[0], _const(p.inertia_scale)[0]
+        self.H = a * terms.H_mass + b * terms.H_inertia
+        self.g = a * terms.g_mass
+        self.h = a * terms.h_mass + b * terms.h_inertia
+        self.c = self.h - self.g
+        self.end_effector = terms.tool_position
+        self.J = ca.jacobian(terms.tool_position, self.q)
+        self._C = None
+
+    def _christoffel(self) -> ca.SX:
+        """``C(q, q')`` from the Christoffel symbols of the first kind (Spong et al. 2006, sec. 7.3).
+
+        ``C_kj = sum_i 1/2 (dH_kj/dq_i + dH_ki/dq_j - dH_ij/dq_k) q'_i``, so
+        that ``H' - 2C`` is skew-symmetric.
+        """
+        n, q, qd, H = self.n, self.q, self.qd, self.H
         dH = [ca.jacobian(H[:, j], q) for j in range(n)]  # dH[j][k, i] = dH_kj/dq_i
         C = ca.SX.zeros(n, n)
         for k in range(n):
@@ -199,8 +269,14 @@ class ArmModel:
                 for i in range(n):
                     acc += 0.5 * (dH[j][k, i] + dH[i][k, j] - dH[j][i, k]) * qd[i]
                 C[k, j] = acc
-        self.C = C
-        self.h = C @ qd + self.g
+        return C
+
+    @property
+    def C(self) -> ca.SX:  # noqa: N802 - the textbook's name
+        """The Coriolis matrix (built on first use for a URDF robot: the bias torques do not need it)."""
+        if self._C is None:
+            self._C = self._christoffel()
+        return self._C
 
     # -------------------------------------------------------------- friction
     def stribeck_level(self, v: ca.SX, tau_L: ca.SX) -> ca.SX:
@@ -247,7 +323,7 @@ class ArmModel:
         return ca.Function("h", [self.q, self.qd], [self.h], ["q", "qd"], ["h"])
 
     def jacobian_fun(self) -> ca.Function:
-        """End-effector position Jacobian ``J(q)`` (2 x n) in the plane."""
+        """End-effector position Jacobian ``J(q)``: 2 x n in the plane, 3 x n for a URDF's tool frame."""
         return ca.Function("J", [self.q], [self.J], ["q"], ["J"])
 
     def contact_load_fun(self) -> ca.Function:
@@ -256,7 +332,7 @@ class ArmModel:
         What an observer that estimates ``tau_L`` through ``F_L`` makes of the
         force is ``-(J^T f)_i / F_L,i`` (see :mod:`design.assembly.contact`).
         """
-        f = ca.SX.sym("f", 2)
+        f = ca.SX.sym("f", self.force_dim)
         return ca.Function("contact_load", [self.q, self.qd, f],
                            [ca.mtimes(self.J.T, f), self.load_gain(self.qd)],
                            ["q", "qd", "f"], ["torque", "F_L"])
@@ -290,7 +366,7 @@ class ArmModel:
         """``(q, q', z, tau, tau_L, f) -> (q'', z')`` of the plant, eqs 1 and 4."""
         n = self.n
         z, tau, tl = (ca.SX.sym(s, n) for s in ("z", "tau", "tau_L"))
-        f = ca.SX.sym("f", 2)
+        f = ca.SX.sym("f", self.force_dim)
         zdot, tau_F = self.lugre(self.qd, z, tl)
         qdd = ca.solve(self.H, tau + self.J.T @ f - self.h - tau_F)
         return ca.Function(
@@ -320,11 +396,10 @@ class ArmModel:
 
         ``(q, q') -> (H, c, g, tau_FSS, F_L)`` with ``c = C(q, q') q'``.
         """
-        c = self.C @ self.qd
         return ca.Function(
             "controller_terms",
             [self.q, self.qd],
-            [self.H, c, self.g, self.static_friction(self.qd), self.load_gain(self.qd)],
+            [self.H, self.c, self.g, self.static_friction(self.qd), self.load_gain(self.qd)],
             ["q", "qd"],
             ["H", "c", "g", "tau_FSS", "F_L"],
         )
@@ -349,7 +424,7 @@ class ArmModel:
         n, p = self.n, self.p
         x = ca.SX.sym("x", 3 * n)
         tau, tl = ca.SX.sym("tau", n), ca.SX.sym("tau_L", n)
-        f = ca.SX.sym("f", 2)
+        f = ca.SX.sym("f", self.force_dim)
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
 
         def rigid(qq: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
@@ -388,7 +463,7 @@ class ArmModel:
         step = self.plant_substep_fun(sample_time / substeps)
         x = ca.MX.sym("x", 3 * n)
         tau, tl = ca.MX.sym("tau", n), ca.MX.sym("tau_L", n)
-        f = ca.MX.sym("f", 2)
+        f = ca.MX.sym("f", self.force_dim)
         extra = [ca.MX.sym("p", e.numel()) for e in self._extra]
         folded = step.fold(substeps)
         x_next = folded(
@@ -411,7 +486,7 @@ class ArmModel:
         Its :meth:`plant_sample_fun` then serves every draw of a Monte Carlo
         campaign from one compiled function.
         """
-        p_sym = ca.SX.sym("p", len(PLANT_PARAMETERS) * base.n)
+        p_sym = ca.SX.sym("p", parameter_vector(base).size)
         return ArmModel(with_parameter_vector(base, p_sym), parameter_input=p_sym)
 
     def lpv_fun(self) -> ca.Function:
@@ -499,7 +574,7 @@ class ArmModel:
         """``(x, p, x')`` of the plant for an ODE integrator; ``p = [tau, tau_L, f]``."""
         n = self.n
         z, tau, tl = (ca.SX.sym(s, n) for s in ("z", "tau", "tau_L"))
-        f = ca.SX.sym("f", 2)
+        f = ca.SX.sym("f", self.force_dim)
         zdot, tau_F = self.lugre(self.qd, z, tl)
         qdd = ca.solve(self.H, tau + self.J.T @ f - self.h - tau_F)
         x = ca.vertcat(self.q, self.qd, z)

@@ -6,12 +6,15 @@ Owns the document's sections and their rules as frozen pydantic models
 dotted path (:mod:`design.spec.problems`), reading YAML files, ``extends``
 and the built-in examples (:mod:`design.spec.loading`, ``examples/``), and
 the published JSON Schema (:mod:`design.spec.schema`).
-May import: :mod:`design.errors`, YAML, pydantic.
+A ``robot.kind: urdf`` section reads its URDF and checks it against the
+joints it names (:mod:`design.spec.urdf`, the standard library's XML parser).
+May import: :mod:`design.errors`, YAML, pydantic, numpy.
 Every other stage reads the spec through the names exported here.
 """
 
 from design.spec.document import (
     MAX_JOINTS,
+    MAX_PLANAR_LINKS,
     SCHEMA_VERSION,
     BandSpec,
     CampaignFaults,
@@ -35,6 +38,7 @@ from design.spec.document import (
     LinkSpec,
     LMISpec,
     LoadSpec,
+    LockedJoint,
     MeasurementNoiseSpec,
     MismatchBounds,
     MismatchSpec,
@@ -54,6 +58,7 @@ from design.spec.document import (
     StepFault,
     ThresholdGrid,
     TrajectorySpec,
+    UrdfRobotSpec,
     spec_from_mapping,
     spec_warnings,
     trajectory_extent,
@@ -64,6 +69,7 @@ from design.spec.schema import spec_json_schema
 
 __all__ = [
     "MAX_JOINTS",
+    "MAX_PLANAR_LINKS",
     "SCHEMA_VERSION",
     "BandSpec",
     "CampaignFaults",
@@ -87,6 +93,7 @@ __all__ = [
     "LMISpec",
     "LinkSpec",
     "LoadSpec",
+    "LockedJoint",
     "MeasurementNoiseSpec",
     "MismatchBounds",
     "MismatchSpec",
@@ -106,6 +113,7 @@ __all__ = [
     "StepFault",
     "ThresholdGrid",
     "TrajectorySpec",
+    "UrdfRobotSpec",
     "example_names",
     "example_text",
     "load_spec",

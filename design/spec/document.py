@@ -19,13 +19,23 @@ Equation numbers refer to the ICINCO 2011 paper "Detection of overload
 generated faults in robot manipulators with friction" (see ``docs/method.md``).
 """
 
+import functools
 import hashlib
 import json
 import math
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Annotated, Any
 
-from pydantic import Field, TypeAdapter, ValidationError, ValidationInfo, model_validator
+from pydantic import (
+    Discriminator,
+    Field,
+    Tag,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    model_validator,
+)
 
 from design.errors import Problem, SpecError
 from design.records import SAFE_NAME_MAX, SAFE_NAME_PATTERN, SAFE_NAME_TEXT
@@ -43,11 +53,20 @@ from design.spec.fields import (
     local_rules_apply,
 )
 from design.spec.problems import capped, problems_from, show
+from design.spec.urdf import (
+    MAX_URDF_BYTES,
+    ReducedUrdf,
+    UrdfProblem,
+    UrdfSourceError,
+    read_urdf_source,
+    reduce_urdf,
+)
 
 __all__ = ["MAX_JOINTS", "SCHEMA_VERSION", "DesignSpec", "spec_from_mapping"]
 
 SCHEMA_VERSION = 1
-MAX_JOINTS = 6
+MAX_JOINTS = 12
+MAX_PLANAR_LINKS = 6
 MAX_PLANT_STEPS = 1000
 
 
@@ -102,10 +121,98 @@ class GravitySpec(Section):
 
 
 class RobotSpec(Section):
-    """Planar serial arm of revolute joints (eq 1)."""
+    """Planar serial arm of revolute joints (eq 1), written as closed forms."""
 
+    kind: Annotated[Choice("planar", doc="a planar arm of links (the default when kind is absent)"),
+                    Field(exclude=True)] = "planar"
     links: tuple[LinkSpec, ...] = Field(min_length=1, description="From the base outwards")
     gravity: GravitySpec
+
+
+class LockedJoint(Section):
+    """A movable joint of the URDF that is held still (a finger, a tool changer)."""
+
+    joint: Text(doc="joint name in the URDF")
+    position: Number(ge=-1e3, le=1e3, doc="rad for a rotary joint, m for a prismatic one")
+
+
+class UrdfRobotSpec(_Rules):
+    """A serial chain of revolute joints described by a URDF (eq 1 from a rigid-body library).
+
+    The actuated joints are listed base outwards; every other movable joint is
+    locked at a given position.  The URDF's text is read when the spec is
+    loaded and kept in ``document``, so that a design is tied to the exact
+    robot description it was made for (the spec's SHA-256 covers it).
+    """
+
+    kind: Choice("urdf")
+    urdf: Text(max_length=4096, doc="a URDF file (a path relative to the spec's folder) or "
+                                    "example-robot-data:NAME (panda, ur5; pip install "
+                                    "'loadwatch[robots]')")
+    joints: tuple[Text(max_length=256), ...] = Field(min_length=1, description="actuated joints, "
+                                                     "base outwards")
+    locked_joints: tuple[LockedJoint, ...] = ()
+    gravity_m_s2: Vector(unit="m/s^2", ge=-100, le=100, length=3, doc="gravity in the base frame")
+    tool_frame: Text(max_length=256, doc="URDF link where end-effector forces act")
+    document: Text(max_length=MAX_URDF_BYTES, doc="the URDF's text, filled in when the spec is "
+                   "read (give it only to pin the exact document)") | None = None
+
+    @model_validator(mode="before")
+    @classmethod
+    def _read_document(cls, data: Any, info: ValidationInfo) -> Any:
+        """Read the URDF that ``urdf`` names, unless the document came with the spec."""
+        if not isinstance(data, Mapping) or data.get("document") is not None:
+            return data
+        source = data.get("urdf")
+        if not isinstance(source, str) or not source.strip():
+            return data  # the field's own check reports it
+        spec_dir = info.context.get("spec_dir") if isinstance(info.context, dict) else None
+        try:
+            text = read_urdf_source(source, spec_dir)
+        except UrdfSourceError as exc:
+            broken_rules([RuleProblem(exc.problem.path, exc.problem.received, exc.problem.expected)])
+        return {**data, "document": text}
+
+    def rules(self, out: _Found) -> None:
+        """The joints and links the spec names exist, form a chain, and carry physical inertias."""
+        if self.document is None:
+            return
+        _, problems = self.reduced()
+        for p in problems:
+            out.add(p.path, p.received, p.expected)
+        names = [lk.joint for lk in self.locked_joints]
+        for i, name in enumerate(names):
+            if name in names[:i]:
+                out.add(f"locked_joints[{i}].joint", name, "each joint locked once")
+        for i, name in enumerate(self.joints):
+            if name in self.joints[:i]:
+                out.add(f"joints[{i}]", name, "each joint listed once")
+
+    def reduced(self) -> tuple[ReducedUrdf | None, list[UrdfProblem]]:
+        """The URDF reduced to the chain (:func:`design.spec.urdf.reduce_urdf`)."""
+        return _reduce_cached(self.document or "", tuple(self.joints),
+                              tuple((lk.joint, lk.position) for lk in self.locked_joints),
+                              self.tool_frame)
+
+
+@functools.lru_cache(maxsize=16)
+def _reduce_cached(document: str, joints: tuple[str, ...], locked: tuple[tuple[str, float], ...],
+                   tool_frame: str) -> tuple[ReducedUrdf | None, list[UrdfProblem]]:
+    return reduce_urdf(document, joints, dict(locked), tool_frame)
+
+
+def _robot_kind(value: Any) -> str:
+    """A robot section without ``kind`` is a planar arm (specs written before URDF robots)."""
+    if isinstance(value, Mapping):
+        kind = value.get("kind", "planar")
+        return kind if isinstance(kind, str) else ""
+    return getattr(value, "kind", "planar")
+
+
+Robot = Annotated[
+    Annotated[RobotSpec, Tag("planar")] | Annotated[UrdfRobotSpec, Tag("urdf")],
+    Discriminator(_robot_kind),
+]
 
 
 # ------------------------------------------------------------------------ friction
@@ -339,7 +446,8 @@ class CollisionFault(_Interval):
     kind: Choice("collision")
     start_s: Number(unit="s", ge=0, le=1e5)
     end_s: Number(unit="s", gt=0, le=1e5)
-    force_N: Vector(unit="N", ge=-1e6, le=1e6, length=2, doc="(f_x, f_y) in the base frame")
+    force_N: Vector(unit="N", ge=-1e6, le=1e6, min_length=2, max_length=3,
+                    doc="in the base frame: (f_x, f_y) for a planar arm, (f_x, f_y, f_z) for a URDF robot")
 
 
 Fault = Annotated[StepFault | RampFault | CollisionFault, Field(discriminator="kind")]
@@ -558,7 +666,7 @@ class DesignSpec(Section):
     name: Text(pattern=SAFE_NAME_PATTERN, max_length=SAFE_NAME_MAX, expected=SAFE_NAME_TEXT,
                doc="names the output folder (loadwatch-out/NAME) and the records")
     description: Text(allow_empty=True) = ""
-    robot: RobotSpec
+    robot: Robot
     friction: FrictionSpec
     controller: ControllerSpec
     observers: ObserversSpec
@@ -589,8 +697,20 @@ class DesignSpec(Section):
 
     @property
     def n_joints(self) -> int:
-        """Number of joints (= links)."""
+        """Number of actuated joints (the links of a planar arm, the listed joints of a URDF)."""
+        if isinstance(self.robot, UrdfRobotSpec):
+            return len(self.robot.joints)
         return len(self.robot.links)
+
+    @property
+    def force_dim(self) -> int:
+        """Entries of an end-effector force: 2 in a planar arm's plane, 3 for a URDF robot."""
+        return 3 if isinstance(self.robot, UrdfRobotSpec) else 2
+
+    @property
+    def joints_path(self) -> str:
+        """Where the spec gives its joints (for messages about per-joint lists)."""
+        return "robot.joints" if isinstance(self.robot, UrdfRobotSpec) else "robot.links"
 
     @property
     def sha256(self) -> str:
@@ -634,14 +754,17 @@ def _semantic_checks(spec: DesignSpec, out: _Found, *, partial: bool = False) ->
 
 def _joint_count(spec: DesignSpec, out: _Found) -> None:
     n = spec.n_joints
-    if n > MAX_JOINTS:
-        out.add("robot.links", f"{n} links", f"at most {MAX_JOINTS} links")
+    if isinstance(spec.robot, UrdfRobotSpec):
+        if n > MAX_JOINTS:
+            out.add("robot.joints", f"{n} joints", f"at most {MAX_JOINTS} actuated joints")
+    elif n > MAX_PLANAR_LINKS:
+        out.add("robot.links", f"{n} links", f"at most {MAX_PLANAR_LINKS} links")
 
 
 def _per_joint(spec: DesignSpec, out: _Found, path: str, values: tuple[Any, ...]) -> None:
     n = spec.n_joints
     if len(values) != n:
-        out.add(path, list(values), f"one entry per joint ({n}, from robot.links)")
+        out.add(path, list(values), f"one entry per joint ({n}, from {spec.joints_path})")
 
 
 def _friction_per_joint(spec: DesignSpec, out: _Found) -> None:
@@ -724,6 +847,10 @@ def _scenarios(spec: DesignSpec, out: _Found) -> None:
                 )
             if isinstance(fault, (StepFault, RampFault)) and fault.joint > n:
                 out.add(f"{fp}.joint", fault.joint, f"a joint number 1..{n}")
+            if isinstance(fault, CollisionFault) and len(fault.force_N) != spec.force_dim:
+                out.add(f"{fp}.force_N", list(fault.force_N),
+                        f"{spec.force_dim} entries, a force in the base frame "
+                        f"({'f_x, f_y, f_z: a URDF robot' if spec.force_dim == 3 else 'f_x, f_y: a planar arm'})")
 
 
 def _scheduling(spec: DesignSpec, out: _Found) -> None:
@@ -804,7 +931,7 @@ def _check_scheduling(spec: DesignSpec, out: _Found) -> None:
         out.add(
             "scheduling.max_acceleration_rad_s2",
             list(sch.max_acceleration_rad_s2),
-            f"one entry per joint ({n}, from robot.links)",
+            f"one entry per joint ({n}, from {spec.joints_path})",
         )
     if sch.uncertified_trajectory == "error":
         for path, value, expected in uncertified_trajectory(spec):
@@ -924,7 +1051,7 @@ def spec_warnings(spec: DesignSpec) -> list[Problem]:
             for path, value, expected in uncertified_trajectory(spec)]
 
 
-def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
+def spec_from_mapping(data: Any, source: str = "spec", *, spec_dir: Path | None = None) -> DesignSpec:
     """Validate a plain mapping and build the :class:`DesignSpec`.
 
     Every problem is reported at once: the type and bound of every field, the
@@ -933,25 +1060,29 @@ def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
     document is validated a second time with those rules off, so that the
     rules across sections are reported beside them.
 
+    ``spec_dir`` is where a relative ``robot.urdf`` path is taken from (the
+    current folder when ``None``); a mapping that carries ``robot.document``
+    reads no file.
+
     Raises
     ------
     SpecError
         With every problem found, each with its dotted path.
     """
     try:
-        return DesignSpec.model_validate(data)
+        return DesignSpec.model_validate(data, context={"spec_dir": spec_dir})
     except ValidationError as exc:
         problems = problems_from(exc, DesignSpec)
         if all(e["type"] == RULE_ERROR and e["loc"] for e in exc.errors(include_url=False)):
             # Only sections' own rules are broken: the rules across sections can run too.
             try:
-                DesignSpec.model_validate(data, context={"local_rules": False})
+                DesignSpec.model_validate(data, context={"local_rules": False, "spec_dir": spec_dir})
             except ValidationError as across:
                 problems += [p for p in problems_from(across, DesignSpec) if p not in problems]
         if not all(e["type"] == RULE_ERROR for e in exc.errors(include_url=False)):
             # A structural problem stops the model before the rules across
             # sections: run them on the sections that validate on their own.
-            partial = _valid_sections(data)
+            partial = _valid_sections(data, spec_dir)
             if partial is not None:
                 found = _Found()
                 _semantic_checks(partial, found, partial=True)
@@ -962,7 +1093,7 @@ def spec_from_mapping(data: Any, source: str = "spec") -> DesignSpec:
         raise SpecError(capped(problems), source) from None
 
 
-def _valid_sections(data: Any) -> DesignSpec | None:
+def _valid_sections(data: Any, spec_dir: Path | None) -> DesignSpec | None:
     """A :class:`DesignSpec` of the sections of ``data`` that validate on their own.
 
     Built without validation (``model_construct``): a section that does not
@@ -974,7 +1105,8 @@ def _valid_sections(data: Any) -> DesignSpec | None:
     for name, field in DesignSpec.model_fields.items():
         if name in data:
             try:
-                sections[name] = TypeAdapter(field.annotation).validate_python(data[name])
+                sections[name] = TypeAdapter(field.annotation).validate_python(
+                    data[name], context={"spec_dir": spec_dir})
             except (ValidationError, TypeError, ValueError):
                 continue
         elif not field.is_required():

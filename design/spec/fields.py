@@ -57,6 +57,7 @@ class Accepts:
     min_length: int = 0
     choices: tuple[str, ...] = ()
     expected: str = ""  # a field-specific description that replaces the generic one
+    max_length: int | None = None
 
 
 def _bounds_text(a: Accepts) -> str:
@@ -83,7 +84,8 @@ def accepted_text(a: Accepts) -> str:
     if a.kind == "flag":
         return "true or false"
     if a.kind == "vector":
-        size = f"{a.length} " if a.length else ""
+        size = f"{a.length} " if a.length else (
+            f"{a.min_length} to {a.max_length} " if a.max_length else "")
         return f"a list of {size}finite numbers {_bounds_text(a)}".rstrip()
     raise ValueError(f"unknown field kind {a.kind!r}")
 
@@ -157,14 +159,16 @@ def Vector(  # noqa: N802
     le: float | None = None,
     length: int | None = None,
     min_length: int = 1,
+    max_length: int | None = None,
     doc: str = "",
 ) -> Any:
     """A list of finite numbers, each within the bounds; becomes a tuple."""
-    a = Accepts("vector", unit, gt, ge, lt, le, length, min_length)
+    a = Accepts("vector", unit, gt, ge, lt, le, length, min_length, max_length=max_length)
     item = Annotated[float, Field(strict=True, allow_inf_nan=False, gt=gt, ge=ge, lt=lt, le=le)]
     return Annotated[
         tuple[item, ...],  # type: ignore[valid-type]
-        Field(min_length=length if length is not None else min_length, max_length=length,
+        Field(min_length=length if length is not None else min_length,
+              max_length=length if length is not None else max_length,
               description=_doc(doc, unit), json_schema_extra=_extra(a)),
         a,
     ]

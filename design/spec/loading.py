@@ -277,4 +277,4 @@ def load_spec(path: str | Path | None = None, *, example: str | None = None) -> 
         here = p.parent
         identity = str(p.resolve())
     data = _resolve_extends(parse_yaml(text_, source), source, here, ((identity, source),))
-    return spec_from_mapping(data, source)
+    return spec_from_mapping(data, source, spec_dir=here)

@@ -47,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from design.errors import UsageError
 from design.model.arm import ArmModel, ArmParameters, model_parameters
 from design.spec import ConstantThreshold, DesignSpec
 from design.synthesis.partition import Cell
@@ -159,10 +160,24 @@ class LPVData:
 
 
 def build_lpv_data(spec: DesignSpec) -> LPVData:
-    """The observers' (mismatched) model in the form the polytopes use."""
+    """The observers' (mismatched) model in the form the polytopes use.
+
+    Raises
+    ------
+    UsageError
+        For a URDF robot whose ``H`` is not affine in the cosines of sums of
+        relative angles (a spatial arm): the cells' polytopes are built on that form.
+    """
     params = model_parameters(spec)
     model = ArmModel(params)
-    H0, terms = model.inertia_cosine_terms()
+    try:
+        H0, terms = model.inertia_cosine_terms()
+    except ValueError as exc:
+        raise UsageError(
+            f"{spec.name}: scheduling: {exc}; the cell-wise PI synthesis covers planar chains "
+            "(a URDF whose joints all turn about parallel axes). For this robot, leave out the "
+            "'scheduling' and 'lmi' sections to design and validate the disturbance observer alone"
+        ) from None
     return LPVData(spec.n_joints, H0, terms, model.cosine_terms(), params.F_CL, params.F_SCL,
                    params.qs, params, model)
 

@@ -58,7 +58,7 @@ from design.assembly.plant import (
 )
 from design.assembly.scenarios import build_trajectory
 from design.errors import UsageError
-from design.model.arm import PLANT_PARAMETERS, model_parameters, parameter_vector
+from design.model.arm import model_parameters, parameter_vector, plant_parameter_names
 from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from design.workers import exit_with_parent
@@ -71,8 +71,10 @@ from sim.metrics import event_window
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
 
 RUNS_FILE = "campaign-runs.jsonl"
-_GROUPS = {"inertia": ("inertia_kg_m2",), "mass": ("mass_kg",), "friction": ("Fc", "Fs", "Fv"),
-           "load_friction": ("F_CL", "F_SCL")}
+# Parameters each drawn error scales: a planar arm's per-link values, or a
+# URDF robot's scale factors on all link masses and rotational inertias.
+_GROUPS = {"inertia": ("inertia_kg_m2", "inertia_scale"), "mass": ("mass_kg", "mass_scale"),
+           "friction": ("Fc", "Fs", "Fv"), "load_friction": ("F_CL", "F_SCL")}
 
 
 def _campaign(spec: DesignSpec) -> CampaignSpec:
@@ -138,10 +140,15 @@ def draw_run(spec: DesignSpec, index: int) -> RunDraw:
     joint = int(rng.integers(1, spec.n_joints + 1))
     magnitude, rise = u(f.magnitude), u(f.ramp_rise_s)
     force, angle = u(f.collision_force_N), float(rng.uniform(-math.pi, math.pi))
+    # In space the direction is uniform on the sphere (uniform height, Archimedes).
+    height = float(rng.uniform(-1.0, 1.0)) if spec.force_dim == 3 else 0.0
     if not healthy:
         fault = {"kind": kind, "start_s": onset, "end_s": onset + duration}
         if kind == "collision":
-            fault["force_N"] = [force * math.cos(angle), force * math.sin(angle)]
+            across = math.sqrt(1.0 - height * height)
+            fault["force_N"] = [force * across * math.cos(angle), force * across * math.sin(angle)]
+            if spec.force_dim == 3:
+                fault["force_N"].append(force * height)
         else:
             fault.update({"joint": joint, "magnitude": magnitude})
             if kind == "ramp":
@@ -166,7 +173,8 @@ def true_parameters_of(spec: DesignSpec, errors: dict[str, float]) -> np.ndarray
     overrides = {}
     for group, names in _GROUPS.items():
         for name in names:
-            overrides[name] = np.asarray(getattr(model, name)) / (1.0 + errors[group])
+            if getattr(model, name) is not None:
+                overrides[name] = np.asarray(getattr(model, name)) / (1.0 + errors[group])
     return parameter_vector(replace(model, **overrides))
 
 
@@ -211,6 +219,7 @@ def simulate_closed_loop(spec: DesignSpec, models: NumericModels,
         velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s * draw.measurement_noise_scale,
         faults=_fault_object(draw.fault),
         seed=int(np.random.SeedSequence(camp.seed, spawn_key=(index, 1)).generate_state(1)[0]),
+        force_dim=spec.force_dim,
     )
     params = true_parameters_of(spec, draw.plant_error)
     controller = build_controller(spec, camp.controller, models.terms)
@@ -695,7 +704,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         "controller": camp.controller,
         "threshold_scales": grid.tolist(),
         "false_alarm_target": camp.false_alarm_target,
-        "plant_parameters": list(PLANT_PARAMETERS),
+        "plant_parameters": list(plant_parameter_names(model_parameters(spec))),
         "observers": {},
     }
     for name in names:

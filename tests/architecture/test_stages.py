@@ -31,8 +31,8 @@ STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "re
 # What each stage may import besides itself and the standard library.
 ALLOWED: dict[str, set[str]] = {
     "foundation": {"numpy"},
-    "spec": {"foundation", "yaml", "pydantic", "pydantic_core", "annotated_types"},
-    "model": {"foundation", "spec", "sim", "numpy", "casadi"},
+    "spec": {"foundation", "yaml", "pydantic", "pydantic_core", "annotated_types", "numpy"},
+    "model": {"foundation", "spec", "sim", "numpy", "casadi", "adam"},
     "codegen": {"foundation", "observers", "numpy", "jinja2"},
     "assembly": {"foundation", "spec", "model", "codegen", "observers", "sim", "numpy"},
     "synthesis": {"foundation", "spec", "model", "assembly", "observers", "numpy", "scipy",

@@ -1017,8 +1017,10 @@ def _resolve(node: dict[str, Any], value: Any = None) -> dict[str, Any]:
         elif "anyOf" in node:
             node = next(n for n in node["anyOf"] if n.get("type") != "null")
         elif "oneOf" in node and isinstance(value, dict):
+            # A variant whose kind has a default is the one a mapping without kind is.
             node = next(n for n in node["oneOf"]
-                        if _resolve(n)["properties"]["kind"].get("const") == value["kind"])
+                        if _resolve(n)["properties"]["kind"].get("const")
+                        == value.get("kind", _resolve(n)["properties"]["kind"].get("default")))
         else:
             return node
 
@@ -1262,7 +1264,10 @@ def test_schema_carries_units_docs_and_defaults():
     kd = _DEFS["DOBSpec"]["properties"]["kd_rad_s"]
     assert kd["type"] == "array" and kd["minItems"] == 1 and kd["items"]["exclusiveMinimum"] == 0
     force = _DEFS["CollisionFault"]["properties"]["force_N"]
-    assert force["minItems"] == force["maxItems"] == 2
+    assert force["minItems"] == 2 and force["maxItems"] == 3
+    urdf = _DEFS["UrdfRobotSpec"]["properties"]
+    assert urdf["kind"]["const"] == "urdf" and urdf["gravity_m_s2"]["minItems"] == 3
+    assert _DEFS["RobotSpec"]["properties"]["kind"]["default"] == "planar"
     threshold = _DEFS["DetectorSpec"]["properties"]["threshold"]
     assert threshold["discriminator"]["propertyName"] == "kind"
     assert _DEFS["StepFault"]["properties"]["kind"]["const"] == "step"
@@ -1276,7 +1281,8 @@ def test_schema_of_a_file_that_extends_another(tmp_path):
     assert load_spec(tmp_path / "child.yaml").checks.max_false_alarms == 3
     # What the loader refuses in an override, the schema refuses at the same place.
     bad = {"extends": PAPER, "robot": {"gravity": {"plane": "sideways"}}}
-    assert _schema_paths(_VALIDATOR, bad) == {"robot.gravity.plane"}
+    # (``robot`` itself too: the URDF variant of the robot's oneOf wants its own fields.)
+    assert _schema_paths(_VALIDATOR, bad) == {"robot", "robot.gravity.plane"}
     # A list replaces the parent's list: its entries must be complete.
     short = {"extends": PAPER, "simulation": {"scenarios": [{"name": "only"}]}}
     assert _schema_paths(_VALIDATOR, short) == {"simulation.scenarios[0]"}
@@ -1403,10 +1409,15 @@ def test_trajectory_extent_matches_the_sampled_trajectory(phases, q0, duration):
     q, qd, qdd = (a[:, 0] for a in traj.evaluate(t))
     dt = float(t[1] - t[0])
     shortest = min(d for d, _ in phases)
-    # Sampling misses a position or speed peak by at most (step)^2 x curvature: 1e-8 x a few.
+    # Sampling misses a position peak by at most (step)^2 x curvature: 1e-8 x a few.
     assert ext["q_min_rad"] == pytest.approx(q.min(), abs=1e-6)
     assert ext["q_max_rad"] == pytest.approx(q.max(), abs=1e-6)
-    assert ext["max_speed_rad_s"] == pytest.approx(np.abs(qd).max(), abs=1e-6)
+    # A speed peak ends a raised-cosine phase: within half a step of it the speed
+    # has moved by at most |dv|/2 (1 - cos(pi dt / (2 T))), |dv| <= 2 x the peak.
+    sampled_speed = float(np.abs(qd).max())
+    assert sampled_speed <= ext["max_speed_rad_s"] + 1e-12
+    missed_speed = ext["max_speed_rad_s"] * (1.0 - np.cos(np.pi * dt / (2.0 * shortest)))
+    assert ext["max_speed_rad_s"] - sampled_speed <= missed_speed + 1e-12
     sampled = float(np.abs(qdd).max())
     assert sampled <= ext["max_acceleration_rad_s2"] + 1e-9
     missed = ext["max_acceleration_rad_s2"] * (1.0 - np.cos(np.pi * dt / (2.0 * shortest)))

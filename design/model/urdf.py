@@ -1,0 +1,121 @@
+"""Rigid-body terms of eq 1 for a serial arm described by a URDF, through adam-robotics.
+
+``adam`` (its CasADi backend) evaluates the composite-rigid-body algorithm
+for the mass matrix and the recursive Newton-Euler algorithm for the bias
+torques as CasADi SX expressions, from the reduced URDF of
+:func:`design.spec.urdf.reduce_urdf` (locked joints made fixed before the
+library sees them: version 0.5.0 builds a wrong mass matrix when any
+prismatic joint is present, even one left out of the actuated list).
+
+The workbench varies a plant's rigid-body parameters by two scale factors,
+``mass_scale`` on every link mass (centres of mass kept) and
+``inertia_scale`` on every rotational inertia about the centre of mass.
+Eq 1 is linear in both, so the model is assembled exactly as
+
+.. math::
+
+    H = a H_m(q) + b H_I(q), \\qquad h = a h_m(q, q') + b h_I(q, q'),
+    \\qquad g = a g_m(q),
+
+from two descriptions of the same kinematics: one with the rotational
+inertias zeroed and one with the masses zeroed.  The end-effector point
+Jacobian is the derivative of the tool frame's position (CasADi's AD of the
+library's forward kinematics; the library's own Jacobian fails for exactly
+two actuated joints in 0.5.0).
+
+References
+----------
+.. [1] R. Featherstone, *Rigid Body Dynamics Algorithms*, Springer 2008,
+   ch. 5-6 (RNEA, CRBA).
+.. [2] adam-robotics, https://github.com/ami-iit/adam (CasADi backend).
+"""
+
+from __future__ import annotations
+
+import xml.etree.ElementTree as ET
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import casadi as ca
+import numpy as np
+
+if TYPE_CHECKING:
+    from design.spec import UrdfRobotSpec
+
+__all__ = ["UrdfBody", "UrdfTerms", "urdf_body", "urdf_terms"]
+
+
+@dataclass(frozen=True)
+class UrdfBody:
+    """What the rigid-body model of a URDF robot is built from (hashable, picklable)."""
+
+    text: str  # the reduced URDF
+    joints: tuple[str, ...]
+    gravity_m_s2: tuple[float, float, float]
+    tool_frame: str
+
+    @property
+    def n(self) -> int:
+        """Number of actuated joints."""
+        return len(self.joints)
+
+
+def urdf_body(robot: UrdfRobotSpec) -> UrdfBody:
+    """The :class:`UrdfBody` of a validated ``robot.kind: urdf`` section."""
+    reduced, problems = robot.reduced()
+    if reduced is None:  # a validated spec has none; kept for direct callers
+        raise ValueError("; ".join(f"{p.path}: {p.expected}" for p in problems))
+    return UrdfBody(reduced.text, reduced.joints, tuple(float(g) for g in robot.gravity_m_s2),  # type: ignore[arg-type]
+                    robot.tool_frame)
+
+
+def _variant(text: str, *, keep_mass: bool, keep_inertia: bool) -> str:
+    """The same URDF with the masses or the rotational inertias set to zero."""
+    root = ET.fromstring(text)
+    for inertial in root.iter("inertial"):
+        if not keep_mass:
+            inertial.find("mass").set("value", "0")  # type: ignore[union-attr]
+        if not keep_inertia:
+            tensor = inertial.find("inertia")
+            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+                tensor.set(key, "0")  # type: ignore[union-attr]
+    return ET.tostring(root, encoding="unicode")
+
+
+@dataclass(frozen=True)
+class UrdfTerms:
+    """Eq 1's terms as SX in ``(q, q')``, each split into its mass and inertia parts."""
+
+    H_mass: ca.SX
+    H_inertia: ca.SX
+    h_mass: ca.SX  # C q' + g of the masses
+    h_inertia: ca.SX  # C q' of the rotational inertias (they carry no weight)
+    g_mass: ca.SX
+    tool_position: ca.SX  # (3,) in the base frame
+
+
+def urdf_terms(body: UrdfBody, q: ca.SX, qd: ca.SX) -> UrdfTerms:
+    """Mass matrix, bias and gravity torques and the tool position, from adam.
+
+    The library works with a floating base; the fixed base is its identity
+    pose at rest, and the joint block of its quantities is the fixed-base arm's.
+    """
+    from adam.casadi import KinDynComputations
+
+    n = body.n
+    gravity = np.array([*body.gravity_m_s2, 0.0, 0.0, 0.0])
+    base = ca.SX.eye(4)
+    still = ca.SX.zeros(6)
+    parts = {}
+    for label, keep_mass, keep_inertia in (("mass", True, False), ("inertia", False, True)):
+        kd = KinDynComputations(_variant(body.text, keep_mass=keep_mass, keep_inertia=keep_inertia),
+                                list(body.joints), gravity=gravity)
+        M = kd.mass_matrix_fun()(base, q)[6:, 6:]
+        h = kd.bias_force_fun()(base, q, still, qd)[6:]
+        parts[label] = (M, h, kd)
+    kd_mass = parts["mass"][2]
+    g = kd_mass.gravity_term_fun()(base, q)[6:]
+    tool = kd_mass.forward_kinematics_fun(body.tool_frame)(base, q)[:3, 3]
+    assert parts["mass"][0].shape == (n, n)
+    return UrdfTerms(parts["mass"][0], parts["inertia"][0], parts["mass"][1], parts["inertia"][1],
+                     g, tool)
