@@ -1,7 +1,8 @@
 """The design spec (YAML, ``schema_version: 1``) as a tree of frozen pydantic models.
 
 A spec describes one design problem end to end: the robot (a planar serial arm
-of revolute links), its joint friction (LuGre with the load-dependent Coulomb
+of revolute links, or a serial chain of revolute joints read from a URDF,
+:mod:`design.spec.urdf`), its joint friction (LuGre with the load-dependent Coulomb
 and static levels of eq 7), the computed-torque controller of eq 2 together
 with the model error the controller and observers carry, the disturbance
 observer of eq 14 with its low-velocity band, the overload detector of
