@@ -194,20 +194,11 @@ class ReducedUrdf:
         The actuated joints, base outwards.
     root_link:
         The link with no parent.
-    link_masses_kg:
-        Mass of each link that has one.
-    position_limits_rad:
-        ``(lower, upper)`` of each actuated joint (``(-inf, inf)`` for a continuous one).
-    speed_limits_rad_s:
-        The URDF's velocity limit of each actuated joint (``inf`` where none is given).
     """
 
     text: str
     joints: tuple[str, ...]
     root_link: str
-    link_masses_kg: Mapping[str, float]
-    position_limits_rad: tuple[tuple[float, float], ...]
-    speed_limits_rad_s: tuple[float, ...]
 
 
 def _parse(text: str) -> ET.Element:
@@ -376,7 +367,6 @@ def reduce_urdf(text: str, joints: Sequence[str], locked: Mapping[str, float],
         inertial = el.find("inertial")
         if inertial is not None and masses[str(name)] > 0:
             link.append(_clean_inertial(inertial))
-    lower, upper, speed = [], [], []
     for name, j in parsed.items():
         kind, xyz, rpy = j.type, j.xyz, j.rpy
         if name in locked:
@@ -401,32 +391,11 @@ def reduce_urdf(text: str, joints: Sequence[str], locked: Mapping[str, float],
             attrs.setdefault("effort", "0")
             attrs.setdefault("velocity", "0")
             ET.SubElement(el, "limit", attrs)
-    for name in joints:
-        limit = parsed[name].element.find("limit")
-        lo = _attr_float(limit, "lower", -math.inf) if parsed[name].type == "revolute" else -math.inf
-        hi = _attr_float(limit, "upper", math.inf) if parsed[name].type == "revolute" else math.inf
-        lower.append(lo)
-        upper.append(hi)
-        v = _attr_float(limit, "velocity", math.inf)
-        speed.append(v if v > 0 else math.inf)
     return ReducedUrdf(
         text=ET.tostring(reduced, encoding="unicode"),
         joints=tuple(joints),
         root_link=roots[0],
-        link_masses_kg={k: v for k, v in masses.items() if v > 0},
-        position_limits_rad=tuple(zip(lower, upper, strict=True)),
-        speed_limits_rad_s=tuple(speed),
     ), []
-
-
-def _attr_float(element: ET.Element | None, key: str, default: float) -> float:
-    if element is None or element.get(key) is None:
-        return default
-    try:
-        value = float(element.get(key, ""))
-    except ValueError:
-        return default
-    return value if math.isfinite(value) else default
 
 
 def _clean_inertial(inertial: ET.Element) -> ET.Element:

@@ -9,6 +9,7 @@ symbols of the URDF's own mass matrix as a second route to ``C q'``.
 from __future__ import annotations
 
 import copy
+import dataclasses
 import importlib.metadata
 import json
 from collections.abc import Sequence
@@ -205,8 +206,8 @@ def test_planar_arm_written_as_urdf_gives_the_closed_form_model(example, tmp_pat
     step_b = ArmModel.parametric(true_parameters(urdf)).plant_sample_fun(1e-3, 4)
     pa, pb = true_parameters(closed), true_parameters(urdf)
     assert plant_parameter_names(pb)[:2] == ("mass_scale", "inertia_scale")
-    drawn_a = parameter_vector(type(pa)(**{**pa.__dict__, "mass_kg": pa.mass_kg * 0.9,
-                                           "inertia_kg_m2": pa.inertia_kg_m2 * 1.1}))
+    drawn_a = parameter_vector(dataclasses.replace(pa, mass_kg=pa.mass_kg * 0.9,
+                                                   inertia_kg_m2=pa.inertia_kg_m2 * 1.1))
     drawn_b = parameter_vector(with_parameter_vector(pb, np.concatenate(
         [[0.9, 1.1], parameter_vector(pb)[2:]])))
     x = np.concatenate([rng.uniform(-1, 1, 4), 1e-5 * rng.uniform(-1, 1, 2)])
