@@ -27,6 +27,11 @@ runtime
     Observer step time from Python (numpy runtime and the compiled export
     through ctypes) and in a C loop, on samples recorded from a closed-loop
     run.
+robots
+    URDF robots (``panda``, ``ur5``; needs the ``[robots]`` extra): the
+    workspace design's wall time against the number of joints (planar 2, 3,
+    4, 6 links, UR5, Panda; log-log slope), the Panda's compiled closed loop
+    and its 7-joint PI step from Python and in a C loop.
 
 Options: ``--only GROUP[,GROUP]``, ``--quick`` (fewer runs and repeats, for a
 smoke test; the targets still apply), ``--out FILE``.
@@ -52,7 +57,7 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GROUPS = ("simulation", "campaign", "synthesis", "runtime")
+GROUPS = ("simulation", "campaign", "synthesis", "runtime", "robots")
 
 
 # ---------------------------------------------------------------- rows
@@ -505,11 +510,169 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
+# ---------------------------------------------------------------- robots
+def _planar_workspace_spec(links: int):
+    """planar-3dof widened to ``links`` links (the third link repeated), designed over its
+    workspace up to 0.5 rad/s per joint."""
+    from design.spec import load_spec, spec_from_mapping
+
+    m = load_spec(example="planar-3dof").to_mapping()
+
+    def widen(values: list) -> list:
+        return [values[min(i, len(values) - 1)] for i in range(links)]
+
+    m["robot"]["links"] = widen(m["robot"]["links"])
+    m["friction"]["joints"] = widen(m["friction"]["joints"])
+    for gains in m["controller"]["gains"].values():
+        if gains is not None:
+            for key in gains:
+                gains[key] = widen(gains[key])
+    m["observers"]["dob"]["kd_rad_s"] = widen(m["observers"]["dob"]["kd_rad_s"])
+    for key in ("enter_rad_s", "exit_rad_s"):
+        m["observers"]["band"][key] = widen(m["observers"]["band"][key])
+    thr = m["detector"]["threshold"]
+    for key in ("tau_Lmax_Nm", "base_Nm"):
+        if key in thr:
+            thr[key] = widen(thr[key])
+    for key in ("nominal_Nm", "noise_std_Nm"):
+        m["simulation"]["loads"][key] = widen(m["simulation"]["loads"][key])
+    m["simulation"]["trajectory"]["joints"] = widen(m["simulation"]["trajectory"]["joints"])
+    m["simulation"]["scenarios"] = [{"name": "healthy", "description": "no fault", "faults": []}]
+    m.pop("campaign", None)
+    sch = m["scheduling"]
+    sch["structure"] = "workspace"
+    sch["configuration"] = []
+    # 0.5 rad/s: at 1.5 rad/s the six-link chain's coordinates
+    # turn at up to 111 1/s, more than the pole region admits (infeasible, diagnosed), and
+    # at 0.6 rad/s one sample of that turning does not contract (failed verification).
+    top = 0.5
+    sch["uncertified_trajectory"] = "warning"  # the references reach 1 rad/s; only design time counts
+    sch["speed"] = [{"joint": j + 1, "breakpoints_rad_s": [m["observers"]["band"]["enter_rad_s"][j], top]}
+                    for j in range(links)]
+    sch["max_acceleration_rad_s2"] = widen(sch["max_acceleration_rad_s2"])
+    m["name"] = f"planar-{links}link-workspace"
+    return spec_from_mapping(m)
+
+
+def bench_robots(quick: bool) -> list[dict[str, Any]]:
+    """URDF robots: workspace design time against n, the Panda's compiled loop and PI step."""
+    from design.assembly.monitors import build_monitors
+    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+    from design.codegen.c_export import observer_sources
+    from design.model.native import compile_library
+    from design.spec import load_spec
+    from design.synthesis.export import gains_record
+    from design.synthesis.solve import synthesize
+    from design.synthesis.workspace import build_workspace_data
+    from observers import ControllerSample
+    from observers.native import NativeMonitor
+    from sim.recording import SAMPLE_FIELDS
+
+    g = "robots"
+    cases = [(f"planar {k}-link", lambda k=k: _planar_workspace_spec(k)) for k in (2, 3, 4, 6)]
+    cases += [("UR5", lambda: load_spec(example="ur5")), ("Panda", lambda: load_spec(example="panda"))]
+    rows, sizes, walls, results = [], [], [], {}
+    for label, make in cases:
+        spec = make()
+        wall = []
+        for _ in range(1 if quick else 3):
+            t0 = time.perf_counter()
+            result = synthesize(spec)
+            wall.append(time.perf_counter() - t0)
+        if not result.feasible:
+            raise RuntimeError(f"{label}: the workspace design did not verify")
+        d = result.cells[0]
+        sizes.append(spec.n_joints)
+        walls.append(statistics.median(wall))
+        results[label] = (spec, result)
+        rows.append(row(g, f"{label} workspace design + verification ({spec.n_joints} joints)", "s",
+                        wall, target=60.0 if label == "Panda" else None,
+                        note=f"1 LMI problem of {3 * spec.n_joints} states; turning-rate bound "
+                             f"{d.polytope.rate_bound:.1f} 1/s (largest sampled "
+                             f"{d.verification['turning_rate_sampled_max_1_s']:.1f}); verified"))
+    slope = float(np.polyfit(np.log(sizes), np.log(walls), 1)[0])
+    rows.append(row(g, "workspace design wall time vs joints, log-log slope", "-", slope,
+                    note="joints " + ", ".join(f"{n}: {w:.1f} s" for n, w in zip(sizes, walls,
+                                                                                  strict=True))
+                         + " (polynomial: a slope, not an exponent per joint)"))
+
+    spec, result = results["Panda"]
+    n = spec.n_joints
+    gains = json.loads(json.dumps(gains_record(result)))
+    models = build_numeric_models(spec)
+    loop = build_compiled_loop(spec, gains)
+    if loop is None:
+        raise RuntimeError("no C compiler: the compiled loop is not available")
+    ctrl = build_controller(spec, "pd", models.terms)
+    scen = _scenario(spec, "overload-each-joint")
+    compiled = []
+    run = None
+    for _ in range(3 if quick else 7):
+        t0 = time.perf_counter()
+        run = loop.run(scen, (ctrl.kp, ctrl.kd, None))
+        compiled.append(time.perf_counter() - t0)
+    duration = spec.simulation.duration_s
+    rows.append(row(g, "Panda closed loop, compiled (plant+PD+DOB+PI), real-time factor", "x",
+                    [duration / w for w in compiled], target=100, sense="min",
+                    note=f"{duration:g} s overload-each-joint run, one core; wall "
+                         f"{statistics.median(compiled) * 1e3:.0f} ms"))
+
+    # PI step on the run's own states: the samples a controller would hand over.
+    assert run is not None
+    steps = run.q.shape[0]
+    sources = observer_sources(gains)
+    lib = compile_library(sources, "lw_bench_panda")
+    _, numpy_pi = build_monitors(spec, gains)
+    native = NativeMonitor(str(lib), "pi", n)
+    sample = ControllerSample(n)
+    ws = build_workspace_data(spec)
+    H, _ = ws.inertia_and_turning(np.ascontiguousarray(run.q))
+    rng = np.random.default_rng(0)
+    U = rng.standard_normal((steps, n))
+    clock = time.perf_counter_ns
+    times = {"numpy": [], "c": []}
+    for _ in range(3 if quick else 5):
+        for key, mon in (("numpy", numpy_pi), ("c", native)):
+            mon.reset()
+            total = 0
+            for k in range(0, steps, 4):
+                sample.q = run.q[k]
+                sample.qdot = run.qd[k]
+                sample.u = U[k]
+                sample.inertia = H[k]
+                t0 = clock()
+                mon.step(sample)
+                total += clock() - t0
+            times[key].append(total * 1e-3 / len(range(0, steps, 4)))
+    rows.append(row(g, "Panda PI step from Python, compiled export (ctypes)", "us", times["c"],
+                    target=3.0, note="whole monitor: estimator, threshold, detector; 7 joints"))
+    rows.append(row(g, "Panda PI step from Python, numpy runtime", "us", times["numpy"],
+                    note=f"{statistics.median(times['numpy']) / statistics.median(times['c']):.1f}x "
+                         "the compiled step"))
+    driver = (HERE / "observer_step.c").read_text()
+    bench_lib = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
+                                                "lw_bench_panda_step")))
+    fn = bench_lib.lw_bench_steps
+    fn.restype = ctypes.c_int
+    fields = {"q": run.q, "qdot": run.qd, "u": U, "inertia": H.reshape(steps, n * n)}
+    arrays = [np.ascontiguousarray(fields.get(f, np.zeros((steps, n)))) for f in SAMPLE_FIELDS]
+    reps = 11 if quick else 41
+    ns = np.zeros(reps)
+    checksum = np.zeros(reps)
+    ptr = ctypes.POINTER(ctypes.c_double)
+    fn(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(reps),
+       *[a.ctypes.data_as(ptr) for a in arrays], ns.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
+    rows.append(row(g, "Panda PI step in a C loop", "ns", list(ns), target=150.0,
+                    note=f"{steps} samples of the run per repeat; 7 joints (H^-1 by LU, one gain "
+                         "packed to its non-zero entries)"))
+    return rows
+
+
 # ---------------------------------------------------------------- driver
 def _run_group(name: str, quick: bool, part: Path) -> None:
     _limit_threads()
     fn = {"simulation": bench_simulation, "campaign": bench_campaign,
-          "synthesis": bench_synthesis, "runtime": bench_runtime}[name]
+          "synthesis": bench_synthesis, "runtime": bench_runtime, "robots": bench_robots}[name]
     t0 = time.perf_counter()
     rows = fn(quick)
     part.write_text(json.dumps({"rows": rows, "wall_time_s": time.perf_counter() - t0}))

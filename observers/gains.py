@@ -9,7 +9,8 @@ runs it:
   what was expected in every message);
 * **the partition**: strictly increasing, finite breakpoints; sizes that the
   runtime and the C export can hold;
-* **coverage**: every cell of the partition appears exactly once, either
+* **coverage**: every cell of the partition (one for ``structure:
+  workspace``, whose gain serves every state) appears exactly once, either
   with a gain (``cells``) or as a cell without one (``uncertified``) -- a
   removed or duplicated cell is refused, not silently run on a neighbour's
   gain or held;
@@ -118,6 +119,7 @@ class VerifiedGains:
     config_breakpoints: tuple[tuple[float, ...], ...]
     speed_breakpoints: tuple[tuple[float, ...], ...]
     hysteresis: float
+    structure: str  # "cells" (one gain per cell) or "workspace" (one gain everywhere)
     threshold: dict[str, Any]
     release_ratio: float
     persistence_samples: int
@@ -263,10 +265,17 @@ def verify_gains(data: Any) -> VerifiedGains:
                      0.0, 10.0)
 
     part = r.get(data, "", "partition")
+    structure = part.get("structure", "cells") if isinstance(part, dict) else "cells"
+    if structure not in ("cells", "workspace"):
+        raise r.fail("partition.structure", structure, "'cells' or 'workspace'")
+    workspace = structure == "workspace"
     config_axes = r.get(part, "partition", "configuration")
     speed_axes = r.get(part, "partition", "speed")
-    if not isinstance(config_axes, list) or len(config_axes) != n - 1:
-        raise r.fail("partition.configuration", config_axes, f"a list of {n - 1} axes (joints 2..n)")
+    config_count = 0 if workspace else n - 1
+    if not isinstance(config_axes, list) or len(config_axes) != config_count:
+        raise r.fail("partition.configuration", config_axes,
+                     "an empty list (structure: workspace)" if workspace
+                     else f"a list of {n - 1} axes (joints 2..n)")
     if not isinstance(speed_axes, list) or len(speed_axes) != n:
         raise r.fail("partition.speed", speed_axes, f"a list of {n} axes")
     config_bp, speed_bp = [], []
@@ -283,6 +292,9 @@ def verify_gains(data: Any) -> VerifiedGains:
             raise r.fail(f"{path}.joint", axis.get("joint"), str(j + 1))
         speed_bp.append(r.axis(r.get(axis, path, "breakpoints_rad_s"), f"{path}.breakpoints_rad_s",
                                0.0, 1e4))
+        if workspace and len(speed_bp[-1]) != 2:
+            raise r.fail(f"{path}.breakpoints_rad_s", list(speed_bp[-1]),
+                         "two speeds, [band enter, top] (structure: workspace)")
     hysteresis = r.number(r.get(part, "partition", "hysteresis"), "partition.hysteresis", 0.0, 0.5,
                           hi_open=True)
     config_counts = [len(bp) - 1 for bp in config_bp]
@@ -291,7 +303,8 @@ def verify_gains(data: Any) -> VerifiedGains:
     if lookup > MAX_LOOKUP_ENTRIES:
         raise r.fail("partition", f"{lookup} lookup entries",
                      f"at most {MAX_LOOKUP_ENTRIES} (fewer breakpoints)")
-    expected_cells = cell_keys(n, config_counts, speed_counts)
+    # A workspace design has one cell, for every pattern of observable joints and sign.
+    expected_cells = 1 if workspace else cell_keys(n, config_counts, speed_counts)
 
     det = r.get(data, "", "detector")
     thr = r.get(det, "detector", "threshold")
@@ -335,6 +348,9 @@ def verify_gains(data: Any) -> VerifiedGains:
     for c, rec in enumerate(records):
         path = f"cells[{c}]"
         key = _cell_key(r, rec, path, n, config_counts, speed_counts)
+        if workspace and key != (tuple(range(n)), (), ((1, 0),) * n):
+            raise r.fail(path, _key_text(key), "the one cell of a workspace design: every joint "
+                         "observable, sign +, interval 0")
         if key in seen:
             raise r.fail(f"{path}", _key_text(key), f"a cell not already given by {seen[key]}")
         seen[key] = path
@@ -386,7 +402,8 @@ def verify_gains(data: Any) -> VerifiedGains:
         spec_name=name, spec_sha256=digest, sample_time_s=ts, n=n, F_CL=F_CL, F_SCL=F_SCL,
         qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, band_enter_rad_s=enter,
         band_exit_rad_s=exit_, band_exit_dwell_s=dwell, config_breakpoints=tuple(config_bp),
-        speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, threshold=threshold,
+        speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, structure=structure,
+        threshold=threshold,
         release_ratio=release, persistence_samples=persistence, collision_window_samples=window,
         envelope_filter_rate_rad_s=rate, cells=tuple(cells), uncertified=tuple(uncertified),
     )
@@ -403,8 +420,9 @@ def _cell_key(r: _Reader, rec: Any, path: str, n: int, config_counts: list[int],
             or obs != sorted(set(obs))):
         raise r.fail(f"{path}.observable", obs, f"increasing joint numbers in 1..{n}")
     config = r.get(rec, path, "config_index")
-    if not isinstance(config, list) or len(config) != n - 1:
-        raise r.fail(f"{path}.config_index", config, f"a list of {n - 1} interval indices")
+    if not isinstance(config, list) or len(config) != len(config_counts):
+        raise r.fail(f"{path}.config_index", config,
+                     f"a list of {len(config_counts)} interval indices")
     config_key = tuple(r.integer(i, f"{path}.config_index[{a}]", 0, config_counts[a] - 1)
                        for a, i in enumerate(config))
     speed = r.get(rec, path, "speed")

@@ -191,6 +191,10 @@ class PIObserver:
         self.spec_sha256 = table.spec_sha256
         self._cells: dict[tuple[Any, ...], _Cell] = {c.key: _Cell(c) for c in table.cells}
         self._lookup = self._cell_codes()
+        # A workspace design's one gain serves every state (None if it is not certified).
+        self._workspace = table.structure == "workspace"
+        self._everywhere = next(iter(self._cells.values()), None)
+        self._top_speed = [bp[-1] for bp in table.speed_breakpoints]
         self._q_ref = [0.0] * n  # the last measured positions
         self._dq = [0.0] * n  # q_hat - q_ref
         self.v_hat = np.zeros(n)
@@ -283,6 +287,10 @@ class PIObserver:
         only when the value left them.  The intervals found are packed into
         the code of :meth:`_cell_codes`.
         """
+        if self._workspace:
+            # In range: every speed up to its top (the position ranges are the robot's).
+            self.in_range = all(abs(v) <= top for v, top in zip(qdot, self._top_speed, strict=True))
+            return self._everywhere
         in_range = True
         code = 0
         config_idx = self._config_idx

@@ -62,12 +62,17 @@ class RampFault:
 
 @dataclass(frozen=True, slots=True)
 class CollisionFault:
-    """End-effector force ``force_N`` (base frame: 2 entries in the plane, 3 in space) on ``[start_s, end_s)``."""
+    """Contact force ``force_N`` (base frame: 2 entries in the plane, 3 in space) on ``[start_s, end_s)``.
+
+    ``site`` is the index of the contact point among the plant's (0: the end
+    effector); the force signal holds ``len(force_N)`` entries per site.
+    """
 
     start_s: float
     end_s: float
     force_N: tuple[float, ...]
     kind: str = "collision"
+    site: int = 0
 
 
 Fault = StepFault | RampFault | CollisionFault
@@ -90,10 +95,15 @@ def load_multiplier(faults: tuple[Fault, ...], t: FloatArray, n: int) -> FloatAr
 
 
 def end_effector_force(faults: tuple[Fault, ...], t: FloatArray, dim: int = 2) -> FloatArray:
-    """Total collision force at times ``t``, shape ``(len(t), dim)``."""
+    """Total contact forces at times ``t``, shape ``(len(t), dim)``: each site's entries in turn."""
     out = np.zeros((t.size, dim))
     for f in faults:
         if isinstance(f, CollisionFault):
             active = (t >= f.start_s) & (t < f.end_s)
-            out[active] += np.asarray(f.force_N, dtype=float)
+            width = len(f.force_N)
+            start = f.site * width
+            if start + width > dim:
+                raise ValueError(f"collision at site {f.site}: the plant has {dim // width} contact "
+                                 "site(s)")
+            out[active, start : start + width] += np.asarray(f.force_N, dtype=float)
     return out

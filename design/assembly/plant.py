@@ -81,7 +81,7 @@ def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop
     tag = f"loadwatch_{spec.sha256[:12]}"
     functions = [ArmModel.parametric(truth).plant_sample_fun(ts, substeps),
                  ArmModel(model_parameters(spec)).controller_terms_fun()]
-    sources = {f"{tag}.c": casadi_source(functions, tag), "closed_loop.c": closed_loop_source(spec.force_dim),
+    sources = {f"{tag}.c": casadi_source(functions, tag), "closed_loop.c": closed_loop_source(spec.force_entries),
                **observer_sources(gains, table)}
     try:
         lib = compile_library(sources, f"{tag}_loop")

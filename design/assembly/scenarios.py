@@ -14,14 +14,17 @@ from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 __all__ = ["build_scenario", "build_trajectory", "fault_object"]
 
 
-def fault_object(f: object) -> Fault:
+def fault_object(f: object, spec: DesignSpec | None = None) -> Fault:
     if isinstance(f, StepFaultSpec):
         return StepFault(joint=f.joint, start_s=f.start_s, end_s=f.end_s, magnitude=f.magnitude)
     if isinstance(f, RampFaultSpec):
         return RampFault(
             joint=f.joint, start_s=f.start_s, end_s=f.end_s, rise_s=f.rise_s, magnitude=f.magnitude
         )
-    return CollisionFault(start_s=f.start_s, end_s=f.end_s, force_N=tuple(f.force_N))  # type: ignore[attr-defined]
+    site = 0
+    if spec is not None and spec.contact_sites:
+        site = spec.contact_sites.index(spec.contact_site_of(f))  # type: ignore[arg-type]
+    return CollisionFault(start_s=f.start_s, end_s=f.end_s, force_N=tuple(f.force_N), site=site)  # type: ignore[attr-defined]
 
 
 def build_trajectory(spec: DesignSpec) -> PhaseTrajectory:
@@ -46,7 +49,7 @@ def build_scenario(spec: DesignSpec, scenario: ScenarioSpec) -> Scenario:
         load_noise_std_Nm=np.array(sim.loads.noise_std_Nm),
         position_noise_std_rad=sim.measurement_noise.position_std_rad,
         velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s,
-        faults=tuple(fault_object(f) for f in scenario.faults),
+        faults=tuple(fault_object(f, spec) for f in scenario.faults),
         seed=sim.seed,
-        force_dim=spec.force_dim,
+        force_dim=spec.force_entries,
     )

@@ -110,7 +110,9 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
     for a in range(len(counts) - 2, -1, -1):
         config_strides[a] = config_strides[a + 1] * counts[a + 1]
     pattern_stride = config_strides[0] * counts[0] if counts else speed_total
-    lookup = np.full(pattern_stride * (1 << n), -1, dtype=int)
+    workspace = part.get("structure", "cells") == "workspace"
+    # A workspace design's one gain serves every state: no lookup table.
+    lookup = np.full(1 if workspace else pattern_stride * (1 << n), -1, dtype=int)
     steps, indices = [], []
     for slot, cell in enumerate(gains["cells"]):
         key = sum(1 << (j - 1) for j in cell["observable"]) * pattern_stride
@@ -120,7 +122,7 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
             m = len(speed_axes[j]) - 1
             code = 1 + sp["index"] + (0 if sp["sign"] > 0 else m)
             key += code * speed_strides[j]
-        lookup[key] = slot
+        lookup[0 if workspace else key] = slot
         steps.append(np.asarray(cell["step_matrix"], dtype=float))
         indices.append(int(cell["index"]))
     if len(gains["cells"]) > 32767:
@@ -147,6 +149,12 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
             exp_cut.append("-1e308")  # it always does
         else:
             exp_cut.append(_c(math.log(f_cl / f_scl) - 60.0 * math.log(2.0)))
+    # lw_load_gain's arithmetic at |v| = floor: x = |v| * (-1/qs), then the cut.
+    floor_level = []
+    for f_cl, f_scl, inv, cut, speed in zip(lg["F_CL"], lg["F_SCL"], (-1.0 / qs).tolist(),
+                                            exp_cut, obs["schedule_floor_rad_s"], strict=True):
+        x = float(speed) * inv
+        floor_level.append(f_cl if x < float(cut) else f_cl + f_scl * math.exp(x))
     lookup_text = ",\n".join(
         "  " + ", ".join(str(int(v)) for v in lookup[i : i + 24]) for i in range(0, lookup.size, 24)
     )
@@ -185,6 +193,7 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "config_strides": ", ".join(str(s) for s in config_strides[: len(counts)]) or "0",
         "speed_strides": ", ".join(str(s) for s in speed_strides),
         "pattern_stride": pattern_stride,
+        "workspace": int(workspace),
         "lookup": lookup,
         "lookup_text": lookup_text,
         "cell_indices": ", ".join(str(i) for i in indices),
@@ -192,6 +201,7 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "step_cols": step_cols,
         "step_nnz": nnz,
         "exp_cut": ", ".join(exp_cut),
+        "floor_level": _list(floor_level),
         # The runtime's sample checks, so that C rejects exactly what numpy does.
         "sample_limit": _c(SAMPLE_LIMIT),
         "pivot_ratio": _c(PIVOT_RATIO),
@@ -219,10 +229,11 @@ def closed_loop_source(force_dim: int = 2) -> str:
 
     It links with CasADi's code for the plant and the controller's model terms
     and with :func:`observer_sources`; :class:`sim.fast.CompiledLoop` calls it.
-    ``force_dim`` is the number of end-effector force entries per sample.
+    ``force_dim`` is the number of contact-force entries per sample (2 in a
+    plane; 3 per contact site of a URDF robot).
     """
-    if force_dim not in (2, 3):
-        raise ValueError(f"force_dim: got {force_dim!r}; expected 2 or 3")
+    if not (isinstance(force_dim, int) and 2 <= force_dim <= 3 * 64):
+        raise ValueError(f"force_dim: got {force_dim!r}; expected 2 (a plane) or 3 per contact site")
     return _templates().get_template("closed_loop.c.j2").render(force_dim=int(force_dim))
 
 

@@ -133,7 +133,8 @@ def true_parameters(spec: DesignSpec) -> ArmParameters:
     robot = spec.robot
     if isinstance(robot, UrdfRobotSpec):
         rigid = dict(length_m=None, com_m=None, mass_kg=None, inertia_kg_m2=None,
-                     gravity_m_s2=arr(list(robot.gravity_m_s2)), body=urdf_body(robot),
+                     gravity_m_s2=arr(list(robot.gravity_m_s2)),
+                     body=urdf_body(robot, spec.contact_sites),
                      mass_scale=np.ones(1), inertia_scale=np.ones(1))
     else:
         links = robot.links
@@ -243,15 +244,21 @@ class ArmModel:
         """Eq 1's terms from the URDF, scaled by the mass and inertia factors (:mod:`design.model.urdf`)."""
         p = self.p
         assert p.body is not None and p.mass_scale is not None and p.inertia_scale is not None
-        self.force_dim = 3
         terms = urdf_terms(p.body, self.q, self.qd)
+        # 3 entries per contact site (the tool frame's origin first).
+        self.force_dim = int(terms.contact_positions.shape[0])
         a, b = _const(p.mass_scale)[0], _const(p.inertia_scale)[0]
         self.H = a * terms.H_mass + b * terms.H_inertia
+        if any(p.body.armature_kg_m2):
+            # Rotor inertia reflected through the gear: a constant diagonal term
+            # (no Coriolis part, the rotor spins about the joint axis).
+            self.H = self.H + ca.diag(ca.DM(list(p.body.armature_kg_m2)))
         self.g = a * terms.g_mass
         self.h = a * terms.h_mass + b * terms.h_inertia
         self.c = self.h - self.g
         self.end_effector = terms.tool_position
-        self.J = ca.jacobian(terms.tool_position, self.q)
+        # Stacked over the contact sites: J^T f = sum over sites of J_c^T f_c.
+        self.J = ca.jacobian(terms.contact_positions, self.q)
         self._C = None
 
     def _christoffel(self) -> ca.SX:
@@ -309,6 +316,14 @@ class ArmModel:
     def inertia_fun(self) -> ca.Function:
         """``H(q)``, eq 1."""
         return ca.Function("H", [self.q], [self.H], ["q"], ["H"])
+
+    def inertia_derivative_fun(self) -> ca.Function:
+        """``q -> (H, d vec(H)/dq)``: the mass matrix and its derivative (column-major ``vec``).
+
+        Row ``i + n j`` of the derivative is ``dH_ij/dq`` (AD of the same expression).
+        """
+        return ca.Function("inertia_derivative", [self.q], [self.H, ca.jacobian(ca.vec(self.H), self.q)],
+                           ["q"], ["H", "dH_dq"])
 
     def coriolis_fun(self) -> ca.Function:
         """``C(q, q')`` from the Christoffel symbols, so that ``H' - 2C`` is skew."""

@@ -42,7 +42,7 @@ import numpy as np
 if TYPE_CHECKING:
     from design.spec import UrdfRobotSpec
 
-__all__ = ["UrdfBody", "UrdfTerms", "urdf_body", "urdf_terms"]
+__all__ = ["UrdfBody", "UrdfTerms", "joint_position_limits", "urdf_body", "urdf_terms"]
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,9 @@ class UrdfBody:
     joints: tuple[str, ...]
     gravity_m_s2: tuple[float, float, float]
     tool_frame: str
+    armature_kg_m2: tuple[float, ...] = ()  # per actuated joint, added to H's diagonal
+    # Where contact forces act, (link, point in its frame); the tool frame's origin if empty.
+    contact_sites: tuple[tuple[str, tuple[float, float, float]], ...] = ()
 
     @property
     def n(self) -> int:
@@ -60,13 +63,33 @@ class UrdfBody:
         return len(self.joints)
 
 
-def urdf_body(robot: UrdfRobotSpec) -> UrdfBody:
-    """The :class:`UrdfBody` of a validated ``robot.kind: urdf`` section."""
+def urdf_body(robot: UrdfRobotSpec,
+              contact_sites: tuple[tuple[str, tuple[float, float, float]], ...] = ()) -> UrdfBody:
+    """The :class:`UrdfBody` of a validated ``robot.kind: urdf`` section and its contact sites."""
     reduced, problems = robot.reduced()
     if reduced is None:  # a validated spec has none; kept for direct callers
         raise ValueError("; ".join(f"{p.path}: {p.expected}" for p in problems))
+    armature = robot.armature_kg_m2 or [0.0] * len(reduced.joints)
     return UrdfBody(reduced.text, reduced.joints, tuple(float(g) for g in robot.gravity_m_s2),  # type: ignore[arg-type]
-                    robot.tool_frame)
+                    robot.tool_frame, tuple(float(a) for a in armature), tuple(contact_sites))
+
+
+def joint_position_limits(body: UrdfBody) -> tuple[np.ndarray, np.ndarray]:
+    """``(lower, upper)`` of each actuated joint (rad) from the URDF's ``<limit>``; ``+-pi``
+    for a continuous joint, a revolute one without limits or one that turns fully."""
+    root = ET.fromstring(body.text)
+    found = {j.get("name"): j for j in root.iter("joint")}
+    lo, hi = np.full(body.n, -np.pi), np.full(body.n, np.pi)
+    for i, name in enumerate(body.joints):
+        joint = found[name]
+        limit = joint.find("limit")
+        if joint.get("type") == "revolute" and limit is not None:
+            lower, upper = float(limit.get("lower", "nan")), float(limit.get("upper", "nan"))
+            # A range of a full turn or more covers every configuration (H is
+            # periodic in each angle): +-pi then.
+            if np.isfinite(lower) and np.isfinite(upper) and 0 < upper - lower < 2 * np.pi:
+                lo[i], hi[i] = lower, upper
+    return lo, hi
 
 
 def _variant(text: str, *, keep_mass: bool, keep_inertia: bool) -> str:
@@ -92,6 +115,7 @@ class UrdfTerms:
     h_inertia: ca.SX  # C q' of the rotational inertias (they carry no weight)
     g_mass: ca.SX
     tool_position: ca.SX  # (3,) in the base frame
+    contact_positions: ca.SX  # (3 x sites,) each contact site's point in the base frame
 
 
 def urdf_terms(body: UrdfBody, q: ca.SX, qd: ca.SX) -> UrdfTerms:
@@ -116,6 +140,10 @@ def urdf_terms(body: UrdfBody, q: ca.SX, qd: ca.SX) -> UrdfTerms:
     kd_mass = parts["mass"][2]
     g = kd_mass.gravity_term_fun()(base, q)[6:]
     tool = kd_mass.forward_kinematics_fun(body.tool_frame)(base, q)[:3, 3]
+    points = []
+    for link, point in body.contact_sites or ((body.tool_frame, (0.0, 0.0, 0.0)),):
+        T = kd_mass.forward_kinematics_fun(link)(base, q)
+        points.append(T[:3, :3] @ ca.DM(list(point)) + T[:3, 3])
     assert parts["mass"][0].shape == (n, n)
     return UrdfTerms(parts["mass"][0], parts["inertia"][0], parts["mass"][1], parts["inertia"][1],
-                     g, tool)
+                     g, tool, ca.vertcat(*points))

@@ -24,6 +24,11 @@ _CONTROLLER_LABEL = {"pd": "high-gain PD", "pid": "PID"}
 _META = {"Software": None}  # no version string: same traces, same bytes
 
 
+def _below_title(fig: Any) -> None:
+    """``tight_layout`` leaving 0.4 in at the top for the figure title (tall figures overlap it)."""
+    fig.tight_layout(rect=(0.0, 0.0, 1.0, 1.0 - 0.4 / fig.get_figheight()))
+
+
 def _save(fig: Any, target: Path | Any) -> None:
     """Write a PNG to a path or a binary file object, with fixed metadata."""
     if isinstance(target, Path):
@@ -58,7 +63,7 @@ def trajectory_figure(trace: Mapping[str, Any], path: Path, title: str) -> None:
             ax.legend(loc="upper right", fontsize=8)
     axes[-1, 0].set_xlabel("time (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _below_title(fig)
     _save(fig, path)
 
 
@@ -103,7 +108,7 @@ def loads_figure(
                     ax.legend(loc="upper left", fontsize=7, ncol=2)
         axes[-1, c].set_xlabel("time (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _below_title(fig)
     _save(fig, path)
 
 
@@ -128,5 +133,5 @@ def tracking_figure(traces: Mapping[str, Mapping[str, Any]], path: Path, title: 
                 ax.set_title(_CONTROLLER_LABEL.get(name, name), fontsize=10)
         axes[-1, c].set_xlabel("time (s)")
     fig.suptitle(title, fontsize=10)
-    fig.tight_layout()
+    _below_title(fig)
     _save(fig, path)

@@ -419,9 +419,10 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             figures.append(Figure(key, caption, png))
 
     if design is not None:
-        add("partition", "Cells of the partition with all joints observable, coloured by the "
-            "certified objective (load-estimate error bound); red crosses mark cells without a "
-            "verified gain.", partition_map(design))
+        if "workspace" not in design:  # one gain for every state: no partition to draw
+            add("partition", "Cells of the partition with all joints observable, coloured by the "
+                "certified objective (load-estimate error bound); red crosses mark cells without "
+                "a verified gain.", partition_map(design))
         add("poles", "Error-dynamics poles of every verified cell, with the pole disk and the "
             "decay rate the LMIs impose.", poles_figure(design))
     if sim is not None:

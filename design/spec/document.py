@@ -35,6 +35,7 @@ from pydantic import (
     TypeAdapter,
     ValidationError,
     ValidationInfo,
+    model_serializer,
     model_validator,
 )
 
@@ -155,6 +156,9 @@ class UrdfRobotSpec(_Rules):
     locked_joints: tuple[LockedJoint, ...] = ()
     gravity_m_s2: Vector(unit="m/s^2", ge=-100, le=100, length=3, doc="gravity in the base frame")
     tool_frame: Text(max_length=256, doc="URDF link where end-effector forces act")
+    armature_kg_m2: Vector(unit="kg m^2", ge=0, le=1e3,
+                           doc="reflected rotor inertia per actuated joint (gear ratio^2 x "
+                               "rotor inertia), added to H's diagonal; a URDF carries none") | None = None
     document: Text(max_length=MAX_URDF_BYTES, doc="the URDF's text, filled in when the spec is "
                    "read (give it only to pin the exact document)") | None = None
 
@@ -188,6 +192,9 @@ class UrdfRobotSpec(_Rules):
         for i, name in enumerate(self.joints):
             if name in self.joints[:i]:
                 out.add(f"joints[{i}]", name, "each joint listed once")
+        if self.armature_kg_m2 is not None and len(self.armature_kg_m2) != len(self.joints):
+            out.add("armature_kg_m2", list(self.armature_kg_m2),
+                    f"one entry per actuated joint ({len(self.joints)})")
 
     def reduced(self) -> tuple[ReducedUrdf | None, list[UrdfProblem]]:
         """The URDF reduced to the chain (:func:`design.spec.urdf.reduce_urdf`)."""
@@ -442,13 +449,30 @@ class RampFault(_Interval):
 
 
 class CollisionFault(_Interval):
-    """A force at the end effector, entering the joints as J(q)^T f."""
+    """A force at a contact point, entering the joints as J_c(q)^T f.
+
+    The point is the end effector unless ``link`` (and ``point_m`` in that
+    link's frame) name another one on a URDF robot.
+    """
 
     kind: Choice("collision")
     start_s: Number(unit="s", ge=0, le=1e5)
     end_s: Number(unit="s", gt=0, le=1e5)
     force_N: Vector(unit="N", ge=-1e6, le=1e6, min_length=2, max_length=3,
                     doc="in the base frame: (f_x, f_y) for a planar arm, (f_x, f_y, f_z) for a URDF robot")
+    link: Text(max_length=256, doc="URDF link the force acts on (default: robot.tool_frame); "
+                                   "URDF robots only") | None = None
+    point_m: Vector(unit="m", ge=-100, le=100, length=3,
+                    doc="contact point in the link's frame (default: its origin)") | None = None
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        """``link`` and ``point_m`` are written only when given: older specs keep their hash."""
+        data = handler(self)
+        for key in ("link", "point_m"):
+            if data.get(key) is None:
+                data.pop(key, None)
+        return data
 
 
 Fault = Annotated[StepFault | RampFault | CollisionFault, Field(discriminator="kind")]
@@ -509,9 +533,19 @@ class SchedulingSpec(Section):
 
     The PI observer's gains are scheduled over cells (section 3.1: "partitioning
     the state space corresponding to H and F_L").  Speeds below the first
-    breakpoint are the low-velocity band, excluded from synthesis.
+    breakpoint are the low-velocity band, excluded from synthesis.  With
+    ``structure: workspace`` there is one cell: one gain in torque
+    coordinates for every configuration and every speed up to the last
+    breakpoint (:mod:`design.synthesis.workspace`).
     """
 
+    structure: Choice(
+        "cells", "workspace",
+        doc="cells: one gain per box of (q_2..q_n, speeds), H affine in cosines (planar "
+            "chains); workspace: one gain in torque coordinates for every configuration and "
+            "speed up to the last breakpoint, certified by bounds on H over the whole "
+            "workspace (any serial chain with armature; cost polynomial in the joints)",
+    ) = "cells"
     configuration: tuple[ConfigurationAxis, ...]
     speed: tuple[SpeedAxis, ...] = Field(min_length=1)
     max_acceleration_rad_s2: Vector(unit="rad/s^2", ge=0, le=1e4)
@@ -521,6 +555,14 @@ class SchedulingSpec(Section):
         doc="a reference trajectory that leaves the scheduled range (where no gain is "
             "certified): refused, or accepted with a warning",
     ) = "error"
+
+    @model_serializer(mode="wrap")
+    def _dump(self, handler: Any) -> dict[str, Any]:
+        """``structure`` is written only when it is not the default: older specs keep their hash."""
+        data = handler(self)
+        if data.get("structure") == "cells":
+            data.pop("structure")
+        return data
 
 
 class ModelErrorBounds(Section):
@@ -709,6 +751,37 @@ class DesignSpec(Section):
         return 3 if isinstance(self.robot, UrdfRobotSpec) else 2
 
     @property
+    def contact_sites(self) -> tuple[tuple[str, tuple[float, float, float]], ...]:
+        """Where collision forces act on a URDF robot: ``(link, point in its frame)``.
+
+        The tool frame's origin comes first (the campaign's collisions act
+        there), then every other point a scenario names, in order of first
+        appearance.  Empty for a planar arm (its end effector only).
+        """
+        robot = self.robot
+        if not isinstance(robot, UrdfRobotSpec):
+            return ()
+        sites = [(robot.tool_frame, (0.0, 0.0, 0.0))]
+        for scenario in self.simulation.scenarios:
+            for fault in scenario.faults:
+                if isinstance(fault, CollisionFault):
+                    site = self.contact_site_of(fault)
+                    if site not in sites:
+                        sites.append(site)
+        return tuple(sites)
+
+    def contact_site_of(self, fault: CollisionFault) -> tuple[str, tuple[float, float, float]]:
+        """``(link, point)`` of a collision fault (the tool frame's origin by default)."""
+        tool = self.robot.tool_frame if isinstance(self.robot, UrdfRobotSpec) else ""
+        point = tuple(float(x) for x in (fault.point_m or (0.0, 0.0, 0.0)))
+        return (fault.link or tool, point)  # type: ignore[return-value]
+
+    @property
+    def force_entries(self) -> int:
+        """Force entries per sample: :attr:`force_dim` per contact site."""
+        return self.force_dim * max(1, len(self.contact_sites))
+
+    @property
     def joints_path(self) -> str:
         """Where the spec gives its joints (for messages about per-joint lists)."""
         return "robot.joints" if isinstance(self.robot, UrdfRobotSpec) else "robot.links"
@@ -852,6 +925,27 @@ def _scenarios(spec: DesignSpec, out: _Found) -> None:
                 out.add(f"{fp}.force_N", list(fault.force_N),
                         f"{spec.force_dim} entries, a force in the base frame "
                         f"({'f_x, f_y, f_z: a URDF robot' if spec.force_dim == 3 else 'f_x, f_y: a planar arm'})")
+            if isinstance(fault, CollisionFault):
+                _check_contact(spec, fault, fp, out)
+
+
+def _check_contact(spec: DesignSpec, fault: CollisionFault, fp: str, out: _Found) -> None:
+    """A contact point off the end effector names a link of the URDF."""
+    robot = spec.robot
+    for key in ("link", "point_m"):
+        value = getattr(fault, key)
+        if value is not None and not isinstance(robot, UrdfRobotSpec):
+            out.add(f"{fp}.{key}", value if key == "link" else list(value),
+                    "no contact point for a planar arm (its collisions act at the end effector): "
+                    "a robot.kind: urdf section")
+    if fault.link is None or not isinstance(robot, UrdfRobotSpec):
+        return
+    reduced, _ = robot.reduced()
+    if reduced is not None and fault.link not in reduced.links:
+        near = [name for name in reduced.links if fault.link.lower() in name.lower()][:4]
+        out.add(f"{fp}.link", fault.link,
+                "a link of the URDF" + (f" (did you mean {', '.join(near)}?)" if near else
+                                        f" ({len(reduced.links)} links)"))
 
 
 def _scheduling(spec: DesignSpec, out: _Found) -> None:
@@ -905,11 +999,14 @@ def _check_scheduling(spec: DesignSpec, out: _Found) -> None:
         return
     n = spec.n_joints
     config_joints = [a.joint for a in sch.configuration]
-    if config_joints != list(range(2, n + 1)):
+    if sch.structure == "workspace":
+        _check_workspace(spec, out)
+    elif config_joints != list(range(2, n + 1)):
         out.add(
             "scheduling.configuration",
             [f"joint {j}" for j in config_joints],
-            f"one axis per joint 2..{n}, in order (H(q) depends on those angles)",
+            f"one axis per joint 2..{n}, in order (H(q) depends on those angles), or "
+            "scheduling.structure: workspace (no axes: bounds over every configuration)",
         )
     speed_joints = [a.joint for a in sch.speed]
     if speed_joints != list(range(1, n + 1)):
@@ -937,6 +1034,27 @@ def _check_scheduling(spec: DesignSpec, out: _Found) -> None:
     if sch.uncertified_trajectory == "error":
         for path, value, expected in uncertified_trajectory(spec):
             out.add(path, value, expected + " -- or set scheduling.uncertified_trajectory: warning")
+
+
+def _check_workspace(spec: DesignSpec, out: _Found) -> None:
+    """A workspace design: no configuration axes, one speed interval per joint up to a top speed."""
+    sch = spec.scheduling
+    assert sch is not None
+    if sch.configuration:
+        out.add("scheduling.configuration", [f"joint {a.joint}" for a in sch.configuration],
+                "no axes with structure: workspace (configuration enters through bounds over "
+                "every configuration)")
+    for i, axis in enumerate(sch.speed):
+        if len(axis.breakpoints_rad_s) != 2:
+            out.add(f"scheduling.speed[{i}].breakpoints_rad_s", list(axis.breakpoints_rad_s),
+                    "two speeds with structure: workspace, [band enter speed, top speed]: one "
+                    "gain covers every speed up to the top")
+        else:
+            exit_ = spec.observers.band.exit_rad_s
+            if i < len(exit_) and axis.breakpoints_rad_s[-1] < exit_[i]:
+                out.add(f"scheduling.speed[{i}].breakpoints_rad_s[1]", axis.breakpoints_rad_s[-1],
+                        f"a top speed >= the band's exit speed observers.band.exit_rad_s[{i}] = "
+                        f"{exit_[i]:g} rad/s (joints in the band move up to it)")
 
 
 def trajectory_extent(joint: JointTrajectorySpec, duration_s: float) -> dict[str, float]:

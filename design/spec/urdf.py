@@ -194,11 +194,14 @@ class ReducedUrdf:
         The actuated joints, base outwards.
     root_link:
         The link with no parent.
+    links:
+        Every link of the reduced document (where contact forces may act).
     """
 
     text: str
     joints: tuple[str, ...]
     root_link: str
+    links: tuple[str, ...] = ()  # every link of the reduced document
 
 
 def _parse(text: str) -> ET.Element:
@@ -395,6 +398,7 @@ def reduce_urdf(text: str, joints: Sequence[str], locked: Mapping[str, float],
         text=ET.tostring(reduced, encoding="unicode"),
         joints=tuple(joints),
         root_link=roots[0],
+        links=tuple(str(link.get("name")) for link in reduced.iter("link")),
     ), []
 
 

@@ -12,14 +12,14 @@ runtime executes.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 from scipy.linalg import expm
 
 from design.spec import DesignSpec
-from design.synthesis.lmi import LMIData, LMISolution, chain_matrices
+from design.synthesis.lmi import LMIData, LMISolution, chain_matrices, problem_for
 from design.synthesis.lpv import CellPolytope, LPVData
 from design.synthesis.partition import Cell, Partition
 
@@ -27,6 +27,7 @@ __all__ = [
     "CellDesign",
     "SynthesisResult",
     "cell_lmi_data",
+    "diagnose_infeasible",
     "discretise_chain",
     "scale_gain",
     "unobservable_diagnosis",
@@ -178,3 +179,53 @@ def unobservable_diagnosis(poly: CellPolytope) -> str:
                 "effect on the motion there (eq 8), so (A, C) is not observable"
             )
     return "; ".join(reasons)
+
+
+def diagnose_infeasible(spec: DesignSpec, d: CellDesign) -> str:
+    """Which constraint makes the cell infeasible.
+
+    The pole disk and the robust decay do not depend on the vertices (the
+    chain is the same in every cell): they are tried alone first.  If they
+    are feasible, each performance vertex is tried alone; a vertex that fails
+    alone is named with its parameters.  Otherwise the vertices together are
+    what fails.
+    """
+    assert spec.lmi is not None
+    formulation = spec.lmi.formulation
+    data = d.lmi
+    status = d.solution.status if d.solution is not None else "not solved"
+    # Decay and disk alone: zero noise and output.
+    bare = replace(
+        data,
+        noise_input=np.zeros_like(data.noise_input[:1]),
+        output=np.zeros_like(data.output[:1]),
+    )
+    sol = problem_for(bare, formulation).solve(bare)
+    if sol.status not in ("optimal", "optimal_inaccurate"):
+        return (
+            f"pole disk |s + r| < r and decay rate {spec.lmi.decay_rate_rad_s:g} rad/s cannot "
+            f"hold together with the cell's rate bound {d.polytope.rate_bound:.3g} 1/s "
+            f"(solver: {sol.status}); widen the disk or lower the decay rate"
+        )
+    bad = []
+    for v in range(len(data.noise_input)):
+        single = replace(data, noise_input=data.noise_input[v : v + 1], output=data.output[v : v + 1])
+        sv = problem_for(single, formulation).solve(single)
+        if sv.status not in ("optimal", "optimal_inaccurate"):
+            params = ", ".join(f"{name} {x:.4g}" for name, x in
+                               zip(d.polytope.parameter_names, d.polytope.vertex_params[v], strict=True))
+            bad.append(f"vertex {v} ({params}): {sv.status}")
+    if bad:
+        return "performance LMI infeasible at " + "; ".join(bad[:4]) + (
+            f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
+        )
+    if status == "solver_error":
+        return (
+            "the solver broke down numerically on the full cell although the pole region and "
+            "every vertex alone are feasible: the cell is near the edge of feasibility -- "
+            "widen the pole region or split the cell"
+        )
+    return (
+        f"the pole region and every vertex alone are feasible, but no common Lyapunov matrix "
+        f"covers all {len(data.noise_input)} vertices (solver: {status}): split the cell"
+    )

@@ -115,6 +115,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             "speed": [{"joint": j + 1, "breakpoints_rad_s": list(bp)}
                       for j, bp in enumerate(result.partition.speed_breakpoints)],
             "hysteresis": result.partition.hysteresis,
+            **({"structure": "workspace"} if _workspace(result) else {}),
         },
         "detector": settings["detector"],
         "solver": _solver_versions(),
@@ -123,9 +124,31 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
     }
 
 
+def _workspace(result: SynthesisResult) -> bool:
+    assert result.spec.scheduling is not None
+    return result.spec.scheduling.structure == "workspace"
+
+
 def _switching_certificates(result: SynthesisResult) -> list[dict[str, Any]]:
     """Which stability certificate holds where (the design record's statement)."""
     assert result.spec.lmi is not None
+    if _workspace(result):
+        return [
+            {
+                "cells": "every state of the covered set (design.json: workspace.covered_set)",
+                "certificate": "robust exponential stability in torque coordinates: one Lyapunov "
+                "matrix and one gain for every configuration, speed and set of observable joints, "
+                "with the decay rate kept while the coordinates turn at up to the rate bound "
+                "(||M' M^-1|| <= delta); the bounds are sampled over the joints' ranges and "
+                "checked again at fresh random states, not proven",
+            },
+            {
+                "cells": "a joint entering or leaving the low-velocity band",
+                "certificate": "none: its column of M changes from F_L,s to 1 (its load is held "
+                "and its friction estimated as a disturbance), a jump no common quadratic "
+                "function covers",
+            },
+        ]
     common = result.spec.lmi.lyapunov == "common"
     out = [
         {
@@ -160,6 +183,11 @@ _POLYTOPE_TEXT = {
     "adjugate": "H^-1 F_L = (1/det H) adj(H0 + cos(q2) H1) diag(F_L): multi-affine in "
     "(1/det H, cos q2, |F_L,i|); noise input and output map likewise in (1/det H, cos q2) "
     "and (cos q2, 1/|F_L,s,i|)",
+    "workspace": "one vertex over the whole covered set: the noise input enters as beta I, "
+    "beta >= ||H^-1 diag(nu)||; the turning rate as delta >= sum_a v_top,a ||H^-1 dH/dq_a||; "
+    "the output map through lambda >= ||H||: each 1.1 x its largest value over scrambled Sobol "
+    "points of the joints' position ranges (design.synthesis.workspace), checked again by the "
+    "verification at fresh random states",
     "norm_bounded": "H = H0 + sum_m cos(psi_m) H_m: the output map diag(1/F_L,s) H is "
     "multi-affine in (cos psi_m, 1/|F_L,s,i|); the noise input H^-1 diag(nu) enters as beta I, "
     "beta = 1.05 x the largest ||H^-1 diag(nu)||_2 on a 41-point grid per configuration angle "
@@ -175,20 +203,32 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
     for d in result.cells:
         rec = _cell_common(d)
         poly = d.polytope
+        if poly.parametrisation == "workspace":
+            polytope: dict[str, Any] = {
+                "parametrisation": poly.parametrisation,
+                "load_gain": [list(r) for r in poly.load_gain],
+                "scheduled_gain": [r[0] for r in poly.scheduled_gain],
+                "vertices": 1,
+                "noise_gain_bound": poly.noise_gain,
+                "model_error_level_Nm": poly.nu.tolist(),
+                **{k: v for k, v in d.scaling["workspace"].items() if k != "covered_set"},
+            }
+        else:
+            polytope = {
+                "parametrisation": poly.parametrisation,
+                "theta_inv_det_H": list(poly.theta),
+                "cosines": {name: list(r) for name, r in
+                            zip(result.lpv.cosine_names(), poly.cosines, strict=True)},
+                "load_gain": [list(r) for r in poly.load_gain],
+                "vertices": len(poly.vertex_params),
+                "noise_gain_bound": poly.noise_gain,
+                "model_error_level_Nm": poly.nu.tolist(),
+            }
         rec.update(
             {
                 "objective_Nm": d.objective,
                 "diagnosis": d.diagnosis,
-                "polytope": {
-                    "parametrisation": poly.parametrisation,
-                    "theta_inv_det_H": list(poly.theta),
-                    "cosines": {name: list(r) for name, r in
-                                zip(result.lpv.cosine_names(), poly.cosines, strict=True)},
-                    "load_gain": [list(r) for r in poly.load_gain],
-                    "vertices": len(poly.vertex_params),
-                    "noise_gain_bound": poly.noise_gain,
-                    "model_error_level_Nm": poly.nu.tolist(),
-                },
+                "polytope": polytope,
                 "solver": None if d.solution is None else {
                     "status": d.solution.status,
                     "iterations": d.solution.iterations,
@@ -229,7 +269,8 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
         },
         "model": {
             "n_joints": spec.n_joints,
-            "scheduling_variables": [f"q{j + 2}" for j in range(spec.n_joints - 1)]
+            "scheduling_variables": ([] if _workspace(result) else
+                                     [f"q{j + 2}" for j in range(spec.n_joints - 1)])
             + [f"qd{j + 1}" for j in range(spec.n_joints)],
             "A": "[[0, I, 0], [0, 0, -H(q)^-1 F_L(q')], [0, 0, 0]] (eq 11)",
             "torque_coordinates": "xi = (e_q, e_v, M e_tau~), M = H^-1 diag(F_L,s, 1_band), "
@@ -245,6 +286,9 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
             "all_verified": result.feasible,
         },
         "switching_certificates": _switching_certificates(result),
+        **({"workspace": {"structure": "workspace",
+                          "covered_set": result.cells[0].scaling["workspace"]["covered_set"]}}
+           if _workspace(result) else {}),
         "solver": _solver_versions(),
         "cells": cells,
         "footer": {"command": command, "wall_time_s": result.wall_time_s,

@@ -58,6 +58,7 @@ __all__ = [
     "LPVData",
     "build_lpv_data",
     "cell_polytope",
+    "healthy_load_bound",
     "noise_gain_bound",
 ]
 
@@ -175,8 +176,9 @@ def build_lpv_data(spec: DesignSpec) -> LPVData:
     except ValueError as exc:
         raise UsageError(
             f"{spec.name}: scheduling: {exc}; the cell-wise PI synthesis covers planar chains "
-            "(a URDF whose joints all turn about parallel axes). For this robot, leave out the "
-            "'scheduling' and 'lmi' sections to design and validate the disturbance observer alone"
+            "(a URDF whose joints all turn about parallel axes). For this robot, set "
+            "scheduling.structure: workspace (one gain certified over every configuration), or "
+            "leave out the 'scheduling' and 'lmi' sections to design the disturbance observer alone"
         ) from None
     return LPVData(spec.n_joints, H0, terms, model.cosine_terms(), params.F_CL, params.F_SCL,
                    params.qs, params, model)
@@ -360,7 +362,8 @@ def _in_polytope(point: np.ndarray, box: list[tuple[float, float]], vertex_param
     return bool(np.allclose(combo, actual, rtol=1e-8, atol=1e-12 * max(1.0, np.abs(actual).max())))
 
 
-def _healthy_load_bound(spec: DesignSpec) -> np.ndarray:
+def healthy_load_bound(spec: DesignSpec) -> np.ndarray:
+    """The largest healthy load per joint (Nm): the detector's threshold base."""
     thr = spec.detector.threshold
     return np.array(thr.tau_Lmax_Nm if isinstance(thr, ConstantThreshold) else thr.base_Nm)
 
@@ -574,7 +577,7 @@ def _model_error_level(spec: DesignSpec, lpv: LPVData, cell: Cell) -> np.ndarray
     p = lpv.params
     eps_h = max(b.inertia, b.mass)
     a_max = np.array(spec.scheduling.max_acceleration_rad_s2)
-    healthy = _healthy_load_bound(spec)
+    healthy = healthy_load_bound(spec)
     noise = np.array(spec.simulation.loads.noise_std_Nm)
     obs = list(cell.observable)
     config_sets = [np.linspace(lo, hi, 5) for lo, hi in _config_box(cell, lpv)]

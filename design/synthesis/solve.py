@@ -22,7 +22,6 @@ from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import replace
 from typing import Any
 
-import numpy as np
 from threadpoolctl import threadpool_limits
 
 from design.spec import DesignSpec, spec_from_mapping
@@ -30,6 +29,7 @@ from design.synthesis.cells import (
     CellDesign,
     SynthesisResult,
     cell_lmi_data,
+    diagnose_infeasible,
     discretise_chain,
     unobservable_diagnosis,
     unscale_gain,
@@ -39,6 +39,7 @@ from design.synthesis.lmi import LMIData, LMISolution, lmi_digest, problem_for
 from design.synthesis.lpv import LPVData, build_lpv_data, cell_polytope
 from design.synthesis.partition import Cell, Partition, build_partition
 from design.synthesis.verify import verify_cell
+from design.synthesis.workspace import synthesize_workspace
 from design.workers import exit_with_parent
 
 __all__ = ["diagnose_infeasible", "finish_cell", "synthesize"]
@@ -217,6 +218,8 @@ def synthesize(
     """
     if spec.scheduling is None or spec.lmi is None:
         raise ValueError("synthesis needs the spec's 'scheduling' and 'lmi' sections")
+    if spec.scheduling.structure == "workspace":
+        return synthesize_workspace(spec, progress=progress)
     start = time.perf_counter()
     lpv = build_lpv_data(spec)
     partition = build_partition(spec)
@@ -368,53 +371,3 @@ def _retry_with_larger_margin(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> 
     finish_cell(spec, lpv, d)
     note = f"re-solved with 10x margin after: {first}"
     d.diagnosis = note if not d.diagnosis else f"{note}; then: {d.diagnosis}"
-
-
-def diagnose_infeasible(spec: DesignSpec, d: CellDesign) -> str:
-    """Which constraint makes the cell infeasible.
-
-    The pole disk and the robust decay do not depend on the vertices (the
-    chain is the same in every cell): they are tried alone first.  If they
-    are feasible, each performance vertex is tried alone; a vertex that fails
-    alone is named with its parameters.  Otherwise the vertices together are
-    what fails.
-    """
-    assert spec.lmi is not None
-    formulation = spec.lmi.formulation
-    data = d.lmi
-    status = d.solution.status if d.solution is not None else "not solved"
-    # Decay and disk alone: zero noise and output.
-    bare = replace(
-        data,
-        noise_input=np.zeros_like(data.noise_input[:1]),
-        output=np.zeros_like(data.output[:1]),
-    )
-    sol = problem_for(bare, formulation).solve(bare)
-    if sol.status not in ("optimal", "optimal_inaccurate"):
-        return (
-            f"pole disk |s + r| < r and decay rate {spec.lmi.decay_rate_rad_s:g} rad/s cannot "
-            f"hold together with the cell's rate bound {d.polytope.rate_bound:.3g} 1/s "
-            f"(solver: {sol.status}); widen the disk or lower the decay rate"
-        )
-    bad = []
-    for v in range(len(data.noise_input)):
-        single = replace(data, noise_input=data.noise_input[v : v + 1], output=data.output[v : v + 1])
-        sv = problem_for(single, formulation).solve(single)
-        if sv.status not in ("optimal", "optimal_inaccurate"):
-            params = ", ".join(f"{name} {x:.4g}" for name, x in
-                               zip(d.polytope.parameter_names, d.polytope.vertex_params[v], strict=True))
-            bad.append(f"vertex {v} ({params}): {sv.status}")
-    if bad:
-        return "performance LMI infeasible at " + "; ".join(bad[:4]) + (
-            f" (+{len(bad) - 4} more)" if len(bad) > 4 else ""
-        )
-    if status == "solver_error":
-        return (
-            "the solver broke down numerically on the full cell although the pole region and "
-            "every vertex alone are feasible: the cell is near the edge of feasibility -- "
-            "widen the pole region or split the cell"
-        )
-    return (
-        f"the pole region and every vertex alone are feasible, but no common Lyapunov matrix "
-        f"covers all {len(data.noise_input)} vertices (solver: {status}): split the cell"
-    )

@@ -34,7 +34,8 @@ if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
     from design.synthesis.cells import CellDesign
     from design.synthesis.lpv import LPVData
 
-__all__ = ["p_norm", "rebuild_lmis", "spectral_radius", "verify_cell"]
+__all__ = ["certificate_checks", "discrete_checks", "p_norm", "rebuild_lmis", "spectral_radius",
+           "verify_cell"]
 
 RADIUS_LIMIT = 1.0 - 1e-9
 
@@ -134,6 +135,43 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
     return out
 
 
+def certificate_checks(d: CellDesign, formulation: str, failures: list[str]) -> dict[str, float]:
+    """Check 1 of the module docstring: the rebuilt LMIs; appends to ``failures``."""
+    margin = d.lmi.margin
+    lmis = rebuild_lmis(d, formulation)
+    for name in ("pole_disk", "robust_decay", "performance"):
+        if lmis[name] > -0.5 * margin:
+            failures.append(f"{name} LMI: largest eigenvalue {lmis[name]:.3e} > -margin/2")
+    if lmis["P_min_eig"] < 0.5 * margin:
+        failures.append(f"P not positive definite with margin (min eig {lmis['P_min_eig']:.3e})")
+    return lmis
+
+
+def discrete_checks(d: CellDesign, failures: list[str]) -> tuple[float, float]:
+    """Checks 2 and 3 on the sampled chain: ``(spectral radius, contraction)``; appends to ``failures``."""
+    n = d.lmi.n
+    ts = d.scaling["sample_time_s"]
+    Phi = d.discrete["transition"]
+    radius = spectral_radius(Phi)
+    if radius >= RADIUS_LIMIT:
+        failures.append(f"discrete error dynamics unstable (radius {radius:.12f})")
+    # Contraction with one sample of turning coordinates, in a Lyapunov norm
+    # of Phi itself (scaled states; the continuous certificate's norm is not
+    # Phi's): ||Phi||_Pd < g by construction, the turning must fit in 1 - g.
+    _, _, E = _chain(n)
+    contraction = math.inf
+    if radius < RADIUS_LIMIT:
+        w0 = d.scaling["time_scale_rad_s"]
+        D = np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
+        Phi_s = Phi * D[None, :] / D[:, None]
+        G = Phi_s / (0.5 * (1.0 + radius))
+        P_d = solve_discrete_lyapunov(G.T, np.eye(G.shape[0]))  # G^T P G - P = -I
+        contraction = p_norm(Phi_s, P_d) + d.polytope.rate_bound * ts * p_norm(E @ E.T @ Phi_s, P_d)
+    if contraction >= 1.0:
+        failures.append(f"one sample of turning coordinates is not contracting ({contraction:.9f})")
+    return radius, contraction
+
+
 def verify_cell(
     d: CellDesign, lpv: LPVData, *, formulation: str, seed: int, samples: int = 32
 ) -> dict[str, Any]:
@@ -156,32 +194,10 @@ def verify_cell(
     failures: list[str] = []
     if d.gain is None or not np.all(np.isfinite(d.gain)):
         return {"passed": False, "failures": ["gain is missing or not finite"]}
-    lmis = rebuild_lmis(d, formulation)
-    for name in ("pole_disk", "robust_decay", "performance"):
-        if lmis[name] > -0.5 * margin:
-            failures.append(f"{name} LMI: largest eigenvalue {lmis[name]:.3e} > -margin/2")
-    if lmis["P_min_eig"] < 0.5 * margin:
-        failures.append(f"P not positive definite with margin (min eig {lmis['P_min_eig']:.3e})")
+    lmis = certificate_checks(d, formulation, failures)
     n = lpv.n
-    ts = d.scaling["sample_time_s"]
     Phi = d.discrete["transition"]
-    radius = spectral_radius(Phi)
-    if radius >= RADIUS_LIMIT:
-        failures.append(f"discrete error dynamics unstable (radius {radius:.12f})")
-    # Contraction with one sample of turning coordinates, in a Lyapunov norm
-    # of Phi itself (scaled states; the continuous certificate's norm is not
-    # Phi's): ||Phi||_Pd < g by construction, the turning must fit in 1 - g.
-    _, _, E = _chain(n)
-    contraction = math.inf
-    if radius < RADIUS_LIMIT:
-        w0 = d.scaling["time_scale_rad_s"]
-        D = np.concatenate([np.ones(n), np.full(n, w0), np.full(n, w0**2)])
-        Phi_s = Phi * D[None, :] / D[:, None]
-        G = Phi_s / (0.5 * (1.0 + radius))
-        P_d = solve_discrete_lyapunov(G.T, np.eye(G.shape[0]))  # G^T P G - P = -I
-        contraction = p_norm(Phi_s, P_d) + d.polytope.rate_bound * ts * p_norm(E @ E.T @ Phi_s, P_d)
-    if contraction >= 1.0:
-        failures.append(f"one sample of turning coordinates is not contracting ({contraction:.9f})")
+    radius, contraction = discrete_checks(d, failures)
     cell = d.cell
     obs = list(cell.observable)
     poly = d.polytope

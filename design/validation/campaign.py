@@ -219,7 +219,7 @@ def simulate_closed_loop(spec: DesignSpec, models: NumericModels,
         velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s * draw.measurement_noise_scale,
         faults=_fault_object(draw.fault),
         seed=int(np.random.SeedSequence(camp.seed, spawn_key=(index, 1)).generate_state(1)[0]),
-        force_dim=spec.force_dim,
+        force_dim=spec.force_entries,
     )
     params = true_parameters_of(spec, draw.plant_error)
     controller = build_controller(spec, camp.controller, models.terms)

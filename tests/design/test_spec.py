@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import copy
+import importlib.metadata
 import io
 import json
 import math
@@ -45,6 +46,7 @@ from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 PAPER = "paper-2dof"
 VERTICAL = "paper-2dof-vertical-mass"
 THREE_LINK = "planar-3dof"
+PANDA, UR5 = "panda", "ur5"  # URDF robots (the [robots] extra)
 
 Token = str | int
 
@@ -124,7 +126,7 @@ def _first_replaced(old: str, new: str, name: str = PAPER) -> str:
 
 # --------------------------------------------------------------- 1. examples, round trip
 def test_example_names_lists_the_builtins():
-    assert example_names() == [PAPER, VERTICAL, THREE_LINK]
+    assert example_names() == [PANDA, PAPER, VERTICAL, THREE_LINK, UR5]
 
 
 @pytest.mark.parametrize("name", [PAPER, VERTICAL])
@@ -570,7 +572,7 @@ def test_directory_is_not_a_spec_file(tmp_path):
 
 
 def test_unknown_example_name():
-    expected = "  - example: got 'nope'; expected one of paper-2dof, paper-2dof-vertical-mass"
+    expected = "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-vertical-mass"
     with pytest.raises(SpecError, match=re.escape(expected)):
         load_spec(example="nope")
 
@@ -933,7 +935,7 @@ def test_cli_check_missing_file(tmp_path, capsys):
 def test_cli_check_unknown_example(capsys):
     assert main(["check", "--example", "nope"]) == 2
     out, err = capsys.readouterr()
-    assert "  - example: got 'nope'; expected one of paper-2dof, paper-2dof-vertical-mass" in err
+    assert "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-vertical-mass" in err
     assert out == ""
     assert "Traceback" not in out + err
 
@@ -1243,8 +1245,13 @@ def test_published_schema_file_is_current():
     assert json.loads(path.read_text()) == _SCHEMA
 
 
-@pytest.mark.parametrize("name", [PAPER, VERTICAL, THREE_LINK])
+@pytest.mark.parametrize("name", [PAPER, VERTICAL, THREE_LINK, PANDA, UR5])
 def test_schema_validates_every_builtin_example_file(name):
+    if name in (PANDA, UR5):
+        try:
+            importlib.metadata.distribution("example-robot-data")
+        except importlib.metadata.PackageNotFoundError:
+            pytest.skip("example-robot-data (the [robots] extra) is not installed")
     document = parse_yaml(example_text(name), name)
     assert list(_VALIDATOR.iter_errors(document)) == []
     # ... and the resolved document (extends applied) against the complete form.

@@ -306,3 +306,60 @@ def test_a_collision_force_has_three_entries_for_a_urdf_robot(tmp_path):
         spec_from_mapping(m)
     assert f"simulation.scenarios[{scen}].faults[{fault}].force_N" in str(info.value)
     assert "3 entries" in str(info.value)
+
+
+@needs_robots
+def test_a_contact_point_on_link_4_enters_through_its_own_jacobian():
+    """J_c of a point on panda_link4 against Pinocchio's frame Jacobian shifted to the point."""
+    from design.assembly.scenarios import build_scenario
+
+    pin, pmodel, pdata = _pinocchio(PANDA)
+    spec = load_spec(example="panda")
+    sites = spec.contact_sites
+    assert sites[0] == ("panda_hand_tcp", (0.0, 0.0, 0.0))
+    assert sites[1] == ("panda_link4", (0.08, 0.0, 0.0)) and spec.force_entries == 6
+    model = ArmModel(true_parameters(spec))
+    jac = ca.Function("J", [model.q], [model.J])
+    frame = pmodel.getFrameId("panda_link4")
+    tool = pmodel.getFrameId("panda_hand_tcp")
+    locked = np.array([0.02, 0.02])
+    rng = np.random.default_rng(4)
+    worst = 0.0
+    for _ in range(50):
+        q = rng.uniform(-np.pi, np.pi, 7)
+        qf = np.concatenate([q, locked])
+        pin.computeJointJacobians(pmodel, pdata, qf)
+        pin.updateFramePlacements(pmodel, pdata)
+        place = pdata.oMf[frame]
+        offset = place.rotation @ np.array([0.08, 0.0, 0.0])
+        J6 = pin.getFrameJacobian(pmodel, pdata, frame, pin.LOCAL_WORLD_ALIGNED)
+        # Velocity of a point rigidly attached at `offset` from the frame origin: v + w x r.
+        J_point = J6[:3] - np.cross(offset, J6[3:].T).T
+        J_tool = pin.getFrameJacobian(pmodel, pdata, tool, pin.LOCAL_WORLD_ALIGNED)[:3]
+        J = np.array(jac(q))
+        ref = np.vstack([J_tool[:, :7], J_point[:, :7]])
+        worst = max(worst, float(np.abs(J - ref).max()))
+        assert np.all(J[3:, 4:] == 0.0)  # joints past link 4 do not move it
+    assert worst <= 1e-12
+    # The scenario's force signal puts the link-4 push in the second site's entries.
+    scenario = next(s for s in spec.simulation.scenarios if s.name == "collision-link4")
+    force = build_scenario(spec, scenario).signals()["force"]
+    assert force.shape[1] == 6 and np.all(force[:, :3] == 0.0)
+    assert np.allclose(force[:, 3:].max(axis=0), [0.0, 42.4, 42.4])
+
+
+@needs_robots
+def test_a_contact_link_is_checked_against_the_urdf(tmp_path):
+    m = load_spec(example="panda").to_mapping()
+    fault = m["simulation"]["scenarios"][3]["faults"][0]
+    fault["link"] = "panda_link44"
+    with pytest.raises(SpecError) as info:
+        spec_from_mapping(m)
+    problem = next(p for p in info.value.problems if p.path.endswith(".link"))
+    assert problem.path == "simulation.scenarios[3].faults[0].link"
+    assert "panda_link4" in problem.expected or "a link of the URDF" in problem.expected
+    planar = load_spec(example="paper-2dof").to_mapping()
+    scen = next(s for s in planar["simulation"]["scenarios"] if s["name"] == "collision")
+    scen["faults"][0]["link"] = "link2"
+    with pytest.raises(SpecError, match="no contact point for a planar arm"):
+        spec_from_mapping(planar)
