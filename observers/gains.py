@@ -299,7 +299,9 @@ def verify_gains(data: Any) -> VerifiedGains:
                           hi_open=True)
     config_counts = [len(bp) - 1 for bp in config_bp]
     speed_counts = [len(bp) - 1 for bp in speed_bp]
-    lookup = (1 << n) * math.prod(config_counts) * math.prod(2 * m + 1 for m in speed_counts)
+    # observer.c's cell lookup table (a workspace design needs none).
+    lookup = 1 if workspace else (1 << n) * math.prod(config_counts) * math.prod(
+        2 * m + 1 for m in speed_counts)
     if lookup > MAX_LOOKUP_ENTRIES:
         raise r.fail("partition", f"{lookup} lookup entries",
                      f"at most {MAX_LOOKUP_ENTRIES} (fewer breakpoints)")
