@@ -22,14 +22,15 @@ Each bound is the largest value over a scrambled Sobol sample of the joints'
 position box times 1.1, and the verification checks every bound again, by a
 second route (finite differences of ``M`` along random motions), at fresh
 random states.  The bounds are sampled, not proven: the report says so.
-(Norm bounds from the chain's geometry alone were measured 30x looser on the
-Panda, which no pole region can absorb.)  The gain is the isotropic
+(A norm bound from the chain's geometry alone, a theorem for every
+configuration, was measured on the Panda at 983 1/s for the turning rate at
+1 rad/s against 30 1/s for this sampled sum, which no pole region absorbs.)  The gain is the isotropic
 ``L~ = l (x) I`` of :mod:`design.synthesis.lmi`, with the same LMIs, solver
 and numpy verification as a cell; the runtime applies it to every pattern of
 observable joints and every sign.
 
-Cost: one LMI problem of ``3n`` states, ``n`` model evaluations per sample:
-polynomial in ``n``.
+Cost: one LMI problem of ``3n`` states, and ``H`` with its ``n``
+derivatives at each sample: polynomial in ``n``.
 
 References
 ----------
