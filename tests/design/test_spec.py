@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import importlib.metadata
 import io
 import json
 import math
@@ -20,6 +19,7 @@ import pytest
 import yaml
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
+from robot_data import HAVE_ROBOTS
 
 from design.cli import main
 from design.errors import Problem, SpecError
@@ -1247,11 +1247,8 @@ def test_published_schema_file_is_current():
 
 @pytest.mark.parametrize("name", [PAPER, VERTICAL, THREE_LINK, PANDA, UR5])
 def test_schema_validates_every_builtin_example_file(name):
-    if name in (PANDA, UR5):
-        try:
-            importlib.metadata.distribution("example-robot-data")
-        except importlib.metadata.PackageNotFoundError:
-            pytest.skip("example-robot-data (the [robots] extra) is not installed")
+    if name in (PANDA, UR5) and not HAVE_ROBOTS:
+        pytest.skip("example-robot-data (the [robots] extra) is not installed")
     document = parse_yaml(example_text(name), name)
     assert list(_VALIDATOR.iter_errors(document)) == []
     # ... and the resolved document (extends applied) against the complete form.

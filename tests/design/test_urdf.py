@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import copy
 import dataclasses
-import importlib.metadata
 import json
 from collections.abc import Sequence
 from pathlib import Path
@@ -19,6 +18,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import yaml
+from robot_data import needs_robots
 
 from design.cli import main
 from design.errors import SpecError, UsageError
@@ -33,13 +33,6 @@ from design.model.arm import (
 from design.spec import load_spec, spec_from_mapping
 from design.synthesis.lpv import build_lpv_data
 
-try:
-    importlib.metadata.distribution("example-robot-data")
-    HAVE_ROBOTS = True
-except importlib.metadata.PackageNotFoundError:
-    HAVE_ROBOTS = False
-needs_robots = pytest.mark.skipif(not HAVE_ROBOTS, reason="example-robot-data (the [robots] extra) "
-                                  "is not installed")
 
 def planar_urdf(links: Sequence[dict[str, float]], name: str = "planar") -> str:
     """A planar arm of revolute joints about z, link i along its x axis.

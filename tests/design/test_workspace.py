@@ -19,6 +19,7 @@ import subprocess
 
 import numpy as np
 import pytest
+from robot_data import HAVE_ROBOTS, needs_robots
 
 from design.cli import main
 from design.codegen.c_export import observer_sources
@@ -29,14 +30,6 @@ from design.synthesis.lmi import chain_matrices
 from design.synthesis.solve import synthesize
 from observers import ArtifactError, load_gains, verify_gains
 
-try:
-    importlib.metadata.distribution("example-robot-data")
-    HAVE_ROBOTS = True
-except importlib.metadata.PackageNotFoundError:
-    HAVE_ROBOTS = False
-
-needs_robots = pytest.mark.skipif(not HAVE_ROBOTS, reason="example-robot-data (the [robots] extra) "
-                                  "is not installed")
 needs_cc = pytest.mark.skipif(shutil.which("cc") is None, reason="no system C compiler (cc)")
 
 
