@@ -357,9 +357,27 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
     ]
 
 
+def _timed_compiled_loop(spec, gains: dict[str, Any], controller: str, scenario: str,
+                         repeats: int) -> tuple[list[float], Any]:
+    """Wall times (s) of ``repeats`` compiled closed-loop runs of one scenario, and the last run."""
+    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+
+    gains = json.loads(json.dumps(gains))  # as the runtime loads it
+    loop = build_compiled_loop(spec, gains)
+    if loop is None:
+        raise RuntimeError("no C compiler: the compiled loop is not available")
+    ctrl = build_controller(spec, controller, build_numeric_models(spec).terms)
+    scen = _scenario(spec, scenario)
+    walls, run = [], None
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        run = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None))
+        walls.append(time.perf_counter() - t0)
+    return walls, run
+
+
 def _three_link_rows(quick: bool) -> list[dict[str, Any]]:
     """The second example: planar-3dof (9 observer states), synthesis and its compiled loop."""
-    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
     from design.spec import load_spec
     from design.synthesis.export import gains_record
     from design.synthesis.solve import synthesize
@@ -378,18 +396,8 @@ def _three_link_rows(quick: bool) -> list[dict[str, Any]]:
     solves = [d.solution.wall_time_s for d in result.cells
               if d.solution is not None and d.shared_with is None]
     vertices = max(len(d.polytope.output_map) for d in result.cells)
-    gains = json.loads(json.dumps(gains_record(result)))
-    models = build_numeric_models(spec)
-    loop = build_compiled_loop(spec, gains)
-    if loop is None:
-        raise RuntimeError("no C compiler: the compiled loop is not available")
-    ctrl = build_controller(spec, "pid", models.terms)
-    scen = _scenario(spec, "overloads")
-    compiled = []
-    for _ in range(3 if quick else 7):
-        t0 = time.perf_counter()
-        loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki))
-        compiled.append(time.perf_counter() - t0)
+    compiled, _ = _timed_compiled_loop(spec, gains_record(result), "pid", "overloads",
+                                       3 if quick else 7)
     duration = spec.simulation.duration_s
     return [
         row("synthesis", f"planar-3dof synthesis + verification, 2 workers ({cells} cells)", "s", walls,
@@ -557,7 +565,6 @@ def _planar_workspace_spec(links: int):
 def bench_robots(quick: bool) -> list[dict[str, Any]]:
     """URDF robots: workspace design time against n, the Panda's compiled loop and PI step."""
     from design.assembly.monitors import build_monitors
-    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
     from design.codegen.c_export import observer_sources
     from design.model.native import compile_library
     from design.spec import load_spec
@@ -599,18 +606,7 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
     spec, result = results["Panda"]
     n = spec.n_joints
     gains = json.loads(json.dumps(gains_record(result)))
-    models = build_numeric_models(spec)
-    loop = build_compiled_loop(spec, gains)
-    if loop is None:
-        raise RuntimeError("no C compiler: the compiled loop is not available")
-    ctrl = build_controller(spec, "pd", models.terms)
-    scen = _scenario(spec, "overload-each-joint")
-    compiled = []
-    run = None
-    for _ in range(3 if quick else 7):
-        t0 = time.perf_counter()
-        run = loop.run(scen, (ctrl.kp, ctrl.kd, None))
-        compiled.append(time.perf_counter() - t0)
+    compiled, run = _timed_compiled_loop(spec, gains, "pd", "overload-each-joint", 3 if quick else 7)
     duration = spec.simulation.duration_s
     rows.append(row(g, "Panda closed loop, compiled (plant+PD+DOB+PI), real-time factor", "x",
                     [duration / w for w in compiled], target=100, sense="min",

@@ -21,9 +21,8 @@ def fault_object(f: object, spec: DesignSpec | None = None) -> Fault:
         return RampFault(
             joint=f.joint, start_s=f.start_s, end_s=f.end_s, rise_s=f.rise_s, magnitude=f.magnitude
         )
-    site = 0
-    if spec is not None and spec.contact_sites:
-        site = spec.contact_sites.index(spec.contact_site_of(f))  # type: ignore[arg-type]
+    sites = spec.contact_sites if spec is not None else ()
+    site = sites.index(spec.contact_site_of(f)) if sites else 0  # type: ignore[arg-type, union-attr]
     return CollisionFault(start_s=f.start_s, end_s=f.end_s, force_N=tuple(f.force_N), site=site)  # type: ignore[attr-defined]
 
 

@@ -59,6 +59,8 @@ __all__ = [
     "build_lpv_data",
     "cell_polytope",
     "healthy_load_bound",
+    "model_error_level",
+    "model_terms_on_grid",
     "noise_gain_bound",
 ]
 
@@ -93,15 +95,7 @@ class LPVData:
         ``N x n x n`` and the vectors as ``N x n``.  One mapped CasADi call
         replaces ``N`` calls of about 0.1 ms each.
         """
-        N = Q.shape[1]
-        fun = self._grid_functions.get(N)
-        if fun is None:
-            fun = self.model.controller_terms_fun().map(N)
-            self._grid_functions[N] = fun
-        H, c, g, fss, _ = fun(Q, V)
-        n = self.n
-        H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
-        return H, np.asarray(c).T, np.asarray(g).T, np.asarray(fss).T
+        return model_terms_on_grid(self.model, self._grid_functions, Q, V)
 
     def angles(self, config: np.ndarray) -> np.ndarray:
         """``psi_m`` at configurations ``config`` (``(..., n-1)``, the angles ``q2..qn``)."""
@@ -158,6 +152,46 @@ class LPVData:
             band = [j for j in range(self.n) if j not in observable]
             F[band] = 1.0
         return np.linalg.solve(self.inertia_at(config), np.diag(F))
+
+
+def model_terms_on_grid(model: ArmModel, cache: dict[int, Any], Q: np.ndarray,
+                        V: np.ndarray) -> tuple[np.ndarray, ...]:
+    """``(H, c, g, tau_FSS)`` of the controller's model at the columns of ``Q``, ``V`` (``n x N``).
+
+    ``H`` comes back ``N x n x n``, the vectors ``N x n``; the mapped CasADi
+    function is kept in ``cache`` by ``N``.
+    """
+    N = Q.shape[1]
+    fun = cache.get(N)
+    if fun is None:
+        fun = cache[N] = model.controller_terms_fun().map(N)
+    H, c, g, fss, _ = fun(Q, V)
+    n = model.n
+    H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
+    return H, np.asarray(c).T, np.asarray(g).T, np.asarray(fss).T
+
+
+def model_error_level(spec: DesignSpec, params: ArmParameters, H: np.ndarray, c: np.ndarray,
+                      g: np.ndarray, fss: np.ndarray) -> np.ndarray:
+    """Eq 9's model-error level ``|d_r + tau_FD|`` (Nm) over the given states, before any margin.
+
+    The inertial and Coriolis terms (at the largest accelerations), gravity
+    and static friction, each by its relative error bound, at the worst
+    state; then the load-coefficient error at the largest healthy load and
+    the load noise.  A scheduled gain that lags ``F_L`` adds its own term.
+    """
+    assert spec.lmi is not None and spec.scheduling is not None
+    b = spec.lmi.model_error_bounds
+    eps_h = max(b.inertia, b.mass)
+    a_max = np.array(spec.scheduling.max_acceleration_rad_s2)
+    level = (
+        eps_h * (np.einsum("kij,j->ki", np.abs(H), a_max) + np.abs(c))
+        + b.mass * np.abs(g)
+        + b.friction * np.abs(fss)
+    )
+    f_max = params.F_CL + params.F_SCL
+    noise = np.array(spec.simulation.loads.noise_std_Nm)
+    return level.max(axis=0) + b.load_friction * f_max * healthy_load_bound(spec) + f_max * noise
 
 
 def build_lpv_data(spec: DesignSpec) -> LPVData:
@@ -571,14 +605,9 @@ def _rate_bound(
 
 
 def _model_error_level(spec: DesignSpec, lpv: LPVData, cell: Cell) -> np.ndarray:
-    assert spec.lmi is not None and spec.scheduling is not None
-    b = spec.lmi.model_error_bounds
     n = lpv.n
     p = lpv.params
-    eps_h = max(b.inertia, b.mass)
-    a_max = np.array(spec.scheduling.max_acceleration_rad_s2)
     healthy = healthy_load_bound(spec)
-    noise = np.array(spec.simulation.loads.noise_std_Nm)
     obs = list(cell.observable)
     config_sets = [np.linspace(lo, hi, 5) for lo, hi in _config_box(cell, lpv)]
     speed_sets = [np.zeros(1) for _ in range(n)]
@@ -594,15 +623,7 @@ def _model_error_level(spec: DesignSpec, lpv: LPVData, cell: Cell) -> np.ndarray
     ]
     Q = np.array([g[0] for g in grid]).T
     V = np.array([g[1] for g in grid]).T
-    H, c, g, fss = lpv.terms_on_grid(Q, V)
-    level = (
-        eps_h * (np.einsum("kij,j->ki", np.abs(H), a_max) + np.abs(c))
-        + b.mass * np.abs(g)
-        + b.friction * np.abs(fss)
-    )
-    worst = level.max(axis=0)
-    f_max = p.F_CL + p.F_SCL
-    worst = worst + b.load_friction * f_max * healthy + f_max * noise
+    worst = model_error_level(spec, p, *lpv.terms_on_grid(Q, V))
     # Below 5 qs the scheduled gain lags the true F_L: (F_L - F_L,s) tau_L is a
     # model error of the observer like the others.
     for j, (_, lo, _) in zip(obs, cell.speed, strict=True):

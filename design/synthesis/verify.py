@@ -35,7 +35,7 @@ if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
     from design.synthesis.lpv import LPVData
 
 __all__ = ["certificate_checks", "discrete_checks", "p_norm", "rebuild_lmis", "spectral_radius",
-           "verify_cell"]
+           "verification_record", "verify_cell"]
 
 RADIUS_LIMIT = 1.0 - 1e-9
 
@@ -242,16 +242,25 @@ def verify_cell(
         failures.append(f"{too_fast} of {samples} interior motions turn faster than the rate bound")
     if max(radii + vertex_radii) >= RADIUS_LIMIT:
         failures.append("error dynamics in the observer's coordinates unstable at a vertex or inside")
+    return verification_record(failures, lmis, radius, contraction, max(vertex_radii), max(radii),
+                               samples, margin)
+
+
+def verification_record(failures: list[str], lmis: dict[str, float], radius: float,
+                        contraction: float, vertex_radius: float, interior_radius: float,
+                        samples: int, margin: float, **extra: Any) -> dict[str, Any]:
+    """What a verification found, as the design record keeps it (``extra``: further figures)."""
     return {
         "passed": not failures,
         "failures": failures,
         "lmi_max_eig": {k: lmis[k] for k in ("pole_disk", "robust_decay", "performance")},
         "P_min_eig": lmis["P_min_eig"],
         "spectral_radius": radius,
-        "spectral_radius_vertices_max": max(vertex_radii),
-        "spectral_radius_interior_max": max(radii),
+        "spectral_radius_vertices_max": vertex_radius,
+        "spectral_radius_interior_max": interior_radius,
         "contraction_with_rate": contraction,
         "interior_samples": samples,
         "margin": margin,
         "certified_objective": lmis["certified_objective"],
+        **extra,
     }

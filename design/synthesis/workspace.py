@@ -61,13 +61,19 @@ from design.synthesis.cells import (
     unscale_gain,
 )
 from design.synthesis.lmi import problem_for
-from design.synthesis.lpv import CellPolytope, healthy_load_bound
+from design.synthesis.lpv import (
+    CellPolytope,
+    healthy_load_bound,
+    model_error_level,
+    model_terms_on_grid,
+)
 from design.synthesis.partition import Cell, Partition
 from design.synthesis.verify import (
     RADIUS_LIMIT,
     certificate_checks,
     discrete_checks,
     spectral_radius,
+    verification_record,
 )
 
 __all__ = [
@@ -106,7 +112,8 @@ class WorkspaceData:
     top_speed_rad_s: np.ndarray
     enter_speed_rad_s: np.ndarray
     exit_speed_rad_s: np.ndarray
-    _functions: dict[tuple[str, int], Any] = field(default_factory=dict, repr=False)
+    _functions: dict[int, Any] = field(default_factory=dict, repr=False)  # H and dH/dq, by N
+    _terms: dict[int, Any] = field(default_factory=dict, repr=False)  # model_terms_on_grid's
 
     @property
     def schedule_floor(self) -> np.ndarray:
@@ -125,32 +132,21 @@ class WorkspaceData:
         """``|F_L,s,i|``, the same at every state of the covered set."""
         return self.load_gain_magnitude(self.top_speed_rad_s)
 
-    def _mapped(self, kind: str, count: int) -> Any:
-        key = (kind, count)
-        if key not in self._functions:
-            if kind == "inertia":
-                fun = self.model.inertia_derivative_fun()
-            else:
-                fun = self.model.controller_terms_fun()
-            self._functions[key] = fun.map(count)
-        return self._functions[key]
-
     def inertia_and_turning(self, Q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``H`` (``N x n x n``) and ``K_a = H^-1 dH/dq_a`` (``N x n x n x n``) at ``Q`` (``N x n``)."""
         N, n = Q.shape
-        H, dH = self._mapped("inertia", N)(Q.T)
+        if N not in self._functions:
+            self._functions[N] = self.model.inertia_derivative_fun().map(N)
+        H, dH = self._functions[N](Q.T)
         H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
         # d vec(H) / dq: column-major vec, so entry (i + n j, a) is dH_ij/dq_a.
         dH = np.asarray(dH).reshape(n * n, N, n).transpose(1, 2, 0).reshape(N, n, n, n)
         dH = dH.transpose(0, 1, 3, 2)  # (N, a, i, j)
         return H, np.linalg.solve(H[:, None], dH)
 
-    def terms_at(self, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, ...]:
-        """``(H, c, g, tau_FSS)`` at states ``Q``, ``V`` (``N x n``)."""
-        N, n = Q.shape
-        H, c, g, fss, _ = self._mapped("terms", N)(Q.T, V.T)
-        H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
-        return H, np.asarray(c).T, np.asarray(g).T, np.asarray(fss).T
+    def model_terms(self, Q: np.ndarray, V: np.ndarray) -> tuple[np.ndarray, ...]:
+        """``(H, c, g, tau_FSS)`` at states ``Q``, ``V`` (``N x n``; :func:`model_terms_on_grid`)."""
+        return model_terms_on_grid(self.model, self._terms, Q.T, V.T)
 
     def position_samples(self, count: int, seed: int) -> np.ndarray:
         """A scrambled Sobol sample of the position box, ``count x n``."""
@@ -204,28 +200,18 @@ def workspace_partition(spec: DesignSpec, ws: WorkspaceData) -> Partition:
 
 def _model_error_level(spec: DesignSpec, ws: WorkspaceData, Q: np.ndarray,
                        rng: np.random.Generator) -> np.ndarray:
-    """``nu`` (Nm) over the workspace: the terms of the cells' level at sampled states.
+    """``nu`` (Nm) over the workspace: the cells' level (:func:`model_error_level`) at sampled states.
 
     Speeds are at the top speed with random signs (the Coriolis and friction
     terms grow with speed); the lag of the frozen scheduled gain behind ``F_L``
     between the enter and the top speed is a model error of the observer at the
     largest healthy load.  A design weight, as in the cells.
     """
-    assert spec.lmi is not None and spec.scheduling is not None
-    b = spec.lmi.model_error_bounds
     p = ws.params
     V = ws.top_speed_rad_s * rng.choice([-1.0, 1.0], size=Q.shape)
-    H, c, g, fss = ws.terms_at(Q, V)
-    a_max = np.array(spec.scheduling.max_acceleration_rad_s2)
-    eps_h = max(b.inertia, b.mass)
-    level = eps_h * (np.einsum("kij,j->ki", np.abs(H), a_max) + np.abs(c)) + b.mass * np.abs(g) \
-        + b.friction * np.abs(fss)
-    healthy = healthy_load_bound(spec)
-    noise = np.array(spec.simulation.loads.noise_std_Nm)
-    f_max = p.F_CL + p.F_SCL
+    terms = ws.model_terms(Q, V)
     lag = p.F_SCL * (np.exp(-ws.enter_speed_rad_s / p.qs) - np.exp(-ws.top_speed_rad_s / p.qs))
-    worst = level.max(axis=0) + b.load_friction * f_max * healthy + f_max * noise + lag * healthy
-    return BOUND_MARGIN * worst
+    return BOUND_MARGIN * (model_error_level(spec, p, *terms) + lag * healthy_load_bound(spec))
 
 
 def workspace_polytope(spec: DesignSpec, ws: WorkspaceData, cell: Cell, *,
@@ -241,14 +227,16 @@ def workspace_polytope(spec: DesignSpec, ws: WorkspaceData, cell: Cell, *,
     beta = BOUND_MARGIN * float(noise.max())
     delta = BOUND_MARGIN * float(turning.max())
     lam = BOUND_MARGIN * float(inertia.max())
+    smallest = np.linalg.eigvalsh(H)[:, 0]  # lambda_min(H) per sample
     fs = ws.scheduled_gain_magnitude()
     n = ws.n
-    f_range = tuple((float(ws.load_gain_magnitude(ws.top_speed_rad_s)[j]),
-                     float(ws.load_gain_magnitude(ws.enter_speed_rad_s)[j])) for j in range(n))
+    f_top, f_enter = ws.load_gain_magnitude(ws.top_speed_rad_s), ws.load_gain_magnitude(
+        ws.enter_speed_rad_s)
+    f_range = tuple((float(f_top[j]), float(f_enter[j])) for j in range(n))
     poly = CellPolytope(
         cell=cell,
         parametrisation="workspace",
-        theta=(1.0 / lam, float(np.max(1.0 / np.linalg.eigvalsh(H)[:, 0]))),
+        theta=(1.0 / lam, float(np.max(1.0 / smallest))),
         cosines=(),
         load_gain=f_range,
         scheduled_gain=tuple((float(f), float(f)) for f in fs),
@@ -271,7 +259,7 @@ def workspace_polytope(spec: DesignSpec, ws: WorkspaceData, cell: Cell, *,
         "noise_gain_bound": beta,
         "turning_rate_bound_1_s": delta,
         "inertia_norm_bound_kg_m2": lam,
-        "inertia_min_eigenvalue_sampled_kg_m2": float(np.linalg.eigvalsh(H)[:, 0].min()),
+        "inertia_min_eigenvalue_sampled_kg_m2": float(smallest.min()),
         "covered_set": ws.covered_set(),
     }
     return poly, record
@@ -330,20 +318,9 @@ def verify_workspace_cell(d: CellDesign, ws: WorkspaceData, *, formulation: str,
             failures.append(f"{count} of {samples} random states exceed the {what} bound")
     if max(radii) >= RADIUS_LIMIT:
         failures.append("error dynamics in the observer's coordinates unstable at a random state")
-    return {
-        "passed": not failures,
-        "failures": failures,
-        "lmi_max_eig": {k: lmis[k] for k in ("pole_disk", "robust_decay", "performance")},
-        "P_min_eig": lmis["P_min_eig"],
-        "spectral_radius": radius,
-        "spectral_radius_vertices_max": radius,
-        "spectral_radius_interior_max": max(radii),
-        "contraction_with_rate": contraction,
-        "interior_samples": samples,
-        "turning_rate_sampled_max_1_s": worst_rate,
-        "margin": d.lmi.margin,
-        "certified_objective": lmis["certified_objective"],
-    }
+    # A workspace design has no vertices: its one transition is the radius at every state.
+    return verification_record(failures, lmis, radius, contraction, radius, max(radii), samples,
+                               d.lmi.margin, turning_rate_sampled_max_1_s=worst_rate)
 
 
 def synthesize_workspace(spec: DesignSpec, *,

@@ -119,7 +119,7 @@ def test_the_workspace_gains_file_verifies_and_refuses_what_it_cannot_be(panda, 
     record = json.loads((tmp_path / "design.json").read_text())
     covered = record["workspace"]["covered_set"]
     assert len(covered["positions_rad"]) == spec.n_joints
-    assert covered["speeds_rad_s"] == [0.6] * spec.n_joints
+    assert covered["speeds_rad_s"] == [a.breakpoints_rad_s[-1] for a in spec.scheduling.speed]
 
     def refused(edit, match):
         bad = copy.deepcopy(gains)
