@@ -289,25 +289,28 @@ def inertia_fault(H: list[list[float]]) -> int:
     Gaussian elimination without row exchanges (Sylvester's criterion for a
     symmetric ``H``): every pivot must exceed :data:`PIVOT_RATIO` times its
     diagonal entry's magnitude and :data:`INERTIA_FLOOR`.  ``H`` must be
-    finite (check :func:`values_fault` first).  observer.c's
-    ``lw_inertia_fault`` does the same operations in the same order.
+    finite (check :func:`values_fault` first).  Each multiplier is taken
+    with the pivot's reciprocal, as observer.c's ``lw_inertia_fault`` does
+    (it reuses the elimination for its solve): the same operations in the
+    same order.
     """
     n = len(H)
     if n == 2:
         (a, b), (c, d) = H
         if not (a > PIVOT_RATIO * abs(a) and a >= INERTIA_FLOOR):
             return _INERTIA
-        pivot = d - (c / a) * b
+        pivot = d - (c * (1.0 / a)) * b
         return _NONE if pivot > PIVOT_RATIO * abs(d) and pivot >= INERTIA_FLOOR else _INERTIA
     M = [list(row) for row in H]
     for k in range(n):
         pivot = M[k][k]
         if not (pivot > PIVOT_RATIO * abs(H[k][k]) and pivot >= INERTIA_FLOOR):
             return _INERTIA
+        inv_pivot = 1.0 / pivot
         row_k = M[k]
         for i in range(k + 1, n):
             row_i = M[i]
-            f = row_i[k] / pivot
+            f = row_i[k] * inv_pivot
             for j in range(k + 1, n):
                 row_i[j] = row_i[j] - f * row_k[j]
     return _NONE
