@@ -17,7 +17,8 @@ campaign
     1000 runs of the paper scenario on the local process pool; the same
     campaign serially, compared record by record; peak memory.
 synthesis
-    Full ``paper-2dof`` synthesis and verification on 1 and 2 workers; the
+    Full ``paper-2dof`` synthesis and verification on 1 and 2 workers, and
+    on a two-process Dask LocalCluster (with the ``[dask]`` extra); the
     cvxpy re-solve (and cvxpy's own ``Problem.solve``) against a direct
     Clarabel call on the same problem data;
     wall time against the number of cells (log-log slope, figure); the
@@ -258,6 +259,32 @@ def _machine_speedup(items: int = 8, n: int = 1_500_000) -> float:
     return serial / parallel
 
 
+def _dask_synthesis_rows(spec, local, local_walls: list[float], quick: bool) -> list[dict[str, Any]]:
+    """The same synthesis on a two-process Dask LocalCluster, against the local pool's walls."""
+    try:
+        import distributed
+    except ImportError:
+        return []
+    from design.synthesis.export import gains_record
+    from design.synthesis.solve import synthesize
+
+    def cells(result):
+        return [{k: v for k, v in c.items() if k != "solver"} for c in gains_record(result)["cells"]]
+
+    walls = []
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        synthesize(spec, dask_scheduler=cluster.scheduler_address)  # workers build their models
+        for _ in range(2 if quick else 5):
+            t0 = time.perf_counter()
+            remote = synthesize(spec, dask_scheduler=cluster.scheduler_address)
+            walls.append(time.perf_counter() - t0)
+    same = cells(remote) == cells(local)
+    return [row("synthesis", "same, Dask LocalCluster (2 worker processes, 1 thread each)", "s", walls,
+                note=f"{statistics.median(walls) / statistics.median(local_walls):.2f}x the local pool's "
+                     f"wall; gains and certificates {'identical' if same else 'DIFFERENT'} to the local run")]
+
+
 def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
     """Wall times on 1 and 2 workers, cvxpy overhead, scaling with the cells."""
     from design.synthesis.lmi import problem_for
@@ -279,6 +306,7 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         w1.append(time.perf_counter() - t0)
         ceiling.append(_machine_speedup())
     assert result is not None and result.feasible
+    dask_rows = _dask_synthesis_rows(spec, result, w2, quick)
     n_cells = len(result.cells)
     speedups = [a / b for a, b in zip(w1, w2, strict=True)]
     solves = [d.solution.wall_time_s for d in result.cells
@@ -334,6 +362,7 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
             note=f"{result.unique_problems} distinct problems; {statistics.median(per_cell) * 1e3:.1f} ms "
                  f"per cell; median solve {statistics.median(solves) * 1e3:.1f} ms per problem"),
         row(g, "same, 1 worker", "s", w1),
+        *dask_rows,
         row(g, "parallel speed-up, 2 workers vs 1", "x", speedups, target=1.8, sense="min",
             note=f"parallel efficiency {statistics.median(speedups) / statistics.median(ceiling):.0%} "
                  "of the machine reference below"),

@@ -54,7 +54,8 @@ def _add_spec_arguments(p: argparse.ArgumentParser, optional: bool) -> None:
 
 def _add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--workers", type=int, metavar="N", help="processes (0 = one per core)")
-    p.add_argument("--dask-scheduler", metavar="ADDRESS", help="run the campaign on a Dask cluster")
+    p.add_argument("--dask-scheduler", metavar="ADDRESS",
+                   help="run the campaign (with run: the synthesis too) on a Dask cluster")
     p.add_argument("--resume", action="store_true", help="complete an interrupted campaign")
 
 
@@ -70,6 +71,8 @@ def _parser() -> argparse.ArgumentParser:
     _add_spec_arguments(y, optional=True)
     y.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
     y.add_argument("--workers", type=int, metavar="N", help="solver processes (default: the spec's)")
+    y.add_argument("--dask-scheduler", metavar="ADDRESS",
+                   help="solve and verify the cells on a Dask cluster (tcp://host:8786)")
     y.add_argument("--quiet", action="store_true", help="no progress bar")
 
     v = sub.add_parser("validate", help="simulate every scenario and score the detectors")
@@ -195,7 +198,7 @@ def _cmd_synthesize(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if args.workers is not None and args.workers < 0:
         raise UsageError(f"--workers: got {args.workers}; expected 0 (one per core) or more")
     outcome = synthesize_design(
-        spec, out, workers=args.workers, show_progress=not args.quiet,
+        spec, out, workers=args.workers, dask_scheduler=args.dask_scheduler, show_progress=not args.quiet,
         command=shlex.join(["loadwatch", *argv]),
     )
     _print_synthesis(outcome.record)

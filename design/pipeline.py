@@ -73,6 +73,7 @@ def synthesize_design(
     out_dir: Path,
     *,
     workers: int | None = None,
+    dask_scheduler: str | None = None,
     show_progress: bool = True,
     command: str = "",
 ) -> SynthesisOutcome:
@@ -86,7 +87,7 @@ def synthesize_design(
             f"{spec.name}: synthesis needs the spec's 'scheduling' and 'lmi' sections"
         )
     with _bar("synthesize", "task", show_progress) as bar:
-        result = synthesize(spec, workers=workers, progress=_follow(bar))
+        result = synthesize(spec, workers=workers, dask_scheduler=dask_scheduler, progress=_follow(bar))
     files = write_design(result, Path(out_dir), command)
     record = design_record(result, command)
     return SynthesisOutcome(result, record, files)
@@ -154,8 +155,8 @@ def run_all(
     gains = None
     infeasible = False
     if spec.scheduling is not None and spec.lmi is not None:
-        syn = synthesize_design(spec, out_dir, workers=workers, show_progress=show_progress,
-                                command=command)
+        syn = synthesize_design(spec, out_dir, workers=workers, dask_scheduler=dask_scheduler,
+                                show_progress=show_progress, command=command)
         files += syn.files
         infeasible = not syn.feasible
         stages["synthesize"] = "all cells verified" if syn.feasible else "infeasible cells"

@@ -1,4 +1,4 @@
-"""Worker processes that do not outlive the process that started them.
+"""Where a synthesis's or a campaign's tasks run: local pool workers, or a Dask cluster.
 
 A process pool's workers finish their current task when the parent dies; a
 synthesis or campaign killed with SIGKILL (which no handler sees) would
@@ -11,8 +11,11 @@ from __future__ import annotations
 import os
 import threading
 import time
+from typing import Any
 
-__all__ = ["exit_with_parent"]
+from design.errors import UsageError
+
+__all__ = ["dask_client", "exit_with_parent"]
 
 # Exit status of a worker whose parent died (EX_SOFTWARE of sysexits.h is
 # 70; this one is its own, so that it is recognisable in a process table).
@@ -33,3 +36,27 @@ def exit_with_parent(poll_s: float = 0.2) -> None:
         os._exit(ORPHAN_EXIT)
 
     threading.Thread(target=watch, name="loadwatch-parent-watch", daemon=True).start()
+
+
+def dask_client(address: str) -> Any:
+    """A ``distributed.Client`` connected to the scheduler at ``address``, with at least one worker.
+
+    Raises
+    ------
+    UsageError
+        Without the optional ``distributed`` package, when the scheduler cannot
+        be reached, or when it has no workers.
+    """
+    try:
+        from distributed import Client
+    except ImportError as exc:  # optional dependency
+        raise UsageError("--dask-scheduler needs the 'distributed' package "
+                         "(pip install 'loadwatch[dask]')") from exc
+    try:
+        client = Client(address)
+    except (OSError, ValueError) as exc:  # refused, timed out, or not an address
+        raise UsageError(f"--dask-scheduler: cannot reach a scheduler at {address!r}: {exc}") from exc
+    if not client.nthreads():
+        client.close()
+        raise UsageError(f"--dask-scheduler: the cluster at {address!r} has no workers")
+    return client

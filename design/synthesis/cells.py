@@ -69,6 +69,7 @@ class SynthesisResult:
     wall_time_s: float
     unique_problems: int
     workers: int
+    cluster: str | None = None  # the Dask scheduler's address, when one ran the tasks
 
     @property
     def feasible(self) -> bool:

@@ -292,7 +292,8 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
         "solver": _solver_versions(),
         "cells": cells,
         "footer": {"command": command, "wall_time_s": result.wall_time_s,
-                   "workers": result.workers, "python": platform.python_version()},
+                   "workers": result.workers, "cluster": result.cluster,
+                   "python": platform.python_version()},
     }
 
 

@@ -6,7 +6,7 @@ from scaled torque coordinates, discretised at the controller's sample time
 and verified independently of the solver (:mod:`design.synthesis.verify`).  Cells whose
 numeric problems coincide (mirror symmetry of the configuration, velocity signs) are
 solved once.  Cells are solved in parallel processes, each solver and BLAS
-single-threaded.  With ``lyapunov: common`` the cells of each group (same
+single-threaded, or on a Dask cluster (``dask_scheduler``).  With ``lyapunov: common`` the cells of each group (same
 observable joints and velocity signs) share one Lyapunov matrix, which
 certifies switching between them.
 
@@ -15,7 +15,9 @@ An infeasible cell is a result with a diagnosis, never an exception.
 
 from __future__ import annotations
 
+import functools
 import os
+import threading
 import time
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -40,7 +42,7 @@ from design.synthesis.lpv import LPVData, build_lpv_data, cell_polytope
 from design.synthesis.partition import Cell, Partition, build_partition
 from design.synthesis.verify import verify_cell
 from design.synthesis.workspace import synthesize_workspace
-from design.workers import exit_with_parent
+from design.workers import dask_client, exit_with_parent
 
 __all__ = ["diagnose_infeasible", "finish_cell", "synthesize"]
 
@@ -53,6 +55,10 @@ def _solve_payload(args: tuple[LMIData, str]) -> LMISolution:
 
 def _init_worker(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
     exit_with_parent()  # a killed synthesis leaves no solver running
+    _load_model(spec_mapping, spec_sha256)
+
+
+def _load_model(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
     # The pool supplies the parallelism; every solver and BLAS runs one thread.
     for var in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS"):
         os.environ[var] = "1"
@@ -66,6 +72,19 @@ def _init_worker(spec_mapping: dict[str, Any], spec_sha256: str) -> None:
 
 
 _WORKER: dict[str, Any] = {}
+_CLUSTER_LOCK = threading.Lock()
+
+
+def _on_cluster(fn: Callable[[Any], Any], spec_mapping: dict[str, Any], spec_sha256: str,
+                item: Any) -> Any:
+    """``fn(item)`` on a Dask worker, which builds the spec's model once per process.
+
+    A long-lived worker that served another synthesis (another spec) rebuilds
+    it; the worker's threads share one model.
+    """
+    with _CLUSTER_LOCK:
+        _load_model(spec_mapping, spec_sha256)
+    return fn(item)
 
 
 def _finish_payload(d: CellDesign) -> CellDesign:
@@ -82,18 +101,40 @@ def _cell_chunk(cells: list[Cell]) -> list[CellDesign]:
 
 
 class _Tasks:
-    """Solves and verifications, serially or in one process pool for both."""
+    """Solves and verifications: serially, in one process pool, or on a Dask cluster."""
 
-    def __init__(self, spec: DesignSpec, n_workers: int, lpv: LPVData | None = None) -> None:
+    def __init__(self, spec: DesignSpec, n_workers: int, lpv: LPVData | None = None,
+                 dask_scheduler: str | None = None) -> None:
         self.n_workers = n_workers
-        self._pool: ProcessPoolExecutor | None = None
-        if n_workers > 1:
+        self._pool: Any = None
+        self._client: Any = None
+        self._remote: tuple[dict[str, Any], str] | None = None
+        if dask_scheduler:
+            self._connect(spec, dask_scheduler)
+        elif n_workers > 1:
             if lpv is not None:
                 _WORKER.update(spec=spec, lpv=lpv)  # for workers forked from here
             self._pool = ProcessPoolExecutor(
                 max_workers=n_workers, initializer=_init_worker,
                 initargs=(spec.to_mapping(), spec.sha256),
             )
+
+    def _connect(self, spec: DesignSpec, address: str) -> None:
+        self._client = dask_client(address)
+        self.n_workers = sum(self._client.nthreads().values())
+        self._pool = self._client.get_executor(pure=False)
+        self._remote = (spec.to_mapping(), spec.sha256)
+
+    @property
+    def pooled(self) -> bool:
+        """Tasks go to a process pool or a cluster (else they run here, in order)."""
+        return self._pool is not None
+
+    def _task(self, fn: Callable[[Any], Any]) -> Callable[[Any], Any]:
+        """``fn`` as the pool runs it: on a cluster, with the model loaded first."""
+        if self._remote is None:
+            return fn
+        return functools.partial(_on_cluster, fn, *self._remote)
 
     def map(self, fn: Callable[[Any], Any], items: list[Any],
             progress: Callable[[int], None] | None) -> list[Any]:
@@ -107,7 +148,7 @@ class _Tasks:
         # Small chunks: the phases end at a barrier, where a long tail idles a worker.
         chunk = max(1, len(items) // (16 * self.n_workers))
         out = []
-        for res in self._pool.map(fn, items, chunksize=chunk):
+        for res in self._pool.map(self._task(fn), items, chunksize=chunk):
             out.append(res)
             if progress:
                 progress(1)
@@ -136,10 +177,11 @@ class _Tasks:
 
         def finish(batch: list[CellDesign]) -> None:
             for i in range(0, len(batch), chunk):
-                futures[pool.submit(_finish_chunk, batch[i : i + chunk])] = ("finish", None)
+                futures[pool.submit(finish_task, batch[i : i + chunk])] = ("finish", None)
 
+        finish_task, cell_task, solve_task = (self._task(f) for f in (_finish_chunk, _cell_chunk, _solve_payload))
         for i in range(0, len(cells), chunk):
-            futures[pool.submit(_cell_chunk, cells[i : i + chunk])] = ("cells", None)
+            futures[pool.submit(cell_task, cells[i : i + chunk])] = ("cells", None)
         arrived: dict[int, CellDesign] = {}
         next_index = 0
         while futures:
@@ -162,7 +204,7 @@ class _Tasks:
                         if digest not in order:
                             order[digest] = d.cell.index
                             waiting[digest] = [d]
-                            futures[pool.submit(_solve_payload, (d.lmi, formulation))] = ("solve", digest)
+                            futures[pool.submit(solve_task, (d.lmi, formulation))] = ("solve", digest)
                             continue
                         d.shared_with = order[digest]
                         if digest in solutions:
@@ -185,7 +227,10 @@ class _Tasks:
         return [d for d in designs if d is not None], len(order)
 
     def close(self) -> None:
-        if self._pool is not None:
+        if self._client is not None:
+            self._pool.shutdown(wait=False)  # cancels what an error left queued
+            self._client.close()
+        elif self._pool is not None:
             # After an error, queued tasks are dropped rather than run to no end.
             self._pool.shutdown(wait=True, cancel_futures=True)
         _WORKER.clear()
@@ -195,6 +240,7 @@ def synthesize(
     spec: DesignSpec,
     *,
     workers: int | None = None,
+    dask_scheduler: str | None = None,
     progress: Callable[[int, int], None] | None = None,
 ) -> SynthesisResult:
     """Solve, discretise and verify the PI observer of every cell.
@@ -205,6 +251,11 @@ def synthesize(
         A spec with ``scheduling`` and ``lmi`` sections.
     workers:
         Processes (default: ``spec.lmi.workers``; 0 = one per core).
+    dask_scheduler:
+        Address of a Dask scheduler (``tcp://host:8786``): the polytopes,
+        solves and verifications run on its workers instead of local
+        processes (``workers`` is then unused).  A workspace design is one
+        LMI problem and runs here whatever is given.
     progress:
         Called as ``progress(done, total)``: in one process over the distinct
         problems to solve, then the cells to verify; with a pool over the
@@ -214,7 +265,8 @@ def synthesize(
     -----
     With ``workers > 1`` one process pool builds the cells' polytopes, solves
     the distinct problems (equal ones are found here and solved once) and
-    verifies every cell.
+    verifies every cell; a Dask cluster runs the same tasks, and its results
+    are the local ones.
     """
     if spec.scheduling is None or spec.lmi is None:
         raise ValueError("synthesis needs the spec's 'scheduling' and 'lmi' sections")
@@ -225,12 +277,14 @@ def synthesize(
     partition = build_partition(spec)
     n_workers = workers if workers is not None else spec.lmi.workers
     n_workers = max(1, min(n_workers or (os.cpu_count() or 1), len(partition.cells)))
-    tasks = _Tasks(spec, n_workers, lpv)
+    tasks = _Tasks(spec, n_workers, lpv, dask_scheduler)
     try:
         designs, unique = _solve_and_verify(spec, lpv, partition, tasks, progress)
     finally:
         tasks.close()
-    return _after_retries(spec, lpv, partition, designs, start, unique, n_workers)
+    result = _after_retries(spec, lpv, partition, designs, start, unique, tasks.n_workers)
+    result.cluster = dask_scheduler or None
+    return result
 
 
 def _cell_design(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellDesign:
@@ -251,9 +305,9 @@ def _solve_and_verify(spec: DesignSpec, lpv: LPVData, partition: Partition, task
     """Polytopes and LMI data per cell, each distinct problem solved once, every cell verified."""
     assert spec.lmi is not None
     formulation = spec.lmi.formulation
-    if tasks.n_workers > 1 and spec.lmi.lyapunov == "per_cell":
+    if tasks.pooled and spec.lmi.lyapunov == "per_cell":
         return tasks.pipeline(list(partition.cells), formulation, progress)
-    if tasks.n_workers > 1:
+    if tasks.pooled:
         designs = tasks.map(_cell_payload, list(partition.cells), None)
     else:
         designs = [_cell_design(spec, lpv, cell) for cell in partition.cells]
@@ -289,7 +343,7 @@ def _solve_and_verify(spec: DesignSpec, lpv: LPVData, partition: Partition, task
         solutions = tasks.map(_solve_payload, payloads, advance)
         for d in pending:
             d.solution = solutions[keys[lmi_digest(d.lmi, formulation)]]
-    if tasks.n_workers > 1:
+    if tasks.pooled:
         finished = iter(tasks.map(_finish_payload, pending, advance))
         designs = [next(finished) if d.status == "pending" else d for d in designs]
     else:

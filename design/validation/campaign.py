@@ -61,7 +61,7 @@ from design.errors import UsageError
 from design.model.arm import model_parameters, parameter_vector, plant_parameter_names
 from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
-from design.workers import exit_with_parent
+from design.workers import dask_client, exit_with_parent
 from observers import VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
@@ -654,12 +654,9 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
         return
     mapping = spec.to_mapping()
     if dask_scheduler:
-        try:
-            from distributed import Client, as_completed
-        except ImportError as exc:  # optional dependency
-            raise UsageError("--dask-scheduler needs the 'distributed' package "
-                             "(pip install 'loadwatch[dask]')") from exc
-        with Client(dask_scheduler) as client:
+        with dask_client(dask_scheduler) as client:
+            from distributed import as_completed
+
             ident = campaign_id(spec, gains)
             futures = client.map(dask_run, [mapping] * len(todo), [gains] * len(todo), todo,
                                  [ident] * len(todo), pure=False)

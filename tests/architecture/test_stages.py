@@ -30,7 +30,7 @@ STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "re
           "validation", "pipeline", "cli")
 # What each stage may import besides itself and the standard library.
 ALLOWED: dict[str, set[str]] = {
-    "foundation": {"numpy"},
+    "foundation": {"numpy", "distributed"},  # design.workers: the optional Dask client
     "spec": {"foundation", "yaml", "pydantic", "pydantic_core", "annotated_types", "numpy"},
     "model": {"foundation", "spec", "sim", "numpy", "casadi", "adam"},
     "codegen": {"foundation", "observers", "numpy", "jinja2"},

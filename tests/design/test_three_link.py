@@ -260,6 +260,52 @@ def test_pipelined_pool_reproduces_the_serial_synthesis(reduced_design):
         assert a.verification == b.verification
 
 
+def _cells_without_timings(result):
+    cells = []
+    for c in gains_record(result)["cells"]:
+        c = dict(c)
+        c["solver"] = {k: v for k, v in c["solver"].items() if "time" not in k}
+        cells.append(c)
+    return cells
+
+
+def test_synthesis_on_a_dask_local_cluster_equals_the_local_pool(reduced_design):
+    """The same tasks on a two-process Dask cluster: the same owners, gains,
+    certificates and verification records as the local pool; the design
+    record names the cluster."""
+    distributed = pytest.importorskip("distributed")
+    from design.synthesis.export import design_record
+
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        remote = synthesize(reduced_design.spec, dask_scheduler=cluster.scheduler_address)
+        address = cluster.scheduler_address
+    assert remote.unique_problems == reduced_design.unique_problems
+    assert [d.status for d in remote.cells] == [d.status for d in reduced_design.cells]
+    assert [d.shared_with for d in remote.cells] == [d.shared_with for d in reduced_design.cells]
+    assert _cells_without_timings(remote) == _cells_without_timings(reduced_design)
+    for a, b in zip(remote.cells, reduced_design.cells, strict=True):
+        assert a.verification == b.verification
+    footer = design_record(remote, "")["footer"]
+    assert footer["cluster"] == address and footer["workers"] == 2
+
+
+def test_synthesis_without_a_reachable_cluster_is_a_clear_error(tmp_path, capsys):
+    """An address nobody listens on: exit 2 and one line naming it, no design files."""
+    dask = pytest.importorskip("dask")
+    pytest.importorskip("distributed")
+    from design.cli import main
+
+    out = tmp_path / "out"
+    with dask.config.set({"distributed.comm.timeouts.connect": "2s"}):
+        code = main(["synthesize", "--example", "planar-3dof", "--quiet", "--out", str(out),
+                     "--dask-scheduler", "tcp://127.0.0.1:9"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "--dask-scheduler" in err and "127.0.0.1:9" in err and "Traceback" not in err
+    assert not (out / "gains.json").exists() and not (out / "design.json").exists()
+
+
 @needs_cc
 @pytest.mark.slow
 def test_three_link_c_observer_and_compiled_loop_match_numpy(reduced_design):
