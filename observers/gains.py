@@ -48,7 +48,7 @@ __all__ = [
     "verify_gains",
 ]
 
-GAINS_SCHEMA_VERSION = 2
+GAINS_SCHEMA_VERSION = 3  # 3: a workspace design's position box
 MAX_JOINTS = 12
 MAX_BREAKPOINTS = 257  # per axis: 256 intervals
 MAX_CELLS = 32767  # observer.c indexes cells with a short
@@ -120,6 +120,9 @@ class VerifiedGains:
     speed_breakpoints: tuple[tuple[float, ...], ...]
     hysteresis: float
     structure: str  # "cells" (one gain per cell) or "workspace" (one gain everywhere)
+    # A workspace design's joint-position box, (lower, upper) rad per joint (a
+    # full turn covers every angle); empty for cells, whose axes cover every angle.
+    position_ranges: tuple[tuple[float, float], ...]
     threshold: dict[str, Any]
     release_ratio: float
     persistence_samples: int
@@ -297,6 +300,7 @@ def verify_gains(data: Any) -> VerifiedGains:
                          "two speeds, [band enter, top] (structure: workspace)")
     hysteresis = r.number(r.get(part, "partition", "hysteresis"), "partition.hysteresis", 0.0, 0.5,
                           hi_open=True)
+    position_ranges = _position_ranges(r, part, n) if workspace else ()
     config_counts = [len(bp) - 1 for bp in config_bp]
     speed_counts = [len(bp) - 1 for bp in speed_bp]
     # observer.c's cell lookup table (a workspace design needs none).
@@ -405,10 +409,29 @@ def verify_gains(data: Any) -> VerifiedGains:
         qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, band_enter_rad_s=enter,
         band_exit_rad_s=exit_, band_exit_dwell_s=dwell, config_breakpoints=tuple(config_bp),
         speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, structure=structure,
-        threshold=threshold,
+        position_ranges=position_ranges, threshold=threshold,
         release_ratio=release, persistence_samples=persistence, collision_window_samples=window,
         envelope_filter_rate_rad_s=rate, cells=tuple(cells), uncertified=tuple(uncertified),
     )
+
+
+def _position_ranges(r: _Reader, part: Any, n: int) -> tuple[tuple[float, float], ...]:
+    """``partition.positions_rad`` of a workspace design: ``n`` pairs ``[lower, upper]``
+    with ``0 < upper - lower <= 2 pi`` (a full turn: every angle)."""
+    path = "partition.positions_rad"
+    ranges = r.get(part, "partition", "positions_rad")
+    if not isinstance(ranges, list) or len(ranges) != n:
+        raise r.fail(path, ranges, f"a list of {n} [lower, upper] pairs (rad)")
+    out = []
+    for j, pair in enumerate(ranges):
+        if not isinstance(pair, list) or len(pair) != 2:
+            raise r.fail(f"{path}[{j}]", pair, "a pair [lower, upper] (rad)")
+        lo = r.number(pair[0], f"{path}[{j}][0]", -1e3, 1e3)
+        hi = r.number(pair[1], f"{path}[{j}][1]", -1e3, 1e3)
+        if not 0.0 < hi - lo <= 2 * math.pi + 1e-9:
+            raise r.fail(f"{path}[{j}]", pair, "lower < upper, at most a full turn (2 pi) apart")
+        out.append((lo, hi))
+    return tuple(out)
 
 
 def _cell_key(r: _Reader, rec: Any, path: str, n: int, config_counts: list[int],

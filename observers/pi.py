@@ -135,7 +135,9 @@ class PIObserver:
     gain:
         ``F_L(q')`` used this sample.
     in_range:
-        The state lies inside the partition (else the nearest cell is used).
+        The state lies inside the partition (else the nearest cell is used);
+        for a workspace design, inside its covered set: every speed up to its
+        top and every angle in its position range.
     has_gain:
         A verified gain exists for the current cell (else the estimate is held).
     valid:
@@ -195,6 +197,8 @@ class PIObserver:
         self._workspace = table.structure == "workspace"
         self._everywhere = next(iter(self._cells.values()), None)
         self._top_speed = [bp[-1] for bp in table.speed_breakpoints]
+        self._position_lower = [lo for lo, _ in table.position_ranges]
+        self._position_span = [hi - lo for lo, hi in table.position_ranges]
         self._q_ref = [0.0] * n  # the last measured positions
         self._dq = [0.0] * n  # q_hat - q_ref
         self.v_hat = np.zeros(n)
@@ -288,8 +292,12 @@ class PIObserver:
         the code of :meth:`_cell_codes`.
         """
         if self._workspace:
-            # In range: every speed up to its top (the position ranges are the robot's).
-            self.in_range = all(abs(v) <= top for v, top in zip(qdot, self._top_speed, strict=True))
+            # In range: every speed up to its top, and every angle, modulo a full
+            # turn (H is periodic in it), inside the position box the bounds
+            # were sampled over.
+            self.in_range = all(abs(v) <= top for v, top in zip(qdot, self._top_speed, strict=True)) \
+                and all((angle - lo) % _TWO_PI <= span for angle, lo, span in
+                        zip(q, self._position_lower, self._position_span, strict=True))
             return self._everywhere
         in_range = True
         code = 0

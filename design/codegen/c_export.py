@@ -194,6 +194,9 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "speed_strides": ", ".join(str(s) for s in speed_strides),
         "pattern_stride": pattern_stride,
         "workspace": int(workspace),
+        # A workspace design's position box: lower bound and span per joint.
+        "position_lower": _list([lo for lo, _ in part["positions_rad"]] if workspace else [0.0] * n),
+        "position_span": _list([hi - lo for lo, hi in part["positions_rad"]] if workspace else [0.0] * n),
         "lookup": lookup,
         "lookup_text": lookup_text,
         "cell_indices": ", ".join(str(i) for i in indices),

@@ -115,7 +115,11 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
             "speed": [{"joint": j + 1, "breakpoints_rad_s": list(bp)}
                       for j, bp in enumerate(result.partition.speed_breakpoints)],
             "hysteresis": result.partition.hysteresis,
-            **({"structure": "workspace"} if _workspace(result) else {}),
+            **({"structure": "workspace",
+                # The joint-position box the design's bounds were sampled over:
+                # the runtime is in range only inside it (and below the top speeds).
+                "positions_rad": result.cells[0].scaling["workspace"]["covered_set"]["positions_rad"]}
+               if _workspace(result) else {}),
         },
         "detector": settings["detector"],
         "solver": _solver_versions(),

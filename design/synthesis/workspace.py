@@ -27,7 +27,8 @@ configuration, was measured on the Panda at 983 1/s for the turning rate at
 1 rad/s against 30 1/s for this sampled sum, which no pole region absorbs.)  The gain is the isotropic
 ``L~ = l (x) I`` of :mod:`design.synthesis.lmi`, with the same LMIs, solver
 and numpy verification as a cell; the runtime applies it to every pattern of
-observable joints and every sign.
+observable joints and every sign, and is in range exactly inside the covered
+set (the gains file carries the position box and the top speeds).
 
 Cost: one LMI problem of ``3n`` states, and ``H`` with its ``n``
 derivatives at each sample: polynomial in ``n``.

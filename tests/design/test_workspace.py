@@ -133,6 +133,13 @@ def test_the_workspace_gains_file_verifies_and_refuses_what_it_cannot_be(panda, 
             r"partition.speed\[0\].breakpoints_rad_s")
     refused(lambda g: g["cells"][0]["speed"][2].update(sign=-1), "one cell of a workspace design")
     refused(lambda g: g["partition"].update(structure="anywhere"), "partition.structure")
+    # The position box the runtime's in_range checks is the covered set's, and only a real box.
+    assert [list(r) for r in table.position_ranges] == covered["positions_rad"]
+    refused(lambda g: g["partition"].pop("positions_rad"), "partition.positions_rad: missing")
+    refused(lambda g: g["partition"]["positions_rad"].pop(), "partition.positions_rad")
+    refused(lambda g: g["partition"]["positions_rad"][3].reverse(), r"partition.positions_rad\[3\]")
+    refused(lambda g: g["partition"]["positions_rad"][0].__setitem__(1, 7.0),
+            r"partition.positions_rad\[0\].*at most a full turn")
 
 
 @needs_robots
@@ -160,10 +167,14 @@ def test_the_c_observer_runs_the_workspace_gain_like_numpy(panda, tmp_path):
     n = spec.n_joints
     rng = np.random.default_rng(3)
     steps = 600
-    # Speeds cross the band, stay inside, then exceed the top speed.
+    # Speeds cross the band, stay inside, then exceed the top speed.  Joint 4
+    # leaves its position range for samples 300-349; joint 1 is a full turn
+    # ahead for samples 350-399 (the same configuration: in range).
     V = 0.3 * np.sin(0.02 * np.arange(steps)[:, None] + np.arange(n)) + 0.5 * (
         np.arange(steps)[:, None] > 450)
     Q = 0.5 * (ws.position_lower_rad + ws.position_upper_rad) + 1e-3 * np.cumsum(V, axis=0)
+    Q[300:350, 3] = ws.position_upper_rad[3] + 0.3
+    Q[350:400, 0] += 2 * np.pi
     H, _ = ws.inertia_and_turning(Q)
     sample = ControllerSample(n)
     in_range = []
@@ -180,7 +191,9 @@ def test_the_c_observer_runs_the_workspace_gain_like_numpy(panda, tmp_path):
         assert bool(native.state.obs.in_range) == numpy_pi.estimator.in_range
         in_range.append(numpy_pi.estimator.in_range)
     assert np.abs(numpy_pi.estimator.estimate).max() > 0  # the stream moved the estimates
-    assert in_range[400] and not in_range[-1]  # inside the covered speeds, then above them
+    # Inside the covered set, out of joint 4's range, a full turn on, then above the top speeds.
+    assert in_range[299] and not in_range[320] and in_range[370] and in_range[440]
+    assert not in_range[-1]
 
 
 def _panda_mapping():
