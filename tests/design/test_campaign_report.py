@@ -170,6 +170,10 @@ def _hostile_copy(out: Path, dest: Path) -> Path:
             rec["spec"]["description"] = _SCRIPT + _ATTRIBUTE
             for scen in rec["spec"]["simulation"]["scenarios"]:
                 scen["description"] = _ATTRIBUTE + "<b>bold</b>"
+            # A contact site's link name (URDF robots) is text from the spec too.
+            rec["spec"]["simulation"]["scenarios"][0]["faults"].append(
+                {"kind": "collision", "start_s": 1.0, "end_s": 1.1, "force_N": [1.0, 2.0],
+                 "link": "link" + _SCRIPT, "point_m": [0.1, 0.0, 0.0]})
         for cell in rec.get("cells", [])[:3]:
             cell["diagnosis"] = _SCRIPT
             cell["status"] = "infeasible"
@@ -185,6 +189,8 @@ def test_record_text_never_becomes_markup(small_run, tmp_path):
         assert payload not in report.html
         assert payload not in report.markdown
     assert "&lt;script&gt;document.body.setAttribute(&#39;data-pwned&#39;" in report.html
+    assert "N on link&lt;script&gt;" in report.html  # the contact site, as text
+    assert "at (0.1, 0, 0) m in its frame" in report.html
     assert "small&lt;script>document" in report.markdown  # shown as text, not as a tag
     assert report.html.count("<script>") == 1  # the page's own script only
     # The page allows exactly its own style and script, and fetches nothing.
