@@ -3,7 +3,8 @@
  *
  * Compiled with observer.c from `loadwatch export-c`; replays recorded
  * controller samples (row k of each array is sample k, matrices row-major)
- * through lw_pi_monitor_step or lw_dob_monitor_step and returns the time per
+ * through lw_dob_monitor_step (kind 0), lw_pi_monitor_step (1) or
+ * lw_momentum_monitor_step (2) and returns the time per
  * step of each repeat.  The sum of the estimates comes back as a checksum,
  * so the compiler cannot drop the work and the caller can compare it with
  * the numpy runtime's.
@@ -22,28 +23,36 @@ static double now_ns(void)
 int lw_bench_steps(int kind, long n_samples, int repeats, const double *q, const double *qdot,
                    const double *qdd_d, const double *tau_pid, const double *u,
                    const double *inertia, const double *coriolis, const double *gravity,
-                   const double *static_friction, double *ns_per_step, double *checksum)
+                   const double *static_friction, const double *coriolis_transposed,
+                   double *ns_per_step, double *checksum)
 {
     static lw_pi_monitor pi;
     static lw_dob_monitor dob;
+    static lw_momentum_monitor mom;
     lw_sample s;
     int r;
     long k;
     for (r = 0; r < repeats; ++r) {
         double sum = 0.0, t0, t1;
-        if (kind == 0) lw_dob_monitor_init(&dob); else lw_pi_monitor_init(&pi);
+        if (kind == 0) lw_dob_monitor_init(&dob);
+        else if (kind == 1) lw_pi_monitor_init(&pi);
+        else lw_momentum_monitor_init(&mom);
         t0 = now_ns();
         for (k = 0; k < n_samples; ++k) {
             long v = k * LW_N, m = k * LW_N * LW_N;
             s.q = q + v; s.qdot = qdot + v; s.qdd_d = qdd_d + v; s.tau_pid = tau_pid + v;
             s.u = u + v; s.inertia = inertia + m; s.coriolis = coriolis + v;
             s.gravity = gravity + v; s.static_friction = static_friction + v;
+            s.coriolis_transposed = coriolis_transposed + v;
             if (kind == 0) {
                 lw_dob_monitor_step(&dob, &s);
                 sum += dob.obs.estimate[0];
-            } else {
+            } else if (kind == 1) {
                 lw_pi_monitor_step(&pi, &s);
                 sum += pi.obs.estimate[0];
+            } else {
+                lw_momentum_monitor_step(&mom, &s);
+                sum += mom.obs.estimate[0];
             }
         }
         t1 = now_ns();

@@ -25,9 +25,9 @@ synthesis
     three-link example ``planar-3dof`` (9 states): its synthesis and its
     compiled closed loop.
 runtime
-    Observer step time from Python (numpy runtime and the compiled export
-    through ctypes) and in a C loop, on samples recorded from a closed-loop
-    run.
+    Step time of the DOB, the PI observer and the momentum observer from
+    Python (numpy runtime and the compiled export through ctypes) and in a C
+    loop, on samples recorded from a closed-loop run.
 robots
     URDF robots (``panda``, ``ur5``; needs the ``[robots]`` extra): the
     workspace design's wall time against the number of joints (planar 2, 3,
@@ -505,21 +505,23 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     clock = time.perf_counter_ns
     overhead = statistics.median([-(clock() - clock()) for _ in range(10001)]) * 1e-9
     rows = []
-    numpy_dob, numpy_pi = build_monitors(spec, gains)
-    native = {"dob": NativeMonitor(str(lib), "dob", n), "pi": NativeMonitor(str(lib), "pi", n)}
+    kinds = ("dob", "pi", "momentum")
+    numpy_monitors = dict(zip(kinds, build_monitors(spec, gains), strict=True))
+    native = {k: NativeMonitor(str(lib), k, n) for k in kinds}
     sample = ControllerSample(n)
-    times: dict[str, list[float]] = {k: [] for k in ("numpy-dob", "numpy-pi", "c-dob", "c-pi")}
+    times: dict[str, list[float]] = {f"{w}-{k}": [] for w in ("numpy", "c") for k in kinds}
     estimates: dict[str, np.ndarray] = {}
     for _ in range(repeats):
-        for key, mon in (("numpy-dob", numpy_dob), ("numpy-pi", numpy_pi),
-                         ("c-dob", native["dob"]), ("c-pi", native["pi"])):
-            t, est = _python_step_times(mon, rec, sample)
-            times[key].append(t * 1e6)
-            estimates[key] = est
-    agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in ("dob", "pi")}
-    for obs, label in (("pi", "PI observer"), ("dob", "DOB")):
+        for kind in kinds:
+            for key, mon in ((f"numpy-{kind}", numpy_monitors[kind]), (f"c-{kind}", native[kind])):
+                t, est = _python_step_times(mon, rec, sample)
+                times[key].append(t * 1e6)
+                estimates[key] = est
+    agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in kinds}
+    labels = (("pi", "PI observer"), ("dob", "DOB"), ("momentum", "momentum observer"))
+    for obs, label in labels:
         rows.append(row(g, f"{label} step from Python, numpy runtime", "us", times[f"numpy-{obs}"],
-                        target={"pi": 10.0, "dob": 5.0}[obs],
+                        target={"pi": 10.0, "dob": 5.0}.get(obs),
                         note="whole monitor: estimator, threshold, detector"))
         rows.append(row(g, f"{label} step from Python, compiled export (ctypes)", "us",
                         times[f"c-{obs}"], target=3.0,
@@ -534,7 +536,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     fn.restype = ctypes.c_int
     arrays = [np.ascontiguousarray(data[f]) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
-    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB")):
+    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB"), (2, "momentum", "momentum observer")):
         ns = np.zeros(reps)
         checksum = np.zeros(reps)
         ptr = ctypes.POINTER(ctypes.c_double)
@@ -647,7 +649,7 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
     steps = run.q.shape[0]
     sources = observer_sources(gains)
     lib = compile_library(sources, "lw_bench_panda")
-    _, numpy_pi = build_monitors(spec, gains)
+    numpy_pi = build_monitors(spec, gains)[1]
     native = NativeMonitor(str(lib), "pi", n)
     sample = ControllerSample(n)
     ws = build_workspace_data(spec)

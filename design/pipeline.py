@@ -176,7 +176,7 @@ def run_all(
         files += camp.files
         designed = all(
             s is not None for o in camp.record["observers"].values()
-            for s in o["threshold_design"]["scale_per_joint"]
+            if not o["baseline"] for s in o["threshold_design"]["scale_per_joint"]
         )
         campaign_ok = designed
         stages["campaign"] = f"{camp.completed} runs" + ("" if designed else ", no threshold meets the target")

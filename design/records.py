@@ -162,9 +162,10 @@ def read_json(path: Path) -> Any:
 
 
 #: Schema of the scored records: a record of another schema scored its runs by
-#: other rules, and is refused rather than mixed with these.
-SIM_SCHEMA_VERSION = 2
-CAMPAIGN_SCHEMA_VERSION = 2
+#: other rules, and is refused rather than mixed with these.  3: the momentum
+#: observer's runs, marked as a baseline outside the verdict.
+SIM_SCHEMA_VERSION = 3
+CAMPAIGN_SCHEMA_VERSION = 3
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

@@ -8,7 +8,9 @@ decision of eq 10 with isolation and collision classification
 state-dependent :class:`EnvelopeThreshold`), and the low-velocity band where
 the load cannot be observed (:class:`LowVelocityBand`), and the
 gain-scheduled PI observer of eq 11 (:class:`PIObserver`), which runs the
-certified gains of a ``gains.json`` written by ``loadwatch synthesize``.
+certified gains of a ``gains.json`` written by ``loadwatch synthesize``, and
+the generalized-momentum observer (:class:`MomentumObserver`) that robot
+vendors ship, as the baseline beside them.
 """
 
 from observers.core import SAMPLE_LIMIT, ControllerSample, LoadGain, LowVelocityBand, SampleFault
@@ -21,6 +23,7 @@ from observers.detector import (
 )
 from observers.dob import DisturbanceObserver
 from observers.gains import VerifiedGains, verify_gains
+from observers.momentum import MomentumObserver
 from observers.monitor import LoadEstimator, LoadMonitor, monitors_from_gains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
@@ -37,6 +40,7 @@ __all__ = [
     "LoadGain",
     "LoadMonitor",
     "LowVelocityBand",
+    "MomentumObserver",
     "OverloadDetector",
     "PIObserver",
     "SampleFault",

@@ -175,7 +175,7 @@ INERTIA_FLOOR = 1e-6
 
 # The controller sample's fields, and those each part of a monitor reads.
 SAMPLE_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
-                 "static_friction")
+                 "static_friction", "coriolis_transposed")
 
 
 def _sample_field(name: str) -> property:
@@ -201,7 +201,9 @@ class ControllerSample:
     ``e = q_d - q``: ``tau_pid`` is the linear term, ``u = q''_d + tau_pid``
     the commanded acceleration (the input ``u`` of eq 11), and ``inertia``,
     ``coriolis`` (``C(q,q') q'``), ``gravity`` and ``static_friction``
-    (``tau_FSS``) the model terms the controller evaluated.
+    (``tau_FSS``) the model terms the controller evaluated, with
+    ``coriolis_transposed`` (``C(q,q')^T q'``, the gradient of the kinetic
+    energy in ``q``) for the momentum observer.
 
     Every field is a float64 buffer of fixed shape (``(n,)``; ``(n, n)`` for
     ``inertia``) owned by the sample.  Assigning a field (``sample.q = q``)
@@ -222,6 +224,7 @@ class ControllerSample:
     coriolis = _sample_field("coriolis")
     gravity = _sample_field("gravity")
     static_friction = _sample_field("static_friction")
+    coriolis_transposed = _sample_field("coriolis_transposed")
 
     def __init__(self, n: int) -> None:
         if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:

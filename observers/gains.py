@@ -48,7 +48,7 @@ __all__ = [
     "verify_gains",
 ]
 
-GAINS_SCHEMA_VERSION = 3  # 3: a workspace design's position box
+GAINS_SCHEMA_VERSION = 3  # 3: a workspace design's position box, the momentum observer
 MAX_JOINTS = 12
 MAX_BREAKPOINTS = 257  # per axis: 256 intervals
 MAX_CELLS = 32767  # observer.c indexes cells with a short
@@ -113,6 +113,7 @@ class VerifiedGains:
     qs_rad_s: tuple[float, ...]
     schedule_floor_rad_s: tuple[float, ...]
     dob_kd_rad_s: tuple[float, ...]
+    momentum_ko_rad_s: tuple[float, ...]
     band_enter_rad_s: tuple[float, ...]
     band_exit_rad_s: tuple[float, ...]
     band_exit_dwell_s: float
@@ -133,13 +134,15 @@ class VerifiedGains:
 
     def runtime_settings(self) -> dict[str, Any]:
         """What the monitors are configured from, apart from the cells and the
-        schedule floor: ``observer`` (load gain, DOB bandwidths, band) and
+        schedule floor: ``observer`` (load gain, DOB and momentum-observer
+        bandwidths, band) and
         ``detector``, in the file's layout (to compare with a spec's)."""
         return {
             "observer": {
                 "load_gain": {"F_CL": list(self.F_CL), "F_SCL": list(self.F_SCL),
                               "qs_rad_s": list(self.qs_rad_s)},
                 "dob_kd_rad_s": list(self.dob_kd_rad_s),
+                "momentum_ko_rad_s": list(self.momentum_ko_rad_s),
                 "band": {"enter_rad_s": list(self.band_enter_rad_s),
                          "exit_rad_s": list(self.band_exit_rad_s),
                          "exit_dwell_s": self.band_exit_dwell_s},
@@ -255,6 +258,8 @@ def verify_gains(data: Any) -> VerifiedGains:
                      "observer.schedule_floor_rad_s", n, 0.0, lo_open=True)
     kd = r.vector(r.get(obs, "observer", "dob_kd_rad_s"), "observer.dob_kd_rad_s", n, 0.0,
                   lo_open=True)
+    ko = r.vector(r.get(obs, "observer", "momentum_ko_rad_s"), "observer.momentum_ko_rad_s", n,
+                  0.0, 1e6, lo_open=True)
     band = r.get(obs, "observer", "band")
     enter = r.vector(r.get(band, "observer.band", "enter_rad_s"), "observer.band.enter_rad_s", n,
                      0.0)
@@ -406,7 +411,8 @@ def verify_gains(data: Any) -> VerifiedGains:
                      "(a cell was removed)")
     return VerifiedGains(
         spec_name=name, spec_sha256=digest, sample_time_s=ts, n=n, F_CL=F_CL, F_SCL=F_SCL,
-        qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, band_enter_rad_s=enter,
+        qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, momentum_ko_rad_s=ko,
+        band_enter_rad_s=enter,
         band_exit_rad_s=exit_, band_exit_dwell_s=dwell, config_breakpoints=tuple(config_bp),
         speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, structure=structure,
         position_ranges=position_ranges, threshold=threshold,

@@ -21,6 +21,7 @@ from observers.core import (
 from observers.detector import ConstantThreshold, EnvelopeThreshold, OverloadDetector
 from observers.dob import DisturbanceObserver
 from observers.gains import VerifiedGains, load_gains, verify_gains
+from observers.momentum import MomentumObserver
 from observers.pi import PIObserver
 
 __all__ = ["LoadEstimator", "LoadMonitor", "monitors_from_gains"]
@@ -205,7 +206,7 @@ def _getter(positions: list[int]) -> Any:
 
 # The parts whose values a step hands over as lists (exact types: a subclass
 # may override the public methods).
-_LIST_ESTIMATORS = (DisturbanceObserver, PIObserver)
+_LIST_ESTIMATORS = (DisturbanceObserver, PIObserver, MomentumObserver)
 _LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold)
 
 
@@ -215,13 +216,15 @@ def monitors_from_gains(
     expected_spec_sha256: str | None = None,
     sample_time_s: float | None = None,
 ) -> list[LoadMonitor]:
-    """The ``[dob, pi]`` monitors a gains file configures, from the file alone.
+    """The ``[dob, pi, momentum]`` monitors a gains file configures, from the file alone.
 
     The same settings observer.c is generated from (``loadwatch export-c``):
     the DOB of eq 14 with the file's load gain, bandwidths and band, the PI
-    observer of eq 11 with its cells, each with the file's threshold rule
-    (eq 10) and detector.  The envelope threshold of the PI monitor filters
-    at ``envelope_filter_rate_rad_s``.
+    observer of eq 11 with its cells, and the generalized-momentum observer
+    (the baseline, :class:`~observers.MomentumObserver`) with its bandwidths,
+    each with the file's threshold rule (eq 10) and detector.  The envelope
+    threshold of the PI monitor filters at ``envelope_filter_rate_rad_s``,
+    the others at their own bandwidths.
 
     ``expected_spec_sha256`` and ``sample_time_s`` are checked as
     :class:`~observers.PIObserver` checks them.
@@ -257,5 +260,7 @@ def monitors_from_gains(
     dob = DisturbanceObserver(table.dob_kd_rad_s, ts, load_gain, band())
     pi = PIObserver(table, expected_spec_sha256=expected_spec_sha256, sample_time_s=sample_time_s)
     pi_alpha = np.full(table.n, 1.0 - np.exp(-table.envelope_filter_rate_rad_s * ts))
+    momentum = MomentumObserver(table.momentum_ko_rad_s, ts, load_gain, band())
     return [LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
-            LoadMonitor("pi", pi, threshold(pi_alpha), detector())]
+            LoadMonitor("pi", pi, threshold(pi_alpha), detector()),
+            LoadMonitor("momentum", momentum, threshold(momentum.alpha), detector())]

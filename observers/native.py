@@ -49,8 +49,13 @@ def monitor_structures(n: int) -> dict[str, type[ctypes.Structure]]:
         ("gain", _D * n), ("band", band), ("was_observable", _I * n), ("config_idx", _I * nc),
         ("speed_idx", _I * n), ("started", _I), ("cell", _I), ("in_range", _I),
         ("has_gain", _I), ("valid", _I)])
+    momentum = struct("lw_momentum", [
+        ("residual", _D * n), ("estimate", _D * n), ("gain", _D * n), ("band", band),
+        ("momentum", _D * n), ("known", _D * n), ("started", _I), ("elapsed", _L)])
     checks = [("sample_fault", _I), ("rejected_samples", _L)]
     return {
+        "momentum": struct("lw_momentum_monitor", [("obs", momentum), ("threshold", threshold),
+                                                   ("detector", detector), *checks]),
         "dob": struct("lw_dob_monitor", [("obs", dob), ("threshold", threshold), ("detector", detector),
                                          *checks]),
         "pi": struct("lw_pi_monitor", [("obs", pi), ("threshold", threshold), ("detector", detector),
@@ -98,7 +103,7 @@ class NativeMonitor:
     library:
         Path of a shared library built from ``observer.c``.
     kind:
-        ``"dob"`` or ``"pi"``.
+        ``"dob"``, ``"pi"`` or ``"momentum"``.
     n:
         Number of joints the library was generated for.
     name:
@@ -106,8 +111,8 @@ class NativeMonitor:
     """
 
     def __init__(self, library: str, kind: str, n: int, name: str | None = None) -> None:
-        if kind not in ("dob", "pi"):
-            raise ValueError(f"kind: expected 'dob' or 'pi', got {kind!r}")
+        if kind not in ("dob", "pi", "momentum"):
+            raise ValueError(f"kind: expected 'dob', 'pi' or 'momentum', got {kind!r}")
         self._lib = ctypes.CDLL(library)
         self.name = name or kind
         self.n = int(n)
@@ -119,7 +124,8 @@ class NativeMonitor:
         self._state = struct()
         uses_envelope = getattr(self._lib, "lw_uses_envelope")
         uses_envelope.restype = ctypes.c_int
-        read = {"dob": ("qdot", "inertia", "tau_pid"), "pi": ("q", "qdot", "u", "inertia")}[kind]
+        read = {"dob": ("qdot", "inertia", "tau_pid"), "pi": ("q", "qdot", "u", "inertia"),
+                "momentum": ("qdot", "inertia", "u", "coriolis", "coriolis_transposed")}[kind]
         if uses_envelope():
             read += ("qdd_d", "inertia", "coriolis", "gravity", "static_friction")
         #: The sample fields the compiled monitor checks (those it reads), in sample order.

@@ -13,7 +13,7 @@ __all__ = ["ComputedTorqueController", "ModelTerms"]
 
 
 class ModelTerms(Protocol):
-    """Compiled model evaluation: inputs ``[q, q']``, outputs ``[H, C q', g, tau_FSS, F_L]``.
+    """Compiled model evaluation: inputs ``[q, q']``, outputs ``[H, C q', g, tau_FSS, F_L, C^T q']``.
 
     Satisfied by :class:`sim.native.NativeFunction` built from
     ``ArmModel.controller_terms_fun`` (any object with the same buffers works).
@@ -62,7 +62,7 @@ class ComputedTorqueController:
         self.sample = ControllerSample(self.n)
         self.tau = np.zeros(self.n)
         self._q_in, self._v_in = terms.inputs[0], terms.inputs[1]
-        self._H, self._c, self._g, self._fss, _ = terms.outputs
+        self._H, self._c, self._g, self._fss, _, self._c_t = terms.outputs
 
     def reset(self) -> None:
         """Zero the integral state."""
@@ -87,6 +87,7 @@ class ComputedTorqueController:
         s.coriolis[:] = self._c
         s.gravity[:] = self._g
         s.static_friction[:] = self._fss
+        s.coriolis_transposed[:] = self._c_t
         # tau = H u + C q' + g + tau_FSS   (eq 2)
         np.dot(s.inertia, s.u, out=self.tau)
         self.tau += s.coriolis

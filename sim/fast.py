@@ -30,10 +30,13 @@ class _Loop(ctypes.Structure):
                              "params", "kp", "kd", "ki")],
         ("use_dob", ctypes.c_int),
         ("use_pi", ctypes.c_int),
+        ("use_momentum", ctypes.c_int),
         *[(f, _PD) for f in ("q", "qd", "tau", "tau_pid", "tau_F", "dob_estimate", "dob_limit",
                              "pi_estimate", "pi_limit")],
         *[(f, _PI) for f in ("dob_alarm", "dob_observable", "dob_incident", "pi_alarm",
                              "pi_observable", "pi_incident", "pi_certified")],
+        *[(f, _PD) for f in ("momentum_estimate", "momentum_limit")],
+        *[(f, _PI) for f in ("momentum_alarm", "momentum_observable", "momentum_incident")],
     ]
 
 
@@ -55,7 +58,8 @@ class CompiledLoop:
     params:
         Default plant parameter vector (the spec's true plant).
     with_pi:
-        Whether the library's observer has PI gains (else the DOB alone runs).
+        Whether the library's observer has PI gains (else the DOB and the momentum
+        observer run without it).
     """
 
     def __init__(self, library: str, n: int, sample_time_s: float, params: np.ndarray,
@@ -83,14 +87,15 @@ class CompiledLoop:
         consts = {"params": np.ascontiguousarray(params), "kp": np.ascontiguousarray(kp, dtype=float),
                   "kd": np.ascontiguousarray(kd, dtype=float), "ki": np.ascontiguousarray(ki, dtype=float)}
         out = {k: np.zeros((N, n)) for k in ("q", "qd", "tau", "tau_pid", "tau_F", "dob_estimate",
-                                             "dob_limit", "pi_estimate", "pi_limit")}
+                                             "dob_limit", "pi_estimate", "pi_limit",
+                                             "momentum_estimate", "momentum_limit")}
         flags = {k: np.zeros((N, n), dtype=np.intc) for k in ("dob_alarm", "dob_observable",
-                                                              "pi_alarm", "pi_observable")}
-        flags["dob_incident"] = np.zeros(N, dtype=np.intc)
-        flags["pi_incident"] = np.zeros(N, dtype=np.intc)
-        flags["pi_certified"] = np.zeros(N, dtype=np.intc)
+                                                              "pi_alarm", "pi_observable",
+                                                              "momentum_alarm", "momentum_observable")}
+        for k in ("dob_incident", "pi_incident", "pi_certified", "momentum_incident"):
+            flags[k] = np.zeros(N, dtype=np.intc)
         loop = _Loop(n_samples=N, sample_time_s=self.sample_time_s, use_dob=1,
-                     use_pi=int(self.with_pi))
+                     use_pi=int(self.with_pi), use_momentum=1)
         for k, a in {**keep, **consts}.items():
             setattr(loop, k, _ptr(a, _PD))
         for k, a in out.items():
@@ -101,7 +106,8 @@ class CompiledLoop:
         if code != 0:
             raise RuntimeError(f"compiled closed loop failed (code {code})")
         monitors = {}
-        for name in ("dob", "pi") if self.with_pi else ("dob",):
+        # In the order of design.assembly.monitors.build_monitors.
+        for name in ("dob", "pi", "momentum") if self.with_pi else ("dob", "momentum"):
             monitors[name] = MonitorLog(
                 estimate=out[f"{name}_estimate"],
                 limit=out[f"{name}_limit"],

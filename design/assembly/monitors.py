@@ -1,5 +1,6 @@
 """The runtime monitors of a spec: the DOB of eq 14, the PI observer of eq 11,
-the low-velocity band, the threshold rule and the detector of eq 10.
+the generalized-momentum observer (the baseline), the low-velocity band, the
+threshold rule and the detector of eq 10.
 
 These are the very ``observers`` objects that ship to a robot.  The settings
 come from one place, :func:`runtime_settings`: the gains export writes them
@@ -23,6 +24,7 @@ from observers import (
     LoadGain,
     LoadMonitor,
     LowVelocityBand,
+    MomentumObserver,
     OverloadDetector,
     VerifiedGains,
     monitors_from_gains,
@@ -31,6 +33,7 @@ from observers import (
 from observers.gains import ArtifactError
 
 __all__ = [
+    "BASELINE_OBSERVERS",
     "build_band",
     "build_detector",
     "build_monitors",
@@ -39,6 +42,12 @@ __all__ = [
     "runtime_settings",
     "samples",
 ]
+
+
+# Observers run for comparison: scored against the spec's checks and shown
+# beside the others, but not part of the verdict (the design is the DOB and
+# the PI observer; a baseline is what it is compared with).
+BASELINE_OBSERVERS = ("momentum",)
 
 
 def samples(seconds: float, sample_time_s: float) -> int:
@@ -93,7 +102,7 @@ def runtime_settings(spec: DesignSpec) -> dict[str, Any]:
     """The monitors' settings a spec gives, in the gains file's layout.
 
     ``observer``: ``F_L`` of the observers' model (eq 8), the DOB bandwidths
-    (eq 14), the band; ``detector``: the threshold rule and the decision
+    (eq 14), the momentum observer's, the band; ``detector``: the threshold rule and the decision
     logic of eq 10 in samples, and the rate at which the PI monitor's
     envelope filters its bias bound (twice the pole-disk radius: the
     observer's estimate follows a bias change at least that fast).
@@ -108,6 +117,7 @@ def runtime_settings(spec: DesignSpec) -> dict[str, Any]:
             "load_gain": {"F_CL": load_gain.F_CL.tolist(), "F_SCL": load_gain.F_SCL.tolist(),
                           "qs_rad_s": load_gain.qs.tolist()},
             "dob_kd_rad_s": [float(k) for k in spec.observers.dob.kd_rad_s],
+            "momentum_ko_rad_s": [float(k) for k in spec.observers.momentum_ko_rad_s],
             "band": {"enter_rad_s": [float(v) for v in band.enter_rad_s],
                      "exit_rad_s": [float(v) for v in band.exit_rad_s],
                      "exit_dwell_s": float(band.exit_dwell_s)},
@@ -156,12 +166,14 @@ def check_gains_settings(spec: DesignSpec, table: VerifiedGains) -> None:
 def build_monitors(
     spec: DesignSpec, gains: dict[str, Any] | VerifiedGains | None = None
 ) -> list[LoadMonitor]:
-    """The load monitors: the DOB of eq 14, and the PI observer of eq 11 if ``gains`` are given.
+    """The load monitors: the DOB of eq 14, the PI observer of eq 11 if ``gains`` are
+    given, and the momentum observer (the baseline), in that order.
 
-    Without gains, the DOB monitor is configured from the spec.  With gains,
-    both monitors are built from the verified file, as observer.c is, once
-    the file is shown to belong to this spec (hash, sample time) and to hold
-    the settings the spec gives (:func:`check_gains_settings`).
+    Without gains, the DOB and momentum monitors are configured from the
+    spec.  With gains, every monitor is built from the verified file, as
+    observer.c is, once the file is shown to belong to this spec (hash,
+    sample time) and to hold the settings the spec gives
+    (:func:`check_gains_settings`).
 
     Raises
     ------
@@ -177,4 +189,8 @@ def build_monitors(
     dob = DisturbanceObserver(
         spec.observers.dob.kd_rad_s, ts, observer_load_gain(spec), build_band(spec)
     )
-    return [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec))]
+    momentum = MomentumObserver(spec.observers.momentum_ko_rad_s, ts, observer_load_gain(spec),
+                                build_band(spec))
+    return [LoadMonitor("dob", dob, build_threshold(spec, dob.alpha), build_detector(spec)),
+            LoadMonitor("momentum", momentum, build_threshold(spec, momentum.alpha),
+                        build_detector(spec))]

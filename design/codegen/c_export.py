@@ -97,6 +97,10 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         eps = (0.0, 0.0, 0.0)
         value = np.asarray(thr["tau_Lmax_Nm"], dtype=float)
     pi_alpha = np.full(n, 1.0 - np.exp(-det["envelope_filter_rate_rad_s"] * ts))
+    ko = np.asarray(obs["momentum_ko_rad_s"], dtype=float)
+    # As observers.MomentumObserver computes them: e^(-K_O T) and 1 - e^(-K_O T).
+    momentum_decay = np.exp(-ko * ts)
+    momentum_alpha = 1.0 - np.exp(-ko * ts)
 
     config_axes = [a["breakpoints_rad"] for a in part["configuration"]]
     speed_axes = [a["breakpoints_rad_s"] for a in part["speed"]]
@@ -180,6 +184,9 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "eps_friction": _c(eps[2]),
         "envelope_alpha_dob": _list(dob_alpha),
         "envelope_alpha_pi": _list(pi_alpha),
+        "envelope_alpha_momentum": _list(momentum_alpha),
+        "momentum_ko": _list(ko),
+        "momentum_decay": _list(momentum_decay),
         "release_ratio": _c(det["release_ratio"]),
         "persistence": int(det["persistence_samples"]),
         "collision_window": int(det["collision_window_samples"]),

@@ -210,6 +210,9 @@ class ArmModel:
         self.q = ca.SX.sym("q", n)
         self.qd = ca.SX.sym("qd", n)
         self._build_rigid_body()
+        # C(q, q')^T q' = dT/dq with T = q'^T H q' / 2 (H' = C + C^T): the term
+        # the momentum observer's balance p' = tau + C^T q' - g + tau_ext needs.
+        self.c_transposed = ca.gradient(0.5 * ca.dot(self.qd, self.H @ self.qd), self.q)
 
     # ----------------------------------------------------------- rigid body
     def _build_rigid_body(self) -> None:
@@ -409,14 +412,16 @@ class ArmModel:
     def controller_terms_fun(self) -> ca.Function:
         """Model terms a computed-torque controller evaluates each sample.
 
-        ``(q, q') -> (H, c, g, tau_FSS, F_L)`` with ``c = C(q, q') q'``.
+        ``(q, q') -> (H, c, g, tau_FSS, F_L, c_T)`` with ``c = C(q, q') q'``
+        and ``c_T = C(q, q')^T q'`` (for the momentum observer).
         """
         return ca.Function(
             "controller_terms",
             [self.q, self.qd],
-            [self.H, self.c, self.g, self.static_friction(self.qd), self.load_gain(self.qd)],
+            [self.H, self.c, self.g, self.static_friction(self.qd), self.load_gain(self.qd),
+             self.c_transposed],
             ["q", "qd"],
-            ["H", "c", "g", "tau_FSS", "F_L"],
+            ["H", "c", "g", "tau_FSS", "F_L", "c_T"],
         )
 
     # ------------------------------------------------------------- integrator

@@ -105,7 +105,7 @@ def reference_closed_loop(
     force = u[6 * n :]
     e = q_d - q_m
     tau_pid = kp * e + kd * (qd_d - qd_m) + ki * integral
-    H, c, g, tau_fss, _ = terms(q_m, qd_m)
+    H, c, g, tau_fss, _, _ = terms(q_m, qd_m)
     tau = H @ (qdd_d + tau_pid) + c + g + tau_fss  # eq 2
     x_next = solver(x0=xi[: 3 * n], p=ca.vertcat(tau, tau_L, force))["xf"]
     step = ca.Function("reference_step", [xi, u], [ca.vertcat(x_next, integral + ts * e)])

@@ -7,6 +7,7 @@ redrawn from the records alone.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -17,9 +18,17 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["loads_figure", "tracking_figure", "trajectory_figure"]
+__all__ = ["OBSERVER_STYLE", "loads_figure", "observer_style", "tracking_figure", "trajectory_figure"]
 
-_OBSERVER_STYLE = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)")}
+#: Colour and legend label of each observer, in every figure.
+# (Orange shades the low-velocity band, red marks faults.)
+OBSERVER_STYLE = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)"),
+                  "momentum": ("tab:purple", "momentum observer (baseline)")}
+
+
+def observer_style(name: str) -> tuple[str, str]:
+    """``(colour, label)`` of observer ``name`` (an unknown one: grey, its name)."""
+    return OBSERVER_STYLE.get(name, ("tab:gray", name))
 _CONTROLLER_LABEL = {"pd": "high-gain PD", "pid": "PID"}
 _META = {"Software": None}  # no version string: same traces, same bytes
 
@@ -68,13 +77,17 @@ def trajectory_figure(trace: Mapping[str, Any], path: Path, title: str) -> None:
 
 
 def loads_figure(
-    traces: Mapping[str, Mapping[str, Any]], path: Path, title: str, observers: Sequence[str]
+    traces: Mapping[str, Mapping[str, Any]], path: Path, title: str, observers: Sequence[str],
+    baselines: Sequence[str] = (),
 ) -> None:
     """True loads, estimates and thresholds per joint and controller (Figures 3, 5, 7).
 
-    Shaded: the joint is in the low-velocity band (unobservable); red ticks at
-    the top: the monitor's alarm.
+    Shaded: the joint is in the low-velocity band (unobservable); ticks at
+    the top, one row per observer in its colour: its alarms.  Baselines are
+    drawn first, thin and translucent, so that the designed observers stay
+    visible over them.
     """
+    order = [o for o in observers if o in baselines] + [o for o in observers if o not in baselines]
     controllers = list(traces)
     first = traces[controllers[0]]
     n = _arr(first, "tau_L").shape[1]
@@ -88,15 +101,17 @@ def loads_figure(
         for j in range(n):
             ax = axes[j, c]
             ax.plot(t, tau_L[:, j], color="0.6", lw=0.5, label="true load")
-            for obs in observers:
-                color, label = _OBSERVER_STYLE.get(obs, ("tab:purple", obs))
+            for obs in order:
+                color, label = observer_style(obs)
+                faint = {"lw": 0.6, "alpha": 0.55} if obs in baselines else {"lw": 1.0}
                 est = _arr(tr, f"{obs}.estimate")[:, j]
                 lim = _arr(tr, f"{obs}.limit")[:, j]
-                ax.plot(t, est, color=color, lw=1.0, label=f"{label} estimate")
+                ax.plot(t, est, color=color, label=f"{label} estimate", **faint)
                 ax.plot(t, lim, color=color, lw=0.8, ls="--", label=f"{label} threshold")
                 alarm = _arr(tr, f"{obs}.alarm")[:, j] > 0.5
                 if alarm.any():
-                    ax.plot(t[alarm], np.full(alarm.sum(), 0.97), "|", color="tab:red",
+                    row = 0.97 - 0.04 * observers.index(obs)
+                    ax.plot(t[alarm], np.full(alarm.sum(), row), "|", color=color,
                             transform=ax.get_xaxis_transform(), ms=4)
             observable = _arr(tr, f"{observers[0]}.observable")[:, j] > 0.5
             _shade(ax, t, ~observable, color="tab:orange", alpha=0.15)
@@ -104,11 +119,14 @@ def loads_figure(
             ax.grid(alpha=0.3)
             if j == 0:
                 ax.set_title(_CONTROLLER_LABEL.get(name, name), fontsize=10)
-                if c == 0:
-                    ax.legend(loc="upper left", fontsize=7, ncol=2)
         axes[-1, c].set_xlabel("time (s)")
     fig.suptitle(title, fontsize=10)
-    _below_title(fig)
+    # The legend below the panels, where it hides no estimate or alarm.
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=7,
+               frameon=False)
+    h = fig.get_figheight()
+    fig.tight_layout(rect=(0.0, (0.25 + 0.17 * math.ceil(len(labels) / 4)) / h, 1.0, 1.0 - 0.4 / h))
     _save(fig, path)
 
 

@@ -38,7 +38,12 @@ from design.records import (  # noqa: E402
     read_json,
     read_record,
 )
-from design.report.figures import loads_figure, tracking_figure, trajectory_figure  # noqa: E402
+from design.report.figures import (  # noqa: E402
+    loads_figure,
+    observer_style,
+    tracking_figure,
+    trajectory_figure,
+)
 
 __all__ = ["FOOTER_MARK", "Report", "render_report", "sanity_flags"]
 
@@ -179,10 +184,9 @@ def poles_figure(design: dict[str, Any]) -> bytes | None:
 def roc_figure(campaign: dict[str, Any]) -> bytes:
     """Detection rate against false-alarm rate as the threshold scale varies."""
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    styles = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)")}
     grid = np.array(campaign["threshold_scales"])
     for name, obs in campaign["observers"].items():
-        color, label = styles.get(name, ("tab:purple", name))
+        color, label = observer_style(name)
         roc = obs["roc"]
         fa, dr = np.array(roc["false_alarm_rate"]), np.array(roc["detection_rate"])
         ax.plot(fa, dr, "-o", ms=2.5, color=color, label=label)
@@ -211,12 +215,11 @@ def delay_figure(campaign: dict[str, Any]) -> bytes | None:
     if not series:
         return None
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
-    colors = {"dob": "tab:blue", "pi": "tab:green"}
     dashes = {"step": "-", "ramp": "--", "collision": ":"}
     measured = {"ramp": "from detectable"}
     for name, kind, d in series:
         ax.step(1e3 * d, np.arange(1, d.size + 1) / d.size, where="post",
-                color=colors.get(name, "tab:purple"), ls=dashes.get(kind, "-."),
+                color=observer_style(name)[0], ls=dashes.get(kind, "-."),
                 label=f"{name} {kind} ({measured.get(kind, 'from onset')})")
     ax.set_xscale("log")
     ax.set_xlabel("detection delay (ms)")
@@ -235,11 +238,10 @@ def estimate_error_figure(sim: dict[str, Any]) -> bytes | None:
         return None
     n = len(comp[0]["estimate_noise_std_Nm"])
     fig, ax = plt.subplots(figsize=(6.5, 3.6))
-    colors = {"dob": "tab:blue", "pi": "tab:green"}
     width = 0.8 / (2 * len(comp))
     x = np.arange(n)
     for k, c in enumerate(comp):
-        color = colors.get(c["observer"], "tab:purple")
+        color = observer_style(c["observer"])[0]
         noise = [np.nan if v is None else v for v in c["estimate_noise_std_Nm"]]
         bias = [np.nan if v is None else v for v in c["estimate_bias_rms_Nm"]]
         ax.bar(x + (2 * k - len(comp) + 0.5) * width, noise, width, color=color,
@@ -442,9 +444,11 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             by_ctrl = {v: runs[f"{name}/{v}"] for v in variants if f"{name}/{v}" in runs}
             if by_ctrl:
                 add(f"loads-{name}", f"{name}: true loads, estimates and thresholds per joint; shaded: "
-                    "low-velocity band; red ticks: alarms (paper Figures 3, 5, 7).",
+                    "low-velocity band; ticks at the top: each observer's alarms, in its colour "
+                    "(paper Figures 3, 5, 7).",
                     _png(lambda b, bc=by_ctrl, nm=name: loads_figure(bc, b, f"{spec['name']} / {nm}",
-                                                                     sim["observers"])))
+                                                                     sim["observers"],
+                                                                     sim["baselines"])))
                 add(f"tracking-{name}", f"{name}: position tracking errors, PD beside PID "
                     "(paper Figures 4, 6).",
                     _png(lambda b, bc=by_ctrl, nm=name: tracking_figure(bc, b, f"{spec['name']} / {nm}")))

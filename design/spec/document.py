@@ -333,11 +333,33 @@ class BandSpec(_Rules):
                         f"an exit speed > enter_rad_s[{i}] = {lo:g} rad/s (hysteresis)")
 
 
+class MomentumSpec(Section):
+    """Generalized-momentum observer (De Luca and Mattone 2003), the baseline run beside the others.
+
+    Its residual follows the unexplained torque with the time constant
+    ``1 / K_O`` and is mapped to a load estimate through ``F_L`` as the DOB's
+    signal is (:class:`observers.MomentumObserver`).  Its runs are scored
+    against the same checks and shown beside the others, but are not part of
+    the verdict: it is what the design is compared with.
+    """
+
+    ko_rad_s: Vector(unit="rad/s", gt=0, le=1e5,
+                     doc="residual bandwidths K_O per joint (default: the DOB's kd_rad_s, so "
+                         "that both filter at the same bandwidth)") | None = None
+
+
 class ObserversSpec(Section):
     """Load observers run beside the controller."""
 
     dob: DOBSpec
     band: BandSpec
+    momentum: MomentumSpec = MomentumSpec()
+
+    @property
+    def momentum_ko_rad_s(self) -> tuple[float, ...]:
+        """The momentum observer's bandwidths: as given, else the DOB's."""
+        ko = self.momentum.ko_rad_s
+        return tuple(self.dob.kd_rad_s if ko is None else ko)
 
 
 # ------------------------------------------------------------------------ detector
@@ -859,6 +881,8 @@ def _gains_per_joint(spec: DesignSpec, out: _Found) -> None:
 def _observers_per_joint(spec: DesignSpec, out: _Found) -> None:
     obs = spec.observers
     _per_joint(spec, out, "observers.dob.kd_rad_s", obs.dob.kd_rad_s)
+    if obs.momentum.ko_rad_s is not None:
+        _per_joint(spec, out, "observers.momentum.ko_rad_s", obs.momentum.ko_rad_s)
     _per_joint(spec, out, "observers.band.enter_rad_s", obs.band.enter_rad_s)
     _per_joint(spec, out, "observers.band.exit_rad_s", obs.band.exit_rad_s)
 

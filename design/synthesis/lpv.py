@@ -165,7 +165,7 @@ def model_terms_on_grid(model: ArmModel, cache: dict[int, Any], Q: np.ndarray,
     fun = cache.get(N)
     if fun is None:
         fun = cache[N] = model.controller_terms_fun().map(N)
-    H, c, g, fss, _ = fun(Q, V)
+    H, c, g, fss, _, _ = fun(Q, V)
     n = model.n
     H = np.asarray(H).reshape(n, N, n).transpose(1, 0, 2)
     return H, np.asarray(c).T, np.asarray(g).T, np.asarray(fss).T

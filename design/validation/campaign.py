@@ -49,7 +49,7 @@ import numpy as np
 
 from design import __version__
 from design.assembly.contact import ApparentLoad, apparent_contact_load
-from design.assembly.monitors import build_detector, build_monitors
+from design.assembly.monitors import BASELINE_OBSERVERS, build_detector, build_monitors
 from design.assembly.plant import (
     NumericModels,
     build_compiled_loop,
@@ -740,6 +740,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         off = [r["observers"][name]["uncertified_fraction"] for r in runs
                if "uncertified_fraction" in r["observers"][name]]
         out["observers"][name] = {
+            "baseline": name in BASELINE_OBSERVERS,  # compared with, not part of the verdict
             "roc": roc, "threshold_design": {"scale_per_joint": chosen, **design},
             # Share of samples the PI observer ran on no certified cell (None: no cells).
             "uncertified_fraction": None if not off else {

@@ -21,7 +21,7 @@ from tqdm import tqdm
 
 from design import __version__
 from design.assembly.contact import apparent_contact_load
-from design.assembly.monitors import build_monitors
+from design.assembly.monitors import BASELINE_OBSERVERS, build_monitors
 from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
 from design.assembly.scenarios import build_scenario
 from design.records import SIM_SCHEMA_VERSION, atomic_write_json
@@ -197,8 +197,10 @@ def validate(
 ) -> ValidationOutcome:
     """Run every scenario with every controller variant and score the monitors.
 
-    The DOB always runs; the PI observer runs beside it when ``gains`` are
-    given.  Writes ``sim.json`` (the record), ``traces.json`` (decimated
+    The DOB and the momentum observer (the baseline) always run; the PI
+    observer runs beside them when ``gains`` are given.  Every run is scored
+    against the spec's checks; the verdict (``passed``, the checks summary)
+    is over the DOB's and the PI observer's runs, not the baseline's.  Writes ``sim.json`` (the record), ``traces.json`` (decimated
     signals for figures) and PNG figures in the style of the paper's
     Figures 2-7 under ``out_dir/figures``.
 
@@ -260,6 +262,7 @@ def validate(
             checks = evaluate_checks(metrics, spec.checks)
             runs.append(
                 {"scenario": scen_spec.name, "controller": variant, "observer": name,
+                 "baseline": name in BASELINE_OBSERVERS,
                  **metrics, "checks": checks, "passed": all(c["passed"] for c in checks)}
             )
         traces[f"{scen_spec.name}/{variant}"] = _traces(result, stride)
@@ -268,7 +271,8 @@ def validate(
 
     observers = [m.name for m in build_monitors(spec, table)]
     figures = _draw_figures(spec, traces, variants, observers, out_dir)
-    summary = _summarise(runs)
+    judged = [r for r in runs if not r["baseline"]]  # the verdict's runs
+    summary = _summarise(judged)
     record = {
         "schema_version": SIM_SCHEMA_VERSION,
         "kind": "loadwatch.sim",
@@ -288,7 +292,8 @@ def validate(
         "observer_comparison": _observer_comparison(runs),
         "noise_window_s": runs[0]["noise_window_s"] if runs else NOISE_WINDOW_S,
         "gains_spec_sha256": None if gains is None else gains.get("spec_sha256"),
-        "passed": all(r["passed"] for r in runs),
+        "baselines": [name for name in observers if name in BASELINE_OBSERVERS],
+        "passed": all(r["passed"] for r in judged),
         "figures": [str(p.relative_to(out_dir)) for p in figures],
         "traces": "traces.json",
         "footer": {"command": command, "timing": timing,
@@ -317,7 +322,8 @@ def _draw_figures(
     for scen in spec.simulation.scenarios:
         by_ctrl = {v: traces[f"{scen.name}/{v}"] for v in variants}
         path = fig_dir / f"loads-{scen.name}.png"
-        loads_figure(by_ctrl, path, f"{spec.name} / {scen.name}: joint loads, estimates, thresholds", observers)
+        loads_figure(by_ctrl, path, f"{spec.name} / {scen.name}: joint loads, estimates, thresholds",
+                     observers, [o for o in observers if o in BASELINE_OBSERVERS])
         files.append(path)
         path = fig_dir / f"tracking-{scen.name}.png"
         tracking_figure(by_ctrl, path, f"{spec.name} / {scen.name}: position tracking errors")

@@ -75,13 +75,19 @@ def test_validate_passes_the_paper_acceptance(cli_runs, example):
     """
     syn_code, code, out, rec = cli_runs[example]
     assert syn_code == 0
-    assert rec["observers"] == ["dob", "pi"]
-    assert rec["schema_version"] == 2 and len(rec["spec_sha256"]) == 64
-    failed = {(r["scenario"], r["controller"], r["observer"]) for r in rec["runs"] if not r["passed"]}
+    assert rec["observers"] == ["dob", "pi", "momentum"] and rec["baselines"] == ["momentum"]
+    assert rec["schema_version"] == 3 and len(rec["spec_sha256"]) == 64
+    # The momentum observer's runs are scored by the same checks, outside the verdict.
+    baseline = [r for r in rec["runs"] if r["baseline"]]
+    assert {r["observer"] for r in baseline} == {"momentum"} and all(r["checks"] for r in baseline)
+    assert len(baseline) == len(rec["runs"]) // 3
+    assert max(c["runs"] for c in rec["checks"]) == len(rec["runs"]) - len(baseline)
+    failed = {(r["scenario"], r["controller"], r["observer"]) for r in rec["runs"]
+              if not r["passed"] and not r["baseline"]}
     assert {s for s, _, _ in failed} == {"incipient-ramp"}
     assert code == 1 and rec["passed"] is False
     for r in rec["runs"]:
-        if r["scenario"] == "incipient-ramp":
+        if r["scenario"] == "incipient-ramp" and not r["baseline"]:
             assert [c["name"] for c in r["checks"] if not c["passed"]] == ["false_alarms"]
             (fa,) = r["false_alarm_list"]
             assert fa["during"] == "ramp_below_threshold" and fa["joint"] == 2

@@ -86,7 +86,7 @@ def test_compiled_monitors_reject_hostile_samples_as_numpy_does(n, envelope):
     for k in rng.choice(np.arange(100, N), 80, replace=False):
         hostile[int(k)] = eq.corrupt(data, rng, int(k))
     numpy_monitors = monitors_from_gains(gains)
-    native = [NativeMonitor(str(lib), "dob", n), NativeMonitor(str(lib), "pi", n)]
+    native = [NativeMonitor(str(lib), kind, n) for kind in ("dob", "pi", "momentum")]
     rows = _step_both(numpy_monitors, native, data, N, n)
     invalid = [int(JointStatus.INVALID)] * n
     for mon_py, mon_c in zip(numpy_monitors, native, strict=True):
@@ -122,9 +122,9 @@ def test_compiled_monitor_restarts_on_an_overflow_as_numpy_does():
     data["qdot"][:, 1] = 0.02  # in the band: not observable, nothing divides by F_L
     data["qdot"][200:260, 1] = 0.3
     numpy_monitors = monitors_from_gains(gains)
-    native = [NativeMonitor(str(lib), "dob", 2), NativeMonitor(str(lib), "pi", 2)]
+    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum")]
     rows = _step_both(numpy_monitors, native, data, N, 2)
-    for m in range(2):
+    for m in range(3):
         faults = [row[m][0] for row in rows]
         assert int(SampleFault.NUMERIC) in faults[200:262], m
         assert set(faults[:200]) == {0} and set(faults[300:]) == {0}, m
@@ -144,7 +144,7 @@ def test_mutated_sample_streams_never_blind_the_compiled_monitors():
     lib = compile_library(observer_sources(gains), "lw_hostile_property")
     N, onset = 300, 160
     clean = eq.overload_stream(gains, N, onset)
-    native = [NativeMonitor(str(lib), "dob", 2), NativeMonitor(str(lib), "pi", 2)]
+    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum")]
     reference = eq.detections(native, clean, onset)
     assert reference == eq.detections(monitors_from_gains(gains), clean, onset)
     rng = np.random.default_rng(7)

@@ -271,6 +271,31 @@ def test_coriolis_equals_lagrange_by_automatic_differentiation(case):
     np.testing.assert_allclose(C @ qd, ref, rtol=0, atol=1e-11 * scale)
 
 
+@PROPERTY
+@given(arm_and_state())
+def test_coriolis_transposed_is_the_kinetic_energy_gradient(case):
+    """The momentum observer's C^T q' (p' = tau + C^T q' - g + tau_ext): the
+    controller's term against C^T q' with C from the Christoffel symbols, and
+    against 1/2 q'^T (dH/dq_k) q' by central differences of H (a numeric route)."""
+    params, q, qd = case
+    n = params.n
+    model = ArmModel(params)
+    c_t = ev(model.controller_terms_fun(), q, qd)[5]
+    (C,) = ev(model.coriolis_fun(), q, qd)
+    Hf = model.inertia_fun()
+    delta = 1e-5
+    fd = np.zeros(n)
+    for k in range(n):
+        e = np.zeros(n)
+        e[k] = delta
+        dH = (ev(Hf, q + e)[0] - ev(Hf, q - e)[0]) / (2 * delta)
+        fd[k] = 0.5 * qd @ dH @ qd
+    scale = np.abs(ev(Hf, q)[0]).max() * (1 + np.abs(qd).max()) ** 2
+    np.testing.assert_allclose(c_t, C.T @ qd, rtol=0, atol=1e-11 * scale)
+    # Truncation ~delta^2 |H'''| and roundoff ~eps |H| / delta: 1e-6 of the scale.
+    np.testing.assert_allclose(c_t, fd, rtol=0, atol=1e-6 * scale)
+
+
 # ----------------------------------------------------------------------- Jacobian
 @pytest.mark.parametrize("n", [1, 2, 3, 4])
 def test_jacobian_against_finite_differences(n):
@@ -424,7 +449,7 @@ def test_closed_loop_eq9_matches_forward_dynamics_under_exact_computed_torque(ex
         z = rng.uniform(-1, 1, 2) * zmax
         qdd_d = rng.uniform(-5, 5, 2)
         tpid = rng.uniform(-10, 10, 2)
-        H, c, g, tfss, FL = ev(terms, q, qd)
+        H, c, g, tfss, FL, _ = ev(terms, q, qd)
         tau = H @ (qdd_d + tpid) + c + g + tfss  # eq 2 with the exact model
         qdd_plant, _ = ev(fd, q, qd, z, tau, tl, np.zeros(2))
         _, tau_F = ev(lugre, qd, z, tl)
@@ -456,8 +481,8 @@ def test_closed_loop_eq9_with_a_mismatched_controller_model(example):
         tl = rng.uniform(0, 60, 2)
         z = rng.uniform(-1, 1, 2) * (p.Fs + p.F_SCL * tl) / p.sigma0
         u = rng.uniform(-5, 5, 2) + rng.uniform(-10, 10, 2)
-        H, c, g, tfss, FL = ev(terms_true, q, qd)
-        Hm, cm, gm, tfssm, _ = ev(terms_ctrl, q, qd)
+        H, c, g, tfss, FL, _ = ev(terms_true, q, qd)
+        Hm, cm, gm, tfssm, _, _ = ev(terms_ctrl, q, qd)
         tau = Hm @ u + cm + gm + tfssm
         qdd_plant, _ = ev(fd, q, qd, z, tau, tl, np.zeros(2))
         _, tau_F = ev(lugre, qd, z, tl)
@@ -563,7 +588,7 @@ def test_compiled_functions_match_symbolic_evaluation(cache_env, spec_v):
         q, qd = x[:2], x[2:4]
         got = n_terms(q, qd)
         ref = ev(f_terms, q, qd)
-        for name, a, b in zip(("H", "c", "g", "tau_FSS", "F_L"), got, ref, strict=True):
+        for name, a, b in zip(("H", "c", "g", "tau_FSS", "F_L", "c_T"), got, ref, strict=True):
             a = a.reshape(b.shape)
             np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12 * np.abs(b).max(), err_msg=name)
         (J_ref,) = ev(f_jac, q)
@@ -754,7 +779,7 @@ def test_a_structurally_zero_term_compiles_dense(cache_env, spec_v):
     g0 = float(np.linalg.norm(p.gravity_m_s2))
     assert lc1 > 0 and g0 > 9.0
     for q1 in (0.0, 0.7, -2.0):
-        _, c, g, _, _ = n_terms(np.array([q1, 0.4]), np.array([0.3, -0.2]))
+        _, c, g, _, _, _ = n_terms(np.array([q1, 0.4]), np.array([0.3, -0.2]))
         np.testing.assert_allclose(c.reshape(-1), [0.0, 0.0], atol=1e-12)
         np.testing.assert_allclose(g.reshape(-1), [(m1 * lc1 + m2 * l1) * g0 * math.cos(q1), 0.0],
                                    rtol=1e-12, atol=1e-12)

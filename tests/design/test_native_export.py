@@ -128,7 +128,7 @@ def test_exported_c_defines_only_its_own_symbols(cli_runs, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES)
 def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
-    """DOB and PI monitors in C stepped on the same samples as numpy ones.
+    """DOB, PI and momentum monitors in C stepped on the same samples as numpy ones.
 
     Both examples: paper-2dof uses constant thresholds, the vertical one the
     state-dependent envelope.  Estimates and thresholds agree to 1e-12 of
@@ -139,13 +139,13 @@ def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
     gains = _gains(cli_runs, example)
     lib = compile_library(observer_sources(gains), "lw_observer_test")
     models = build_numeric_models(spec)
-    native = [NativeMonitor(str(lib), "dob", spec.n_joints, name="c-dob"),
-              NativeMonitor(str(lib), "pi", spec.n_joints, name="c-pi")]
+    native = [NativeMonitor(str(lib), kind, spec.n_joints, name=f"c-{kind}")
+              for kind in ("dob", "pi", "momentum")]
     monitors = [*build_monitors(spec, gains), *native]
-    assert [m.name for m in monitors] == ["dob", "pi", "c-dob", "c-pi"]
+    assert [m.name for m in monitors] == ["dob", "pi", "momentum", "c-dob", "c-pi", "c-momentum"]
     res = run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), monitors,
                           _scenario(spec, "paper-overloads"))
-    for name in ("dob", "pi"):
+    for name in ("dob", "pi", "momentum"):
         ref, got = res.monitors[name], res.monitors[f"c-{name}"]
         scale = max(1.0, float(np.abs(ref.estimate).max()))
         assert np.abs(got.estimate - ref.estimate).max() <= 1e-12 * scale

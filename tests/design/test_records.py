@@ -277,13 +277,13 @@ def test_a_sim_record_scored_by_the_old_rules_is_refused(validated, tmp_path, ca
     for f in ("gains.json", "design.json", "sim.json", "traces.json"):
         (work / f).write_bytes((out / f).read_bytes())
     record = json.loads((work / "sim.json").read_text())
-    assert record["schema_version"] == 2
+    assert record["schema_version"] == 3
     record["schema_version"] = 1
     (work / "sim.json").write_text(json.dumps(record))
     capsys.readouterr()
     assert main(["report", str(work)]) == 2
     err = capsys.readouterr().err
-    assert "sim.json: schema_version 1, expected 2" in err and "Traceback" not in err
+    assert "sim.json: schema_version 1, expected 3" in err and "Traceback" not in err
     assert not (work / "report.html").exists()
 
 
@@ -299,5 +299,5 @@ def test_a_long_lived_worker_runs_the_pi_observer_once_gains_come(synthesized):
     gains = load_gains(out / "gains.json")
     without = dask_run(spec.to_mapping(), None, 0, campaign_id(spec, None))
     with_gains = dask_run(spec.to_mapping(), gains, 0, campaign_id(spec, gains))
-    assert sorted(without["observers"]) == ["dob"]
-    assert sorted(with_gains["observers"]) == ["dob", "pi"]
+    assert sorted(without["observers"]) == ["dob", "momentum"]
+    assert sorted(with_gains["observers"]) == ["dob", "momentum", "pi"]

@@ -124,13 +124,14 @@ def test_urdf_terms_match_pinocchio_at_100_random_states(robot):
     pin, pmodel, pdata = _pinocchio(robot)
     n = len(robot["joints"])
     model = ArmModel(true_parameters(_spec_with_robot(robot, n)))
-    f = ca.Function("terms", [model.q, model.qd], [model.H, model.c, model.g, model.J])
+    f = ca.Function("terms", [model.q, model.qd],
+                    [model.H, model.c, model.g, model.J, model.c_transposed])
     index = [pmodel.getJointId(name) for name in robot["joints"]]
     assert index == list(range(1, n + 1))  # actuated joints first in Pinocchio's order
     locked = np.array([lk["position"] for lk in robot.get("locked_joints", [])])
     frame = pmodel.getFrameId(robot["tool_frame"])
     rng = np.random.default_rng(20261215)
-    worst = dict(H=0.0, c=0.0, g=0.0, J=0.0)
+    worst = dict(H=0.0, c=0.0, g=0.0, J=0.0, c_T=0.0)
     for _ in range(100):
         q, qd = rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n)
         qf, vf = np.concatenate([q, locked]), np.concatenate([qd, np.zeros(locked.size)])
@@ -141,9 +142,13 @@ def test_urdf_terms_match_pinocchio_at_100_random_states(robot):
         pin.computeJointJacobians(pmodel, pdata, qf)
         pin.updateFramePlacements(pmodel, pdata)
         J_ref = pin.getFrameJacobian(pmodel, pdata, frame, pin.LOCAL_WORLD_ALIGNED)[:3]
-        H, c, g, J = (np.array(v) for v in f(q, qd))
+        # The momentum observer's C^T q' (kinetic-energy gradient) against
+        # Pinocchio's Coriolis matrix (locked joints at rest).
+        c_t_ref = pin.computeCoriolisMatrix(pmodel, pdata, qf, vf).T @ vf
+        H, c, g, J, c_t = (np.array(v) for v in f(q, qd))
         for key, got, ref in (("H", H, H_ref[:n, :n]), ("c", c.ravel(), c_ref[:n]),
-                              ("g", g.ravel(), g_ref[:n]), ("J", J, J_ref[:, :n])):
+                              ("g", g.ravel(), g_ref[:n]), ("J", J, J_ref[:, :n]),
+                              ("c_T", c_t.ravel(), c_t_ref[:n])):
             worst[key] = max(worst[key], float(np.abs(got - ref).max() / max(1.0, np.abs(ref).max())))
     assert max(worst.values()) <= 1e-12, worst
 

@@ -162,7 +162,7 @@ def test_the_c_observer_runs_the_workspace_gain_like_numpy(panda, tmp_path):
                           capture_output=True, text=True, check=False)
     assert proc.returncode == 0, proc.stderr
     native = NativeMonitor(str(compile_library(sources, "lw_workspace_test")), "pi", spec.n_joints)
-    _, numpy_pi = build_monitors(spec, gains)
+    numpy_pi = build_monitors(spec, gains)[1]
     ws = result.lpv
     n = spec.n_joints
     rng = np.random.default_rng(3)

@@ -152,6 +152,7 @@ def synthetic_gains(
                           "qs_rad_s": [0.02 + 0.005 * j for j in range(n)]},
             "schedule_floor_rad_s": [0.1 + 0.02 * j for j in range(n)],
             "dob_kd_rad_s": [25.0 + 5.0 * j for j in range(n)],
+            "momentum_ko_rad_s": [30.0 + 5.0 * j for j in range(n)],
             "band": {"enter_rad_s": [0.05] * n, "exit_rad_s": [0.1] * n, "exit_dwell_s": 0.02},
         },
         "partition": {
@@ -303,6 +304,7 @@ def random_stream(n: int, N: int, seed: int, limits: list[float], *, F_CL: list[
         "coriolis": 0.3 * np.sin(q) * v * v[:, ::-1],
         "gravity": 9.81 * np.cos(np.cumsum(q, axis=1))[:, ::-1] * np.linspace(2.0, 0.5, n),
         "static_friction": 0.2 * np.tanh(v / 0.01),
+        "coriolis_transposed": 0.2 * np.cos(q) * v * v[:, ::-1],
     }
 
 
@@ -335,7 +337,7 @@ def cell_sweep(gains: dict[str, Any], hold: int = 25) -> dict[str, np.ndarray]:
     v = np.array([r[1] for r in rows])
     zeros = np.zeros((N, n))
     return {"q": q, "qdot": v, "qdd_d": zeros, "tau_pid": zeros, "u": zeros, "inertia": inertia(q),
-            "coriolis": zeros, "gravity": zeros, "static_friction": zeros}
+            "coriolis": zeros, "gravity": zeros, "static_friction": zeros, "coriolis_transposed": zeros}
 
 
 # ------------------------------------------------------------------ comparison
@@ -371,7 +373,8 @@ def compare(new: Any, ref: Any, data: dict[str, np.ndarray],
     for k in range(N):
         for f in FIELDS:
             getattr(sample_new, f)[...] = data[f][k]
-            getattr(sample_ref, f)[...] = data[f][k]
+            if hasattr(sample_ref, f):  # the reference predates the momentum observer's field
+                getattr(sample_ref, f)[...] = data[f][k]
         expected = expected_fault(hostile.get(k, []), new.fields)
         if expected:
             alarm = new.step(sample_new)
@@ -454,7 +457,8 @@ def overload_stream(gains: dict[str, Any], N: int, onset: int) -> dict[str, np.n
     u = np.linalg.solve(H, (F_L * load)[..., None])[..., 0]
     zeros = np.zeros((N, n))
     return {"q": q, "qdot": v, "qdd_d": zeros.copy(), "tau_pid": u.copy(), "u": u, "inertia": H,
-            "coriolis": zeros.copy(), "gravity": zeros.copy(), "static_friction": zeros.copy()}
+            "coriolis": zeros.copy(), "gravity": zeros.copy(), "static_friction": zeros.copy(),
+            "coriolis_transposed": zeros.copy()}
 
 
 def corrupt(data: dict[str, np.ndarray], rng: np.random.Generator, k: int

@@ -136,13 +136,23 @@ def test_mutated_sample_streams_never_blind_a_monitor():
 
 
 def test_a_monitor_checks_the_fields_its_parts_read():
-    dob, pi = monitors_from_gains(_gains())
+    dob, pi, momentum = monitors_from_gains(_gains())
     assert dob.fields == ("qdot", "tau_pid", "inertia")
     assert pi.fields == ("q", "qdot", "u", "inertia")
+    assert momentum.fields == ("qdot", "u", "inertia", "coriolis", "coriolis_transposed")
     s = ControllerSample(2)
     s.inertia[...] = np.eye(2)
-    s.gravity[0] = math.nan  # read by neither (constant thresholds)
-    s.u[1] = math.inf  # read by the PI observer only
+    s.gravity[0] = math.nan  # read by none (constant thresholds)
+    s.u[1] = math.inf  # read by the PI and momentum observers
     dob.step(s)
     pi.step(s)
+    momentum.step(s)
     assert dob.sample_fault == SampleFault.NONE and pi.sample_fault == SampleFault.NON_FINITE
+    assert momentum.sample_fault == SampleFault.NON_FINITE
+    s.u[1] = 0.0
+    s.coriolis_transposed[0] = 2e6  # read by the momentum observer only
+    dob.step(s)
+    pi.step(s)
+    momentum.step(s)
+    assert dob.sample_fault == SampleFault.NONE and pi.sample_fault == SampleFault.NONE
+    assert momentum.sample_fault == SampleFault.OUT_OF_RANGE

@@ -115,7 +115,10 @@ def test_hostile_samples_are_dropped_as_if_they_never_came(n, envelope):
         for name in ("estimate", "limits", "gain"):
             assert dev[name] <= TOL, (name, dev)
         assert dev["alarm_samples"] > 0  # the stream's overloads are detected
-        assert m_new.rejected_samples >= 30  # most corruptions hit a field it reads
+        # Every corruption of a field it reads, and nothing else, was rejected;
+        # a good share of the 60 hit one.
+        hits = sum(bool(eq.expected_fault(c, m_new.fields)) for c in hostile.values())
+        assert m_new.rejected_samples == hits >= 20
 
 
 def test_returned_arrays_alias_as_before():
@@ -132,7 +135,8 @@ def test_returned_arrays_alias_as_before():
                 same = []
                 for k in (300, 301):
                     for f in eq.FIELDS:
-                        getattr(sample, f)[...] = data[f][k]
+                        if hasattr(sample, f):  # the reference predates coriolis_transposed
+                            getattr(sample, f)[...] = data[f][k]
                     alarm = mon.step(sample)
                     est = mon.estimator
                     same.append([alarm, est.estimate, est.observable, est.gain, mon.limits,
