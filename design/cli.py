@@ -243,10 +243,9 @@ def _print_campaign(record: dict[str, Any]) -> None:
         kinds = "; ".join(f"{k}: detected {v['detection_rate']:.2f}, isolated {v['isolation_rate']:.2f}"
                           for k, v in sorted(td["by_kind"].items()))
         print(f"  {name}: threshold scale per joint {scales}; {kinds}")
-    if "dominance" in record:
-        d = record["dominance"]
-        print("  PI ROC dominates the DOB's" if d["dominates"]
-              else f"  PI ROC below the DOB's at false-alarm rates {d['false_alarm_levels_where_not']}")
+    for other, d in record.get("dominance", {}).items():
+        print(f"  PI ROC dominates the {other}'s" if d["dominates"]
+              else f"  PI ROC below the {other}'s at false-alarm rates {d['false_alarm_levels_where_not']}")
 
 
 def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:

@@ -181,6 +181,42 @@ def poles_figure(design: dict[str, Any]) -> bytes | None:
     return _fig_bytes(fig)
 
 
+def response_figure(design: dict[str, Any]) -> bytes | None:
+    """|load -> estimate| and the step response of the PI observer's representative cells,
+    the DOB and the momentum observer (joint 1), from the design record's python-control results."""
+    fr = design.get("frequency_responses")
+    if not fr:
+        return None
+    w = np.array(fr["frequencies_rad_s"])
+    t = 1e3 * np.array(fr["step_times_s"])
+    fig, (ax_f, ax_s) = plt.subplots(1, 2, figsize=(10.0, 3.8))
+    curves = [("pi", c, f"PI cell {c['cell']}") for c in fr["pi"]]
+    curves += [(name, fr[name][0], f"{observer_style(name)[1]}, joint 1") for name in ("dob", "momentum")]
+    shades = iter((0.55, 0.8, 1.0))
+    for name, c, label in curves:
+        color = observer_style(name)[0]
+        alpha = next(shades) if name == "pi" else 1.0
+        bw = c["bandwidth_rad_s"]
+        text = f"{label}: {bw:.3g} rad/s" if bw is not None else label
+        ls = "--" if name == "momentum" else "-"  # on the DOB's line when both have one bandwidth
+        ax_f.semilogx(w, 20 * np.log10(np.maximum(c["magnitude"], 1e-12)), color=color, alpha=alpha,
+                      ls=ls, label=text)
+        ax_s.plot(t, c["step"], color=color, alpha=alpha, ls=ls)
+    ax_f.axhline(-3.0, color="0.5", lw=0.6, ls=":")
+    ax_f.set_xlabel("frequency (rad/s)")
+    ax_f.set_ylabel("|load -> estimate| (dB)")
+    ax_f.set_ylim(-40, 10)
+    ax_f.grid(alpha=0.3, which="both")
+    ax_f.legend(fontsize=6.5, loc="lower left")
+    ax_f.set_title("Frequency response (bandwidth at -3 dB)", fontsize=10)
+    ax_s.set_xlabel("time after a load step (ms)")
+    ax_s.set_ylabel("estimate / load step")
+    ax_s.grid(alpha=0.3)
+    ax_s.set_title("Step response", fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
 def roc_figure(campaign: dict[str, Any]) -> bytes:
     """Detection rate against false-alarm rate as the threshold scale varies."""
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
@@ -427,6 +463,11 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
                 "a verified gain.", partition_map(design))
         add("poles", "Error-dynamics poles of every verified cell, with the pole disk and the "
             "decay rate the LMIs impose.", poles_figure(design))
+        add("responses", "From the load to its estimate, with the coordinates frozen: the PI "
+            "observer's cells of the lowest, median and highest bandwidth (one gain per joint in "
+            "torque coordinates, so the same at every state of a cell), beside the DOB's and the "
+            "momentum observer's first-order filters; computed by python-control from the "
+            "exported step matrices.", response_figure(design))
     if sim is not None:
         add("estimate-error", "Load-estimate error split in two, per joint and observer (medians "
             "over the runs): noise, the residual about a centred moving average; bias, that "

@@ -8,11 +8,13 @@ Both files are written atomically (temporary file, then rename).
 from __future__ import annotations
 
 import hashlib
+import math
 import platform
 from pathlib import Path
 from typing import Any
 
 import clarabel
+import control
 import cvxpy
 import numpy as np
 
@@ -21,6 +23,13 @@ from design.assembly.monitors import runtime_settings
 from design.records import atomic_write_bytes, json_bytes
 from design.synthesis.cells import CellDesign, SynthesisResult
 from design.synthesis.lmi import chain_matrices
+from design.synthesis.systems import (
+    bandwidth_rad_s,
+    cell_error_system,
+    dob_load_to_estimate,
+    load_to_estimate,
+    momentum_load_to_estimate,
+)
 from observers.gains import GAINS_SCHEMA_VERSION
 
 __all__ = ["DESIGN_SCHEMA_VERSION", "design_record", "gains_record", "write_design"]
@@ -123,6 +132,7 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
         },
         "detector": settings["detector"],
         "solver": _solver_versions(),
+        "frequency_responses": _frequency_responses(result),
         "cells": cells,
         "uncertified": uncertified,
     }
@@ -294,10 +304,59 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
                           "covered_set": result.cells[0].scaling["workspace"]["covered_set"]}}
            if _workspace(result) else {}),
         "solver": _solver_versions(),
+        "frequency_responses": _frequency_responses(result),
         "cells": cells,
         "footer": {"command": command, "wall_time_s": result.wall_time_s,
                    "workers": result.workers, "cluster": result.cluster,
                    "python": platform.python_version()},
+    }
+
+
+def _frequency_responses(result: SynthesisResult) -> dict[str, Any] | None:
+    """|load -> estimate| and step responses of representative cells and of the baselines.
+
+    With one gain per joint in torque coordinates (``L~ = l (x) I``) a cell's
+    transfer from the load to its estimate does not depend on the state
+    (``M`` cancels): it is computed with the coordinates frozen at ``H = I``,
+    ``F~ = 1``.  The representative cells are those of the lowest, median and
+    highest bandwidth; the DOB and the momentum observer are the first-order
+    filters of :mod:`design.synthesis.systems`, per joint.
+    """
+    spec = result.spec
+    n, ts = spec.n_joints, spec.controller.sample_time_s
+    # Cells that share a solved problem share its gain: each gain once.
+    verified = [d for d in result.cells if d.status == "verified" and d.shared_with is None]
+    if not verified:
+        return None
+    w = np.logspace(-1, math.log10(math.pi / ts), 160, endpoint=False)
+    steps = np.arange(0, int(round(0.25 / ts)) + 1)
+
+    def response(sys: Any) -> dict[str, Any]:
+        mag = np.asarray(control.frequency_response(sys, w).magnitude).reshape(-1)
+        step = control.step_response(sys, T=steps * ts)
+        return {"magnitude": mag.tolist(), "step": np.asarray(step.outputs).reshape(-1).tolist()}
+
+    systems = []
+    for d in verified:
+        err = cell_error_system(_step_matrix(d), n, ts, np.eye(n), np.ones(n))
+        sys = load_to_estimate(err)[0, 0]
+        systems.append((bandwidth_rad_s(sys), d, sys))
+    systems.sort(key=lambda item: (math.inf if item[0] is None else item[0], item[1].cell.index))
+    picks = sorted({0, len(systems) // 2, len(systems) - 1})
+    ko = spec.observers.momentum_ko_rad_s
+    return {
+        "frequencies_rad_s": w.tolist(),
+        "step_times_s": (steps * ts).tolist(),
+        "pi": [{"cell": systems[i][1].cell.key(), "bandwidth_rad_s": systems[i][0],
+                **response(systems[i][2])} for i in picks],
+        "dob": [{"joint": j + 1, "bandwidth_rad_s": bandwidth_rad_s(sys), **response(sys)}
+                for j, sys in enumerate(dob_load_to_estimate(k, ts) for k in spec.observers.dob.kd_rad_s)],
+        "momentum": [{"joint": j + 1, "bandwidth_rad_s": bandwidth_rad_s(sys), **response(sys)}
+                     for j, sys in enumerate(momentum_load_to_estimate(k, ts) for k in ko)],
+        "bandwidth_rad_s_range": [systems[0][0], systems[-1][0]],
+        "how": "python-control: each verified cell's error system (design.synthesis.systems), "
+               "load -> estimate of joint 1 (the same for every joint: one gain per joint in "
+               "torque coordinates); cells of the lowest, median and highest bandwidth",
     }
 
 

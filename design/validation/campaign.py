@@ -747,9 +747,11 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
                 "mean": float(np.mean(off)), "max": float(np.max(off)),
                 "runs_with_any": int(sum(v > 0 for v in off))},
         }
-    if has_pi and {"dob", "pi"} <= set(names):
-        out["dominance"] = _dominance(out["observers"]["pi"]["roc"], out["observers"]["dob"]["roc"],
-                                      runs, grid)
+    if has_pi and "pi" in names:
+        # Where the PI observer wins or loses against each of the others.
+        out["dominance"] = {other: _dominance(out["observers"]["pi"]["roc"],
+                                              out["observers"][other]["roc"], runs, grid, other)
+                            for other in names if other != "pi"}
     return out
 
 
@@ -865,16 +867,21 @@ def _quantiles(values: np.ndarray) -> dict[str, float] | None:
     return {"p10": float(q[0]), "p50": float(q[1]), "p90": float(q[2]), "max": float(q[3])}
 
 
+_LABEL = {"dob": "the DOB", "momentum": "the momentum observer"}
+
+
 def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any]],
-               grid: np.ndarray) -> dict[str, Any]:
-    """Does the PI observer's ROC lie on or above the DOB's, and if not, where and why?
+               grid: np.ndarray, other: str = "dob") -> dict[str, Any]:
+    """Does the PI observer's ROC lie on or above observer ``other``'s, and if not, where and why?
 
     Both curves are compared as detection rate versus false-alarm rate: at
-    each false-alarm level the DOB reaches, the PI's best detection rate at a
-    false-alarm rate no higher.  Where the PI falls short, the faulty runs
+    each false-alarm level the other reaches, the PI's best detection rate at
+    a false-alarm rate no higher.  Where the PI falls short, the faulty runs
     that make the difference are found at the two operating points and
-    described (how many, their magnitudes, and how late the DOB detected them).
+    described (how many, their magnitudes, and how late the other detected
+    them).  ``dob`` is the other observer's ROC.
     """
+    label = _LABEL.get(other, other)
     def best(roc: dict[str, Any], level: float) -> tuple[float, int]:
         fa = np.array(roc["false_alarm_rate"])
         dr = np.array(roc["detection_rate"])
@@ -900,29 +907,29 @@ def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any
     lvl, p_k, d_k = where
     faulty = [r for r in runs if r["fault"] is not None]
     diff = [r for r in faulty
-            if r["observers"]["dob"]["delay_from_onset_s"][d_k] is not None
+            if r["observers"][other]["delay_from_onset_s"][d_k] is not None
             and r["observers"]["pi"]["delay_from_onset_s"][p_k] is None]
-    late = [r["observers"]["dob"]["delay_from_onset_s"][d_k] for r in diff]
+    late = [r["observers"][other]["delay_from_onset_s"][d_k] for r in diff]
     mags = [r["fault"].get("magnitude") for r in diff if r["fault"].get("magnitude") is not None]
     out["largest_shortfall"] = {
         "false_alarm_rate": lvl, "detection_rate_difference": shortfall,
         "runs": len(diff), "of": len(faulty),
-        "pi_threshold_scale": float(grid[p_k]), "dob_threshold_scale": float(grid[d_k]),
-        "dob_delays_s": sorted(late), "magnitudes": sorted(mags),
+        "pi_threshold_scale": float(grid[p_k]), "other_threshold_scale": float(grid[d_k]),
+        "other_delays_s": sorted(late), "magnitudes": sorted(mags),
     }
     healthy = [r for r in runs if r["fault"] is None]
     peaks = {name: max((max(r["observers"][name]["fa_peak"]) for r in healthy), default=float("nan"))
-             for name in ("pi", "dob")}
+             for name in ("pi", other)}
     out["healthy_peak_ratio"] = peaks
     median_late = float(np.median(late)) if late else float("nan")
     out["note"] = (
         f"largest shortfall at a false-alarm rate of {lvl:.3g}: the PI observer detects "
         f"{len(diff)} of {len(faulty)} faulty runs fewer ({shortfall:.3g}) at threshold scales "
-        f"{grid[p_k]:.3g} (PI) and {grid[d_k]:.3g} (DOB)"
+        f"{grid[p_k]:.3g} (PI) and {grid[d_k]:.3g} ({label})"
         + (f"; those are overloads of +{100 * min(mags):.0f} to +{100 * max(mags):.0f} %" if mags else "")
-        + f", which the DOB detected {median_late:.2g} s after onset (median), not at the onset; "
+        + f", which {label} detected {median_late:.2g} s after onset (median), not at the onset; "
         f"the highest healthy peak of |estimate|/threshold is {peaks['pi']:.3g} for the PI "
-        f"observer and {peaks['dob']:.3g} for the DOB, which sets their zero-false-alarm thresholds"
+        f"observer and {peaks[other]:.3g} for {label}, which sets their zero-false-alarm thresholds"
     )
     return out
 

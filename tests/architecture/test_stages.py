@@ -36,7 +36,7 @@ ALLOWED: dict[str, set[str]] = {
     "codegen": {"foundation", "observers", "numpy", "jinja2"},
     "assembly": {"foundation", "spec", "model", "codegen", "observers", "sim", "numpy"},
     "synthesis": {"foundation", "spec", "model", "assembly", "observers", "numpy", "scipy",
-                  "cvxpy", "clarabel", "threadpoolctl"},
+                  "cvxpy", "clarabel", "threadpoolctl", "control"},
     "report": {"foundation", "numpy", "matplotlib", "jinja2", "markupsafe"},
     "validation": {"foundation", "spec", "model", "assembly", "report", "observers", "sim",
                    "numpy", "threadpoolctl", "distributed", "tqdm"},

@@ -272,7 +272,9 @@ def test_campaign_records_roc_and_threshold_design(small_run):
             if s is not None:
                 k = rec["threshold_scales"].index(s)
                 assert roc["false_alarm_rate_per_joint"][j][k] <= rec["false_alarm_target"]
-    assert "dominance" in rec
+    # The PI observer against each of the others, the baseline included.
+    assert sorted(rec["dominance"]) == ["dob", "momentum"]
+    assert all(isinstance(d["dominates"], bool) for d in rec["dominance"].values())
 
 
 def test_campaign_resumes_after_being_killed(small_run, tmp_path):
