@@ -118,6 +118,12 @@ class LMIData:
         Scaled rate bound ``delta / r``.
     margin:
         Every strict inequality holds with this margin.
+    pole_disk:
+        Whether the pole-disk LMI and the robust decay under turning are
+        posed (always, in a design).  Without them the mean-square problem is
+        the steady-state Kalman-Bucy filter of the chain shifted by ``alpha``
+        (the decay rate stays, in the mean-square LMI), a check of the LMIs
+        against the Riccati equation.
     """
 
     noise_input: np.ndarray
@@ -126,6 +132,7 @@ class LMIData:
     alpha: float
     rate: float
     margin: float
+    pole_disk: bool = True
 
     @property
     def n(self) -> int:
@@ -318,9 +325,12 @@ class ObserverLMI:
         Vertices of ``B_w`` and of ``C_z`` (for ``hinf``: of the pairs, equal).
     formulation:
         ``"hinf"`` or ``"mean_square"``.
+    pole_disk:
+        Pose the pole-disk LMI and the robust decay (see :class:`LMIData`).
     """
 
-    def __init__(self, n: int, k: int, n_inputs: int, n_outputs: int, formulation: str) -> None:
+    def __init__(self, n: int, k: int, n_inputs: int, n_outputs: int, formulation: str,
+                 pole_disk: bool = True) -> None:
         self.n, self.k, self.formulation = n, k, formulation
         self.n_inputs, self.n_outputs = n_inputs, n_outputs
         nx = 3 * n
@@ -348,11 +358,15 @@ class ObserverLMI:
         zeros = np.zeros
         cons: list[cp.Constraint] = [eps >= 0]
         # Pole disk (centre -1, radius 1 in scaled time); also makes P > margin I.
-        cons.append(disk_lmi(P, PA, m))
+        if pole_disk:
+            cons.append(disk_lmi(P, PA, m))
+        else:
+            cons.append(_sym(P) - m * np.eye(nx) >> 0)
         # Robust decay under the turning of the torque coordinates.
         PE = P @ E
-        robust = cp.bmat([[decay + self.rate2 * eps * (E @ E.T), PE], [PE.T, -eps * I_n]])
-        cons.append(_sym(robust) + m * np.eye(nx + n) << 0)
+        if pole_disk:
+            robust = cp.bmat([[decay + self.rate2 * eps * (E @ E.T), PE], [PE.T, -eps * I_n]])
+            cons.append(_sym(robust) + m * np.eye(nx + n) << 0)
 
         def bw(v: int) -> cp.Expression:
             return cp.vstack([zeros((n, n)), self.Bw[v * n : (v + 1) * n], zeros((n, n))])
@@ -509,6 +523,8 @@ def lmi_digest(data: LMIData, formulation: str) -> str:
     for arr in (data.noise_input, cz, data.measurement):
         h.update(np.round(np.asarray(arr, dtype=float), 12).tobytes())
     h.update(np.array([data.alpha, data.rate, data.margin]).round(15).tobytes())
+    if not data.pole_disk:  # (designs always pose it: their digests are as before)
+        h.update(b"no pole disk")
     return h.hexdigest()[:20]
 
 
@@ -518,9 +534,9 @@ def problem_for(data: LMIData, formulation: str) -> ObserverLMI:
         n_in = n_out = len(data.noise_input)
     else:
         n_in, n_out = len(data.unique_inputs), len(data.unique_outputs)
-    key = (data.n, data.k, n_in, n_out, formulation)
+    key = (data.n, data.k, n_in, n_out, formulation, data.pole_disk)
     if key not in _CACHE:
-        _CACHE[key] = ObserverLMI(data.n, data.k, n_in, n_out, formulation)
+        _CACHE[key] = ObserverLMI(data.n, data.k, n_in, n_out, formulation, data.pole_disk)
     return _CACHE[key]
 
 

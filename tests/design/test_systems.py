@@ -132,3 +132,44 @@ def test_the_load_to_estimate_system_predicts_the_runtime_estimate():
     got = estimates[onset - 1 :] - settled
     assert np.abs(got - step).max() <= 1e-9 * 6.0
     assert got[-1, 0] == pytest.approx(6.0, rel=1e-6) and abs(got[-1, 1]) <= 1e-9
+
+
+@pytest.mark.parametrize(("beta", "d_q", "d_v", "alpha"), [
+    (0.3, 0.1, 0.1, 0.3), (0.6, 0.05, 0.2, 0.1), (1.0, 0.3, 0.2, 0.05)])
+def test_the_mean_square_lmi_without_pole_constraints_is_the_kalman_bucy_filter(beta, d_q, d_v, alpha):
+    """A cell whose polytope is one point (one noise input, no turning) and no
+    pole disk: the mean-square LMIs are the steady-state Kalman-Bucy filter of
+    the chain shifted by the decay rate, whose gain and covariance
+    python-control's lqe gives from the Riccati equation.  The LMIs are posed
+    in continuous time (the exported gain is their exact discretisation), so
+    the continuous filter is the reference.
+
+    The covariance bound P^-1 -- what the LMIs optimise -- agrees to 1e-5;
+    the gain L = P^-1 Y sits on a flat optimum (its error costs the objective
+    only to second order), so Clarabel's default tolerances pin it to 5e-3.
+    """
+    from design.synthesis.lmi import LMIData, chain_matrices, problem_for
+
+    n = 2
+    A, _, C, _ = chain_matrices(n)
+    data = LMIData(noise_input=beta * np.eye(n)[None], output=np.eye(n)[None],
+                   measurement=np.array([d_q] * n + [d_v] * n), alpha=alpha, rate=0.0,
+                   margin=1e-12, pole_disk=False)
+    sol = problem_for(data, "mean_square").solve(data)
+    assert sol.status == "optimal"
+    Bw = np.vstack([np.zeros((n, n)), beta * np.eye(n), np.zeros((n, n))])
+    D = np.diag(data.measurement)
+    L_ref, S_ref, _ = control.lqe(A + alpha * np.eye(3 * n), np.eye(3 * n), C, Bw @ Bw.T, D @ D.T)
+    S = np.linalg.inv(sol.P)
+    L = S @ sol.Y
+    load = slice(2 * n, 3 * n)
+    assert np.abs(S[load, load] - S_ref[load, load]).max() <= 1e-5 * np.abs(S_ref[load, load]).max()
+    assert np.abs(L - L_ref).max() <= 5e-3 * np.abs(L_ref).max()
+    # And the LMI's gain performs as the Kalman gain: its true stationary load
+    # covariance (a Lyapunov equation) exceeds the optimum by at most 1e-5.
+    from scipy.linalg import solve_continuous_lyapunov
+
+    A_cl = A - L @ C + alpha * np.eye(3 * n)
+    S_true = solve_continuous_lyapunov(A_cl, -(Bw @ Bw.T + L @ D @ D.T @ L.T))
+    assert np.trace(S_ref[load, load]) <= np.trace(S_true[load, load]) * (1 + 1e-9)
+    assert np.trace(S_true[load, load]) <= np.trace(S_ref[load, load]) * (1 + 1e-5)
