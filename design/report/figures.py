@@ -123,10 +123,10 @@ def loads_figure(
     fig.suptitle(title, fontsize=10)
     # The legend below the panels, where it hides no estimate or alarm.
     handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(4, len(labels)), fontsize=7,
-               frameon=False)
+    ncol = min(2 * len(controllers), len(labels))  # two columns per panel fit their width
+    fig.legend(handles, labels, loc="lower center", ncol=ncol, fontsize=7, frameon=False)
     h = fig.get_figheight()
-    fig.tight_layout(rect=(0.0, (0.25 + 0.17 * math.ceil(len(labels) / 4)) / h, 1.0, 1.0 - 0.4 / h))
+    fig.tight_layout(rect=(0.0, (0.25 + 0.17 * math.ceil(len(labels) / ncol)) / h, 1.0, 1.0 - 0.4 / h))
     _save(fig, path)
 
 

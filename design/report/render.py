@@ -434,10 +434,13 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
         for name, obs in sorted(campaign["observers"].items()):
             chosen = obs["threshold_design"]["scale_per_joint"]
             ok = all(c is not None for c in chosen)
-            rows.append({"name": f"{name}: thresholds meet the false-alarm target",
+            # A baseline is shown with its result but is not part of the verdict.
+            rows.append({"name": f"{name}: thresholds meet the false-alarm target"
+                                 + (" (baseline, not in the verdict)" if obs["baseline"] else ""),
                          "value": ", ".join(num(c) for c in chosen),
                          "limit": f"FA <= {num(campaign['false_alarm_target'])}",
-                         "passed": ok, "source": "campaign.json (threshold design)"})
+                         "passed": ok, "verdict": not obs["baseline"],
+                         "source": "campaign.json (threshold design)"})
     return rows
 
 
@@ -499,7 +502,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         add("delays", "Distribution of detection delays at the designed thresholds, per observer "
             "and fault kind.", delay_figure(campaign))
     checks = _summary_checks(design, sim, campaign)
-    passed = all(c["passed"] for c in checks) and bool(checks)
+    passed = all(c["passed"] for c in checks if c.get("verdict", True)) and bool(checks)
     context = {
         "spec": spec,
         "design": design,

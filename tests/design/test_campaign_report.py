@@ -109,6 +109,26 @@ def test_report_is_deterministic(small_run, tmp_path):
     assert [f.png for f in render_report(copy).figures] == [f.png for f in first.figures]
 
 
+def test_a_baseline_is_shown_but_does_not_decide_the_verdict(small_run, tmp_path):
+    """The momentum observer's threshold design failing its false-alarm target
+    shows as FAIL in the summary, marked as a baseline; the verdict stays the
+    design's (PASS), while the same failure of the DOB turns it to FAIL."""
+    code, _, out = small_run
+    assert code == 0
+    for name, verdict in (("momentum", "PASS"), ("dob", "FAIL")):
+        work = tmp_path / name
+        shutil.copytree(out, work)
+        rec = json.loads((work / "campaign.json").read_text())
+        rec["observers"][name]["threshold_design"]["scale_per_joint"][0] = None
+        (work / "campaign.json").write_text(json.dumps(rec))
+        md = render_report(work).markdown
+        assert md.split("## Summary")[1].split("|")[0].strip() == f"**{verdict}**"
+        row = next(line for line in md.splitlines()
+                   if line.startswith(f"| {name}: thresholds meet the false-alarm target"))
+        assert "| FAIL |" in row
+        assert ("(baseline, not in the verdict)" in row) == (name == "momentum")
+
+
 def test_report_command_rerenders_from_records(small_run):
     _, _, out = small_run
     before = (out / "report.md").read_text()
