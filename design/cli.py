@@ -138,7 +138,7 @@ def _print_validation(record: dict[str, Any]) -> None:
             (
                 r["scenario"],
                 r["controller"],
-                r["observer"],
+                r["observer"] + (" (baseline)" if r.get("baseline") else ""),
                 (f"{det['value']}/{det['limit']}" + (f" ({det['masked']} masked)" if det.get("masked") else ""))
                 if det else "-",
                 f"{_fmt(delay['value'], 'ms')} from {delay['measured_from']}" if delay else "-",
@@ -156,6 +156,8 @@ def _print_validation(record: dict[str, Any]) -> None:
     for c in record["checks"]:
         worst = _fmt(c["worst"], "ms" if c["name"] == "detection_delay_s" else "")
         print(f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: worst {worst}, limit {_fmt(c['limit'], 'ms' if c['name'] == 'detection_delay_s' else '')} ({c['source']})")
+    if record.get("baselines"):
+        print(f"(baseline runs -- {', '.join(record['baselines'])} -- are scored but not in the verdict)")
     print(f"\n{'PASS' if record['passed'] else 'FAIL'}: {record['spec_name']} (spec {record['spec_sha256'][:12]})")
 
 

@@ -50,13 +50,14 @@ def dask_client(address: str) -> Any:
     try:
         from distributed import Client
     except ImportError as exc:  # optional dependency
-        raise UsageError("--dask-scheduler needs the 'distributed' package "
+        raise UsageError("--dask-scheduler (dask_scheduler) needs the 'distributed' package "
                          "(pip install 'loadwatch[dask]')") from exc
     try:
         client = Client(address)
     except (OSError, ValueError) as exc:  # refused, timed out, or not an address
-        raise UsageError(f"--dask-scheduler: cannot reach a scheduler at {address!r}: {exc}") from exc
+        raise UsageError(f"--dask-scheduler (dask_scheduler): cannot reach a scheduler at "
+                         f"{address!r}: {exc}") from exc
     if not client.nthreads():
         client.close()
-        raise UsageError(f"--dask-scheduler: the cluster at {address!r} has no workers")
+        raise UsageError(f"--dask-scheduler (dask_scheduler): the cluster at {address!r} has no workers")
     return client

@@ -259,7 +259,7 @@ def verify_gains(data: Any) -> VerifiedGains:
     kd = r.vector(r.get(obs, "observer", "dob_kd_rad_s"), "observer.dob_kd_rad_s", n, 0.0,
                   lo_open=True)
     ko = r.vector(r.get(obs, "observer", "momentum_ko_rad_s"), "observer.momentum_ko_rad_s", n,
-                  0.0, 1e6, lo_open=True)
+                  0.0, 1e5, lo_open=True)  # the spec's range
     band = r.get(obs, "observer", "band")
     enter = r.vector(r.get(band, "observer.band", "enter_rad_s"), "observer.band.enter_rad_s", n,
                      0.0)

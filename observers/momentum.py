@@ -27,9 +27,10 @@ residual is mapped to a load estimate through ``F_L`` as the DOB's signal is
 
 held in the low-velocity band, where ``F_L`` vanishes.
 
-Discretisation: exact for a ``tau_ext`` constant over each sample.  The
-momentum difference over the sample gives the mean of ``p'`` exactly, and
-``beta`` is held from the sample before (the torque is held between samples):
+Discretisation: the momentum difference over the sample gives the mean of
+``p'`` exactly, and ``beta`` is held from the sample before (the torque is
+held between samples; ``C q'`` and ``C^T q'`` are taken there too), so the
+update is exact when ``tau_ext`` and ``beta`` are constant over the sample:
 
 .. math::
 

@@ -67,8 +67,8 @@ def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop
 
     Links CasADi's code for the plant and the controller's model terms with
     the exported observers (:mod:`design.codegen.c_export`) and the loop driver; the
-    result reproduces :func:`sim.closed_loop.run_closed_loop` with the DOB and
-    the PI observer, at compiled speed.
+    result reproduces :func:`sim.closed_loop.run_closed_loop` with the DOB,
+    the PI observer and the momentum observer, at compiled speed.
     """
     ts = spec.controller.sample_time_s
     # The observers compiled in take their settings from the gains file: it

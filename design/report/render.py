@@ -191,7 +191,7 @@ def response_figure(design: dict[str, Any]) -> bytes | None:
     t = 1e3 * np.array(fr["step_times_s"])
     fig, (ax_f, ax_s) = plt.subplots(1, 2, figsize=(10.0, 3.8))
     curves = [("pi", c, f"PI cell {c['cell']}") for c in fr["pi"]]
-    curves += [(name, fr[name][0], f"{observer_style(name)[1]}, joint 1") for name in ("dob", "momentum")]
+    curves += [(name, fr[name][0], f"{observer_style(name)[1]} filter, joint 1") for name in ("dob", "momentum")]
     shades = iter((0.55, 0.8, 1.0))
     for name, c, label in curves:
         color = observer_style(name)[0]
@@ -344,7 +344,8 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
             flags.append(f"the PI observer ran off every certified cell in {len(off)} run(s), at most "
                          f"{100 * worst[2]:.2g} % of the samples ({worst[0]} / {worst[1]}): its "
                          "estimates there carry no certificate.")
-        masked = sum(e["status"] == "masked" for r in sim["runs"] for e in r["events"])
+        masked = sum(e["status"] == "masked" for r in sim["runs"] if not r["baseline"]
+                     for e in r["events"])
         if masked:
             flags.append(f"{masked} event(s) were masked: their joint was already in alarm when they "
                          "began (or, for a ramp, before its load reached the threshold), so they were "
@@ -468,9 +469,11 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "decay rate the LMIs impose.", poles_figure(design))
         add("responses", "From the load to its estimate, with the coordinates frozen: the PI "
             "observer's cells of the lowest, median and highest bandwidth (one gain per joint in "
-            "torque coordinates, so the same at every state of a cell), beside the DOB's and the "
-            "momentum observer's first-order filters; computed by python-control from the "
-            "exported step matrices.", response_figure(design))
+            "torque coordinates, so the same at every state of a cell; the whole observer), "
+            "beside the first-order filters of the DOB and the momentum observer -- their "
+            "responses only if the signal they filter were the load itself (for the DOB, eq 12's "
+            "q'' = q''_d), which the closed loop's error dynamics make slower; computed by "
+            "python-control from the exported step matrices.", response_figure(design))
     if sim is not None:
         add("estimate-error", "Load-estimate error split in two, per joint and observer (medians "
             "over the runs): noise, the residual about a centred moving average; bias, that "

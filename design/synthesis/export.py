@@ -132,7 +132,6 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
         },
         "detector": settings["detector"],
         "solver": _solver_versions(),
-        "frequency_responses": _frequency_responses(result),
         "cells": cells,
         "uncertified": uncertified,
     }

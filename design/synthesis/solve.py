@@ -80,11 +80,13 @@ def _on_cluster(fn: Callable[[Any], Any], spec_mapping: dict[str, Any], spec_sha
     """``fn(item)`` on a Dask worker, which builds the spec's model once per process.
 
     A long-lived worker that served another synthesis (another spec) rebuilds
-    it; the worker's threads share one model.
+    it.  The model and the compiled LMI problems are per process, so the
+    threads of one worker run these tasks one at a time (a synthesis scales
+    with worker processes: start them with one thread each).
     """
     with _CLUSTER_LOCK:
         _load_model(spec_mapping, spec_sha256)
-    return fn(item)
+        return fn(item)
 
 
 def _finish_payload(d: CellDesign) -> CellDesign:

@@ -19,10 +19,14 @@ runtime reports at sample ``k`` is its prediction for ``k + 1``).
 it into the transfer from the load (not its change) to the estimate,
 ``I - Z(z) (1 - z^-1)``, with python-control's algebra.
 
-The baselines are first-order filters of the load signal they reconstruct:
-the DOB (eq 14) ``alpha z / (z - (1 - alpha))`` with ``alpha = 1 - e^{-k_d
-T}``, the momentum observer ``(1 - a) / (z - a)`` with ``a = e^{-K_O T}``
-(its residual sees a change one sample later, through the momentum difference).
+The baselines are first-order filters of the signal they reconstruct the
+load from: the DOB (eq 14) ``alpha z / (z - (1 - alpha))`` with ``alpha = 1
+- e^{-k_d T}``, the momentum observer ``(1 - a) / (z - a)`` with ``a =
+e^{-K_O T}`` (its residual sees a change one sample later, through the
+momentum difference).  They are the load-to-estimate responses only if that
+signal were the load itself -- for the DOB, eq 12's assumption ``q'' =
+q''_d``; in the closed loop the tracking error's dynamics sit in between and
+slow them.  The PI observer's system is the whole observer.
 """
 
 from __future__ import annotations

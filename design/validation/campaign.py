@@ -870,7 +870,7 @@ def _quantiles(values: np.ndarray) -> dict[str, float] | None:
 _LABEL = {"dob": "the DOB", "momentum": "the momentum observer"}
 
 
-def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any]],
+def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, Any]],
                grid: np.ndarray, other: str = "dob") -> dict[str, Any]:
     """Does the PI observer's ROC lie on or above observer ``other``'s, and if not, where and why?
 
@@ -879,7 +879,7 @@ def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any
     a false-alarm rate no higher.  Where the PI falls short, the faulty runs
     that make the difference are found at the two operating points and
     described (how many, their magnitudes, and how late the other detected
-    them).  ``dob`` is the other observer's ROC.
+    them).  ``rival`` is the other observer's ROC.
     """
     label = _LABEL.get(other, other)
     def best(roc: dict[str, Any], level: float) -> tuple[float, int]:
@@ -891,11 +891,11 @@ def _dominance(pi: dict[str, Any], dob: dict[str, Any], runs: list[dict[str, Any
         k = int(ok[np.argmax(dr[ok])])
         return float(dr[k]), k
 
-    levels = sorted(set(dob["false_alarm_rate"]))
+    levels = sorted(set(rival["false_alarm_rate"]))
     worse = []
     shortfall, where = 0.0, None
     for lvl in levels:
-        (p_dr, p_k), (d_dr, d_k) = best(pi, lvl), best(dob, lvl)
+        (p_dr, p_k), (d_dr, d_k) = best(pi, lvl), best(rival, lvl)
         if p_dr < d_dr - 1e-12:
             worse.append(lvl)
             if d_dr - p_dr > shortfall:

@@ -49,7 +49,7 @@ class ValidationOutcome:
 
     @property
     def passed(self) -> bool:
-        """Every check of every run passed."""
+        """Every check of every run of the DOB and the PI observer passed (baselines apart)."""
         return bool(self.record["passed"])
 
 
