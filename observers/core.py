@@ -281,7 +281,8 @@ def values_fault(values: list[float]) -> int:
     # values that is not finite overflowed, so some value was out of range.
     if not math.isfinite(sum(values)):
         return _NON_FINITE if not all(map(math.isfinite, values)) else _OUT_OF_RANGE
-    if max(map(abs, values), default=0.0) > SAMPLE_LIMIT:  # all finite here
+    # All finite here: the extremes decide (two C-level passes, no abs per value).
+    if values and (max(values) > SAMPLE_LIMIT or min(values) < -SAMPLE_LIMIT):
         return _OUT_OF_RANGE
     return _NONE
 

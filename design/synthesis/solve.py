@@ -6,9 +6,10 @@ from scaled torque coordinates, discretised at the controller's sample time
 and verified independently of the solver (:mod:`design.synthesis.verify`).  Cells whose
 numeric problems coincide (mirror symmetry of the configuration, velocity signs) are
 solved once.  Cells are solved in parallel processes, each solver and BLAS
-single-threaded, or on a Dask cluster (``dask_scheduler``).  With ``lyapunov: common`` the cells of each group (same
-observable joints and velocity signs) share one Lyapunov matrix, which
-certifies switching between them.
+single-threaded, or on a Dask cluster (``dask_scheduler``).  With
+``lyapunov: common`` the cells of each group (same observable joints and
+velocity signs) share one Lyapunov matrix, which certifies switching between
+them.
 
 An infeasible cell is a result with a diagnosis, never an exception.
 """
