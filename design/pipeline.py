@@ -88,8 +88,8 @@ def synthesize_design(
         )
     with _bar("synthesize", "task", show_progress) as bar:
         result = synthesize(spec, workers=workers, dask_scheduler=dask_scheduler, progress=_follow(bar))
-    files = write_design(result, Path(out_dir), command)
-    record = design_record(result, command)
+    record = design_record(result, command)  # once: its frequency responses take a while
+    files = write_design(result, Path(out_dir), command, record=record)
     return SynthesisOutcome(result, record, files)
 
 

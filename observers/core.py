@@ -46,6 +46,7 @@ __all__ = [
     "SampleFault",
     "SampleReader",
     "as_vector",
+    "filter_settings",
     "read_sample",
 ]
 
@@ -448,6 +449,29 @@ class LoadGain:
         """F_L,j(v) of one joint, as :meth:`values` computes it."""
         c, s, k = self._terms[j]
         return (c + s * math.exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0))
+
+
+def filter_settings(rates_rad_s: object, name: str, sample_time_s: float, load_gain: LoadGain,
+                    band: LowVelocityBand) -> tuple[FloatArray, float]:
+    """A first-order load observer's bandwidths (one per joint, > 0) and sample time (> 0).
+
+    Shared by the DOB and the momentum observer; ``band`` must have the load
+    gain's number of joints.
+
+    Raises
+    ------
+    ValueError
+        Naming ``name``, ``sample_time_s`` or ``band``.
+    """
+    n = load_gain.n
+    rates = as_vector(rates_rad_s, n, name)
+    if np.any(rates <= 0):
+        raise ValueError(f"{name}: expected > 0, got {rates.tolist()}")
+    if not (np.isfinite(sample_time_s) and sample_time_s > 0):
+        raise ValueError(f"sample_time_s: expected > 0, got {sample_time_s!r}")
+    if band.enter.size != n:
+        raise ValueError(f"band: expected {n} joints, got {band.enter.size}")
+    return rates, float(sample_time_s)
 
 
 class LowVelocityBand:

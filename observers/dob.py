@@ -39,7 +39,7 @@ from observers.core import (
     PerSampleArray,
     SampleFault,
     SampleReader,
-    as_vector,
+    filter_settings,
     matvec,
 )
 
@@ -90,15 +90,9 @@ class DisturbanceObserver:
         initial_Nm: object = 0.0,
     ) -> None:
         n = load_gain.n
-        self.kd = as_vector(kd_rad_s, n, "kd_rad_s")
-        if np.any(self.kd <= 0):
-            raise ValueError(f"kd_rad_s: expected > 0, got {self.kd.tolist()}")
-        if not (np.isfinite(sample_time_s) and sample_time_s > 0):
-            raise ValueError(f"sample_time_s: expected > 0, got {sample_time_s!r}")
-        if band.enter.size != n:
-            raise ValueError(f"band: expected {n} joints, got {band.enter.size}")
+        self.kd, self.sample_time_s = filter_settings(kd_rad_s, "kd_rad_s", sample_time_s,
+                                                    load_gain, band)
         self.n = n
-        self.sample_time_s = float(sample_time_s)
         self.load_gain = load_gain
         self.band = band
         self.alpha = 1.0 - np.exp(-self.kd * self.sample_time_s)

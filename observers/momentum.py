@@ -56,7 +56,7 @@ from observers.core import (
     PerSampleArray,
     SampleFault,
     SampleReader,
-    as_vector,
+    filter_settings,
     matvec,
 )
 
@@ -118,15 +118,9 @@ class MomentumObserver:
         band: LowVelocityBand,
     ) -> None:
         n = load_gain.n
-        self.ko = as_vector(ko_rad_s, n, "ko_rad_s")
-        if np.any(self.ko <= 0):
-            raise ValueError(f"ko_rad_s: expected > 0, got {self.ko.tolist()}")
-        if not (np.isfinite(sample_time_s) and sample_time_s > 0):
-            raise ValueError(f"sample_time_s: expected > 0, got {sample_time_s!r}")
-        if band.enter.size != n:
-            raise ValueError(f"band: expected {n} joints, got {band.enter.size}")
+        self.ko, self.sample_time_s = filter_settings(ko_rad_s, "ko_rad_s", sample_time_s,
+                                                    load_gain, band)
         self.n = n
-        self.sample_time_s = float(sample_time_s)
         self.load_gain = load_gain
         self.band = band
         # The weight of the new sample per sample, as the DOB's alpha (the

@@ -366,8 +366,12 @@ def _continuous_closed_loop(d: CellDesign) -> np.ndarray:
     return A - d.gain @ C
 
 
-def write_design(result: SynthesisResult, out_dir: Path, command: str = "") -> list[Path]:
+def write_design(result: SynthesisResult, out_dir: Path, command: str = "",
+                 record: dict[str, Any] | None = None) -> list[Path]:
     """Write ``gains.json`` (exact floats) and ``design.json``; returns the paths.
+
+    ``record`` is :func:`design_record`'s for ``result`` if the caller has it
+    (it is built here otherwise); it gets the gains file's hash.
 
     Each file is written atomically, the gains file first; ``design.json``
     holds the gains file's SHA-256 (``gains_sha256``), so a pair torn by a
@@ -378,7 +382,7 @@ def write_design(result: SynthesisResult, out_dir: Path, command: str = "") -> l
     gains_path = out_dir / "gains.json"
     design_path = out_dir / "design.json"
     gains_bytes = json_bytes(gains_record(result), digits=None)
-    record = design_record(result, command)
+    record = design_record(result, command) if record is None else record
     record["gains_sha256"] = hashlib.sha256(gains_bytes).hexdigest()
     design_bytes = json_bytes(record, digits=8)
     atomic_write_bytes(gains_path, gains_bytes)

@@ -15,8 +15,9 @@ import math
 import control
 import numpy as np
 import pytest
+from specs import workspace_mapping
 
-from design.spec import load_spec, spec_from_mapping
+from design.spec import spec_from_mapping
 from design.synthesis.export import gains_record
 from design.synthesis.solve import synthesize
 from design.synthesis.systems import (
@@ -56,10 +57,15 @@ def test_python_control_gives_every_exported_cells_poles(cli_runs):
             k = int(np.argmin([abs(z - r) for r in left]))
             assert abs(z - left.pop(k)) <= 1e-6
         assert sys.isdtime(strict=True) and sys.dt == ts
+    # The record's bandwidth range, recomputed from the exported step matrices
+    # (each distinct gain once); design.json keeps 8 significant digits.
     fr = record["frequency_responses"]
-    lo, hi = fr["bandwidth_rad_s_range"]
-    assert 10.0 < lo <= hi < math.pi / ts
+    gains_by_matrix = {json.dumps(c["step_matrix"]): c["step_matrix"] for c in gains["cells"]}
+    widths = [bandwidth_rad_s(load_to_estimate(cell_error_system(G, n, ts, np.eye(n), np.ones(n))))
+              for G in gains_by_matrix.values()]
+    assert fr["bandwidth_rad_s_range"] == pytest.approx([min(widths), max(widths)], rel=1e-7)
     assert [p["bandwidth_rad_s"] for p in fr["pi"]] == sorted(p["bandwidth_rad_s"] for p in fr["pi"])
+    assert fr["pi"][0]["bandwidth_rad_s"] == pytest.approx(min(widths), rel=1e-7)
 
 
 def test_the_baselines_filters_have_their_closed_form_responses():
@@ -81,15 +87,7 @@ def test_the_baselines_filters_have_their_closed_form_responses():
 
 
 def _planar_workspace_spec():
-    m = load_spec(example="paper-2dof").to_mapping()
-    sch = m["scheduling"]
-    sch["structure"] = "workspace"
-    sch["configuration"] = []
-    sch["speed"] = [{"joint": a["joint"], "breakpoints_rad_s": [a["breakpoints_rad_s"][0],
-                                                                a["breakpoints_rad_s"][-1]]}
-                    for a in sch["speed"]]
-    m.pop("campaign", None)
-    return spec_from_mapping(m)
+    return spec_from_mapping(workspace_mapping("paper-2dof"))
 
 
 def test_the_load_to_estimate_system_predicts_the_runtime_estimate():

@@ -20,6 +20,7 @@ import subprocess
 import numpy as np
 import pytest
 from robot_data import HAVE_ROBOTS, needs_robots
+from specs import workspace_mapping
 
 from design.cli import main
 from design.codegen.c_export import observer_sources
@@ -222,14 +223,7 @@ def test_workspace_spec_rules_name_the_field(edit, path):
 
 def test_a_planar_arm_designed_over_its_workspace_is_verified():
     """structure: workspace needs no cosine form: the 3-link planar arm in one gain."""
-    m = load_spec(example="planar-3dof").to_mapping()
-    sch = m["scheduling"]
-    sch["structure"] = "workspace"
-    sch["configuration"] = []
-    sch["speed"] = [{"joint": a["joint"], "breakpoints_rad_s": [a["breakpoints_rad_s"][0],
-                                                                a["breakpoints_rad_s"][-1]]}
-                    for a in sch["speed"]]
-    spec = spec_from_mapping(m)
+    spec = spec_from_mapping(workspace_mapping("planar-3dof"))
     result = synthesize(spec)
     assert [d.status for d in result.cells] == ["verified"], result.cells[0].diagnosis
     # The planar arm has no joint limits: the covered set is every angle.
