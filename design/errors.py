@@ -49,3 +49,8 @@ class UsageError(ValueError):
 
 class CompilerUnavailable(RuntimeError):
     """No working C compiler for the generated model code."""
+
+
+class GeneratedCodeError(RuntimeError):
+    """A working C compiler rejected the generated code: a defect of the generator, never
+    a reason to fall back silently to slower code."""

@@ -163,9 +163,11 @@ def read_json(path: Path) -> Any:
 
 #: Schema of the scored records: a record of another schema scored its runs by
 #: other rules, and is refused rather than mixed with these.  3: the momentum
-#: observer's runs, marked as a baseline outside the verdict.
+#: observer's runs, marked as a baseline outside the verdict.  Campaign 4: the
+#: estimate's noise and bias in every healthy run, delay quantiles per
+#: overload magnitude.
 SIM_SCHEMA_VERSION = 3
-CAMPAIGN_SCHEMA_VERSION = 3
+CAMPAIGN_SCHEMA_VERSION = 4
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

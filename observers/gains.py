@@ -31,7 +31,7 @@ from __future__ import annotations
 import json
 import math
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -48,7 +48,7 @@ __all__ = [
     "verify_gains",
 ]
 
-GAINS_SCHEMA_VERSION = 3  # 3: a workspace design's position box, the momentum observer
+GAINS_SCHEMA_VERSION = 4  # 3: a workspace design's position box, the momentum observer; 4: the Kalman table
 MAX_JOINTS = 12
 MAX_BREAKPOINTS = 257  # per axis: 256 intervals
 MAX_CELLS = 32767  # observer.c indexes cells with a short
@@ -85,7 +85,7 @@ def _short(value: object, limit: int = 80) -> str:
 
 @dataclass(frozen=True)
 class GainsCell:
-    """One certified cell: where it applies and its step matrix ``[A_d, B_d, L_d]``."""
+    """One cell with a gain: where it applies and its step matrix ``[A_d, B_d, L_d]``."""
 
     index: int
     observable: tuple[int, ...]  # 0-based joints outside the band
@@ -93,6 +93,8 @@ class GainsCell:
     speed: tuple[tuple[int, int], ...]  # (sign, interval) per observable joint
     step_matrix: np.ndarray  # (3n, 6n), read-only
     spectral_radius: float
+    # False only in a baseline's table: a gain that failed the turning check runs uncertified.
+    certified: bool = True
 
     @property
     def key(self) -> tuple[Any, ...]:
@@ -131,6 +133,18 @@ class VerifiedGains:
     envelope_filter_rate_rad_s: float
     cells: tuple[GainsCell, ...]
     uncertified: tuple[tuple[Any, ...], ...]
+    # The scheduled Kalman filter (the baseline), over the same partition.
+    kalman_cells: tuple[GainsCell, ...] = ()
+    kalman_uncertified: tuple[tuple[Any, ...], ...] = ()
+
+    def kalman_table(self) -> VerifiedGains:
+        """The same file with the Kalman filter's cells in the PI observer's place.
+
+        :class:`~observers.PIObserver` runs it as it runs the PI gains (the
+        same step, lookup and hold): the baseline in the runtime's own terms.
+        """
+        return replace(self, cells=self.kalman_cells, uncertified=self.kalman_uncertified,
+                       kalman_cells=(), kalman_uncertified=())
 
     def runtime_settings(self) -> dict[str, Any]:
         """What the monitors are configured from, apart from the cells and the
@@ -345,19 +359,53 @@ def verify_gains(data: Any) -> VerifiedGains:
     rate = r.number(r.get(det, "detector", "envelope_filter_rate_rad_s"),
                     "detector.envelope_filter_rate_rad_s", 0.0, 1e7, lo_open=True)
 
-    records = r.get(data, "", "cells")
+    cells, uncertified = _cell_table(r, data, "", n, ts, workspace, config_counts,
+                                     speed_counts, expected_cells, baseline=False)
+    kalman = r.get(data, "", "kalman")
+    if not isinstance(kalman, dict):
+        raise r.fail("kalman", type(kalman).__name__, "an object (the scheduled Kalman filter)")
+    kalman_cells, kalman_uncertified = _cell_table(r, kalman, "kalman.", n, ts, workspace,
+                                                   config_counts, speed_counts, expected_cells,
+                                                   baseline=True)
+    return VerifiedGains(
+        spec_name=name, spec_sha256=digest, sample_time_s=ts, n=n, F_CL=F_CL, F_SCL=F_SCL,
+        qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, momentum_ko_rad_s=ko,
+        band_enter_rad_s=enter,
+        band_exit_rad_s=exit_, band_exit_dwell_s=dwell, config_breakpoints=tuple(config_bp),
+        speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, structure=structure,
+        position_ranges=position_ranges, threshold=threshold,
+        release_ratio=release, persistence_samples=persistence, collision_window_samples=window,
+        envelope_filter_rate_rad_s=rate, cells=cells, uncertified=uncertified,
+        kalman_cells=kalman_cells, kalman_uncertified=kalman_uncertified,
+    )
+
+
+def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: float,
+                workspace: bool, config_counts: list[int], speed_counts: list[int],
+                expected_cells: int, *, baseline: bool
+                ) -> tuple[tuple[GainsCell, ...], tuple[tuple[Any, ...], ...]]:
+    """A table's ``cells`` (with gains) and ``uncertified`` cells, each checked.
+
+    In the PI observer's table (``baseline`` False) every gain is certified:
+    its status is ``verified`` and one sample of turning coordinates
+    contracts.  A baseline's table (the scheduled Kalman filter) may also
+    hold gains that failed that check (status ``failed_verification``): they
+    run, uncertified (``GainsCell.certified`` False); every gain, certified
+    or not, has a stable error transition and the margins it claims.
+    """
+    records = r.get(table, prefix[:-1], "cells")
     if not isinstance(records, list) or len(records) > MAX_CELLS:
-        raise r.fail("cells", type(records).__name__ if not isinstance(records, list)
+        raise r.fail(f"{prefix}cells", type(records).__name__ if not isinstance(records, list)
                      else f"{len(records)} cells", f"a list of at most {MAX_CELLS} cells")
-    uncertified_records = r.get(data, "", "uncertified")
+    uncertified_records = r.get(table, prefix[:-1], "uncertified")
     if not isinstance(uncertified_records, list) or len(uncertified_records) > expected_cells:
-        raise r.fail("uncertified", type(uncertified_records).__name__, "a list of cells")
+        raise r.fail(f"{prefix}uncertified", type(uncertified_records).__name__, "a list of cells")
     seen: dict[tuple[Any, ...], str] = {}
     indices: set[int] = set()
     cells = []
     C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
     for c, rec in enumerate(records):
-        path = f"cells[{c}]"
+        path = f"{prefix}cells[{c}]"
         key = _cell_key(r, rec, path, n, config_counts, speed_counts)
         if workspace and key != (tuple(range(n)), (), ((1, 0),) * n):
             raise r.fail(path, _key_text(key), "the one cell of a workspace design: every joint "
@@ -370,8 +418,11 @@ def verify_gains(data: Any) -> VerifiedGains:
             raise r.fail(f"{path}.index", index, "an index no other cell has")
         indices.add(index)
         status = r.get(rec, path, "status")
-        if status != "verified":
-            raise r.fail(f"{path}.status", status, "'verified' (only certified gains are exported)")
+        certified = status == "verified"
+        if not certified and not (baseline and status == "failed_verification"):
+            raise r.fail(f"{path}.status", status,
+                         "'verified' or 'failed_verification' (a baseline's gain)" if baseline
+                         else "'verified' (only certified gains are exported)")
         G = _step_matrix(r, r.get(rec, path, "step_matrix"), f"{path}.step_matrix", n)
         Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
         radius = float(np.max(np.abs(np.linalg.eigvals(Phi))))
@@ -385,40 +436,33 @@ def verify_gains(data: Any) -> VerifiedGains:
             raise r.fail(f"{path}.margins.spectral_radius", claimed,
                          f"the radius of its step matrix, {radius:.9f}")
         claimed_c = r.number(r.get(margins, f"{path}.margins", "contraction_with_rate"),
-                             f"{path}.margins.contraction_with_rate", 0.0, 1.0, hi_open=True)
+                             f"{path}.margins.contraction_with_rate", 0.0,
+                             1.0 if certified else 1e9, hi_open=certified)
         w0 = r.number(r.get(rec, path, "time_scale_rad_s"), f"{path}.time_scale_rad_s", 0.0, 1e7,
                       lo_open=True)
         rate_bound = r.number(r.get(rec, path, "rate_bound_1_s"), f"{path}.rate_bound_1_s", 0.0,
                               1e9)
         contraction = contraction_with_rate(Phi, radius, w0, rate_bound, ts, n)
-        if not contraction < 1.0 or abs(contraction - claimed_c) > CLAIM_TOLERANCE * max(
-                1.0, claimed_c):
+        if (certified and not contraction < 1.0) or not abs(contraction - claimed_c) <= (
+                CLAIM_TOLERANCE * max(1.0, claimed_c)):
             raise r.fail(f"{path}.margins.contraction_with_rate", claimed_c,
-                         f"the contraction of its step matrix, {contraction:.9f} (< 1)")
+                         f"the contraction of its step matrix, {contraction:.9f}"
+                         + (" (< 1)" if certified else ""))
         G.setflags(write=False)
-        cells.append(GainsCell(index, key[0], key[1], key[2], G, radius))
+        cells.append(GainsCell(index, key[0], key[1], key[2], G, radius, certified))
     uncertified = []
     for c, rec in enumerate(uncertified_records):
-        path = f"uncertified[{c}]"
+        path = f"{prefix}uncertified[{c}]"
         key = _cell_key(r, rec, path, n, config_counts, speed_counts)
         if key in seen:
             raise r.fail(path, _key_text(key), f"a cell not already given by {seen[key]}")
         seen[key] = path
         uncertified.append(key)
     if len(seen) != expected_cells:
-        raise r.fail("cells + uncertified", f"{len(seen)} cells",
+        raise r.fail(f"{prefix}cells + uncertified", f"{len(seen)} cells",
                      f"every one of the partition's {expected_cells} cells exactly once "
                      "(a cell was removed)")
-    return VerifiedGains(
-        spec_name=name, spec_sha256=digest, sample_time_s=ts, n=n, F_CL=F_CL, F_SCL=F_SCL,
-        qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, momentum_ko_rad_s=ko,
-        band_enter_rad_s=enter,
-        band_exit_rad_s=exit_, band_exit_dwell_s=dwell, config_breakpoints=tuple(config_bp),
-        speed_breakpoints=tuple(speed_bp), hysteresis=hysteresis, structure=structure,
-        position_ranges=position_ranges, threshold=threshold,
-        release_ratio=release, persistence_samples=persistence, collision_window_samples=window,
-        envelope_filter_rate_rad_s=rate, cells=tuple(cells), uncertified=tuple(uncertified),
-    )
+    return tuple(cells), tuple(uncertified)
 
 
 def _position_ranges(r: _Reader, part: Any, n: int) -> tuple[tuple[float, float], ...]:

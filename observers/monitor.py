@@ -216,15 +216,17 @@ def monitors_from_gains(
     expected_spec_sha256: str | None = None,
     sample_time_s: float | None = None,
 ) -> list[LoadMonitor]:
-    """The ``[dob, pi, momentum]`` monitors a gains file configures, from the file alone.
+    """The ``[dob, pi, momentum, kalman]`` monitors a gains file configures, from the file alone.
 
     The same settings observer.c is generated from (``loadwatch export-c``):
     the DOB of eq 14 with the file's load gain, bandwidths and band, the PI
     observer of eq 11 with its cells, and the generalized-momentum observer
-    (the baseline, :class:`~observers.MomentumObserver`) with its bandwidths,
+    (a baseline, :class:`~observers.MomentumObserver`) with its bandwidths,
+    and the scheduled Kalman filter (a baseline: a :class:`~observers.PIObserver`
+    on the file's Kalman table, :meth:`~observers.VerifiedGains.kalman_table`),
     each with the file's threshold rule (eq 10) and detector.  The envelope
-    threshold of the PI monitor filters at ``envelope_filter_rate_rad_s``,
-    the others at their own bandwidths.
+    thresholds of the PI and Kalman monitors filter at
+    ``envelope_filter_rate_rad_s``, the others at their own bandwidths.
 
     ``expected_spec_sha256`` and ``sample_time_s`` are checked as
     :class:`~observers.PIObserver` checks them.
@@ -261,6 +263,9 @@ def monitors_from_gains(
     pi = PIObserver(table, expected_spec_sha256=expected_spec_sha256, sample_time_s=sample_time_s)
     pi_alpha = np.full(table.n, 1.0 - np.exp(-table.envelope_filter_rate_rad_s * ts))
     momentum = MomentumObserver(table.momentum_ko_rad_s, ts, load_gain, band())
+    kalman = PIObserver(table.kalman_table(), expected_spec_sha256=expected_spec_sha256,
+                        sample_time_s=sample_time_s)
     return [LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
             LoadMonitor("pi", pi, threshold(pi_alpha), detector()),
-            LoadMonitor("momentum", momentum, threshold(momentum.alpha), detector())]
+            LoadMonitor("momentum", momentum, threshold(momentum.alpha), detector()),
+            LoadMonitor("kalman", kalman, threshold(pi_alpha), detector())]

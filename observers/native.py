@@ -48,7 +48,7 @@ def monitor_structures(n: int) -> dict[str, type[ctypes.Structure]]:
         ("q_ref", _D * n), ("dq", _D * n), ("v_hat", _D * n), ("estimate", _D * n), ("disturbance", _D * n),
         ("gain", _D * n), ("band", band), ("was_observable", _I * n), ("config_idx", _I * nc),
         ("speed_idx", _I * n), ("started", _I), ("cell", _I), ("in_range", _I),
-        ("has_gain", _I), ("valid", _I)])
+        ("has_gain", _I), ("valid", _I), ("gain_certified", _I)])
     momentum = struct("lw_momentum", [
         ("residual", _D * n), ("estimate", _D * n), ("gain", _D * n), ("band", band),
         ("momentum", _D * n), ("known", _D * n), ("started", _I), ("elapsed", _L)])
@@ -60,6 +60,9 @@ def monitor_structures(n: int) -> dict[str, type[ctypes.Structure]]:
                                          *checks]),
         "pi": struct("lw_pi_monitor", [("obs", pi), ("threshold", threshold), ("detector", detector),
                                        *checks]),
+        # The scheduled Kalman filter runs the PI observer's step on its own table.
+        "kalman": struct("lw_kalman_monitor", [("obs", pi), ("threshold", threshold),
+                                               ("detector", detector), *checks]),
     }
 
 
@@ -103,7 +106,8 @@ class NativeMonitor:
     library:
         Path of a shared library built from ``observer.c``.
     kind:
-        ``"dob"``, ``"pi"`` or ``"momentum"``.
+        ``"dob"``, ``"pi"``, ``"momentum"`` or ``"kalman"`` (the scheduled
+        Kalman filter: the PI observer's step on the file's Kalman table).
     n:
         Number of joints the library was generated for.
     name:
@@ -111,8 +115,8 @@ class NativeMonitor:
     """
 
     def __init__(self, library: str, kind: str, n: int, name: str | None = None) -> None:
-        if kind not in ("dob", "pi", "momentum"):
-            raise ValueError(f"kind: expected 'dob', 'pi' or 'momentum', got {kind!r}")
+        if kind not in ("dob", "pi", "momentum", "kalman"):
+            raise ValueError(f"kind: expected 'dob', 'pi', 'momentum' or 'kalman', got {kind!r}")
         self._lib = ctypes.CDLL(library)
         self.name = name or kind
         self.n = int(n)
@@ -125,6 +129,7 @@ class NativeMonitor:
         uses_envelope = getattr(self._lib, "lw_uses_envelope")
         uses_envelope.restype = ctypes.c_int
         read = {"dob": ("qdot", "inertia", "tau_pid"), "pi": ("q", "qdot", "u", "inertia"),
+                "kalman": ("q", "qdot", "u", "inertia"),
                 "momentum": ("qdot", "inertia", "u", "coriolis", "coriolis_transposed")}[kind]
         if uses_envelope():
             read += ("qdd_d", "inertia", "coriolis", "gravity", "static_friction")

@@ -100,11 +100,12 @@ class _Axis:
 
 
 class _Cell:
-    __slots__ = ("G", "index")
+    __slots__ = ("G", "certified", "index")
 
     def __init__(self, cell: GainsCell) -> None:
         self.index = cell.index
         self.G = cell.step_matrix
+        self.certified = cell.certified
 
 
 _NUMERIC = int(SampleFault.NUMERIC)
@@ -139,7 +140,15 @@ class PIObserver:
         for a workspace design, inside its covered set: every speed up to its
         top and every angle in its position range.
     has_gain:
-        A verified gain exists for the current cell (else the estimate is held).
+        A gain exists for the current cell (else the estimate is held).
+    gain_certified:
+        That gain passed the synthesis's checks: always, in the PI
+        observer's table; in a baseline's (the Kalman filter's,
+        :meth:`VerifiedGains.kalman_table`) a gain that failed them runs
+        uncertified.
+    certified:
+        ``in_range and has_gain and gain_certified``: this sample's estimate
+        rests on a certified gain for the state.
     valid:
         The last sample was used.  A sample with a non-finite or absurd value
         or an inertia matrix that is not positive definite is rejected
@@ -208,6 +217,7 @@ class PIObserver:
         self.observable: BoolArray = self.band.observable
         self.in_range = True
         self.has_gain = True
+        self.gain_certified = True
         self.valid = True
         self.sample_fault = SampleFault.NONE
         self.rejected_samples = 0
@@ -244,6 +254,11 @@ class PIObserver:
                     code += 1 + i + (0 if sign == 1 else axis.count)
             codes[code] = cell
         return codes
+
+    @property
+    def certified(self) -> bool:
+        """This sample's estimate rests on a certified gain for the state."""
+        return self.in_range and self.has_gain and self.gain_certified
 
     @property
     def q_hat(self) -> FloatArray:
@@ -410,6 +425,7 @@ class PIObserver:
             self.cell = -1
             self.in_range = True
             self.has_gain = True
+            self.gain_certified = True
             return estimate, gain, observable
         cell = self._find_cell(q, qdot, observable)
         if cell is None:
@@ -418,11 +434,13 @@ class PIObserver:
             # measurement so that the next certified cell starts clean.
             self.disturbance[:] = disturbance
             self.has_gain = False
+            self.gain_certified = False
             self.cell = -1
             self._sync(q, qdot)
             self._started = False
             return estimate, gain, observable
         self.has_gain = True
+        self.gain_certified = cell.certified
         self.cell = cell.index
         # xi_tau = M tau~ = H^-1 (F~ tau~): Cramer's rule on two joints, else LAPACK.
         if n == 2:

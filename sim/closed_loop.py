@@ -240,7 +240,7 @@ def run_closed_loop(
             alarm=np.empty((N, n), dtype=bool),
             observable=np.empty((N, n), dtype=bool),
             incident=np.empty(N, dtype=np.int8),
-            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "has_gain") else None,
+            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "certified") else None,
         )
         for m in monitors
     }
@@ -270,7 +270,7 @@ def run_closed_loop(
             log.observable[k] = m.estimator.observable
             log.incident[k] = m.detector.incident
             if log.certified is not None:
-                log.certified[k] = m.estimator.in_range and m.estimator.has_gain
+                log.certified[k] = m.estimator.certified
         tau_log[k] = tau
         pid_log[k] = sample.tau_pid
         x_next, tau_F = plant.advance(x, tau, tau_L[k], force[k])

@@ -37,6 +37,10 @@ class _Loop(ctypes.Structure):
                              "pi_observable", "pi_incident", "pi_certified")],
         *[(f, _PD) for f in ("momentum_estimate", "momentum_limit")],
         *[(f, _PI) for f in ("momentum_alarm", "momentum_observable", "momentum_incident")],
+        ("use_kalman", ctypes.c_int),
+        *[(f, _PD) for f in ("kalman_estimate", "kalman_limit")],
+        *[(f, _PI) for f in ("kalman_alarm", "kalman_observable", "kalman_incident",
+                             "kalman_certified")],
     ]
 
 
@@ -59,7 +63,7 @@ class CompiledLoop:
         Default plant parameter vector (the spec's true plant).
     with_pi:
         Whether the library's observer has PI gains (else the DOB and the momentum
-        observer run without it).
+        observer run without it, and without the Kalman filter).
     """
 
     def __init__(self, library: str, n: int, sample_time_s: float, params: np.ndarray,
@@ -88,14 +92,17 @@ class CompiledLoop:
                   "kd": np.ascontiguousarray(kd, dtype=float), "ki": np.ascontiguousarray(ki, dtype=float)}
         out = {k: np.zeros((N, n)) for k in ("q", "qd", "tau", "tau_pid", "tau_F", "dob_estimate",
                                              "dob_limit", "pi_estimate", "pi_limit",
-                                             "momentum_estimate", "momentum_limit")}
+                                             "momentum_estimate", "momentum_limit",
+                                             "kalman_estimate", "kalman_limit")}
         flags = {k: np.zeros((N, n), dtype=np.intc) for k in ("dob_alarm", "dob_observable",
                                                               "pi_alarm", "pi_observable",
-                                                              "momentum_alarm", "momentum_observable")}
-        for k in ("dob_incident", "pi_incident", "pi_certified", "momentum_incident"):
+                                                              "momentum_alarm", "momentum_observable",
+                                                              "kalman_alarm", "kalman_observable")}
+        for k in ("dob_incident", "pi_incident", "pi_certified", "momentum_incident",
+                  "kalman_incident", "kalman_certified"):
             flags[k] = np.zeros(N, dtype=np.intc)
         loop = _Loop(n_samples=N, sample_time_s=self.sample_time_s, use_dob=1,
-                     use_pi=int(self.with_pi), use_momentum=1)
+                     use_pi=int(self.with_pi), use_momentum=1, use_kalman=int(self.with_pi))
         for k, a in {**keep, **consts}.items():
             setattr(loop, k, _ptr(a, _PD))
         for k, a in out.items():
@@ -107,14 +114,15 @@ class CompiledLoop:
             raise RuntimeError(f"compiled closed loop failed (code {code})")
         monitors = {}
         # In the order of design.assembly.monitors.build_monitors.
-        for name in ("dob", "pi", "momentum") if self.with_pi else ("dob", "momentum"):
+        for name in ("dob", "pi", "momentum", "kalman") if self.with_pi else ("dob", "momentum"):
             monitors[name] = MonitorLog(
                 estimate=out[f"{name}_estimate"],
                 limit=out[f"{name}_limit"],
                 alarm=flags[f"{name}_alarm"].astype(bool),
                 observable=flags[f"{name}_observable"].astype(bool),
                 incident=flags[f"{name}_incident"].astype(np.int8),
-                certified=flags["pi_certified"].astype(bool) if name == "pi" else None,
+                certified=(flags[f"{name}_certified"].astype(bool) if name in ("pi", "kalman")
+                           else None),
             )
         return SimResult(scenario=scenario, controller=controller_name, signals=sig, q=out["q"],
                          qd=out["qd"], tau=out["tau"], tau_pid=out["tau_pid"], tau_F=out["tau_F"],

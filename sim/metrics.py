@@ -63,7 +63,8 @@ from observers import Incident
 from sim.closed_loop import SimResult
 from sim.faults import CollisionFault, Fault, RampFault, affected_joints
 
-__all__ = ["EventRecord", "EventStatus", "evaluate_monitor", "event_window", "moving_average_split"]
+__all__ = ["EventRecord", "EventStatus", "estimate_accuracy", "evaluate_monitor", "event_window",
+           "moving_average_split"]
 
 
 class EventStatus:
@@ -359,6 +360,45 @@ def evaluate_monitor(
             "true_load_rel": float(clean[k, j] / nominal[j] - 1.0) if nominal[j] > 0 else None,
         })
 
+    accuracy = estimate_accuracy(result, monitor, recovery_s=recovery_s, settle_s=settle_s,
+                                 noise_window_s=noise_window_s)
+    return {
+        "events": [e.as_dict() for e in events],
+        "false_alarms": int(false_per_joint.sum()),
+        "false_alarms_per_joint": [int(v) for v in false_per_joint],
+        "false_alarm_list": false_list,
+        "unobservable_fraction": [float(v) for v in (~log.observable).mean(axis=0)],
+        "uncertified_fraction": (None if log.certified is None
+                                 else float(1.0 - log.certified.mean())),
+        "max_tracking_error_rad": [float(v) for v in np.abs(result.tracking_error).max(axis=0)],
+        **accuracy,
+    }
+
+
+def estimate_accuracy(result: SimResult, monitor: str, *, recovery_s: float, settle_s: float = 0.3,
+                      noise_window_s: float = 0.2) -> dict[str, Any]:
+    """The load estimate's error, noise and bias per joint in one run.
+
+    Over the samples where a joint is observable and no collision (or its
+    ``recovery_s``) is under way: the RMS error against the true load.  Over
+    settled samples -- ``settle_s`` into a phase of constant commanded
+    velocity and unchanged true load -- the error is split by a centred
+    moving average of ``noise_window_s`` (:func:`moving_average_split`) into
+    noise (the residual's standard deviation) and bias (the average's RMS and
+    largest magnitude).  A joint with no such samples gets ``None``.
+
+    Returns
+    -------
+    dict
+        ``rmse_load_Nm``, ``estimate_noise_std_Nm``, ``estimate_bias_rms_Nm``,
+        ``estimate_bias_max_Nm`` (lists per joint) and ``noise_window_s``.
+    """
+    log = result.monitors[monitor]
+    t = result.t
+    ts = result.scenario.sample_time_s
+    n = result.q.shape[1]
+    sig = result.signals
+    clean = sig["tau_L_clean"]
     collision_mask = np.zeros(t.size, dtype=bool)
     for f in result.scenario.faults:
         if isinstance(f, CollisionFault):
@@ -381,14 +421,6 @@ def evaluate_monitor(
         bias_rms.append(float(np.sqrt(np.mean(smooth_error**2))) if smooth_error.size else None)
         bias_max.append(float(np.max(np.abs(smooth_error))) if smooth_error.size else None)
     return {
-        "events": [e.as_dict() for e in events],
-        "false_alarms": int(false_per_joint.sum()),
-        "false_alarms_per_joint": [int(v) for v in false_per_joint],
-        "false_alarm_list": false_list,
-        "unobservable_fraction": [float(v) for v in (~log.observable).mean(axis=0)],
-        "uncertified_fraction": (None if log.certified is None
-                                 else float(1.0 - log.certified.mean())),
-        "max_tracking_error_rad": [float(v) for v in np.abs(result.tracking_error).max(axis=0)],
         "rmse_load_Nm": rmse,
         "estimate_noise_std_Nm": noise_std,
         "estimate_bias_rms_Nm": bias_rms,

@@ -1,5 +1,6 @@
 """The runtime monitors of a spec: the DOB of eq 14, the PI observer of eq 11,
-the generalized-momentum observer (the baseline), the low-velocity band, the
+the generalized-momentum observer and the scheduled Kalman filter (the
+baselines), the low-velocity band, the
 threshold rule and the detector of eq 10.
 
 These are the very ``observers`` objects that ship to a robot.  The settings
@@ -47,7 +48,7 @@ __all__ = [
 # Observers run for comparison: scored against the spec's checks and shown
 # beside the others, but not part of the verdict (the design is the DOB and
 # the PI observer; a baseline is what it is compared with).
-BASELINE_OBSERVERS = ("momentum",)
+BASELINE_OBSERVERS = ("momentum", "kalman")
 
 
 def samples(seconds: float, sample_time_s: float) -> int:
@@ -167,7 +168,8 @@ def build_monitors(
     spec: DesignSpec, gains: dict[str, Any] | VerifiedGains | None = None
 ) -> list[LoadMonitor]:
     """The load monitors: the DOB of eq 14, the PI observer of eq 11 if ``gains`` are
-    given, and the momentum observer (the baseline), in that order.
+    given, the momentum observer (a baseline) and, with gains, the scheduled
+    Kalman filter (a baseline, :mod:`design.synthesis.kalman`), in that order.
 
     Without gains, the DOB and momentum monitors are configured from the
     spec.  With gains, every monitor is built from the verified file, as

@@ -115,35 +115,9 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         config_strides[a] = config_strides[a + 1] * counts[a + 1]
     pattern_stride = config_strides[0] * counts[0] if counts else speed_total
     workspace = part.get("structure", "cells") == "workspace"
-    # A workspace design's one gain serves every state: no lookup table.
-    lookup = np.full(1 if workspace else pattern_stride * (1 << n), -1, dtype=int)
-    steps, indices = [], []
-    for slot, cell in enumerate(gains["cells"]):
-        key = sum(1 << (j - 1) for j in cell["observable"]) * pattern_stride
-        key += sum(i * s for i, s in zip(cell["config_index"], config_strides, strict=False))
-        for sp in cell["speed"]:
-            j = sp["joint"] - 1
-            m = len(speed_axes[j]) - 1
-            code = 1 + sp["index"] + (0 if sp["sign"] > 0 else m)
-            key += code * speed_strides[j]
-        lookup[0 if workspace else key] = slot
-        steps.append(np.asarray(cell["step_matrix"], dtype=float))
-        indices.append(int(cell["index"]))
-    if len(gains["cells"]) > 32767:
-        raise ArtifactError("more than 32767 cells: the C lookup table uses 16-bit entries")
-    # Columns that are non-zero in some cell, per row (isotropic gains leave
-    # each row of the 3n x 6n step matrix n - 1 zeros per block).
-    used = np.any(np.array(steps) != 0.0, axis=0) if steps else np.ones((3 * n, 6 * n), bool)
-    counts_nz = used.sum(axis=1)
-    nnz = max(1, int(counts_nz.max()))
-    cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(c)) for row, c in zip(used, counts_nz, strict=True)]
-    # Padding entries (past a row's count) multiply z[0] by an exact zero.
-    packed = [[[G[r, c] if k < counts_nz[r] else 0.0 for k, c in enumerate(cols[r])]
-               for r in range(3 * n)] for G in steps]
-    step_text = ",\n".join(
-        "  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}" for G in packed
-    )
-    step_cols = ",\n".join("  {" + ", ".join(str(int(c)) for c in row) + "}" for row in cols)
+    strides = (pattern_stride, config_strides, speed_strides)
+    pi_table = _gain_table(gains["cells"], n, workspace, speed_axes, strides)
+    kalman_table = _gain_table(gains["kalman"]["cells"], n, workspace, speed_axes, strides)
     # exp(x) for x below log(2^-60 F_CL / F_SCL) cannot change F_CL + F_SCL exp(x).
     exp_cut = []
     for f_cl, f_scl in zip(lg["F_CL"], lg["F_SCL"], strict=True):
@@ -159,15 +133,13 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
                                             exp_cut, obs["schedule_floor_rad_s"], strict=True):
         x = float(speed) * inv
         floor_level.append(f_cl if x < float(cut) else f_cl + f_scl * math.exp(x))
-    lookup_text = ",\n".join(
-        "  " + ", ".join(str(int(v)) for v in lookup[i : i + 24]) for i in range(0, lookup.size, 24)
-    )
     ctx = {
         "spec_name": spec_name,
         "spec_sha256": spec_sha256,
         "n": n,
         "ts": _c(ts),
         "cells": gains["cells"],
+        "kalman_cells": gains["kalman"]["cells"],
         "F_CL": _list(lg["F_CL"]),
         "F_SCL": _list(lg["F_SCL"]),
         "neg_inv_qs": _list(-1.0 / qs),
@@ -204,12 +176,8 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         # A workspace design's position box: lower bound and span per joint.
         "position_lower": _list([lo for lo, _ in part["positions_rad"]] if workspace else [0.0] * n),
         "position_span": _list([hi - lo for lo, hi in part["positions_rad"]] if workspace else [0.0] * n),
-        "lookup": lookup,
-        "lookup_text": lookup_text,
-        "cell_indices": ", ".join(str(i) for i in indices),
-        "step_text": step_text,
-        "step_cols": step_cols,
-        "step_nnz": nnz,
+        "pi_table": pi_table,
+        "kalman_table": kalman_table,
         "exp_cut": ", ".join(exp_cut),
         "floor_level": _list(floor_level),
         # The runtime's sample checks, so that C rejects exactly what numpy does.
@@ -221,6 +189,56 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
     return {
         "observer.h": env.get_template("observer.h.j2").render(**ctx),
         "observer.c": env.get_template("observer.c.j2").render(**ctx),
+    }
+
+
+def _gain_table(cells: list[dict[str, Any]], n: int, workspace: bool, speed_axes: list[Any],
+                strides: tuple[int, list[int], list[int]]) -> dict[str, Any]:
+    """One gain table's C text: lookup, cell indices, packed step matrices, certified flags.
+
+    An empty table (a baseline designed nowhere) gets one zero cell that
+    its lookup never selects: C has no empty arrays.
+    """
+    pattern_stride, config_strides, speed_strides = strides
+    # A workspace design's one gain serves every state: no lookup table.
+    lookup = np.full(1 if workspace else pattern_stride * (1 << n), -1, dtype=int)
+    steps, indices, certified = [], [], []
+    for slot, cell in enumerate(cells):
+        key = sum(1 << (j - 1) for j in cell["observable"]) * pattern_stride
+        key += sum(i * s for i, s in zip(cell["config_index"], config_strides, strict=False))
+        for sp in cell["speed"]:
+            j = sp["joint"] - 1
+            m = len(speed_axes[j]) - 1
+            code = 1 + sp["index"] + (0 if sp["sign"] > 0 else m)
+            key += code * speed_strides[j]
+        lookup[0 if workspace else key] = slot
+        steps.append(np.asarray(cell["step_matrix"], dtype=float))
+        indices.append(int(cell["index"]))
+        certified.append(1 if cell["status"] == "verified" else 0)
+    if len(cells) > 32767:
+        raise ArtifactError("more than 32767 cells: the C lookup table uses 16-bit entries")
+    # Columns that are non-zero in some cell, per row (isotropic gains leave
+    # each row of the 3n x 6n step matrix n - 1 zeros per block).
+    used = np.any(np.array(steps) != 0.0, axis=0) if steps else np.ones((3 * n, 6 * n), bool)
+    counts_nz = used.sum(axis=1)
+    nnz = max(1, int(counts_nz.max()))
+    cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(c)) for row, c in zip(used, counts_nz, strict=True)]
+    if not steps:
+        steps, indices, certified = [np.zeros((3 * n, 6 * n))], [-1], [0]
+    # Padding entries (past a row's count) multiply z[0] by an exact zero.
+    packed = [[[G[r, c] if k < counts_nz[r] else 0.0 for k, c in enumerate(cols[r])]
+               for r in range(3 * n)] for G in steps]
+    return {
+        "count": len(steps),
+        "lookup_size": int(lookup.size),
+        "lookup_text": ",\n".join("  " + ", ".join(str(int(v)) for v in lookup[i : i + 24])
+                                  for i in range(0, lookup.size, 24)),
+        "cell_indices": ", ".join(str(i) for i in indices),
+        "certified": ", ".join(str(c) for c in certified),
+        "step_text": ",\n".join("  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}"
+                                for G in packed),
+        "step_cols": ",\n".join("  {" + ", ".join(str(int(c)) for c in row) + "}" for row in cols),
+        "nnz": nnz,
     }
 
 

@@ -23,7 +23,7 @@ from pathlib import Path
 import casadi as ca
 import numpy as np
 
-from design.errors import CompilerUnavailable
+from design.errors import CompilerUnavailable, GeneratedCodeError
 from sim.native import NativeFunction
 
 __all__ = [
@@ -52,6 +52,18 @@ def _compiler() -> str:
     if shutil.which(cc) is None:
         raise CompilerUnavailable(f"C compiler {cc!r} not found (set CC)")
     return cc
+
+
+def _builds_an_empty_library(cc: str, tmp: Path) -> bool:
+    """Whether ``cc`` builds a library from an empty translation unit with our flags."""
+    probe = tmp / "probe.c"
+    probe.write_text("int loadwatch_probe(void);\nint loadwatch_probe(void) { return 0; }\n")
+    try:
+        proc = subprocess.run([cc, *_CFLAGS, "-o", str(tmp / "probe.so"), str(probe)],
+                              capture_output=True, text=True, check=False)
+    except OSError:
+        return False
+    return proc.returncode == 0
 
 
 def dense_function(f: ca.Function) -> ca.Function:
@@ -96,7 +108,10 @@ def compile_library(sources: dict[str, str], tag: str) -> Path:
     Raises
     ------
     CompilerUnavailable
-        If there is no working C compiler.
+        If there is no working C compiler (none found, or it cannot build
+        even an empty library).
+    GeneratedCodeError
+        If a working compiler rejects these sources.
     """
     cc = _compiler()
     key = hashlib.sha256(
@@ -120,7 +135,10 @@ def compile_library(sources: dict[str, str], tag: str) -> Path:
         except OSError as exc:
             raise CompilerUnavailable(f"could not run {cc!r}: {exc}") from exc
         if proc.returncode != 0:
-            raise CompilerUnavailable(f"{cc} failed: {proc.stderr.strip()[:500]}")
+            if not _builds_an_empty_library(cc, Path(tmp)):
+                raise CompilerUnavailable(f"{cc} cannot build a shared library: {proc.stderr.strip()[:500]}")
+            raise GeneratedCodeError(f"{cc} rejected the generated {', '.join(sorted(sources))}: "
+                                     f"{proc.stderr.strip()[:2000]}")
         fd, staging = tempfile.mkstemp(dir=target.parent, suffix=".so.part")
         os.close(fd)
         shutil.copyfile(partial, staging)

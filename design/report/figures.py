@@ -23,7 +23,8 @@ __all__ = ["OBSERVER_STYLE", "loads_figure", "observer_style", "tracking_figure"
 #: Colour and legend label of each observer, in every figure.
 # (Orange shades the low-velocity band, red marks faults.)
 OBSERVER_STYLE = {"dob": ("tab:blue", "DOB (eq 14)"), "pi": ("tab:green", "PI observer (eq 11)"),
-                  "momentum": ("tab:purple", "momentum observer (baseline)")}
+                  "momentum": ("tab:purple", "momentum observer (baseline)"),
+                  "kalman": ("tab:brown", "scheduled Kalman filter (baseline)")}
 
 
 def observer_style(name: str) -> tuple[str, str]:

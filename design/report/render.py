@@ -183,7 +183,8 @@ def poles_figure(design: dict[str, Any]) -> bytes | None:
 
 def response_figure(design: dict[str, Any]) -> bytes | None:
     """|load -> estimate| and the step response of the PI observer's representative cells,
-    the DOB and the momentum observer (joint 1), from the design record's python-control results."""
+    the DOB, the momentum observer and the Kalman filter (joint 1), from the design
+    record's python-control results."""
     fr = design.get("frequency_responses")
     if not fr:
         return None
@@ -192,13 +193,14 @@ def response_figure(design: dict[str, Any]) -> bytes | None:
     fig, (ax_f, ax_s) = plt.subplots(1, 2, figsize=(10.0, 3.8))
     curves = [("pi", c, f"PI cell {c['cell']}") for c in fr["pi"]]
     curves += [(name, fr[name][0], f"{observer_style(name)[1]} filter, joint 1") for name in ("dob", "momentum")]
+    curves += [("kalman", c, f"Kalman, centre of cell {c['cell']}") for c in fr.get("kalman", [])[:1]]
     shades = iter((0.55, 0.8, 1.0))
     for name, c, label in curves:
         color = observer_style(name)[0]
         alpha = next(shades) if name == "pi" else 1.0
         bw = c["bandwidth_rad_s"]
         text = f"{label}: {bw:.3g} rad/s" if bw is not None else label
-        ls = "--" if name == "momentum" else "-"  # on the DOB's line when both have one bandwidth
+        ls = {"momentum": "--", "kalman": "-."}.get(name, "-")  # on the DOB's line when both have one bandwidth
         ax_f.semilogx(w, 20 * np.log10(np.maximum(c["magnitude"], 1e-12)), color=color, alpha=alpha,
                       ls=ls, label=text)
         ax_s.plot(t, c["step"], color=color, alpha=alpha, ls=ls)

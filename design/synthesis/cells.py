@@ -70,6 +70,8 @@ class SynthesisResult:
     unique_problems: int
     workers: int
     cluster: str | None = None  # the Dask scheduler's address, when one ran the tasks
+    # The scheduled Kalman filter of the same cells (design.synthesis.kalman.KalmanCell).
+    kalman: list[Any] = field(default_factory=list)
 
     @property
     def feasible(self) -> bool:

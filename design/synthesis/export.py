@@ -22,6 +22,7 @@ from design import __version__
 from design.assembly.monitors import runtime_settings
 from design.records import atomic_write_bytes, json_bytes
 from design.synthesis.cells import CellDesign, SynthesisResult
+from design.synthesis.kalman import cell_centre_inertia
 from design.synthesis.lmi import chain_matrices
 from design.synthesis.systems import (
     bandwidth_rad_s,
@@ -134,7 +135,41 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
         "solver": _solver_versions(),
         "cells": cells,
         "uncertified": uncertified,
+        "kalman": _kalman_table(result),
     }
+
+
+_KALMAN_TEXT = (
+    "the baseline: per cell, the steady-state Kalman predictor gain (control.dlqe) of the "
+    "torque-coordinate chain frozen at the cell's centre, with the mean-square design's noise "
+    "model and decay rate (design.synthesis.kalman); no certificate over the cell: a cell "
+    "failing the discrete checks runs uncertified (status failed_verification)"
+)
+
+
+def _kalman_table(result: SynthesisResult) -> dict[str, Any]:
+    """The scheduled Kalman filter's cells, in the layout of the PI observer's."""
+    cells, uncertified = [], []
+    for k in result.kalman:
+        common = _cell_common(k.design)
+        common["status"] = k.status
+        if not k.discrete:  # not designed: the runtime holds there
+            uncertified.append({key: common[key] for key in ("index", "key", "observable",
+                                                             "config_index", "speed", "status")})
+            continue
+        disc = k.discrete
+        cells.append({
+            **common,
+            "step_matrix": np.hstack([disc["A_d"], disc["B_d"], disc["L_d"]]).tolist(),
+            "margins": {"spectral_radius": k.verification["spectral_radius"],
+                        "contraction_with_rate": k.verification["contraction_with_rate"]},
+            "failures": list(k.verification["failures"]),
+            "rate_bound_1_s": k.design.polytope.rate_bound,
+            "time_scale_rad_s": k.design.scaling["time_scale_rad_s"],
+            "centre_config_rad": k.centre_config_rad,
+            "load_rms_at_centre_Nm": k.load_rms_Nm,
+        })
+    return {"design": _KALMAN_TEXT, "cells": cells, "uncertified": uncertified}
 
 
 def _workspace(result: SynthesisResult) -> bool:
@@ -304,10 +339,39 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
            if _workspace(result) else {}),
         "solver": _solver_versions(),
         "frequency_responses": _frequency_responses(result),
+        "kalman": _kalman_record(result),
         "cells": cells,
         "footer": {"command": command, "wall_time_s": result.wall_time_s,
                    "workers": result.workers, "cluster": result.cluster,
                    "python": platform.python_version()},
+    }
+
+
+def _kalman_record(result: SynthesisResult) -> dict[str, Any]:
+    """The scheduled Kalman filter per cell: what the checks found, its poles and noise."""
+    statuses: dict[str, int] = {}
+    cells = []
+    for k in result.kalman:
+        statuses[k.status] = statuses.get(k.status, 0) + 1
+        rec: dict[str, Any] = {"index": k.design.cell.index, "key": k.design.cell.key(),
+                               "status": k.status}
+        if k.discrete:
+            z = np.linalg.eigvals(k.discrete["transition"])
+            rec.update({
+                "failures": list(k.verification["failures"]),
+                "spectral_radius": k.verification["spectral_radius"],
+                "contraction_with_rate": k.verification["contraction_with_rate"],
+                "slowest_pole_rad_s": float(-math.log(np.abs(z).max()) / result.spec.controller.sample_time_s),
+                "centre_config_rad": k.centre_config_rad,
+                "load_rms_at_centre_Nm": k.load_rms_Nm,
+            })
+        cells.append(rec)
+    rms = [v for k in result.kalman for v in k.load_rms_Nm]
+    return {
+        "design": _KALMAN_TEXT,
+        "summary": {"cells": len(cells), "statuses": statuses,
+                    "load_rms_at_centre_Nm_range": [min(rms), max(rms)] if rms else None},
+        "cells": cells,
     }
 
 
@@ -343,6 +407,23 @@ def _frequency_responses(result: SynthesisResult) -> dict[str, Any] | None:
     systems.sort(key=lambda item: (math.inf if item[0] is None else item[0], item[1].cell.index))
     picks = sorted({0, len(systems) // 2, len(systems) - 1})
     ko = spec.observers.momentum_ko_rad_s
+    # The Kalman gain is not one per joint: its response depends on the state.
+    # At the centre of the same cells, with the scheduled gain of their slowest speed.
+    kalman = {k.design.cell.index: k for k in result.kalman if k.discrete}
+    kalman_curves = []
+    for i in picks:
+        d = systems[i][1]
+        k = kalman.get(d.cell.index)
+        if k is None:
+            continue
+        _, H = cell_centre_inertia(d, result.lpv)
+        f = np.ones(n)
+        for slot, j in enumerate(d.cell.observable):
+            f[j] = d.polytope.signs[slot] * d.polytope.scheduled_gain[slot][1]
+        step = np.hstack([k.discrete["A_d"], k.discrete["B_d"], k.discrete["L_d"]])
+        sys = load_to_estimate(cell_error_system(step, n, ts, H, f))[0, 0]
+        kalman_curves.append({"cell": d.cell.key(), "bandwidth_rad_s": bandwidth_rad_s(sys),
+                              **response(sys)})
     return {
         "frequencies_rad_s": w.tolist(),
         "step_times_s": (steps * ts).tolist(),
@@ -352,10 +433,12 @@ def _frequency_responses(result: SynthesisResult) -> dict[str, Any] | None:
                 for j, sys in enumerate(dob_load_to_estimate(k, ts) for k in spec.observers.dob.kd_rad_s)],
         "momentum": [{"joint": j + 1, "bandwidth_rad_s": bandwidth_rad_s(sys), **response(sys)}
                      for j, sys in enumerate(momentum_load_to_estimate(k, ts) for k in ko)],
+        "kalman": kalman_curves,
         "bandwidth_rad_s_range": [systems[0][0], systems[-1][0]],
         "how": "python-control: each verified cell's error system (design.synthesis.systems), "
                "load -> estimate of joint 1 (the same for every joint: one gain per joint in "
-               "torque coordinates); cells of the lowest, median and highest bandwidth",
+               "torque coordinates); cells of the lowest, median and highest bandwidth; the "
+               "Kalman filter's, whose gain is not one per joint, at those cells' centres",
     }
 
 

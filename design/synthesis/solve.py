@@ -38,6 +38,7 @@ from design.synthesis.cells import (
     unscale_gain,
 )
 from design.synthesis.groups import solve_groups
+from design.synthesis.kalman import kalman_cells
 from design.synthesis.lmi import LMIData, LMISolution, lmi_digest, problem_for
 from design.synthesis.lpv import LPVData, build_lpv_data, cell_polytope
 from design.synthesis.partition import Cell, Partition, build_partition
@@ -274,7 +275,9 @@ def synthesize(
     if spec.scheduling is None or spec.lmi is None:
         raise ValueError("synthesis needs the spec's 'scheduling' and 'lmi' sections")
     if spec.scheduling.structure == "workspace":
-        return synthesize_workspace(spec, progress=progress)
+        result = synthesize_workspace(spec, progress=progress)
+        result.kalman = kalman_cells(spec, result.cells, result.lpv)
+        return result
     start = time.perf_counter()
     lpv = build_lpv_data(spec)
     partition = build_partition(spec)
@@ -287,6 +290,7 @@ def synthesize(
         tasks.close()
     result = _after_retries(spec, lpv, partition, designs, start, unique, tasks.n_workers)
     result.cluster = dask_scheduler or None
+    result.kalman = kalman_cells(spec, result.cells, lpv)  # the baseline, cell for cell
     return result
 
 

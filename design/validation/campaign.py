@@ -66,9 +66,12 @@ from observers import VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
-from sim.metrics import event_window
+from sim.metrics import estimate_accuracy, event_window
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
+
+#: How the healthy runs' estimate is split into noise and bias (sim.metrics.estimate_accuracy).
+_SETTLE_S, _NOISE_WINDOW_S = 0.3, 0.2
 
 RUNS_FILE = "campaign-runs.jsonl"
 # Parameters each drawn error scales: a planar arm's per-link values, or a
@@ -263,6 +266,11 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         rec: dict[str, Any] = {}
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
+            # Noise and bias of the estimate where nothing happens but the motion.
+            accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
+                                         noise_window_s=_NOISE_WINDOW_S)
+            rec.update({k: accuracy[k] for k in ("estimate_noise_std_Nm", "estimate_bias_rms_Nm",
+                                                 "rmse_load_Nm")})
         else:
             fault = scenario.faults[0]
             contact = None
@@ -742,7 +750,8 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         out["observers"][name] = {
             "baseline": name in BASELINE_OBSERVERS,  # compared with, not part of the verdict
             "roc": roc, "threshold_design": {"scale_per_joint": chosen, **design},
-            # Share of samples the PI observer ran on no certified cell (None: no cells).
+            "healthy_estimate": _healthy_accuracy(healthy, name, n),
+            # Share of samples a scheduled observer (PI, Kalman) ran on no certified gain (None: no cells).
             "uncertified_fraction": None if not off else {
                 "mean": float(np.mean(off)), "max": float(np.max(off)),
                 "runs_with_any": int(sum(v > 0 for v in off))},
@@ -752,6 +761,24 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         out["dominance"] = {other: _dominance(out["observers"]["pi"]["roc"],
                                               out["observers"][other]["roc"], runs, grid, other)
                             for other in names if other != "pi"}
+    return out
+
+
+def _healthy_accuracy(healthy: list[dict[str, Any]], name: str, n: int) -> dict[str, Any]:
+    """Median and 90th percentile over the healthy runs of the estimate's noise, bias and error.
+
+    Per joint, from :func:`sim.metrics.estimate_accuracy` of each run; a run
+    without settled samples on a joint does not count for it.
+    """
+    out: dict[str, Any] = {"settle_s": _SETTLE_S, "noise_window_s": _NOISE_WINDOW_S}
+    for key in ("estimate_noise_std_Nm", "estimate_bias_rms_Nm", "rmse_load_Nm"):
+        per_joint = []
+        for j in range(n):
+            v = np.array([r["observers"][name][key][j] for r in healthy
+                          if r["observers"][name].get(key) and r["observers"][name][key][j] is not None])
+            per_joint.append(None if not v.size else {
+                "runs": int(v.size), "p50": float(np.median(v)), "p90": float(np.quantile(v, 0.9))})
+        out[key] = per_joint
     return out
 
 
@@ -806,7 +833,9 @@ def _performance_at(spec: DesignSpec, faulty: list[dict[str, Any]], name: str, g
         if m.any():
             by_mag.append({"kind": "step", "magnitude": [lo, min(hi, 2.0)], "runs": int(m.sum()),
                            "detection_rate": float(np.mean(~np.isnan(d[m]))),
-                           "median_delay_from_onset_s": _median(d[m])})
+                           "isolation_rate": float(np.mean(~np.isnan(d[m]) & iso[m])),
+                           "median_delay_from_onset_s": _median(d[m]),
+                           "delay_quantiles_s": _quantiles(d[m])})
     return {"by_kind": by_kind, "by_magnitude": by_mag, "delays_s": delays_by_kind,
             "delay_measured_from": _MEASURED_FROM}
 
@@ -867,7 +896,8 @@ def _quantiles(values: np.ndarray) -> dict[str, float] | None:
     return {"p10": float(q[0]), "p50": float(q[1]), "p90": float(q[2]), "max": float(q[3])}
 
 
-_LABEL = {"dob": "the DOB", "momentum": "the momentum observer"}
+_LABEL = {"dob": "the DOB", "momentum": "the momentum observer",
+          "kalman": "the scheduled Kalman filter"}
 
 
 def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, Any]],

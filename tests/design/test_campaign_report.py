@@ -11,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -292,9 +293,20 @@ def test_campaign_records_roc_and_threshold_design(small_run):
             if s is not None:
                 k = rec["threshold_scales"].index(s)
                 assert roc["false_alarm_rate_per_joint"][j][k] <= rec["false_alarm_target"]
-    # The PI observer against each of the others, the baseline included.
-    assert sorted(rec["dominance"]) == ["dob", "momentum"]
+    # The PI observer against each of the others, the baselines included.
+    assert sorted(rec["dominance"]) == ["dob", "kalman", "momentum"]
     assert all(isinstance(d["dominates"], bool) for d in rec["dominance"].values())
+    # The healthy runs' estimate noise, recomputed from the run lines.
+    lines = [json.loads(x) for x in (out / "campaign-runs.jsonl").read_text().splitlines()[1:]]
+    healthy = [r for r in lines if r["fault"] is None]
+    assert len(healthy) == rec["healthy_runs"] > 0
+    for name in ("dob", "pi", "momentum", "kalman"):
+        summary = rec["observers"][name]["healthy_estimate"]["estimate_noise_std_Nm"]
+        for j in range(2):
+            values = [r["observers"][name]["estimate_noise_std_Nm"][j] for r in healthy]
+            assert all(v is not None and v > 0.0 for v in values), (name, j, values)  # settled samples in every run
+            assert summary[j]["runs"] == len(values)
+            assert summary[j]["p50"] == pytest.approx(float(np.median(values)), rel=1e-5)  # 6 digits kept
 
 
 def test_campaign_resumes_after_being_killed(small_run, tmp_path):
@@ -367,8 +379,8 @@ def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run,
     _, _, out = small_run
     lines = (out / "campaign-runs.jsonl").read_text().splitlines()
     head = json.loads(lines[0])
-    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 3
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 4
     head["schema_version"] = 1
     (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
-    with pytest.raises(UsageError, match="campaign schema 1, not 3"):
+    with pytest.raises(UsageError, match="campaign schema 1, not 4"):
         run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)

@@ -75,12 +75,14 @@ def test_validate_passes_the_paper_acceptance(cli_runs, example):
     """
     syn_code, code, out, rec = cli_runs[example]
     assert syn_code == 0
-    assert rec["observers"] == ["dob", "pi", "momentum"] and rec["baselines"] == ["momentum"]
+    assert rec["observers"] == ["dob", "pi", "momentum", "kalman"]
+    assert rec["baselines"] == ["momentum", "kalman"]
     assert rec["schema_version"] == 3 and len(rec["spec_sha256"]) == 64
-    # The momentum observer's runs are scored by the same checks, outside the verdict.
+    # The baselines' runs are scored by the same checks, outside the verdict.
     baseline = [r for r in rec["runs"] if r["baseline"]]
-    assert {r["observer"] for r in baseline} == {"momentum"} and all(r["checks"] for r in baseline)
-    assert len(baseline) == len(rec["runs"]) // 3
+    assert {r["observer"] for r in baseline} == {"momentum", "kalman"}
+    assert all(r["checks"] for r in baseline)
+    assert len(baseline) == len(rec["runs"]) // 2
     assert max(c["runs"] for c in rec["checks"]) == len(rec["runs"]) - len(baseline)
     failed = {(r["scenario"], r["controller"], r["observer"]) for r in rec["runs"]
               if not r["passed"] and not r["baseline"]}

@@ -68,6 +68,10 @@ def _step_both(numpy_monitors, native, data, N, n):
             assert np.abs(mon_c.estimator.estimate - mon_py.estimator.estimate).max() <= 1e-11 * scale
             assert np.abs(mon_c.limits - mon_py.limits).max() <= 1e-11 * max(1.0, float(
                 np.abs(mon_py.limits).max()))
+            if hasattr(mon_py.estimator, "certified"):  # the PI step on either table
+                obs = mon_c.state.obs
+                assert mon_py.estimator.certified == bool(
+                    obs.in_range and obs.has_gain and obs.gain_certified), (k, mon_py.name)
             row.append((int(mon_py.sample_fault), a_py, mon_c.detector.status.tolist()))
         rows.append(row)
     return rows
@@ -86,7 +90,7 @@ def test_compiled_monitors_reject_hostile_samples_as_numpy_does(n, envelope):
     for k in rng.choice(np.arange(100, N), 80, replace=False):
         hostile[int(k)] = eq.corrupt(data, rng, int(k))
     numpy_monitors = monitors_from_gains(gains)
-    native = [NativeMonitor(str(lib), kind, n) for kind in ("dob", "pi", "momentum")]
+    native = [NativeMonitor(str(lib), kind, n) for kind in ("dob", "pi", "momentum", "kalman")]
     rows = _step_both(numpy_monitors, native, data, N, n)
     invalid = [int(JointStatus.INVALID)] * n
     for mon_py, mon_c in zip(numpy_monitors, native, strict=True):
@@ -122,9 +126,9 @@ def test_compiled_monitor_restarts_on_an_overflow_as_numpy_does():
     data["qdot"][:, 1] = 0.02  # in the band: not observable, nothing divides by F_L
     data["qdot"][200:260, 1] = 0.3
     numpy_monitors = monitors_from_gains(gains)
-    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum")]
+    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum", "kalman")]
     rows = _step_both(numpy_monitors, native, data, N, 2)
-    for m in range(3):
+    for m in range(4):
         faults = [row[m][0] for row in rows]
         assert int(SampleFault.NUMERIC) in faults[200:262], m
         assert set(faults[:200]) == {0} and set(faults[300:]) == {0}, m
@@ -144,7 +148,7 @@ def test_mutated_sample_streams_never_blind_the_compiled_monitors():
     lib = compile_library(observer_sources(gains), "lw_hostile_property")
     N, onset = 300, 160
     clean = eq.overload_stream(gains, N, onset)
-    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum")]
+    native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum", "kalman")]
     reference = eq.detections(native, clean, onset)
     assert reference == eq.detections(monitors_from_gains(gains), clean, onset)
     rng = np.random.default_rng(7)

@@ -128,7 +128,7 @@ def test_exported_c_defines_only_its_own_symbols(cli_runs, tmp_path):
 @pytest.mark.slow
 @pytest.mark.parametrize("example", EXAMPLES)
 def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
-    """DOB, PI and momentum monitors in C stepped on the same samples as numpy ones.
+    """DOB, PI, momentum and Kalman monitors in C stepped on the same samples as numpy ones.
 
     Both examples: paper-2dof uses constant thresholds, the vertical one the
     state-dependent envelope.  Estimates and thresholds agree to 1e-12 of
@@ -140,12 +140,13 @@ def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
     lib = compile_library(observer_sources(gains), "lw_observer_test")
     models = build_numeric_models(spec)
     native = [NativeMonitor(str(lib), kind, spec.n_joints, name=f"c-{kind}")
-              for kind in ("dob", "pi", "momentum")]
+              for kind in ("dob", "pi", "momentum", "kalman")]
     monitors = [*build_monitors(spec, gains), *native]
-    assert [m.name for m in monitors] == ["dob", "pi", "momentum", "c-dob", "c-pi", "c-momentum"]
+    kinds = ["dob", "pi", "momentum", "kalman"]
+    assert [m.name for m in monitors] == kinds + [f"c-{k}" for k in kinds]
     res = run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), monitors,
                           _scenario(spec, "paper-overloads"))
-    for name in ("dob", "pi", "momentum"):
+    for name in kinds:
         ref, got = res.monitors[name], res.monitors[f"c-{name}"]
         scale = max(1.0, float(np.abs(ref.estimate).max()))
         assert np.abs(got.estimate - ref.estimate).max() <= 1e-12 * scale
@@ -164,7 +165,7 @@ def test_native_monitor_refuses_a_library_for_another_arm(cli_runs):
     with pytest.raises(ValueError, match="another number of joints"):
         NativeMonitor(str(lib), "pi", 3)
     with pytest.raises(ValueError, match="kind"):
-        NativeMonitor(str(lib), "kalman", 2)
+        NativeMonitor(str(lib), "particle", 2)
 
 
 @needs_cc
@@ -189,13 +190,14 @@ def test_compiled_loop_equals_the_python_loop(cli_runs, example, scenario, contr
     assert np.abs(got.q - ref.q).max() <= 1e-10
     assert np.abs(got.qd - ref.qd).max() <= 1e-9
     assert np.abs(got.tau_F - ref.tau_F).max() <= 1e-6
-    for name in ("dob", "pi"):
+    for name in ("dob", "pi", "momentum", "kalman"):
         r, g = ref.monitors[name], got.monitors[name]
         assert np.abs(g.estimate - r.estimate).max() <= 1e-8
         assert np.array_equal(g.alarm, r.alarm)
         assert np.array_equal(g.incident, r.incident)
         assert np.array_equal(g.observable, r.observable)
-    assert np.array_equal(got.monitors["pi"].certified, ref.monitors["pi"].certified)
+    for name in ("pi", "kalman"):
+        assert np.array_equal(got.monitors[name].certified, ref.monitors[name].certified)
     assert ref.monitors["dob"].certified is None and got.monitors["dob"].certified is None
     # A perturbed plant through the parameter vector moves the result.
     perturbed = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None),
@@ -232,3 +234,19 @@ def test_both_loops_log_when_the_pi_observer_leaves_its_certified_cells(cli_runs
     # The cell lookup keeps its cell while inside the widened bounds: a few samples either way.
     assert fraction == pytest.approx(expected, abs=0.01)
     assert evaluate_monitor(ref, "dob", recovery_s=0.5)["uncertified_fraction"] is None
+
+
+@needs_cc
+def test_generated_code_a_compiler_rejects_is_an_error_not_a_fallback(tmp_path, monkeypatch):
+    """A working compiler that rejects the generated sources is a defect of the
+    generator (GeneratedCodeError, exit 4), never silently the slow loop; only a
+    compiler that cannot build even an empty library means 'no compiler'."""
+    from design.errors import CompilerUnavailable, GeneratedCodeError
+
+    monkeypatch.setenv("LOADWATCH_CACHE_DIR", str(tmp_path / "cache"))
+    broken = {"a.c": "static int f(void) { return 0; }\nstatic int f(void) { return 1; }\n"}
+    with pytest.raises(GeneratedCodeError, match="redefinition of"):
+        compile_library(broken, "lw_broken")
+    monkeypatch.setenv("CC", "false")  # runs, and fails on everything
+    with pytest.raises(CompilerUnavailable, match="cannot build a shared library"):
+        compile_library(broken, "lw_broken")

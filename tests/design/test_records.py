@@ -300,4 +300,4 @@ def test_a_long_lived_worker_runs_the_pi_observer_once_gains_come(synthesized):
     without = dask_run(spec.to_mapping(), None, 0, campaign_id(spec, None))
     with_gains = dask_run(spec.to_mapping(), gains, 0, campaign_id(spec, gains))
     assert sorted(without["observers"]) == ["dob", "momentum"]
-    assert sorted(with_gains["observers"]) == ["dob", "momentum", "pi"]
+    assert sorted(with_gains["observers"]) == ["dob", "kalman", "momentum", "pi"]

@@ -34,7 +34,7 @@ REF = eq.load_reference()
 
 def _reference_monitors(spec, gains):
     """``build_monitors`` with the reference classes (same parameters, same order)."""
-    new_dob, new_pi, _ = build_monitors(spec, gains)  # the reference has no momentum observer
+    new_dob, new_pi, *_ = build_monitors(spec, gains)  # the reference has no baselines
     thr = spec.detector.threshold
 
     def threshold(alpha):

@@ -112,10 +112,16 @@ def synthetic_gains(
     for a cell that failed verification.  Each cell's margins are computed
     as the synthesis states them, with a time scale of 30 rad/s and a rate
     bound of 0.5 1/s.
+
+    Its Kalman table holds other stable gains for every cell, a fifth of
+    them marked ``failed_verification`` (a baseline's uncertified gain: the
+    runtime runs it, ``gain_certified`` false).
     """
     rng = np.random.default_rng(seed)
     ts = 1e-3
     cells, uncertified = [], []
+    kalman_cells = []
+    kalman_rng = np.random.default_rng(seed + 1000)  # the PI cells' draws stay as they were
     index = 0
     codes = [(s, i) for s in (1, -1) for i in range(len(speed_breakpoints) - 1)]
     n_config = len(config_breakpoints) - 1
@@ -133,6 +139,10 @@ def synthetic_gains(
                     "speed": [{"joint": j + 1, "sign": codes[c][0], "index": codes[c][1]}
                               for j, c in zip(obs, speed, strict=True)],
                 }
+                G = _chain_step(n, _continuous_gain(n, kalman_rng), ts)
+                kalman_cells.append({**where, "status": "failed_verification"
+                                     if kalman_rng.uniform() < 0.2 else "verified",
+                                     "step_matrix": G.tolist(), **_margins(G, n, ts)})
                 if rng.uniform() < drop_fraction:
                     uncertified.append({**where, "status": "infeasible"})
                     continue
@@ -172,6 +182,7 @@ def synthetic_gains(
         },
         "cells": cells,
         "uncertified": uncertified,
+        "kalman": {"cells": kalman_cells, "uncertified": []},
     }
 
 

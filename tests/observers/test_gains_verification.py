@@ -19,7 +19,15 @@ import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
-from observers import ArtifactError, PIObserver, load_gains, monitors_from_gains, verify_gains
+import observers.gains
+from observers import (
+    ArtifactError,
+    ControllerSample,
+    PIObserver,
+    load_gains,
+    monitors_from_gains,
+    verify_gains,
+)
 
 
 def _gains(n: int = 2, **kw):
@@ -36,6 +44,36 @@ def test_a_synthesised_file_passes_and_its_claims_are_reproduced():
     for cell, rec in zip(table.cells, gains["cells"], strict=True):
         assert cell.spectral_radius == pytest.approx(rec["margins"]["spectral_radius"], abs=1e-12)
         assert not cell.step_matrix.flags.writeable
+
+
+def test_a_baseline_gain_that_failed_its_checks_runs_uncertified():
+    """The Kalman table may hold a gain that failed the turning check (marked
+    ``failed_verification``, its contraction claim reproduced): the runtime
+    runs it and says so (``certified`` false); the same gain marked verified
+    is refused (above), and in the PI observer's table no such status is read."""
+    gains = _gains()
+    _kalman_verified_but_not_contracting(gains)
+    gains["kalman"]["cells"][0]["status"] = "failed_verification"
+    table = verify_gains(gains)
+    assert [c.certified for c in table.kalman_cells] == [
+        c["status"] == "verified" for c in gains["kalman"]["cells"]]
+    assert not table.kalman_cells[0].certified and all(c.certified for c in table.cells)
+    kalman = monitors_from_gains(gains)[3]
+    rec = gains["kalman"]["cells"][0]
+    n = gains["n_joints"]
+    s = ControllerSample(n)
+    s.inertia[...] = np.eye(n)
+    for j, sp in zip([j - 1 for j in rec["observable"]], rec["speed"], strict=True):
+        bp = gains["partition"]["speed"][j]["breakpoints_rad_s"]
+        s.qdot[j] = sp["sign"] * 0.5 * (bp[sp["index"]] + bp[sp["index"] + 1])
+    for a, i in enumerate(rec["config_index"]):
+        bp = gains["partition"]["configuration"][a]["breakpoints_rad"]
+        s.q[a + 1] = 0.5 * (bp[i] + bp[i + 1])
+    for _ in range(40):  # through the band's exit dwell
+        kalman.step(s)
+    est = kalman.estimator
+    assert est.cell == rec["index"] and est.has_gain and not est.gain_certified
+    assert not est.certified
 
 
 def _scale_step(g):
@@ -67,6 +105,21 @@ def _delete(path):
             obj = obj[key]
         del obj[path[-1]]
     return mutate
+
+
+def _kalman_verified_but_not_contracting(g):
+    """A Kalman cell whose turning check fails (rate bound raised, claim updated) marked verified."""
+    cell = g["kalman"]["cells"][0]
+    cell["rate_bound_1_s"] = 1e4
+    n = g["n_joints"]
+    G = np.array(cell["step_matrix"])
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
+    radius = float(max(abs(np.linalg.eigvals(Phi))))
+    cell["margins"]["contraction_with_rate"] = observers.gains.contraction_with_rate(
+        Phi, radius, cell["time_scale_rad_s"], 1e4, g["sample_time_s"], n)
+    assert cell["margins"]["contraction_with_rate"] > 1.0
+    cell["status"] = "verified"
 
 
 TAMPERED = {
@@ -103,6 +156,16 @@ TAMPERED = {
     "5000 breakpoints": (_set(["partition", "speed", 0, "breakpoints_rad_s"],
                               [0.05 + 1e-3 * k for k in range(5000)]), "breakpoints"),
     "old schema": (_set(["schema_version"], 1), "schema_version"),
+    "schema 3 (no Kalman table)": (_set(["schema_version"], 3), "schema_version"),
+    "missing Kalman table": (_delete(["kalman"]), "kalman"),
+    "Kalman cell removed": (lambda g: g["kalman"]["cells"].pop(4), "kalman.cells + uncertified"),
+    "Kalman status infeasible": (_set(["kalman", "cells", 1, "status"], "infeasible"),
+                                 "kalman.cells[1].status"),
+    "Kalman gain x1.5": (lambda g: g["kalman"]["cells"].__setitem__(2, {
+        **g["kalman"]["cells"][2], "step_matrix": (1.5 * np.array(
+            g["kalman"]["cells"][2]["step_matrix"])).tolist()}), "kalman.cells[2]"),
+    "Kalman verified with a contraction above 1": (_kalman_verified_but_not_contracting,
+                                                   "kalman.cells[0].margins.contraction_with_rate"),
     "top level list": (lambda g: g.clear(), "schema_version"),
 }
 

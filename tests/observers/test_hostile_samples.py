@@ -136,9 +136,9 @@ def test_mutated_sample_streams_never_blind_a_monitor():
 
 
 def test_a_monitor_checks_the_fields_its_parts_read():
-    dob, pi, momentum = monitors_from_gains(_gains())
+    dob, pi, momentum, kalman = monitors_from_gains(_gains())
     assert dob.fields == ("qdot", "tau_pid", "inertia")
-    assert pi.fields == ("q", "qdot", "u", "inertia")
+    assert pi.fields == kalman.fields == ("q", "qdot", "u", "inertia")
     assert momentum.fields == ("qdot", "u", "inertia", "coriolis", "coriolis_transposed")
     s = ControllerSample(2)
     s.inertia[...] = np.eye(2)

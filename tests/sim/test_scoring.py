@@ -14,7 +14,7 @@ import pytest
 from observers import Incident
 from sim.closed_loop import MonitorLog, Scenario, SimResult
 from sim.faults import CollisionFault, RampFault, StepFault
-from sim.metrics import EventStatus, evaluate_monitor, moving_average_split
+from sim.metrics import EventStatus, estimate_accuracy, evaluate_monitor, moving_average_split
 from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 
 TS = 0.001
@@ -220,8 +220,11 @@ def test_noise_is_told_apart_from_bias():
     clean = np.tile(NOMINAL, (samples, 1))
     drift = 2.0 * np.sin(2 * np.pi * t / 6.0)
     estimate = clean + drift[:, None] + 0.3 * rng.standard_normal((samples, 2))
-    out = evaluate_monitor(_result([], clean=clean, estimate=estimate, samples=samples), "m",
-                           recovery_s=0.5, settle_s=0.001, noise_window_s=0.2)
+    result = _result([], clean=clean, estimate=estimate, samples=samples)
+    out = evaluate_monitor(result, "m", recovery_s=0.5, settle_s=0.001, noise_window_s=0.2)
+    # The campaign's healthy runs are scored by the same split on its own.
+    alone = estimate_accuracy(result, "m", recovery_s=0.5, settle_s=0.001, noise_window_s=0.2)
+    assert alone == {k: out[k] for k in alone} and len(alone) == 5
     for j in range(2):
         assert out["estimate_noise_std_Nm"][j] == pytest.approx(0.3, rel=0.03)
         assert out["estimate_bias_rms_Nm"][j] == pytest.approx(2.0 / np.sqrt(2), rel=0.03)
