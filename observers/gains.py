@@ -19,7 +19,9 @@ runs it:
   discretisation) is below one and equals the radius the file claims, and
   one sample of turning coordinates contracts (``||Phi||_P + r T ||E E^T
   Phi||_P < 1`` in the Lyapunov norm of ``Phi`` scaled by the cell's time
-  scale, as the synthesis verified it), with the claimed value reproduced.
+  scale, as the synthesis verified it), with the claimed value reproduced
+  (in the Kalman filter's table a gain marked ``failed_verification`` may
+  exceed 1: it runs, uncertified, and its claim is still reproduced).
 
 What a file cannot prove -- that its gains are the ones the LMIs gave, that
 the model behind them is the robot's -- the spec hash ties to the design

@@ -165,6 +165,8 @@ def compile_functions(functions: Sequence[ca.Function], tag: str) -> Path:
     ------
     CompilerUnavailable
         If there is no working C compiler.
+    GeneratedCodeError
+        If a working compiler rejects the generated code.
     """
     return compile_library({f"{tag}.c": casadi_source(functions, tag)}, tag)
 
@@ -202,7 +204,10 @@ class SymbolicFunction:
 def numeric_functions(
     functions: Sequence[ca.Function], tag: str
 ) -> tuple[list[NativeFunction | SymbolicFunction], bool]:
-    """Compiled callables for ``functions``, or symbolic ones if compiling fails.
+    """Compiled callables for ``functions``, or symbolic ones without a working C compiler.
+
+    Generated code that a working compiler rejects is a defect, not a reason
+    to run slowly: its :class:`~design.errors.GeneratedCodeError` propagates.
 
     Returns
     -------

@@ -339,13 +339,16 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
             flags.append(f"{bad} of {design['summary']['cells']} cells have no verified gain: the PI "
                          "observer holds its estimate there (see Synthesis).")
     if sim is not None:
-        off = [(r["scenario"], r["controller"], r["uncertified_fraction"]) for r in sim["runs"]
-               if r.get("uncertified_fraction")]
-        if off:
-            worst = max(off, key=lambda x: x[2])
-            flags.append(f"the PI observer ran off every certified cell in {len(off)} run(s), at most "
-                         f"{100 * worst[2]:.2g} % of the samples ({worst[0]} / {worst[1]}): its "
-                         "estimates there carry no certificate.")
+        for observer in sorted({r["observer"] for r in sim["runs"]}):
+            off = [(r["scenario"], r["controller"], r["uncertified_fraction"]) for r in sim["runs"]
+                   if r["observer"] == observer and r.get("uncertified_fraction")]
+            if off:
+                worst = max(off, key=lambda x: x[2])
+                who = {"pi": "the PI observer", "kalman": "the Kalman filter (a baseline)"}.get(
+                    observer, observer)
+                flags.append(f"{who} ran without a certified gain in {len(off)} run(s), at most "
+                             f"{100 * worst[2]:.2g} % of the samples ({worst[0]} / {worst[1]}): its "
+                             "estimates there carry no certificate.")
         masked = sum(e["status"] == "masked" for r in sim["runs"] if not r["baseline"]
                      for e in r["events"])
         if masked:

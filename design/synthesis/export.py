@@ -153,7 +153,7 @@ def _kalman_table(result: SynthesisResult) -> dict[str, Any]:
     for k in result.kalman:
         common = _cell_common(k.design)
         common["status"] = k.status
-        if not k.discrete:  # not designed: the runtime holds there
+        if not k.discrete:  # not designed, or unstable: the runtime holds there
             uncertified.append({key: common[key] for key in ("index", "key", "observable",
                                                              "config_index", "speed", "status")})
             continue
@@ -355,12 +355,17 @@ def _kalman_record(result: SynthesisResult) -> dict[str, Any]:
         statuses[k.status] = statuses.get(k.status, 0) + 1
         rec: dict[str, Any] = {"index": k.design.cell.index, "key": k.design.cell.key(),
                                "status": k.status}
-        if k.discrete:
-            z = np.linalg.eigvals(k.discrete["transition"])
+        if k.verification:
+            contraction = k.verification["contraction_with_rate"]
             rec.update({
                 "failures": list(k.verification["failures"]),
                 "spectral_radius": k.verification["spectral_radius"],
-                "contraction_with_rate": k.verification["contraction_with_rate"],
+                "contraction_with_rate": contraction if math.isfinite(contraction) else None,
+                "runs": bool(k.discrete),  # an unstable gain is held, not run
+            })
+        if k.discrete:
+            z = np.linalg.eigvals(k.discrete["transition"])
+            rec.update({
                 "slowest_pole_rad_s": float(-math.log(np.abs(z).max()) / result.spec.controller.sample_time_s),
                 "centre_config_rad": k.centre_config_rad,
                 "load_rms_at_centre_Nm": k.load_rms_Nm,

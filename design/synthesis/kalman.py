@@ -76,8 +76,8 @@ class KalmanCell:
         ``A_d``, ``B_d``, ``L_d`` and ``transition = A_d - L_d C``.
     load_rms_Nm:
         The filter's stationary RMS load-estimate error per joint at the
-        centre (from the Riccati solution; a value at one state, not a bound
-        over the cell).
+        centre's configuration and the cell's smallest load gain (from the
+        Riccati solution; a value at one state, not a bound over the cell).
     """
 
     design: CellDesign
@@ -191,16 +191,19 @@ def kalman_cells(spec: DesignSpec, designs: list[CellDesign], lpv: Any) -> list[
         failures: list[str] = []
         radius, contraction = discrete_checks(replace(d, discrete=disc), failures)
         # The load estimate tau~ = diag(F~)^-1 H xi_tau at the centre, at the
-        # scheduled gain of the cell's lowest speed (the largest error).
+        # cell's smallest scheduled gain (its highest speed): the largest error.
         obs = list(d.cell.observable)
         f = np.ones(n)
         for i, j in enumerate(obs):
-            f[j] = d.polytope.scheduled_gain[i][1]
+            f[j] = min(d.polytope.scheduled_gain[i])
         back = np.linalg.solve(np.diag(f), H)
         S_tau = back @ S[2 * n :, 2 * n :] @ back.T
         rms = [float(math.sqrt(max(S_tau[j, j], 0.0))) for j in obs]
         verification = {"passed": not failures, "failures": failures, "spectral_radius": radius,
                         "contraction_with_rate": contraction, "certificate": None}
-        out.append(KalmanCell(d, "verified" if not failures else "failed_verification", disc,
-                              config, rms, verification))
+        # An unstable error transition is not run even uncertified: the runtime holds there.
+        runnable = radius < 1.0 and math.isfinite(contraction)
+        out.append(KalmanCell(d, "verified" if not failures else "failed_verification",
+                              disc if runnable else {}, config, rms if runnable else [],
+                              verification))
     return out

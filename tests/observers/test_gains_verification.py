@@ -50,7 +50,7 @@ def test_a_baseline_gain_that_failed_its_checks_runs_uncertified():
     """The Kalman table may hold a gain that failed the turning check (marked
     ``failed_verification``, its contraction claim reproduced): the runtime
     runs it and says so (``certified`` false); the same gain marked verified
-    is refused (above), and in the PI observer's table no such status is read."""
+    is refused (below), and in the PI observer's table no such status is read."""
     gains = _gains()
     _kalman_verified_but_not_contracting(gains)
     gains["kalman"]["cells"][0]["status"] = "failed_verification"
