@@ -13,6 +13,7 @@ before it (``tests/architecture`` enforces the table there):
 ``assembly``       spec + model -> plant, controller, monitors, scenarios
 ``synthesis``      partition, LPV polytopes, LMIs, verification, gains export
 ``report``         records -> HTML/Markdown report and figures
+``logs``           the robot-log format: written from a run, read back checked
 ``validation``     closed-loop scenarios and campaigns, scored against checks
 ``pipeline``       the jobs strung together (``loadwatch run``)
 ``cli``            the ``loadwatch`` command, a thin shell over the pipeline

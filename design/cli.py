@@ -90,6 +90,24 @@ def _parser() -> argparse.ArgumentParser:
     _add_campaign_arguments(r)
     r.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    s = sub.add_parser("simulate", help="simulate one scenario and write it as a robot log (CSV or Parquet)")
+    _add_spec_arguments(s, optional=True)
+    s.add_argument("--scenario", metavar="NAME", help="the spec's scenario (default: its first)")
+    s.add_argument("--controller", choices=("pd", "pid"), help="controller variant (default: the spec's first)")
+    s.add_argument("--log", metavar="FILE", required=True,
+                   help="the log to write: FILE.csv or FILE.parquet (README: the log format)")
+
+    rp = sub.add_parser("replay", help="replay a robot log through the designed monitors")
+    rp.add_argument("log", metavar="LOG", help="the log: .csv or .parquet (README: Robot logs)")
+    _add_spec_arguments(rp, optional=True)
+    rp.add_argument("--gains", metavar="FILE", required=True, help="the gains file the monitors run")
+    rp.add_argument("--out", metavar="DIR", required=True, help="where replay.json and figures go")
+    rp.add_argument("--map", action="append", default=[], metavar="COLUMN=NAME",
+                    help="the log's name for a column of the format (repeatable): q1_rad=pos_0")
+    rp.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
+                    help="a factor applied on reading (repeatable): q=0.017453292519943295")
+    rp.add_argument("--quiet", action="store_true", help="no progress bar")
+
     x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
     x.add_argument("dir", metavar="DIR", help="a directory with gains.json")
     x.add_argument("--out", metavar="OUTDIR", required=True, help="where observer.h and observer.c go")
@@ -293,6 +311,58 @@ def _cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return outcome.exit_code
 
 
+def _cmd_simulate(args: argparse.Namespace) -> int:
+    from design.pipeline import simulate_to_log
+
+    spec = _load(args)
+    path, result = simulate_to_log(spec, args.log, args.scenario, args.controller)
+    print(f"wrote {path}: {result.t.size} samples of {result.scenario.name} / {result.controller} "
+          f"({spec.n_joints} joints, {len(result.scenario.faults)} faults)")
+    return EXIT_OK
+
+
+def _pairs(values: list[str], option: str) -> dict[str, str]:
+    out: dict[str, str] = {}
+    for v in values:
+        key, sep, value = v.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise UsageError(f"{option}: {v!r}: expected KEY=VALUE")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def _cmd_replay(args: argparse.Namespace) -> int:
+    from design.pipeline import find_gains, replay_stage
+
+    spec = _load(args)
+    scale = {}
+    for key, value in _pairs(args.scale, "--scale").items():
+        try:
+            scale[key] = float(value)
+        except ValueError:
+            raise UsageError(f"--scale: {key}={value!r}: expected a number") from None
+    gains = find_gains(Path(args.out), Path(args.gains))
+    assert gains is not None
+    outcome = replay_stage(spec, Path(args.log), Path(args.out), gains=gains,
+                           rename=_pairs(args.map, "--map"), scale=scale,
+                           show_progress=not args.quiet)
+    rec = outcome.record
+    log = rec["log"]
+    print(f"{log['file']}: {log['rows']} rows, {log['duration_s']:.6g} s, {log['segments']} segment(s), "
+          f"{len(log['flags'])} flag(s)")
+    for name, m in rec["monitors"].items():
+        print(f"  {name}{' (baseline)' if m['baseline'] else ''}: {len(m['alarms'])} alarm(s), "
+              f"{m['rejected_samples']} sample(s) rejected")
+    if rec["scores"] and rec["scores"].get("scored"):
+        for name in rec["observers"]:
+            sc = rec["scores"][name]
+            found = sum(e["status"] == "detected" for e in sc["events"])
+            print(f"  {name} against the log's ground truth: {found}/{len(sc['events'])} events "
+                  f"detected, {sc['false_alarms']} false alarm(s)")
+    print(f"replay.json and figures in {args.out}")
+    return EXIT_OK
+
+
 def _cmd_export_c(args: argparse.Namespace) -> int:
     from design.codegen.c_export import export_c
 
@@ -308,7 +378,8 @@ def _cmd_report(args: argparse.Namespace, argv: Sequence[str]) -> int:
     if not run_dir.is_dir():
         raise UsageError(f"{str(run_dir)!r} is not a directory")
     report, files = write_report(run_dir, command=shlex.join(["loadwatch", *argv]))
-    print(f"{'PASS' if report.passed else 'FAIL'}: {files[0]} and {files[1]} ({len(report.figures)} figures)")
+    verdict = ("PASS" if report.passed else "FAIL") if report.checked else "NO VERDICT (nothing checked)"
+    print(f"{verdict}: {files[0]} and {files[1]} ({len(report.figures)} figures)")
     return EXIT_OK
 
 
@@ -345,6 +416,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_run(args, argv)
         if args.command == "report":
             return _cmd_report(args, argv)
+        if args.command == "replay":
+            return _cmd_replay(args)
+        if args.command == "simulate":
+            return _cmd_simulate(args)
         if args.command == "export-c":
             return _cmd_export_c(args)
         if args.command == "examples":

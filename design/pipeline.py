@@ -17,13 +17,15 @@ from typing import Any
 from tqdm import tqdm
 
 from design.errors import UsageError
-from design.records import check_gains_pair
+from design.records import check_gains_pair, read_record
 from design.report.render import write_report
 from design.spec import DesignSpec
 from design.synthesis.cells import SynthesisResult
 from design.synthesis.export import design_record, write_design
 from design.synthesis.solve import synthesize
 from design.validation.campaign import CampaignOutcome, run_campaign
+from design.validation.recording import simulate_to_log
+from design.validation.replay import ReplayOutcome, replay_log
 from design.validation.validate import ValidationOutcome, validate
 from observers import load_gains
 
@@ -31,9 +33,12 @@ __all__ = [
     "RunOutcome",
     "SynthesisOutcome",
     "ValidationOutcome",
+    "ReplayOutcome",
     "campaign_stage",
     "find_gains",
+    "replay_stage",
     "run_all",
+    "simulate_to_log",
     "synthesize_design",
     "validate",
 ]
@@ -120,6 +125,41 @@ def campaign_stage(
             spec, out_dir, gains=gains, workers=workers, dask_scheduler=dask_scheduler,
             resume=resume, progress=_follow(bar),
         )
+
+
+def replay_stage(
+    spec: DesignSpec,
+    log_path: Path,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any],
+    rename: dict[str, str] | None = None,
+    scale: dict[str, float] | None = None,
+    show_progress: bool = True,
+) -> ReplayOutcome:
+    """Replay a robot log through the designed monitors (progress: rows read), then write the report.
+
+    ``out_dir`` may hold this spec's other records (the report shows them
+    together); another spec's are refused before anything is written.
+    """
+    kinds = {"design.json": "loadwatch.design", "sim.json": "loadwatch.sim",
+             "campaign.json": "loadwatch.campaign"}
+    for name, kind in kinds.items():
+        path = Path(out_dir) / name
+        if path.is_file():
+            other = read_record(path, kind).get("spec_sha256")
+            if other != spec.sha256:
+                raise UsageError(f"--out: {name} in {out_dir} is of another spec ({str(other)[:12]}, "
+                                 f"not {spec.sha256[:12]}): replay into another folder")
+    with _bar("replay", "row", show_progress) as bar:
+        def progress(rows: int) -> None:
+            bar.update(rows - bar.n)
+
+        outcome = replay_log(spec, log_path, gains, out_dir, rename=rename, scale=scale,
+                             progress=progress)
+    _, files = write_report(Path(out_dir))
+    outcome.files.extend(files)
+    return outcome
 
 
 @dataclass

@@ -154,3 +154,29 @@ def tracking_figure(traces: Mapping[str, Mapping[str, Any]], path: Path, title: 
     fig.suptitle(title, fontsize=10)
     _below_title(fig)
     _save(fig, path)
+
+
+def replay_figure(rows: Mapping[str, Any], path: Path, title: str) -> None:
+    """A replayed log: one monitor's load estimate and threshold per joint, alarms shaded.
+
+    ``rows``: ``t`` (s) and per sample ``estimate``, ``limit`` (Nm) and
+    ``alarm``, ``(N, n)``.
+    """
+    t = _arr(rows, "t")
+    est, lim = _arr(rows, "estimate"), _arr(rows, "limit")
+    alarm = np.asarray(rows["alarm"], dtype=bool)
+    n = est.shape[1]
+    fig, axes = plt.subplots(n, 1, figsize=(9, 2.3 * n), sharex=True, squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        _shade(ax, t, alarm[:, j], color="tab:red", alpha=0.15)
+        ax.plot(t, est[:, j], color="tab:blue", lw=0.7, label="load estimate (Nm)")
+        ax.plot(t, lim[:, j], color="k", lw=0.8, ls="--", label="threshold (Nm)")
+        ax.plot(t, -lim[:, j], color="k", lw=0.5, ls=":")
+        ax.set_ylabel(f"joint {j + 1} (Nm)")
+        ax.grid(alpha=0.3)
+    axes[0, 0].legend(loc="upper right", fontsize=8)
+    axes[-1, 0].set_xlabel("time (s)")
+    fig.suptitle(title, fontsize=10)
+    _below_title(fig)
+    _save(fig, path)

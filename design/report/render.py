@@ -367,14 +367,17 @@ class Report:
     markdown: str
     figures: list[Figure]
     passed: bool
+    checked: bool = True  # False: no record with checks (a replay alone has no verdict)
 
 
 _RECORD_KINDS = {"design.json": "loadwatch.design", "sim.json": "loadwatch.sim",
-                 "campaign.json": "loadwatch.campaign"}
+                 "campaign.json": "loadwatch.campaign", "replay.json": "loadwatch.replay"}
 # What the report reads of each record, checked before rendering.
 _RECORD_KEYS = {"design.json": ("spec", "spec_sha256", "summary", "cells", "footer"),
                 "sim.json": ("spec", "spec_sha256", "checks", "controllers", "observers", "footer"),
-                "campaign.json": ("spec", "spec_sha256", "observers", "false_alarm_target")}
+                "campaign.json": ("spec", "spec_sha256", "observers", "false_alarm_target"),
+                "replay.json": ("spec", "spec_sha256", "log", "observers", "monitors")}
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 
 
 def _load(run_dir: Path, name: str) -> dict[str, Any] | None:
@@ -455,10 +458,13 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
     run_dir = Path(run_dir)
     records = _load_records(run_dir)
     design, sim, campaign = records["design.json"], records["sim.json"], records["campaign.json"]
+    replay = records["replay.json"]
     traces = records["traces.json"]
-    spec = next((r["spec"] for r in (sim, design, campaign) if r is not None and "spec" in r), None)
+    spec = next((r["spec"] for r in (sim, design, campaign, replay) if r is not None and "spec" in r),
+                None)
     if spec is None:
-        raise FileNotFoundError(f"{run_dir}: no design.json, sim.json or campaign.json to report on")
+        raise FileNotFoundError(f"{run_dir}: no design.json, sim.json, campaign.json or replay.json "
+                                "to report on")
     figures: list[Figure] = []
 
     def add(key: str, caption: str, png: bytes | None) -> None:
@@ -509,6 +515,15 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "scale varies; stars: the designed thresholds.", roc_figure(campaign))
         add("delays", "Distribution of detection delays at the designed thresholds, per observer "
             "and fault kind.", delay_figure(campaign))
+    if replay is not None:
+        for name in ("dob", "pi"):  # the figure names are the report's own, not the record's
+            path = run_dir / "figures" / f"replay-{name}.png"
+            if name in replay["observers"] and path.is_file():
+                png = path.read_bytes()
+                if not png.startswith(_PNG_MAGIC):
+                    raise RecordError(f"figures/replay-{name}.png: not a PNG image; re-run loadwatch replay")
+                add(f"replay-{name}", f"Replayed log, {name}: the load estimate and the threshold "
+                    "(dashed) per joint; shaded: the alarm is up.", png)
     checks = _summary_checks(design, sim, campaign)
     passed = all(c["passed"] for c in checks if c.get("verdict", True)) and bool(checks)
     context = {
@@ -516,6 +531,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "design": design,
         "sim": sim,
         "campaign": campaign,
+        "replay": replay,
         "checks": checks,
         "passed": passed,
         "flags": sanity_flags(spec, design, sim),
@@ -526,7 +542,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "footer": {
             "version": __version__,
             "command": command,
-            "records": [n for n in ("design.json", "sim.json", "campaign.json")
+            "records": [n for n in ("design.json", "sim.json", "campaign.json", "replay.json")
                         if (run_dir / n).is_file()],
             "synthesis_time_s": None if design is None else design["footer"]["wall_time_s"],
             "validation_time_s": None if sim is None else sim["footer"]["wall_time_s"],
@@ -535,7 +551,8 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
     }
     html = _environment(autoescape=True).get_template("report.html.j2")
     md = _environment(autoescape=False).get_template("report.md.j2")
-    return Report(html.render(**context, **_page_code()), md.render(**context), figures, passed)
+    return Report(html.render(**context, **_page_code()), md.render(**context), figures, passed,
+                  bool(checks))
 
 
 def _environment(*, autoescape: bool) -> jinja2.Environment:

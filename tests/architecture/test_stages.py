@@ -26,7 +26,7 @@ PROJECT = ("design", "observers", "sim")
 
 # Stages of ``design`` (top-level modules stand for themselves), bottom up.
 FOUNDATION = {"design", "design.errors", "design.records", "design.workers"}
-STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "report",
+STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "report", "logs",
           "validation", "pipeline", "cli")
 # What each stage may import besides itself and the standard library.
 ALLOWED: dict[str, set[str]] = {
@@ -38,7 +38,8 @@ ALLOWED: dict[str, set[str]] = {
     "synthesis": {"foundation", "spec", "model", "assembly", "observers", "numpy", "scipy",
                   "cvxpy", "clarabel", "threadpoolctl", "control"},
     "report": {"foundation", "numpy", "matplotlib", "jinja2", "markupsafe"},
-    "validation": {"foundation", "spec", "model", "assembly", "report", "observers", "sim",
+    "logs": {"foundation", "sim", "numpy", "pyarrow"},
+    "validation": {"foundation", "spec", "model", "assembly", "report", "logs", "observers", "sim",
                    "numpy", "threadpoolctl", "distributed", "tqdm"},
     "pipeline": {"foundation", "spec", "synthesis", "validation", "report", "observers", "tqdm"},
     "cli": {"foundation", "spec", "codegen", "report", "pipeline", "observers"},

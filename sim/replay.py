@@ -1,0 +1,136 @@
+"""Logged controller periods fed to monitors as they were fed on the robot.
+
+A log (``design.logs``) holds per period the measured state, the reference
+acceleration and the PD/PID term; :class:`LoggedSamples` rebuilds from them
+the :class:`observers.ControllerSample` of eq 2 -- with the controller
+model's terms at the measured state, the same arithmetic as
+:class:`sim.controller.ComputedTorqueController` -- and :func:`replay_rows`
+steps monitors through a block of rows, restarting them where a segment of
+the log begins (after a gap).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from observers import ControllerSample, SampleFault
+from sim.controller import ModelTerms
+from sim.native import FloatArray
+
+__all__ = ["LoggedSamples", "MonitorTrace", "replay_rows"]
+
+
+class LoggedSamples:
+    """The controller sample of one logged period (eq 2).
+
+    ``u = q''_d + tau_PID`` and the terms ``H(q), C(q, q') q', g(q),
+    tau_FSS(q'), C^T q'`` of the controller's model at the measured state.
+    """
+
+    def __init__(self, terms: ModelTerms, n: int) -> None:
+        self.terms = terms
+        self.n = n
+        self.sample = ControllerSample(n)
+        self._q_in, self._v_in = terms.inputs[0], terms.inputs[1]
+        self._H, self._c, self._g, self._fss, _, self._c_t = terms.outputs
+
+    def load(self, q: FloatArray, qdot: FloatArray, qdd_d: FloatArray, tau_pid: FloatArray
+             ) -> ControllerSample:
+        """The sample of a period with the logged ``tau_pid``."""
+        s = self.sample
+        self._terms(q, qdot)
+        s.q[:] = q
+        s.qdot[:] = qdot
+        s.qdd_d[:] = qdd_d
+        s.tau_pid[:] = tau_pid
+        np.add(qdd_d, s.tau_pid, out=s.u)
+        self._copy_terms()
+        return s
+
+    def load_from_torque(self, q: FloatArray, qdot: FloatArray, qdd_d: FloatArray,
+                         tau: FloatArray) -> ControllerSample:
+        """The sample of a period that logged the commanded torque instead of ``tau_pid``.
+
+        Eq 2 solved for ``u``: ``u = H^-1 (tau - C q' - g - tau_FSS)``, and
+        ``tau_PID = u - q''_d``.  A singular or non-finite ``H`` leaves ``u``
+        NaN: the monitors reject the sample.
+        """
+        s = self.sample
+        self._terms(q, qdot)
+        s.q[:] = q
+        s.qdot[:] = qdot
+        s.qdd_d[:] = qdd_d
+        self._copy_terms()
+        try:
+            s.u[:] = np.linalg.solve(s.inertia, tau - s.coriolis - s.gravity - s.static_friction)
+        except np.linalg.LinAlgError:
+            s.u[:] = np.nan
+        np.subtract(s.u, qdd_d, out=s.tau_pid)
+        return s
+
+    def _terms(self, q: FloatArray, qdot: FloatArray) -> None:
+        self._q_in[:] = q
+        self._v_in[:] = qdot
+        self.terms.call()
+
+    def _copy_terms(self) -> None:
+        s = self.sample
+        s.inertia[:] = self._H
+        s.coriolis[:] = self._c
+        s.gravity[:] = self._g
+        s.static_friction[:] = self._fss
+        s.coriolis_transposed[:] = self._c_t
+
+
+@dataclass
+class MonitorTrace:
+    """What a monitor gave on a block of rows, one row per sample."""
+
+    estimate: np.ndarray
+    limit: np.ndarray
+    alarm: np.ndarray
+    observable: np.ndarray
+    incident: np.ndarray
+    rejected: np.ndarray  # the monitor dropped the sample (SampleFault other than NONE)
+    certified: np.ndarray | None
+
+
+def replay_rows(samples: LoggedSamples, monitors: list[Any], q: np.ndarray, qd: np.ndarray,
+                qdd_d: np.ndarray, tau_pid: np.ndarray | None, tau: np.ndarray | None,
+                restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorTrace]:
+    """Step ``monitors`` through rows of a log; reset them before each row in ``restart``.
+
+    Exactly one of ``tau_pid`` and ``tau`` is given (see :class:`LoggedSamples`).
+    """
+    N, n = q.shape
+    traces = {
+        m.name: MonitorTrace(
+            estimate=np.empty((N, n)), limit=np.empty((N, n)), alarm=np.empty((N, n), dtype=bool),
+            observable=np.empty((N, n), dtype=bool), incident=np.empty(N, dtype=np.int8),
+            rejected=np.empty(N, dtype=bool),
+            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "certified") else None)
+        for m in monitors
+    }
+    pairs = [(m, traces[m.name]) for m in monitors]
+    for k in range(N):
+        if k in restart:
+            for m in monitors:
+                m.reset()
+        if tau_pid is not None:
+            sample = samples.load(q[k], qd[k], qdd_d[k], tau_pid[k])
+        else:
+            assert tau is not None
+            sample = samples.load_from_torque(q[k], qd[k], qdd_d[k], tau[k])
+        for m, tr in pairs:
+            tr.alarm[k] = m.step(sample)
+            tr.estimate[k] = m.estimator.estimate
+            tr.limit[k] = m.limits
+            tr.observable[k] = m.estimator.observable
+            tr.incident[k] = m.detector.incident
+            tr.rejected[k] = m.sample_fault != SampleFault.NONE
+            if tr.certified is not None:
+                tr.certified[k] = m.estimator.certified
+    return traces
