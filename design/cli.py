@@ -98,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="the log to write: FILE.csv or FILE.parquet (README: the log format)")
 
     rp = sub.add_parser("replay", help="replay a robot log through the designed monitors")
-    rp.add_argument("log", metavar="LOG", help="the log: .csv or .parquet (README: Robot logs)")
+    rp.add_argument("log", metavar="LOG", help="the log: .csv, .parquet or a ROS 2 bag's folder "
+                    "(README: Robot logs)")
     _add_spec_arguments(rp, optional=True)
     rp.add_argument("--gains", metavar="FILE", required=True, help="the gains file the monitors run")
     rp.add_argument("--out", metavar="DIR", required=True, help="where replay.json and figures go")
@@ -106,6 +107,10 @@ def _parser() -> argparse.ArgumentParser:
                     help="the log's name for a column of the format (repeatable): q1_rad=pos_0")
     rp.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
                     help="a factor applied on reading (repeatable): q=0.017453292519943295")
+    rp.add_argument("--topic", action="append", default=[], metavar="QUANTITY=TOPIC",
+                    help="a ROS 2 bag's topic (repeatable): joint_states=/joint_states, "
+                         "qdd_d=/ref_acc, tau_pid=/pid (Float64MultiArray)")
+    rp.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
 
     x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
@@ -345,6 +350,8 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     assert gains is not None
     outcome = replay_stage(spec, Path(args.log), Path(args.out), gains=gains,
                            rename=_pairs(args.map, "--map"), scale=scale,
+                           topics=_pairs(args.topic, "--topic") or None,
+                           joint_names=[j.strip() for j in args.joints.split(",")] if args.joints else None,
                            show_progress=not args.quiet)
     rec = outcome.record
     log = rec["log"]

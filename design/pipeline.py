@@ -135,6 +135,8 @@ def replay_stage(
     gains: dict[str, Any],
     rename: dict[str, str] | None = None,
     scale: dict[str, float] | None = None,
+    topics: dict[str, str] | None = None,
+    joint_names: list[str] | None = None,
     show_progress: bool = True,
 ) -> ReplayOutcome:
     """Replay a robot log through the designed monitors (progress: rows read), then write the report.
@@ -156,7 +158,7 @@ def replay_stage(
             bar.update(rows - bar.n)
 
         outcome = replay_log(spec, log_path, gains, out_dir, rename=rename, scale=scale,
-                             progress=progress)
+                             topics=topics, joint_names=joint_names, progress=progress)
     _, files = write_report(Path(out_dir))
     outcome.files.extend(files)
     return outcome

@@ -179,5 +179,6 @@ def pyarrow_modules(field: str) -> tuple[Any, Any]:
         import pyarrow as pa
         import pyarrow.parquet as pq
     except ImportError as exc:
-        raise UsageError(f"{field}: Parquet logs need pyarrow: pip install 'loadwatch[logs]'") from exc
+        raise UsageError(f"{field}: Parquet logs need pyarrow: pip install 'loadwatch[logs]' "
+                         "(from a checkout: pip install '.[logs]')") from exc
     return pa, pq

@@ -68,8 +68,8 @@ class LogFlag:
 
     def as_dict(self) -> dict[str, Any]:
         """The flag as a JSON record."""
-        return {"kind": self.kind, "column": self.column, "first_row": self.first_row,
-                "rows": self.rows, "detail": self.detail}
+        return {"kind": self.kind, "column": self.column, "first_row": int(self.first_row),
+                "rows": int(self.rows), "detail": self.detail}
 
 
 @dataclass
@@ -108,7 +108,8 @@ class LogReader:
     Parameters
     ----------
     path:
-        A ``.csv`` or ``.parquet`` file in the format of :mod:`design.logs.format`.
+        A ``.csv`` or ``.parquet`` file in the format of :mod:`design.logs.format`,
+        or a ROS 2 bag's folder (:mod:`design.logs.rosbag`).
     n_joints:
         The joints the log must have (the design's); None accepts what it has.
     sample_time_s:
@@ -120,17 +121,30 @@ class LogReader:
         Quantity -> factor applied on reading (``{"q": pi / 180}`` for degrees).
     chunk_rows:
         Rows per chunk.
+    topics, joint_names:
+        For a ROS 2 bag: its topics per quantity and the joints' order
+        (:class:`design.logs.rosbag.BagSource`).
     """
 
     def __init__(self, path: str | Path, *, n_joints: int | None = None,
                  sample_time_s: float | None = None, rename: dict[str, str] | None = None,
-                 scale: dict[str, float] | None = None, chunk_rows: int = 65536) -> None:
+                 scale: dict[str, float] | None = None, chunk_rows: int = 65536,
+                 topics: dict[str, str] | None = None, joint_names: list[str] | None = None) -> None:
         self.path = Path(path)
-        self.kind = self.path.suffix.lower()
-        if self.kind not in (".csv", ".parquet"):
-            raise LogError(f"log {str(self.path)!r}: expected a file ending in .csv or .parquet")
-        if not self.path.is_file():
+        self.kind = "rosbag2" if (self.path / "metadata.yaml").is_file() else self.path.suffix.lower()
+        if self.kind not in (".csv", ".parquet", "rosbag2"):
+            raise LogError(f"log {str(self.path)!r}: expected a file ending in .csv or .parquet, "
+                           "or a ROS 2 bag's folder")
+        if self.kind != "rosbag2" and not self.path.is_file():
             raise LogError(f"log {str(self.path)!r}: no such file")
+        self._bag = None
+        if self.kind == "rosbag2":
+            from design.logs.rosbag import BagSource
+
+            try:
+                self._bag = BagSource(self.path, topics, joint_names)
+            except UsageError as exc:
+                raise LogError(str(exc)) from exc
         self.chunk_rows = max(1, int(chunk_rows))
         self._rename = dict(rename or {})
         for key, value in (scale or {}).items():
@@ -157,6 +171,8 @@ class LogReader:
     # ----------------------------------------------------------------- header
     def _read_header(self) -> tuple[dict[str, Any], list[str], int]:
         meta: dict[str, Any] = {}
+        if self._bag is not None:
+            return dict(self._bag.metadata), list(self._bag.header), 0
         if self.kind == ".parquet":
             _, pq = pyarrow_modules(f"log {self.path.name}")
             try:
@@ -168,7 +184,7 @@ class LogReader:
                 meta = self._metadata(raw.decode("utf-8", "replace"))
             return meta, list(schema.names), 0
         try:
-            with self.path.open(encoding="utf-8", newline="") as f:
+            with self.path.open(encoding="utf-8-sig", newline="") as f:  # -sig: a spreadsheet's BOM
                 first = f.readline()
                 line = 1
                 if first.startswith("#"):
@@ -225,6 +241,18 @@ class LogReader:
         return n
 
     def _resolve(self) -> tuple[dict[str, list[int]], list[str]]:
+        seen: set[str] = set()
+        for name in self.header:
+            if name in seen:
+                raise LogError(f"log {self.path.name}: column {name!r} appears twice in the header: "
+                               "expected each column once")
+            seen.add(name)
+        known = {"t_s"} | {column_name(q, j + 1) for q in {**QUANTITIES, **TRUTH_QUANTITIES}
+                           for j in range(self.n_joints)}
+        for key in self._rename:
+            if key not in known:
+                raise LogError(f"rename: {key!r}: expected a column of the format ({column_name('q', 1)}, "
+                               f"{column_name('qd', 1)}, ...; README: Robot logs)")
         where = {name: i for i, name in enumerate(self.header)}
         used = {where[self._name("t_s")]}
         index: dict[str, list[int]] = {"t_s": [where[self._name("t_s")]]}
@@ -246,6 +274,9 @@ class LogReader:
     # ------------------------------------------------------------------- rows
     def _raw_chunks(self) -> Iterator[np.ndarray]:
         wanted = sorted({i for cols in self._index.values() for i in cols})
+        if self._bag is not None:
+            yield from self._bag.blocks(self.chunk_rows)
+            return
         if self.kind == ".parquet":
             pa, pq = pyarrow_modules(f"log {self.path.name}")
             pf = pq.ParquetFile(self.path)
@@ -260,7 +291,7 @@ class LogReader:
                     block[:, i] = batch.column(k).to_numpy(zero_copy_only=False).astype(float)
                 yield block
             return
-        with self.path.open(encoding="utf-8", newline="") as f:
+        with self.path.open(encoding="utf-8-sig", newline="") as f:
             for _ in range(self._data_line):
                 f.readline()
             line = self._data_line
@@ -273,27 +304,36 @@ class LogReader:
                 line += len(lines)
 
     def _parse(self, lines: list[str], before: int) -> np.ndarray:
-        """Rows of CSV text as floats; a bad cell named by column and line."""
+        """Rows of CSV text as floats; a bad cell named by column and line of the file.
+
+        The fast path is numpy's parser; where it fails (quoted cells, say),
+        the csv module reads the rows and each cell is converted on its own.
+        """
         width = len(self.header)
         try:
             block = np.loadtxt(io.StringIO("".join(lines)), delimiter=",", ndmin=2, dtype=float,
                                comments=None)
-            if block.shape[1] == width:
+            if block.shape == (sum(1 for x in lines if x.strip()), width):
                 return block
         except ValueError:
             pass
+        rows = []
         for k, row in enumerate(csv.reader(lines)):
             line = before + k + 1
+            if not row or (len(row) == 1 and not row[0].strip()):
+                continue  # a blank line, as numpy's parser skips it
             if len(row) != width:
-                raise LogError(f"log {self.path.name}: line {line}: {len(row)} cells, expected {width} "
-                               "(one per header column)")
+                raise LogError(f"log {self.path.name}: line {line} of the file: {len(row)} cells, "
+                               f"expected {width} (one per header column)")
+            values = []
             for i, cell in enumerate(row):
                 try:
-                    float(cell)
+                    values.append(float(cell))
                 except ValueError:
-                    raise LogError(f"log {self.path.name}: line {line}, column {self.header[i]!r}: "
-                                   f"{cell[:40]!r}: expected a number") from None
-        raise LogError(f"log {self.path.name}: lines {before + 1}..{before + len(lines)}: unreadable")
+                    raise LogError(f"log {self.path.name}: line {line} of the file, column "
+                                   f"{self.header[i]!r}: {cell[:40]!r}: expected a number") from None
+            rows.append(values)
+        return np.array(rows, dtype=float).reshape(-1, width)
 
     def chunks(self) -> Iterator[LogChunk]:
         """The log's rows, checked, chunk by chunk (flags gather in :attr:`flags`)."""
@@ -340,7 +380,7 @@ class LogReader:
         if self.sample_time_s is None:
             if not dt.size or not (np.median(dt) > 0):
                 raise LogError(f"log {self.path.name}: column {name!r}: cannot tell the sample time "
-                               "from the time stamps; give it")
+                               "from the time stamps; give sample_time_s")
             self.sample_time_s = float(np.median(dt))
         T = self.sample_time_s
         back = np.flatnonzero(dt <= 0)
@@ -357,7 +397,7 @@ class LogReader:
                            f"{100 * JITTER:.0f} %), or a gap of more than {GAP_FACTOR:g} of it")
         starts = []
         for g in np.flatnonzero(dt > GAP_FACTOR * T):
-            k = offset + g + 1
+            k = int(offset + g + 1)
             missing = int(round(dt[g] / T)) - 1
             self.flags.append(LogFlag("gap", name, k + 1, missing,
                                       f"{dt[g]:.6g} s without samples before row {k + 1} "
@@ -366,25 +406,34 @@ class LogReader:
         return starts
 
     def _check_units(self, t: np.ndarray, cols: dict[str, np.ndarray], row: int) -> None:
+        """Degrees for radians: a sustained impossible speed, or a position whose rate is
+        57.3 (or 1/57.3) times the velocity, fitted over clearly moving samples."""
         q, qd = cols["q"], cols["qd"]
         for j in range(self.n_joints):
             v = qd[:, j]
-            fast = np.flatnonzero(np.abs(v) > MAX_JOINT_SPEED_RAD_S)
-            if fast.size:
+            finite = np.isfinite(v)
+            fast = np.flatnonzero(finite & (np.abs(v) > MAX_JOINT_SPEED_RAD_S))
+            # One glitch is the monitors' to reject; a joint that keeps "turning" this fast is in other units.
+            if fast.size > max(10, 0.01 * finite.sum()):
                 name = self._name(column_name("qd", j + 1))
                 raise LogError(
-                    f"log {self.path.name}: column {name!r}, row {row + fast[0] + 1}: {v[fast[0]]:.6g}: "
-                    f"expected rad/s, and no joint turns at {MAX_JOINT_SPEED_RAD_S:g} rad/s "
-                    f"(degrees per second? scale qd by pi/180)")
-            # The position's rate against the velocity: 57.3 means degrees.
+                    f"log {self.path.name}: column {name!r}, rows {row + 1}..{row + t.size}: {fast.size} "
+                    f"samples above {MAX_JOINT_SPEED_RAD_S:g} rad/s (up to {np.abs(v[fast]).max():.6g}): "
+                    "expected rad/s, and no joint turns that fast (degrees per second? scale qd by pi/180)")
             if t.size < 3:
                 continue
             rate = np.diff(q[:, j]) / np.diff(t)
             mid = 0.5 * (v[1:] + v[:-1])
             moving = np.isfinite(rate) & np.isfinite(mid) & (np.abs(mid) > 0.2)
-            if moving.sum() < 20:
+            if moving.sum() < 50:
                 continue
-            ratio = float(np.median(rate[moving] / mid[moving]))
+            x, y = mid[moving], rate[moving]
+            # Judge only where the rate follows the velocity (not noise at rest, not a wrap).
+            keep = np.abs(y) < 1.2 * MAX_JOINT_SPEED_RAD_S * DEGREES  # a radian wrap: 2 pi per sample
+            x, y = x[keep], y[keep]
+            if x.size < 50 or np.std(x) == 0 or np.std(y) == 0 or np.corrcoef(x, y)[0, 1] < 0.9:
+                continue
+            ratio = float(np.dot(x, y) / np.dot(x, x))
             for factor, which, hint in ((DEGREES, "q", "positions in degrees? scale q by pi/180"),
                                         (1 / DEGREES, "qd", "velocities in degrees per second? "
                                                             "scale qd by pi/180")):

@@ -62,6 +62,7 @@ class _Open:
     first_class: str
     peak: float
     timeline: list[list[Any]] = field(default_factory=list)
+    last_observable: bool = True
 
 
 def _class(code: int) -> str:
@@ -83,12 +84,15 @@ class _FigureRows:
     def add(self, row0: int, t: np.ndarray, tr: MonitorTrace) -> None:
         rows = np.arange(row0, row0 + t.size)
         starts = np.flatnonzero(rows % self.stride == 0)
+        head = starts[0] if starts.size else t.size
+        if head and self.rows["alarm"]:  # rows before this chunk's first kept row belong to the last point
+            self.rows["alarm"][-1] = self.rows["alarm"][-1] | tr.alarm[:head].any(axis=0)
         if starts.size:
             self.t.extend(t[starts].tolist())
             self.rows["estimate"].extend(tr.estimate[starts])
             self.rows["limit"].extend(tr.limit[starts])
             self.rows["alarm"].extend(np.logical_or.reduceat(tr.alarm, starts, axis=0))
-        if len(self.t) > MAX_FIGURE_POINTS:
+        while len(self.t) > MAX_FIGURE_POINTS:
             self.t = self.t[::2]
             for key in ("estimate", "limit"):
                 self.rows[key] = self.rows[key][::2]
@@ -133,10 +137,15 @@ class _Alarms:
                 inc = self.open.pop(j, None) if s == 0 else None
                 if inc is None:
                     inc = _Open(j + 1, float(t[s]), _class(tr.incident[s]), 0.0,
-                                [[float(t[s]), "observable" if obs[0] else "unobservable"]])
-                inc.peak = max(inc.peak, float(ratio[s:e, j].max()))
+                                [[float(t[s]), "observable" if obs[0] else "unobservable"]], bool(obs[0]))
+                elif bool(obs[0]) != inc.last_observable:  # the band changed on the chunk's first row
+                    inc.timeline.append([float(t[0]), "observable" if obs[0] else "unobservable"])
+                peak = ratio[s:e, j][np.isfinite(ratio[s:e, j])]
+                if peak.size:
+                    inc.peak = max(inc.peak, float(peak.max()))
                 for c in np.flatnonzero(np.diff(obs.astype(np.int8))) + 1:
                     inc.timeline.append([float(t[s + c]), "observable" if obs[c] else "unobservable"])
+                inc.last_observable = bool(obs[-1])
                 if e < t.size:
                     self._close(inc, float(t[e]), _class(tr.incident[e - 1]))
                 else:
@@ -159,6 +168,7 @@ class _Alarms:
 
 def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], out_dir: str | Path, *,
                rename: dict[str, str] | None = None, scale: dict[str, float] | None = None,
+               topics: dict[str, str] | None = None, joint_names: list[str] | None = None,
                chunk_rows: int = 65536, progress: Any = None) -> ReplayOutcome:
     """Replay ``log_path`` through the monitors ``gains`` configures; write ``replay.json`` and figures.
 
@@ -173,7 +183,7 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
     table = verify_gains(gains)
     n, ts = spec.n_joints, spec.controller.sample_time_s
     reader = LogReader(log_path, n_joints=n, sample_time_s=ts, rename=rename, scale=scale,
-                       chunk_rows=chunk_rows)
+                       chunk_rows=chunk_rows, topics=topics, joint_names=joint_names)
     have = set(reader.quantities)
     need = (["qdd_d"] if "qdd_d" not in have else []) + ([] if {"tau_pid", "tau"} & have
                                                          else ["tau_pid (or tau)"])
@@ -242,7 +252,7 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
         files.append(path)
     record["figures"] = figures
     record["wall_time_s"] = time.perf_counter() - start
-    atomic_write_json(out_dir / "replay.json", record)
+    atomic_write_json(out_dir / "replay.json", record, digits=None)  # a robot's clock reads 1.7e9 s
     return ReplayOutcome(record, [out_dir / "replay.json", *files])
 
 
@@ -253,7 +263,8 @@ def _scored_scenario(spec: DesignSpec, reader: LogReader) -> Scenario | None:
     loads and trajectory, which the scores need.
     """
     meta = reader.metadata
-    if meta.get("spec_sha256") != spec.sha256 or "truth_q" not in reader.quantities:
+    needed = {"truth_q", "truth_qd", "truth_load_nominal", "tau_pid"}
+    if meta.get("spec_sha256") != spec.sha256 or not needed <= set(reader.quantities):
         return None
     by_name = {s.name: s for s in spec.simulation.scenarios}
     if meta.get("scenario") not in by_name:

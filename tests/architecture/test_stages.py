@@ -38,7 +38,7 @@ ALLOWED: dict[str, set[str]] = {
     "synthesis": {"foundation", "spec", "model", "assembly", "observers", "numpy", "scipy",
                   "cvxpy", "clarabel", "threadpoolctl", "control"},
     "report": {"foundation", "numpy", "matplotlib", "jinja2", "markupsafe"},
-    "logs": {"foundation", "sim", "numpy", "pyarrow"},
+    "logs": {"foundation", "sim", "numpy", "pyarrow", "rosbags"},
     "validation": {"foundation", "spec", "model", "assembly", "report", "logs", "observers", "sim",
                    "numpy", "threadpoolctl", "distributed", "tqdm"},
     "pipeline": {"foundation", "spec", "synthesis", "validation", "report", "observers", "tqdm"},

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bags import write_bag
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -124,10 +125,10 @@ def test_a_cell_that_is_not_a_number_is_named_by_line_and_column(tmp_path):
     t, cols, meta = _synthetic()
     path = _csv(tmp_path, t, cols, meta)
     _edit_line(path, 1200, lambda c: [c[0], "abc", *c[2:]])
-    with pytest.raises(LogError, match=r"line 1202, column 'q1_rad': 'abc': expected a number"):
+    with pytest.raises(LogError, match=r"line 1202 of the file, column 'q1_rad': 'abc': expected a number"):
         read_log(path, chunk_rows=500)
     _edit_line(path, 1200, lambda c: c[:3])
-    with pytest.raises(LogError, match=r"line 1202: 3 cells, expected"):
+    with pytest.raises(LogError, match=r"line 1202 of the file: 3 cells, expected"):
         read_log(path)
 
 
@@ -176,7 +177,7 @@ def test_degrees_for_radians_is_caught_and_a_scale_reads_them(tmp_path):
     log = read_log(path, scale={"q": math.pi / 180})
     assert np.allclose(log.columns["q"], cols["q"], rtol=1e-15, atol=1e-15)
     fast = dict(cols, qd=np.degrees(cols["qd"]))
-    with pytest.raises(LogError, match=r"column 'qd1_rad_s', row \d+: .*no joint turns at 50 rad/s"):
+    with pytest.raises(LogError, match=r"column 'qd1_rad_s', rows 1\.\.3000: \d+ samples above 50 rad/s"):
         read_log(_csv(tmp_path, t, fast, meta, "fast.csv"))
 
 
@@ -234,7 +235,67 @@ def test_a_mutated_log_is_refused_by_name_or_read_with_every_bad_value_counted(t
         log = read_log(path, sample_time_s=TS, chunk_rows=128)
     except LogError as exc:
         assert "log mutated.csv" in str(exc)
+        # Non-finite values are flagged, never a reason to refuse the log.
+        assert {k for k, _, _ in mutations} - {"nan", "inf"}, str(exc)
         return
     counted = sum(f.rows for f in log.flags if f.kind == "non_finite")
     actual = sum(int((~np.isfinite(v)).sum()) for v in log.columns.values())
     assert counted == actual
+
+
+# ------------------------------------------------------------------ ROS 2 bags
+def test_a_ros2_bag_reads_as_the_log_it_carries(tmp_path):
+    t, cols, _ = _synthetic(N=1500)
+    bag = tmp_path / "run"
+    write_bag(bag, t, cols, skip_tau_pid_at={700})
+    topics = {"qdd_d": "/qdd_d", "tau_pid": "/tau_pid"}
+    log = read_log(bag, topics=topics, chunk_rows=256)
+    assert log.n_joints == 2 and log.metadata["joint_names"] == ["shoulder", "elbow"]
+    assert np.array_equal(log.columns["q"], cols["q"]) and np.array_equal(log.columns["qd"], cols["qd"])
+    assert np.array_equal(log.columns["qdd_d"], cols["qdd_d"])
+    # The sample whose tau_pid message is missing is NaN and counted, never filled in.
+    assert [(f.column, f.first_row, f.rows) for f in log.flags] == [("tau_pid1_rad_s2", 701, 1),
+                                                                    ("tau_pid2_rad_s2", 701, 1)]
+    assert np.isnan(log.columns["tau_pid"][700]).all()
+    assert np.abs(log.t_s - (t + 1.0)).max() < 1e-9
+    # Another joint order, by name.
+    swapped = read_log(bag, topics=topics, joint_names=["elbow", "shoulder"])
+    assert np.array_equal(swapped.columns["q"], cols["q"][:, ::-1])
+    with pytest.raises(LogError, match=r"topic '/torque' \(tau\) is not in the bag; its topics are "
+                                       r"/joint_states, /qdd_d, /tau_pid"):
+        read_log(bag, topics={"tau": "/torque"})
+    with pytest.raises(LogError, match=r"topic '/qdd_d' \(joint_states\) holds std_msgs/msg/Float64MultiArray"):
+        read_log(bag, topics={"joint_states": "/qdd_d"})
+    with pytest.raises(LogError, match=r"joint 'wrist' is not in the joint states"):
+        read_log(bag, joint_names=["wrist", "elbow"])
+
+
+def test_quoted_cells_a_bom_and_blank_lines_read_and_a_duplicated_column_is_refused(tmp_path):
+    t, cols, meta = _synthetic(N=400)
+    path = _csv(tmp_path, t, cols, meta)
+    lines = path.read_text().splitlines()
+    quoted = [lines[0], lines[1], *(",".join(f'"{c}"' for c in x.split(",")) for x in lines[2:])]
+    quoted.insert(100, "")
+    (tmp_path / "q.csv").write_text("\ufeff" + "\n".join(quoted) + "\n", encoding="utf-8")
+    log = read_log(tmp_path / "q.csv", chunk_rows=64)
+    assert np.array_equal(log.columns["q"], cols["q"]) and log.t_s.size == 400
+    header = lines[1].split(",")
+    header[3] = "q1_rad"  # twice
+    (tmp_path / "d.csv").write_text("\n".join([lines[0], ",".join(header), *lines[2:]]) + "\n")
+    with pytest.raises(LogError, match=r"column 'q1_rad' appears twice in the header"):
+        read_log(tmp_path / "d.csv")
+    with pytest.raises(LogError, match=r"rename: 'position1': expected a column of the format"):
+        read_log(path, rename={"position1": "q1_rad"})
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_noisy_measurements_at_rest_are_not_taken_for_degrees(tmp_path, seed):
+    """A joint at rest: position noise 2e-4 rad, independent velocity noise 0.3 rad/s."""
+    rng = np.random.default_rng(seed)
+    t, cols, meta = _synthetic(N=2000)
+    cols["q"] = 0.3 + 2e-4 * rng.standard_normal(cols["q"].shape)
+    cols["qd"] = 0.3 * rng.standard_normal(cols["qd"].shape)
+    cols["qd"][17, 0] = -np.inf  # and one non-finite velocity: flagged, not fatal
+    cols["qd"][18, 1] = 75.0     # and one glitch above any joint's speed: the monitors' to reject
+    log = read_log(_csv(tmp_path, t, cols, meta), chunk_rows=500)
+    assert [(f.column, f.rows) for f in log.flags] == [("qd1_rad_s", 1)]

@@ -10,10 +10,12 @@ run.
 
 from __future__ import annotations
 
+import json
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from bags import write_bag
 
 from design.assembly.monitors import build_monitors
 from design.assembly.plant import build_controller, build_numeric_models
@@ -181,3 +183,59 @@ def test_the_report_shows_the_replay_and_a_files_name_stays_text(setup, tmp_path
     with pytest.raises(Exception, match="sim.json in .* is of another spec"):
         replay_stage(setup.spec, setup.path, other, gains=setup.gains, show_progress=False)
     assert not (other / "replay.json").exists()
+
+
+def test_a_ros2_bag_replays_as_its_csv_twin(setup, tmp_path, capsys):
+    """The simulated run as a ROS 2 bag (JointState + Float64MultiArray topics): the same alarms."""
+    log = read_log(setup.path)
+    bag = tmp_path / "bag"
+    write_bag(bag, log.t_s, log.columns)
+    out = tmp_path / "out"
+    code = main(["replay", str(bag), "--gains", str(setup.gains_path), "--out", str(out), "--quiet",
+                 "--topic", "qdd_d=/qdd_d", "--topic", "tau_pid=/tau_pid", "--joints", "shoulder,elbow"])
+    assert code == 0, capsys.readouterr().err
+    rec = json.loads((out / "replay.json").read_text())
+    twin = replay_log(setup.spec, setup.path, setup.gains, tmp_path / "csv").record
+    for name in rec["observers"]:
+        mine, theirs = rec["monitors"][name]["alarms"], twin["monitors"][name]["alarms"]
+        assert [a["joint"] for a in mine] == [a["joint"] for a in theirs] and mine
+        # The bag's stamps start 1 s later (a robot's clock is not the run's).
+        assert [a["start_s"] for a in mine] == pytest.approx([a["start_s"] + 1.0 for a in theirs], abs=1e-9)
+    assert rec["scores"] is None  # a bag carries no ground truth
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_alarms_and_figure_points_do_not_depend_on_the_chunks(seed):
+    """Random alarm, band and class sequences cut into chunks of every size: the same
+    alarms (start, end, peak, classes, band timeline) as in one piece, and no alarmed
+    sample left unshaded in the figure's points."""
+    from design.validation.replay import _Alarms, _FigureRows
+    from sim.replay import MonitorTrace
+
+    rng = np.random.default_rng(seed)
+    N, n = 997, 2
+    alarm = np.repeat(rng.random((N // 7 + 1, n)) < 0.3, 7, axis=0)[:N]
+    observable = np.repeat(rng.random((N // 5 + 1, n)) < 0.7, 5, axis=0)[:N]
+    trace = MonitorTrace(estimate=rng.normal(size=(N, n)), limit=np.full((N, n), 0.5), alarm=alarm,
+                         observable=observable, incident=rng.integers(0, 3, N).astype(np.int8),
+                         rejected=np.zeros(N, dtype=bool), certified=None)
+    t = np.arange(N) * 0.001
+
+    def run(size):
+        alarms, fig = _Alarms(n), _FigureRows(10)
+        for a in range(0, N, size):
+            part = MonitorTrace(*(x[a:a + size] if x is not None else None for x in
+                                  (trace.estimate, trace.limit, trace.alarm, trace.observable,
+                                   trace.incident, trace.rejected, trace.certified)))
+            alarms.add(a, t[a:a + size], part)
+            fig.add(a, t[a:a + size], part)
+        return alarms.finish(float(t[-1])), fig.arrays()
+
+    whole, whole_fig = run(N)
+    assert len(whole) > 10
+    for size in (1, 3, 7, 64, 500):
+        got, fig = run(size)
+        assert got == whole, size
+        for j in range(n):  # the point standing for each alarmed row is shaded
+            idx = np.searchsorted(fig["t"], t[alarm[:, j]], side="right") - 1
+            assert fig["alarm"][idx, j].all(), size
