@@ -34,6 +34,13 @@ robots
     4, 6 links, UR5, Panda; log-log slope), the Panda's compiled closed loop
     and its 7-joint PI step from Python and in a C loop.
 
+logs
+    Replay of a robot log (``paper-2dof``'s overload run, written by
+    ``loadwatch simulate --log``): rows per second through the four monitors,
+    compiled and numpy, side by side on the same rows; peak memory of a
+    whole ``loadwatch replay`` of a 1-minute and a 1-hour log (the run
+    tiled), each in its own process.
+
 Options: ``--only GROUP[,GROUP]``, ``--quick`` (fewer runs and repeats, for a
 smoke test; the targets still apply), ``--out FILE``.
 """
@@ -58,7 +65,7 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GROUPS = ("simulation", "campaign", "synthesis", "runtime", "robots")
+GROUPS = ("simulation", "campaign", "synthesis", "runtime", "robots", "logs")
 
 
 # ---------------------------------------------------------------- rows
@@ -696,10 +703,77 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
 
 
 # ---------------------------------------------------------------- driver
+def _replay_peak_rss_mb(log: Path, gains: Path, out: Path) -> float:
+    """Peak resident memory (MB) of ``loadwatch replay`` on ``log`` in a fresh process."""
+    # VmHWM, not ru_maxrss: Linux carries ru_maxrss across exec, so a child would
+    # report this (large) benchmark process's peak.
+    code = ("import re, sys; from design.cli import main; "
+            f"c = main(['replay', {str(log)!r}, '--gains', {str(gains)!r}, '--out', {str(out)!r}, '--quiet']); "
+            "print(re.search(r'VmHWM:\\s+(\\d+)', open('/proc/self/status').read()).group(1)); sys.exit(c)")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    return float(proc.stdout.strip().splitlines()[-1]) / 1024.0
+
+
+def bench_logs(quick: bool) -> list[dict[str, Any]]:
+    import numpy as np
+
+    from design.assembly.monitors import build_monitors
+    from design.assembly.plant import build_compiled_replay, build_numeric_models
+    from design.logs import log_from_run, write_log
+    from design.validation.recording import simulate_to_log
+    from observers import verify_gains
+    from sim.replay import LoggedSamples, replay_rows
+
+    g = "logs"
+    spec = _paper_spec()
+    gains = _gains(spec)
+    table = verify_gains(gains)
+    models = build_numeric_models(spec)
+    with tempfile.TemporaryDirectory(prefix="lw-logs-") as tmp:
+        tmp_path = Path(tmp)
+        _, result = simulate_to_log(spec, tmp_path / "run.csv", "paper-overloads", "pid")
+        t, cols, meta = log_from_run(result)
+        fast = build_compiled_replay(spec, gains)
+        rows_n = t.size
+        c_rates, n_rates = [], []
+        for _ in range(2 if quick else 5):
+            t0 = time.perf_counter()
+            fast.rows(cols["q"], cols["qd"], cols["qdd_d"], cols["tau_pid"])
+            c_rates.append(rows_n / (time.perf_counter() - t0))
+        for _ in range(1 if quick else 3):
+            t0 = time.perf_counter()
+            replay_rows(LoggedSamples(models.terms, 2), build_monitors(spec, table), cols["q"], cols["qd"],
+                        cols["qdd_d"], cols["tau_pid"], None)
+            n_rates.append(rows_n / (time.perf_counter() - t0))
+        rows = [row(g, "replay through 4 monitors, compiled (15 s log)", "rows/s", c_rates, target=1e6,
+                    sense="min"),
+                row(g, "replay through 4 monitors, numpy runtime (15 s log)", "rows/s", n_rates),
+                row(g, "compiled vs numpy replay, same rows", "x",
+                    statistics.median(c_rates) / statistics.median(n_rates))]
+        gains_path = tmp_path / "gains.json"
+        gains_path.write_text(json.dumps(gains))
+        plain = {k: v for k, v in cols.items() if not k.startswith("truth")}
+        meta = {k: v for k, v in meta.items() if k != "spec_sha256"}
+        peaks = {}
+        for minutes in (1, 10 if quick else 60):
+            reps = int(minutes * 60 / 15)
+            path = write_log(tmp_path / f"log{minutes}.parquet", np.arange(rows_n * reps) * 1e-3,
+                             {k: np.tile(v, (reps, 1)) for k, v in plain.items()}, meta)
+            peaks[minutes] = _replay_peak_rss_mb(path, gains_path, tmp_path / f"out{minutes}")
+            path.unlink()
+        long = max(peaks)
+        rows += [row(g, "loadwatch replay peak memory, 1-minute log", "MB", peaks[1]),
+                 row(g, f"loadwatch replay peak memory, {long}-minute log", "MB", peaks[long]),
+                 row(g, f"peak memory, {long}-minute / 1-minute log", "x", peaks[long] / peaks[1],
+                     target=1.1)]
+    return rows
+
+
 def _run_group(name: str, quick: bool, part: Path) -> None:
     _limit_threads()
     fn = {"simulation": bench_simulation, "campaign": bench_campaign,
-          "synthesis": bench_synthesis, "runtime": bench_runtime, "robots": bench_robots}[name]
+          "synthesis": bench_synthesis, "runtime": bench_runtime, "robots": bench_robots,
+          "logs": bench_logs}[name]
     t0 = time.perf_counter()
     rows = fn(quick)
     part.write_text(json.dumps({"rows": rows, "wall_time_s": time.perf_counter() - t0}))

@@ -11,6 +11,7 @@ the log begins (after a gap).
 
 from __future__ import annotations
 
+import ctypes
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,7 +21,7 @@ from observers import ControllerSample, SampleFault
 from sim.controller import ModelTerms
 from sim.native import FloatArray
 
-__all__ = ["LoggedSamples", "MonitorTrace", "replay_rows"]
+__all__ = ["COMPILED_MONITORS", "CompiledReplay", "LoggedSamples", "MonitorTrace", "replay_rows"]
 
 
 class LoggedSamples:
@@ -134,3 +135,72 @@ def replay_rows(samples: LoggedSamples, monitors: list[Any], q: np.ndarray, qd: 
             if tr.certified is not None:
                 tr.certified[k] = m.estimator.certified
     return traces
+
+
+_PD = ctypes.POINTER(ctypes.c_double)
+_PI = ctypes.POINTER(ctypes.c_int)
+#: The monitors of the compiled replay, in its slot order.
+COMPILED_MONITORS = ("dob", "pi", "momentum", "kalman")
+
+
+class _IO(ctypes.Structure):
+    _fields_ = [
+        ("n_rows", ctypes.c_long),
+        *[(f, _PD) for f in ("q", "qd", "qdd_d", "tau_pid")],
+        ("restart", _PI),
+        ("estimate", _PD * 4), ("limit", _PD * 4),
+        *[(f, _PI * 4) for f in ("alarm", "observable", "incident", "rejected", "certified")],
+    ]
+
+
+class CompiledReplay:
+    """:func:`replay_rows` in one foreign call per block, with the monitors' state kept in C.
+
+    ``library`` is built by the design layer from CasADi's controller terms,
+    the exported observers of one gains file and ``replay.c``; the four
+    monitors (:data:`COMPILED_MONITORS`) run the same arithmetic as the numpy
+    runtime and carry their state from block to block.
+    """
+
+    def __init__(self, library: str, n: int) -> None:
+        self._lib = ctypes.CDLL(library)
+        self.n = n
+        self._lib.lw_replay_size.restype = ctypes.c_ulong
+        self._state = ctypes.create_string_buffer(int(self._lib.lw_replay_size()))
+        self._lib.lw_replay_init.argtypes = [ctypes.c_void_p]
+        self._lib.lw_replay_rows.argtypes = [ctypes.c_void_p, ctypes.POINTER(_IO)]
+        self._lib.lw_replay_free.argtypes = [ctypes.c_void_p]
+        if self._lib.lw_replay_init(self._state):
+            raise MemoryError("lw_replay_init: no memory for the model's work arrays")
+
+    def __del__(self) -> None:
+        lib = getattr(self, "_lib", None)
+        if lib is not None:
+            lib.lw_replay_free(self._state)
+
+    def rows(self, q: np.ndarray, qd: np.ndarray, qdd_d: np.ndarray, tau_pid: np.ndarray,
+             restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorTrace]:
+        """A block of logged rows; the monitors reset before each row in ``restart``."""
+        N, n = q.shape
+        inputs = [np.ascontiguousarray(a, dtype=float) for a in (q, qd, qdd_d, tau_pid)]
+        flags = np.zeros(N, dtype=np.intc)
+        flags[[k for k in restart if 0 <= k < N]] = 1
+        est = [np.empty((N, n)) for _ in COMPILED_MONITORS]
+        lim = [np.empty((N, n)) for _ in COMPILED_MONITORS]
+        ints = {f: [np.empty((N, n) if f in ("alarm", "observable") else N, dtype=np.intc)
+                    for _ in COMPILED_MONITORS]
+                for f in ("alarm", "observable", "incident", "rejected", "certified")}
+        io = _IO(N, *[a.ctypes.data_as(_PD) for a in inputs], flags.ctypes.data_as(_PI),
+                 (_PD * 4)(*[a.ctypes.data_as(_PD) for a in est]),
+                 (_PD * 4)(*[a.ctypes.data_as(_PD) for a in lim]),
+                 *[(_PI * 4)(*[a.ctypes.data_as(_PI) for a in ints[f]])
+                   for f in ("alarm", "observable", "incident", "rejected", "certified")])
+        if self._lib.lw_replay_rows(self._state, ctypes.byref(io)):
+            raise RuntimeError("lw_replay_rows: the model terms could not be evaluated")
+        return {name: MonitorTrace(estimate=est[s], limit=lim[s], alarm=ints["alarm"][s].astype(bool),
+                                   observable=ints["observable"][s].astype(bool),
+                                   incident=ints["incident"][s].astype(np.int8),
+                                   rejected=ints["rejected"][s].astype(bool),
+                                   certified=(ints["certified"][s].astype(bool)
+                                              if name in ("pi", "kalman") else None))
+                for s, name in enumerate(COMPILED_MONITORS)}

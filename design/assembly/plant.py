@@ -13,7 +13,7 @@ from typing import Any
 import numpy as np
 
 from design.assembly.monitors import build_monitors
-from design.codegen.c_export import closed_loop_source, observer_sources
+from design.codegen.c_export import closed_loop_source, observer_sources, replay_source
 from design.errors import CompilerUnavailable
 from design.model.arm import ArmModel, model_parameters, parameter_vector, true_parameters
 from design.model.native import casadi_source, compile_library, numeric_functions
@@ -22,8 +22,10 @@ from observers import verify_gains
 from sim.closed_loop import CompiledPlant
 from sim.controller import ComputedTorqueController, ModelTerms
 from sim.fast import CompiledLoop
+from sim.replay import CompiledReplay
 
-__all__ = ["NumericModels", "build_compiled_loop", "build_controller", "build_numeric_models"]
+__all__ = ["NumericModels", "build_compiled_loop", "build_compiled_replay", "build_controller",
+           "build_numeric_models"]
 
 
 @dataclass
@@ -88,3 +90,22 @@ def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop
     except CompilerUnavailable:
         return None
     return CompiledLoop(str(lib), spec.n_joints, ts, parameter_vector(truth), with_pi=True)
+
+
+def build_compiled_replay(spec: DesignSpec, gains: dict[str, Any]) -> CompiledReplay | None:
+    """The replay of logged rows compiled into one library (None without a C compiler).
+
+    Links CasADi's code for the controller's model terms with the exported
+    observers of ``gains`` and the replay driver; the result reproduces
+    :func:`sim.replay.replay_rows` with the four monitors of the gains file.
+    """
+    table = verify_gains(gains)
+    build_monitors(spec, table)  # the same settings the spec gives, as the numpy replay checks
+    tag = f"loadwatch_{spec.sha256[:12]}_replay"
+    sources = {f"{tag}.c": casadi_source([ArmModel(model_parameters(spec)).controller_terms_fun()], tag),
+               "replay.c": replay_source(), **observer_sources(gains, table)}
+    try:
+        lib = compile_library(sources, tag)
+    except CompilerUnavailable:
+        return None
+    return CompiledReplay(str(lib), spec.n_joints)

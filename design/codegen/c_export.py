@@ -26,7 +26,7 @@ from observers.core import INERTIA_FLOOR, PIVOT_RATIO, SAMPLE_LIMIT
 from observers.gains import VerifiedGains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
-__all__ = ["closed_loop_source", "export_c", "observer_sources"]
+__all__ = ["closed_loop_source", "export_c", "observer_sources", "replay_source"]
 
 
 # Text of a gains file that reaches the C sources: a spec name in comments and
@@ -263,6 +263,15 @@ def closed_loop_source(force_dim: int = 2) -> str:
     if not (isinstance(force_dim, int) and 2 <= force_dim <= 3 * 64):
         raise ValueError(f"force_dim: got {force_dim!r}; expected 2 (a plane) or 3 per contact site")
     return _templates().get_template("closed_loop.c.j2").render(force_dim=int(force_dim))
+
+
+def replay_source() -> str:
+    """C driver that replays blocks of logged rows through the exported observers (``replay.c``).
+
+    It links with CasADi's code for the controller's model terms and with
+    :func:`observer_sources`; :class:`sim.replay.CompiledReplay` calls it.
+    """
+    return _templates().get_template("replay.c.j2").render()
 
 
 def export_c(run_dir: Path, out_dir: Path) -> list[Path]:

@@ -166,8 +166,9 @@ def write_log(path: str | Path, t: np.ndarray, columns: dict[str, np.ndarray],
         schema = pa.schema([pa.field(name, pa.float64()) for name in names],
                            metadata={METADATA_KEY: meta_text})
         sink = io.BytesIO()
+        # Row groups of 64 k rows: a reader decodes one at a time, so memory does not grow with the log.
         pq.write_table(pa.Table.from_arrays([pa.array(table[:, i]) for i in range(table.shape[1])],
-                                            schema=schema), sink)
+                                            schema=schema), sink, row_group_size=65536)
         data = sink.getvalue()
     atomic_write_bytes(path, data)
     return path

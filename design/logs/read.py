@@ -279,13 +279,14 @@ class LogReader:
             return
         if self.kind == ".parquet":
             pa, pq = pyarrow_modules(f"log {self.path.name}")
-            pf = pq.ParquetFile(self.path)
+            # Without pre-buffering: pyarrow would keep what it read ahead, growing with the file.
+            pf = pq.ParquetFile(self.path, pre_buffer=False)
             names = [self.header[i] for i in wanted]
             for name in names:
                 t = pf.schema_arrow.field(name).type
                 if not (pa.types.is_floating(t) or pa.types.is_integer(t)):
                     raise LogError(f"log {self.path.name}: column {name!r} holds {t}: expected numbers")
-            for batch in pf.iter_batches(batch_size=self.chunk_rows, columns=names):
+            for batch in pf.iter_batches(batch_size=self.chunk_rows, columns=names, use_threads=False):
                 block = np.full((batch.num_rows, len(self.header)), np.nan)
                 for k, i in enumerate(wanted):
                     block[:, i] = batch.column(k).to_numpy(zero_copy_only=False).astype(float)

@@ -27,7 +27,7 @@ import numpy as np
 from design import __version__
 from design.assembly.contact import apparent_contact_load
 from design.assembly.monitors import BASELINE_OBSERVERS, build_monitors
-from design.assembly.plant import build_numeric_models
+from design.assembly.plant import build_compiled_replay, build_numeric_models
 from design.assembly.scenarios import build_scenario
 from design.logs import LogError, LogReader
 from design.records import atomic_write_json
@@ -38,7 +38,7 @@ from observers import Incident, verify_gains
 from sim.closed_loop import MonitorLog, Scenario, SimResult
 from sim.faults import CollisionFault
 from sim.metrics import evaluate_monitor
-from sim.replay import LoggedSamples, MonitorTrace, replay_rows
+from sim.replay import COMPILED_MONITORS, LoggedSamples, MonitorTrace, replay_rows
 
 __all__ = ["REPLAY_SCHEMA_VERSION", "ReplayOutcome", "replay_log"]
 
@@ -74,34 +74,41 @@ class _FigureRows:
 
     A kept row carries whether the alarm was up on any row it stands for;
     past :data:`MAX_FIGURE_POINTS` rows the stride doubles (pairs merge).
+    The points are compact arrays of their own (no view keeps a chunk alive).
     """
 
     def __init__(self, stride: int) -> None:
         self.stride = stride
-        self.t: list[float] = []
-        self.rows: dict[str, list[np.ndarray]] = {"estimate": [], "limit": [], "alarm": []}
+        self.t = np.empty(0)
+        self.estimate: np.ndarray | None = None
+        self.limit: np.ndarray | None = None
+        self.alarm: np.ndarray | None = None
 
     def add(self, row0: int, t: np.ndarray, tr: MonitorTrace) -> None:
+        if self.estimate is None:
+            n = tr.estimate.shape[1]
+            self.estimate, self.limit = np.empty((0, n)), np.empty((0, n))
+            self.alarm = np.empty((0, n), dtype=bool)
+        assert self.limit is not None and self.alarm is not None
         rows = np.arange(row0, row0 + t.size)
         starts = np.flatnonzero(rows % self.stride == 0)
         head = starts[0] if starts.size else t.size
-        if head and self.rows["alarm"]:  # rows before this chunk's first kept row belong to the last point
-            self.rows["alarm"][-1] = self.rows["alarm"][-1] | tr.alarm[:head].any(axis=0)
+        if head and self.alarm.shape[0]:  # rows before this chunk's first kept row belong to the last point
+            self.alarm[-1] |= tr.alarm[:head].any(axis=0)
         if starts.size:
-            self.t.extend(t[starts].tolist())
-            self.rows["estimate"].extend(tr.estimate[starts])
-            self.rows["limit"].extend(tr.limit[starts])
-            self.rows["alarm"].extend(np.logical_or.reduceat(tr.alarm, starts, axis=0))
-        while len(self.t) > MAX_FIGURE_POINTS:
-            self.t = self.t[::2]
-            for key in ("estimate", "limit"):
-                self.rows[key] = self.rows[key][::2]
-            a = self.rows["alarm"]
-            self.rows["alarm"] = [a[k] | a[k + 1] if k + 1 < len(a) else a[k] for k in range(0, len(a), 2)]
+            self.t = np.concatenate([self.t, t[starts]])
+            self.estimate = np.concatenate([self.estimate, tr.estimate[starts]])
+            self.limit = np.concatenate([self.limit, tr.limit[starts]])
+            self.alarm = np.concatenate([self.alarm, np.logical_or.reduceat(tr.alarm, starts, axis=0)])
+        while self.t.size > MAX_FIGURE_POINTS:
+            pairs = self.alarm[0::2].copy()
+            pairs[: self.alarm[1::2].shape[0]] |= self.alarm[1::2]
+            self.t, self.alarm = self.t[::2].copy(), pairs
+            self.estimate, self.limit = self.estimate[::2].copy(), self.limit[::2].copy()
             self.stride *= 2
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {"t": np.array(self.t), **{k: np.array(v) for k, v in self.rows.items()}}
+        return {"t": self.t, "estimate": self.estimate, "limit": self.limit, "alarm": self.alarm}
 
 
 class _Alarms:
@@ -169,8 +176,14 @@ class _Alarms:
 def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], out_dir: str | Path, *,
                rename: dict[str, str] | None = None, scale: dict[str, float] | None = None,
                topics: dict[str, str] | None = None, joint_names: list[str] | None = None,
-               chunk_rows: int = 65536, progress: Any = None) -> ReplayOutcome:
+               chunk_rows: int = 65536, compiled: bool = True, progress: Any = None) -> ReplayOutcome:
     """Replay ``log_path`` through the monitors ``gains`` configures; write ``replay.json`` and figures.
+
+    The monitors run compiled (the exported C observers and the model's
+    generated code, :func:`design.assembly.plant.build_compiled_replay`)
+    where a C compiler exists and the log has ``tau_pid``, else in the numpy
+    runtime (``compiled=False`` forces it); both give the same alarms and
+    estimates to round-off (``tests/design/test_replay.py``).
 
     Raises
     ------
@@ -194,6 +207,10 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
     models = build_numeric_models(spec)
     samples = LoggedSamples(models.terms, n)
     names = [m.name for m in monitors]
+    fast = (build_compiled_replay(spec, gains) if compiled and models.compiled and "tau_pid" in have
+            else None)
+    if fast is not None:
+        assert list(COMPILED_MONITORS) == names
     alarms = {name: _Alarms(n) for name in names}
     stride = max(1, int(round(TRACE_STRIDE_S / ts)))
     drawn = [x for x in names if x not in BASELINE_OBSERVERS]
@@ -203,8 +220,11 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
     last_t = math.nan
     for chunk in reader.chunks():
         c = chunk.columns
-        traces = replay_rows(samples, monitors, c["q"], c["qd"], c["qdd_d"], c.get("tau_pid"),
-                             None if "tau_pid" in c else c["tau"], set(chunk.segment_starts))
+        if fast is not None:
+            traces = fast.rows(c["q"], c["qd"], c["qdd_d"], c["tau_pid"], set(chunk.segment_starts))
+        else:
+            traces = replay_rows(samples, monitors, c["q"], c["qd"], c["qdd_d"], c.get("tau_pid"),
+                                 None if "tau_pid" in c else c["tau"], set(chunk.segment_starts))
         for name, tr in traces.items():
             alarms[name].add(chunk.start_row, chunk.t_s, tr)
             if name in figure_rows:
@@ -216,6 +236,7 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
         last_t = float(chunk.t_s[-1])
         if progress is not None:
             progress(chunk.start_row + chunk.t_s.size)
+        del chunk, c, traces  # before the reader builds the next chunk: one chunk in memory at a time
     assert reader.sample_time_s is not None
     record: dict[str, Any] = {
         "schema_version": REPLAY_SCHEMA_VERSION,
@@ -233,6 +254,7 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
                 "torque_input": "tau_pid" if "tau_pid" in have else "tau (eq 2 solved for u)"},
         "observers": names,
         "baselines": [x for x in names if x in BASELINE_OBSERVERS],
+        "runtime": "compiled" if fast is not None else "numpy",
         "monitors": {name: {"baseline": name in BASELINE_OBSERVERS,
                             "alarms": alarms[name].finish(last_t),
                             "rejected_samples": alarms[name].rejected,

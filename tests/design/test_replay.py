@@ -239,3 +239,39 @@ def test_alarms_and_figure_points_do_not_depend_on_the_chunks(seed):
         for j in range(n):  # the point standing for each alarmed row is shaded
             idx = np.searchsorted(fig["t"], t[alarm[:, j]], side="right") - 1
             assert fig["alarm"][idx, j].all(), size
+
+
+def test_the_compiled_replay_is_the_numpy_replay(setup, tmp_path):
+    """The exported C observers and the model's generated code, block by block, against the
+    numpy runtime: estimates to 1e-12 of their scale, alarms, bands, classes and the
+    rejection of a hostile sample identical; the records alike."""
+    from design.assembly.plant import build_compiled_replay
+
+    log = read_log(setup.path)
+    c = {k: v.copy() for k, v in log.columns.items()}
+    c["qd"][9000, 0] = np.nan  # a hostile sample: both drop it
+    fast = build_compiled_replay(setup.spec, setup.gains)
+    assert fast is not None
+    cut = 4321
+    got = [fast.rows(c["q"][a:b], c["qd"][a:b], c["qdd_d"][a:b], c["tau_pid"][a:b], {0} if a == 0 else set())
+           for a, b in ((0, cut), (cut, log.t_s.size))]
+    ref = replay_rows(LoggedSamples(setup.models.terms, 2), build_monitors(setup.spec, setup.table),
+                      c["q"], c["qd"], c["qdd_d"], c["tau_pid"], None)
+    for name, r in ref.items():
+        est = np.vstack([g[name].estimate for g in got])
+        assert np.abs(est - r.estimate).max() <= 1e-12 * max(1.0, float(np.abs(r.estimate).max())), name
+        for field in ("alarm", "observable"):
+            assert np.array_equal(np.vstack([getattr(g[name], field) for g in got]), getattr(r, field))
+        for field in ("incident", "rejected"):
+            assert np.array_equal(np.concatenate([getattr(g[name], field) for g in got]), getattr(r, field))
+        assert r.rejected.sum() == 1
+        if r.certified is not None:
+            assert np.array_equal(np.concatenate([g[name].certified for g in got]), r.certified)
+    a = replay_log(setup.spec, setup.path, setup.gains, tmp_path / "c").record
+    b = replay_log(setup.spec, setup.path, setup.gains, tmp_path / "n", compiled=False).record
+    assert (a["runtime"], b["runtime"]) == ("compiled", "numpy")
+    for name in a["observers"]:
+        strip = [{k: v for k, v in x.items() if k != "peak_ratio"} for x in a["monitors"][name]["alarms"]]
+        assert strip == [{k: v for k, v in x.items() if k != "peak_ratio"} for x in b["monitors"][name]["alarms"]]
+        assert [x["peak_ratio"] for x in a["monitors"][name]["alarms"]] == \
+               pytest.approx([x["peak_ratio"] for x in b["monitors"][name]["alarms"]], rel=1e-12)
