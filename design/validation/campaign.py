@@ -758,8 +758,11 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         }
     if has_pi and "pi" in names:
         # Where the PI observer wins or loses against each of the others.
+        # Operating points worth comparing: up to ten times the false-alarm target.
+        operating = max(10.0 * camp.false_alarm_target, 0.05)
         out["dominance"] = {other: _dominance(out["observers"]["pi"]["roc"],
-                                              out["observers"][other]["roc"], runs, grid, other)
+                                              out["observers"][other]["roc"], runs, grid, other,
+                                              operating)
                             for other in names if other != "pi"}
     return out
 
@@ -901,7 +904,7 @@ _LABEL = {"dob": "the DOB", "momentum": "the momentum observer",
 
 
 def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, Any]],
-               grid: np.ndarray, other: str = "dob") -> dict[str, Any]:
+               grid: np.ndarray, other: str = "dob", operating_max: float = 1.0) -> dict[str, Any]:
     """Does the PI observer's ROC lie on or above observer ``other``'s, and if not, where and why?
 
     Both curves are compared as detection rate versus false-alarm rate: at
@@ -909,7 +912,10 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
     a false-alarm rate no higher.  Where the PI falls short, the faulty runs
     that make the difference are found at the two operating points and
     described (how many, their magnitudes, and how late the other detected
-    them).  ``rival`` is the other observer's ROC.
+    them): at the largest shortfall among the levels a monitor would run at
+    (false-alarm rates up to ``operating_max``), or, when it falls short only
+    above them, at the largest there -- the note says which.  ``rival`` is
+    the other observer's ROC.
     """
     label = _LABEL.get(other, other)
     def best(roc: dict[str, Any], level: float) -> tuple[float, int]:
@@ -923,14 +929,18 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
 
     levels = sorted(set(rival["false_alarm_rate"]))
     worse = []
-    shortfall, where = 0.0, None
+    gaps = []
     for lvl in levels:
         (p_dr, p_k), (d_dr, d_k) = best(pi, lvl), best(rival, lvl)
         if p_dr < d_dr - 1e-12:
             worse.append(lvl)
-            if d_dr - p_dr > shortfall:
-                shortfall, where = d_dr - p_dr, (lvl, p_k, d_k)
-    out: dict[str, Any] = {"dominates": not worse, "false_alarm_levels_where_not": worse}
+            gaps.append((d_dr - p_dr, lvl, p_k, d_k))
+    operating = [g for g in gaps if g[1] <= operating_max + 1e-12]
+    pool = operating or gaps
+    shortfall, where = (0.0, None) if not pool else (max(pool)[0], max(pool)[1:])
+    out: dict[str, Any] = {"dominates": not worse, "false_alarm_levels_where_not": worse,
+                           "operating_false_alarm_max": operating_max,
+                           "dominates_at_operating_levels": not operating}
     if where is None:
         out["note"] = ""
         return out
@@ -952,8 +962,11 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
              for name in ("pi", other)}
     out["healthy_peak_ratio"] = peaks
     median_late = float(np.median(late)) if late else float("nan")
+    where_text = ("at the false-alarm rates a monitor would run at (up to "
+                  f"{operating_max:.3g})" if operating else
+                  f"only above the false-alarm rates a monitor would run at (up to {operating_max:.3g})")
     out["note"] = (
-        f"largest shortfall at a false-alarm rate of {lvl:.3g}: the PI observer detects "
+        f"largest shortfall {where_text} at a false-alarm rate of {lvl:.3g}: the PI observer detects "
         f"{len(diff)} of {len(faulty)} faulty runs fewer ({shortfall:.3g}) at threshold scales "
         f"{grid[p_k]:.3g} (PI) and {grid[d_k]:.3g} ({label})"
         + (f"; those are overloads of +{100 * min(mags):.0f} to +{100 * max(mags):.0f} %" if mags else "")

@@ -194,3 +194,34 @@ def test_at_scale_1_the_campaign_scores_what_the_detector_did(cli_runs):
                     assert camp["classified_from_onset_s"][g1] == pytest.approx(
                         ev["classified_s"] - ev["onset_s"], abs=1e-9), (i, name)
     assert kinds == {"step", "ramp", "collision"}
+
+
+def test_the_dominance_note_looks_first_where_a_monitor_would_run():
+    """The PI falls short by 0.1 at a false-alarm rate of 0.02 and by 0.5 at 0.9: the note
+    explains the first (an operating point), not the larger gap far from any."""
+    from design.validation.campaign import _dominance
+
+    grid = np.array([0.5, 1.0, 2.0])
+    pi = {"false_alarm_rate": [0.9, 0.02, 0.0], "detection_rate": [0.4, 0.7, 0.5]}
+    rival = {"false_alarm_rate": [0.9, 0.02, 0.0], "detection_rate": [0.9, 0.8, 0.5]}
+
+    def run(pi_delays, rival_delays, magnitude):
+        return {"fault": {"kind": "step", "magnitude": magnitude},
+                "observers": {"pi": {"delay_from_onset_s": pi_delays},
+                              "dob": {"delay_from_onset_s": rival_delays}}}
+
+    healthy = {"fault": None, "observers": {"pi": {"fa_peak": [0.9, 0.8]}, "dob": {"fa_peak": [0.8, 0.7]}}}
+    runs = [run([0.01, None, None], [0.01, 0.02, None], 0.3), run([0.01, 0.01, None], [0.01, 0.01, None], 1.0),
+            healthy]
+    out = _dominance(pi, rival, runs, grid, "dob", operating_max=0.1)
+    assert out["dominates"] is False and out["dominates_at_operating_levels"] is False
+    assert out["false_alarm_levels_where_not"] == [0.02, 0.9]
+    assert out["largest_shortfall"]["false_alarm_rate"] == 0.02
+    assert out["largest_shortfall"]["detection_rate_difference"] == pytest.approx(0.1)
+    assert out["largest_shortfall"]["magnitudes"] == [0.3] and out["largest_shortfall"]["runs"] == 1
+    assert "at the false-alarm rates a monitor would run at (up to 0.1)" in out["note"]
+    # Short only far from any operating point: said so.
+    pi_ok = {"false_alarm_rate": [0.9, 0.02, 0.0], "detection_rate": [0.4, 0.8, 0.5]}
+    far = _dominance(pi_ok, rival, runs, grid, "dob", operating_max=0.1)
+    assert far["dominates_at_operating_levels"] is True and far["largest_shortfall"]["false_alarm_rate"] == 0.9
+    assert "only above the false-alarm rates a monitor would run at" in far["note"]
