@@ -169,6 +169,17 @@ class MonitorLog:
     #: Per sample: the estimator ran on a certified gain, or estimated
     #: nothing (no joint observable).  ``None`` for a monitor without cells.
     certified: np.ndarray | None = None
+    #: Per sample: the monitor dropped it (a hostile sample); kept by a replay.
+    rejected: np.ndarray | None = None
+
+    @classmethod
+    def allocate(cls, N: int, n: int, *, certified: bool, rejected: bool = False) -> MonitorLog:
+        """Uninitialised arrays for ``N`` samples of ``n`` joints."""
+        return cls(estimate=np.empty((N, n)), limit=np.empty((N, n)),
+                   alarm=np.empty((N, n), dtype=bool), observable=np.empty((N, n), dtype=bool),
+                   incident=np.empty(N, dtype=np.int8),
+                   certified=np.empty(N, dtype=bool) if certified else None,
+                   rejected=np.empty(N, dtype=bool) if rejected else None)
 
 
 @dataclass
@@ -233,17 +244,8 @@ def run_closed_loop(
     controller.reset()
     for m in monitors:
         m.reset()
-    logs = {
-        m.name: MonitorLog(
-            estimate=np.empty((N, n)),
-            limit=np.empty((N, n)),
-            alarm=np.empty((N, n), dtype=bool),
-            observable=np.empty((N, n), dtype=bool),
-            incident=np.empty(N, dtype=np.int8),
-            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "certified") else None,
-        )
-        for m in monitors
-    }
+    logs = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"))
+            for m in monitors}
     pairs = [(m, logs[m.name]) for m in monitors]
     q_log = np.empty((N, n))
     qd_log = np.empty((N, n))

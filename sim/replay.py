@@ -12,16 +12,16 @@ the log begins (after a gap).
 from __future__ import annotations
 
 import ctypes
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from observers import ControllerSample, SampleFault
+from sim.closed_loop import MonitorLog
 from sim.controller import ModelTerms
 from sim.native import FloatArray
 
-__all__ = ["COMPILED_MONITORS", "CompiledReplay", "LoggedSamples", "MonitorTrace", "replay_rows"]
+__all__ = ["COMPILED_MONITORS", "CompiledReplay", "LoggedSamples", "replay_rows"]
 
 
 class LoggedSamples:
@@ -86,35 +86,16 @@ class LoggedSamples:
         s.coriolis_transposed[:] = self._c_t
 
 
-@dataclass
-class MonitorTrace:
-    """What a monitor gave on a block of rows, one row per sample."""
-
-    estimate: np.ndarray
-    limit: np.ndarray
-    alarm: np.ndarray
-    observable: np.ndarray
-    incident: np.ndarray
-    rejected: np.ndarray  # the monitor dropped the sample (SampleFault other than NONE)
-    certified: np.ndarray | None
-
-
 def replay_rows(samples: LoggedSamples, monitors: list[Any], q: np.ndarray, qd: np.ndarray,
                 qdd_d: np.ndarray, tau_pid: np.ndarray | None, tau: np.ndarray | None,
-                restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorTrace]:
+                restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorLog]:
     """Step ``monitors`` through rows of a log; reset them before each row in ``restart``.
 
     Exactly one of ``tau_pid`` and ``tau`` is given (see :class:`LoggedSamples`).
     """
     N, n = q.shape
-    traces = {
-        m.name: MonitorTrace(
-            estimate=np.empty((N, n)), limit=np.empty((N, n)), alarm=np.empty((N, n), dtype=bool),
-            observable=np.empty((N, n), dtype=bool), incident=np.empty(N, dtype=np.int8),
-            rejected=np.empty(N, dtype=bool),
-            certified=np.empty(N, dtype=bool) if hasattr(m.estimator, "certified") else None)
-        for m in monitors
-    }
+    traces = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"), rejected=True)
+              for m in monitors}
     pairs = [(m, traces[m.name]) for m in monitors]
     for k in range(N):
         if k in restart:
@@ -179,7 +160,7 @@ class CompiledReplay:
             lib.lw_replay_free(self._state)
 
     def rows(self, q: np.ndarray, qd: np.ndarray, qdd_d: np.ndarray, tau_pid: np.ndarray,
-             restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorTrace]:
+             restart: set[int] | frozenset[int] = frozenset()) -> dict[str, MonitorLog]:
         """A block of logged rows; the monitors reset before each row in ``restart``."""
         N, n = q.shape
         inputs = [np.ascontiguousarray(a, dtype=float) for a in (q, qd, qdd_d, tau_pid)]
@@ -197,10 +178,10 @@ class CompiledReplay:
                    for f in ("alarm", "observable", "incident", "rejected", "certified")])
         if self._lib.lw_replay_rows(self._state, ctypes.byref(io)):
             raise RuntimeError("lw_replay_rows: the model terms could not be evaluated")
-        return {name: MonitorTrace(estimate=est[s], limit=lim[s], alarm=ints["alarm"][s].astype(bool),
-                                   observable=ints["observable"][s].astype(bool),
-                                   incident=ints["incident"][s].astype(np.int8),
-                                   rejected=ints["rejected"][s].astype(bool),
-                                   certified=(ints["certified"][s].astype(bool)
-                                              if name in ("pi", "kalman") else None))
+        return {name: MonitorLog(estimate=est[s], limit=lim[s], alarm=ints["alarm"][s].astype(bool),
+                                 observable=ints["observable"][s].astype(bool),
+                                 incident=ints["incident"][s].astype(np.int8),
+                                 certified=(ints["certified"][s].astype(bool)
+                                            if name in ("pi", "kalman") else None),
+                                 rejected=ints["rejected"][s].astype(bool))
                 for s, name in enumerate(COMPILED_MONITORS)}

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
@@ -38,7 +38,7 @@ from observers import Incident, verify_gains
 from sim.closed_loop import MonitorLog, Scenario, SimResult
 from sim.faults import CollisionFault
 from sim.metrics import evaluate_monitor
-from sim.replay import COMPILED_MONITORS, LoggedSamples, MonitorTrace, replay_rows
+from sim.replay import COMPILED_MONITORS, LoggedSamples, replay_rows
 
 __all__ = ["REPLAY_SCHEMA_VERSION", "ReplayOutcome", "replay_log"]
 
@@ -84,7 +84,7 @@ class _FigureRows:
         self.limit: np.ndarray | None = None
         self.alarm: np.ndarray | None = None
 
-    def add(self, row0: int, t: np.ndarray, tr: MonitorTrace) -> None:
+    def add(self, row0: int, t: np.ndarray, tr: MonitorLog) -> None:
         if self.estimate is None:
             n = tr.estimate.shape[1]
             self.estimate, self.limit = np.empty((0, n)), np.empty((0, n))
@@ -124,7 +124,7 @@ class _Alarms:
         self.unobservable = np.zeros(n, dtype=np.int64)
         self.last_class = "none"  # the detector's class at the last row seen
 
-    def add(self, row0: int, t: np.ndarray, tr: MonitorTrace) -> None:
+    def add(self, row0: int, t: np.ndarray, tr: MonitorLog) -> None:
         """The rows ``row0 + 1 ..`` (1-based) of the log, as the monitor gave them."""
         self.samples += t.size
         self.unobservable += (~tr.observable).sum(axis=0)
@@ -307,12 +307,10 @@ def _scores(spec: DesignSpec, scenario: Scenario, reader: LogReader, kept: dict[
                        tau=col.get("tau", np.full_like(col["q"], np.nan)), tau_pid=col["tau_pid"],
                        tau_F=np.full_like(col["q"], np.nan))
     for name in names:
-        tr = kept[name]
-        result.monitors[name] = MonitorLog(
-            estimate=np.concatenate([x.estimate for x in tr]), limit=np.concatenate([x.limit for x in tr]),
-            alarm=np.concatenate([x.alarm for x in tr]), observable=np.concatenate([x.observable for x in tr]),
-            incident=np.concatenate([x.incident for x in tr]),
-            certified=None if tr[0].certified is None else np.concatenate([x.certified for x in tr]))
+        parts = kept[name]
+        result.monitors[name] = MonitorLog(**{
+            f.name: None if getattr(parts[0], f.name) is None
+            else np.concatenate([getattr(x, f.name) for x in parts]) for f in fields(MonitorLog)})
     contact = (apparent_contact_load(spec)(result.q, result.qd, sig["force"])
                if any(isinstance(f, CollisionFault) for f in scenario.faults) else None)
     out: dict[str, Any] = {"scored": True, "scenario": scenario.name}

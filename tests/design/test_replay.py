@@ -78,9 +78,12 @@ def test_the_commanded_torque_route_gives_the_same_alarms(setup, tmp_path):
     c = read_log(setup.path).columns
     trace = replay_rows(LoggedSamples(models.terms, 2), build_monitors(spec, table), c["q"], c["qd"],
                         c["qdd_d"], None, c["tau"])
+    # tau - h - g - tau_FSS solved by H gives tau_pid to a few ulps of |u| (double precision,
+    # H well conditioned); the observers' integrating states carry that into the
+    # estimates: measured 8e-14 of their scale, here held to 1e-11.
     for name in ("dob", "pi"):
         r = ref.monitors[name]
-        assert np.abs(trace[name].estimate - r.estimate).max() <= 1e-7 * float(np.abs(r.estimate).max())
+        assert np.abs(trace[name].estimate - r.estimate).max() <= 1e-11 * float(np.abs(r.estimate).max())
         assert np.array_equal(trace[name].alarm, r.alarm)
 
 
@@ -210,23 +213,23 @@ def test_alarms_and_figure_points_do_not_depend_on_the_chunks(seed):
     alarms (start, end, peak, classes, band timeline) as in one piece, and no alarmed
     sample left unshaded in the figure's points."""
     from design.validation.replay import _Alarms, _FigureRows
-    from sim.replay import MonitorTrace
+    from sim.closed_loop import MonitorLog
 
     rng = np.random.default_rng(seed)
     N, n = 997, 2
     alarm = np.repeat(rng.random((N // 7 + 1, n)) < 0.3, 7, axis=0)[:N]
     observable = np.repeat(rng.random((N // 5 + 1, n)) < 0.7, 5, axis=0)[:N]
-    trace = MonitorTrace(estimate=rng.normal(size=(N, n)), limit=np.full((N, n), 0.5), alarm=alarm,
+    trace = MonitorLog(estimate=rng.normal(size=(N, n)), limit=np.full((N, n), 0.5), alarm=alarm,
                          observable=observable, incident=rng.integers(0, 3, N).astype(np.int8),
-                         rejected=np.zeros(N, dtype=bool), certified=None)
+                         certified=None, rejected=np.zeros(N, dtype=bool))
     t = np.arange(N) * 0.001
 
     def run(size):
         alarms, fig = _Alarms(n), _FigureRows(10)
         for a in range(0, N, size):
-            part = MonitorTrace(*(x[a:a + size] if x is not None else None for x in
-                                  (trace.estimate, trace.limit, trace.alarm, trace.observable,
-                                   trace.incident, trace.rejected, trace.certified)))
+            part = MonitorLog(*(x[a:a + size] if x is not None else None for x in
+                                (trace.estimate, trace.limit, trace.alarm, trace.observable,
+                                 trace.incident, trace.certified, trace.rejected)))
             alarms.add(a, t[a:a + size], part)
             fig.add(a, t[a:a + size], part)
         return alarms.finish(float(t[-1])), fig.arrays()
