@@ -423,8 +423,9 @@ class LogReader:
                     "expected rad/s, and no joint turns that fast (degrees per second? scale qd by pi/180)")
             if t.size < 3:
                 continue
-            rate = np.diff(q[:, j]) / np.diff(t)
-            mid = 0.5 * (v[1:] + v[:-1])
+            with np.errstate(invalid="ignore", over="ignore"):  # inf - inf: a flagged value, dropped below
+                rate = np.diff(q[:, j]) / np.diff(t)
+                mid = 0.5 * (v[1:] + v[:-1])
             moving = np.isfinite(rate) & np.isfinite(mid) & (np.abs(mid) > 0.2)
             if moving.sum() < 50:
                 continue
