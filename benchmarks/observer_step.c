@@ -3,8 +3,8 @@
  *
  * Compiled with observer.c from `loadwatch export-c`; replays recorded
  * controller samples (row k of each array is sample k, matrices row-major)
- * through lw_dob_monitor_step (kind 0), lw_pi_monitor_step (1) or
- * lw_momentum_monitor_step (2) and returns the time per
+ * through lw_dob_monitor_step (kind 0), lw_pi_monitor_step (1),
+ * lw_momentum_monitor_step (2) or lw_kalman_monitor_step (3) and returns the time per
  * step of each repeat.  The sum of the estimates comes back as a checksum,
  * so the compiler cannot drop the work and the caller can compare it with
  * the numpy runtime's.
@@ -29,6 +29,7 @@ int lw_bench_steps(int kind, long n_samples, int repeats, const double *q, const
     static lw_pi_monitor pi;
     static lw_dob_monitor dob;
     static lw_momentum_monitor mom;
+    static lw_kalman_monitor kal;
     lw_sample s;
     int r;
     long k;
@@ -36,7 +37,8 @@ int lw_bench_steps(int kind, long n_samples, int repeats, const double *q, const
         double sum = 0.0, t0, t1;
         if (kind == 0) lw_dob_monitor_init(&dob);
         else if (kind == 1) lw_pi_monitor_init(&pi);
-        else lw_momentum_monitor_init(&mom);
+        else if (kind == 2) lw_momentum_monitor_init(&mom);
+        else lw_kalman_monitor_init(&kal);
         t0 = now_ns();
         for (k = 0; k < n_samples; ++k) {
             long v = k * LW_N, m = k * LW_N * LW_N;
@@ -50,9 +52,12 @@ int lw_bench_steps(int kind, long n_samples, int repeats, const double *q, const
             } else if (kind == 1) {
                 lw_pi_monitor_step(&pi, &s);
                 sum += pi.obs.estimate[0];
-            } else {
+            } else if (kind == 2) {
                 lw_momentum_monitor_step(&mom, &s);
                 sum += mom.obs.estimate[0];
+            } else {
+                lw_kalman_monitor_step(&kal, &s);
+                sum += kal.obs.estimate[0];
             }
         }
         t1 = now_ns();

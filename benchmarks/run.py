@@ -25,7 +25,7 @@ synthesis
     three-link example ``planar-3dof`` (9 states): its synthesis and its
     compiled closed loop.
 runtime
-    Step time of the DOB, the PI observer and the momentum observer from
+    Step time of the DOB, the PI observer, the momentum observer and the Kalman filter from
     Python (numpy runtime and the compiled export through ctypes) and in a C
     loop, on samples recorded from a closed-loop run.
 robots
@@ -40,9 +40,17 @@ logs
     compiled and numpy, side by side on the same rows; peak memory of a
     whole ``loadwatch replay`` of a 1-minute and a 1-hour log (the run
     tiled), each in its own process.
+identification
+    Friction identification on 50 seeded simulated experiments of
+    ``paper-2dof`` (``loadwatch experiment`` + ``simulate --log``, the spec's
+    noise): per joint and parameter, the share of seeds whose 95 % interval
+    holds the true value (target 0.9), with the spread of the normalised
+    errors; the fit's wall time.
 
 Options: ``--only GROUP[,GROUP]``, ``--quick`` (fewer runs and repeats, for a
-smoke test; the targets still apply), ``--out FILE``.
+smoke test; the targets still apply), ``--out FILE``, ``--merge`` (replace
+only the groups run in an existing results file; the others keep their
+rows and their date, listed in ``group_date_utc``).
 """
 
 from __future__ import annotations
@@ -65,7 +73,7 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-GROUPS = ("simulation", "campaign", "synthesis", "runtime", "robots", "logs")
+GROUPS = ("simulation", "campaign", "synthesis", "runtime", "robots", "logs", "identification")
 
 
 # ---------------------------------------------------------------- rows
@@ -512,7 +520,7 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     clock = time.perf_counter_ns
     overhead = statistics.median([-(clock() - clock()) for _ in range(10001)]) * 1e-9
     rows = []
-    kinds = ("dob", "pi", "momentum")
+    kinds = ("dob", "pi", "momentum", "kalman")
     numpy_monitors = dict(zip(kinds, build_monitors(spec, gains), strict=True))
     native = {k: NativeMonitor(str(lib), k, n) for k in kinds}
     sample = ControllerSample(n)
@@ -525,7 +533,8 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
                 times[key].append(t * 1e6)
                 estimates[key] = est
     agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in kinds}
-    labels = (("pi", "PI observer"), ("dob", "DOB"), ("momentum", "momentum observer"))
+    labels = (("pi", "PI observer"), ("dob", "DOB"), ("momentum", "momentum observer"),
+              ("kalman", "Kalman filter"))
     for obs, label in labels:
         rows.append(row(g, f"{label} step from Python, numpy runtime", "us", times[f"numpy-{obs}"],
                         target={"pi": 10.0, "dob": 5.0}.get(obs),
@@ -543,7 +552,8 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     fn.restype = ctypes.c_int
     arrays = [np.ascontiguousarray(data[f]) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
-    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB"), (2, "momentum", "momentum observer")):
+    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB"), (2, "momentum", "momentum observer"),
+                             (3, "kalman", "Kalman filter")):
         ns = np.zeros(reps)
         checksum = np.zeros(reps)
         ptr = ctypes.POINTER(ctypes.c_double)
@@ -769,11 +779,72 @@ def bench_logs(quick: bool) -> list[dict[str, Any]]:
     return rows
 
 
+def _identify_seed(seed: int, folder: str) -> dict[str, Any]:
+    """One simulated identification experiment of ``paper-2dof``: z-scores against the truth."""
+    from design.identification import FRICTION_PARAMETERS, experiment_text, identify_logs
+    from design.spec import load_spec
+    from design.validation.recording import simulate_to_log
+
+    base = load_spec(example="paper-2dof")
+    here = Path(folder) / f"seed{seed}"
+    here.mkdir()
+    text, plan = experiment_text(base, None, here / "experiment.yaml", seed=seed)
+    (here / "experiment.yaml").write_text(text)
+    spec = load_spec(here / "experiment.yaml")
+    t0 = time.perf_counter()
+    logs = [simulate_to_log(spec, here / f"{name}.csv", name, "pid")[0] for name in plan.scenario_names]
+    t1 = time.perf_counter()
+    fit = identify_logs(spec, logs)
+    t2 = time.perf_counter()
+    out: dict[str, Any] = {"simulate_s": t1 - t0, "identify_s": t2 - t1, "points": [], "z": {},
+                           "covered": {}, "experiment_s": plan.duration_s * len(logs)}
+    for jf, truth in zip(fit.joints, base.friction.joints, strict=True):
+        out["points"].append(jf.points)
+        for name in FRICTION_PARAMETERS:
+            true = getattr(truth, name)
+            lo, hi = jf.interval[name]
+            key = f"{name}{jf.joint}"
+            out["z"][key] = (jf.estimate[name] - true) / jf.standard_error[name]
+            out["covered"][key] = bool(lo <= true <= hi)
+    for log in logs:
+        log.unlink()
+    return out
+
+
+def bench_identification(quick: bool) -> list[dict[str, Any]]:
+    """Coverage of the identified friction's 95 % intervals over seeded simulated experiments."""
+    from concurrent.futures import ProcessPoolExecutor
+
+    from design.identification import FRICTION_PARAMETERS
+
+    g = "identification"
+    seeds = list(range(10 if quick else 50))
+    with tempfile.TemporaryDirectory(prefix="lw-identify-") as tmp, \
+            ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
+        runs = list(pool.map(_identify_seed, seeds, [tmp] * len(seeds)))
+    rows = []
+    for joint in (1, 2):
+        for name in FRICTION_PARAMETERS:
+            key = f"{name}{joint}"
+            z = [r["z"][key] for r in runs]
+            share = sum(r["covered"][key] for r in runs) / len(runs)
+            rows.append(row(g, f"joint {joint} {name}: truth inside the 95 % interval", "fraction",
+                            share, target=0.9, sense="min",
+                            note=f"{len(runs)} seeds; (estimate - truth) / standard error: mean "
+                                 f"{statistics.mean(z):+.2f}, spread {statistics.stdev(z):.2f} (1 if calibrated)"))
+    rows.append(row(g, "identify: 3 logs of the experiment, both joints fitted", "s",
+                    [r["identify_s"] for r in runs],
+                    note=f"{runs[0]['experiment_s']:.0f} s of 1 kHz data; {runs[0]['points']} points per "
+                         "joint; simulating them took a median "
+                         f"{statistics.median(r['simulate_s'] for r in runs):.1f} s (Python loop)"))
+    return rows
+
+
 def _run_group(name: str, quick: bool, part: Path) -> None:
     _limit_threads()
     fn = {"simulation": bench_simulation, "campaign": bench_campaign,
           "synthesis": bench_synthesis, "runtime": bench_runtime, "robots": bench_robots,
-          "logs": bench_logs}[name]
+          "logs": bench_logs, "identification": bench_identification}[name]
     t0 = time.perf_counter()
     rows = fn(quick)
     part.write_text(json.dumps({"rows": rows, "wall_time_s": time.perf_counter() - t0}))
@@ -848,6 +919,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--only", help=f"comma-separated groups of {', '.join(GROUPS)}")
     p.add_argument("--quick", action="store_true", help="fewer runs and repeats (smoke test)")
     p.add_argument("--out", default=str(HERE / "results.json"), help="results file")
+    p.add_argument("--merge", action="store_true",
+                   help="replace only the groups run in an existing results file")
     p.add_argument("--group", help=argparse.SUPPRESS)
     p.add_argument("--part", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
@@ -880,11 +953,21 @@ def main(argv: list[str] | None = None) -> int:
     targeted = [r for r in rows if r["target"] is not None or r["passed"] is False]
     failed = [r for r in targeted if not r["passed"]]
     print(f"\n{len(targeted) - len(failed)}/{len(targeted)} targets met")
-    record = {"schema_version": 1, "date_utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+    now = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+    dates = {name: now for name in groups}
+    out = Path(args.out)
+    if args.merge and out.is_file():
+        old = json.loads(out.read_text())
+        kept = [r for r in old["rows"] if r["group"] not in groups]
+        order = {name: i for i, name in enumerate(GROUPS)}
+        rows = sorted(kept + rows, key=lambda r: order.get(r["group"], len(order)))
+        walls = {**{k: v for k, v in old.get("group_wall_time_s", {}).items() if k not in groups}, **walls}
+        before = old.get("group_date_utc") or {k: old["date_utc"] for k in old.get("group_wall_time_s", {})}
+        dates = {**{k: v for k, v in before.items() if k not in groups}, **dates}
+    record = {"schema_version": 1, "date_utc": now,
               "quick": args.quick, "machine": {"cpus": os.cpu_count(), "platform": platform.platform(),
                                                 "processor": platform.machine()},
-              "versions": _versions(), "group_wall_time_s": walls, "rows": rows}
-    out = Path(args.out)
+              "versions": _versions(), "group_wall_time_s": walls, "group_date_utc": dates, "rows": rows}
     staging = out.with_suffix(".json.part")
     staging.write_text(json.dumps(record, indent=1) + "\n")
     os.replace(staging, out)

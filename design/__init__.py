@@ -6,18 +6,19 @@ matplotlib, and it hands the simulator (:mod:`sim`) and the runtime
 Its subpackages are the pipeline's stages, each importing only the stages
 before it (``tests/architecture`` enforces the table there):
 
-=================  ==========================================================
-``spec``           the YAML design document, validated; JSON Schema; examples
-``model``          CasADi robot and friction models, C compilation, reference
-``codegen``        the runtime monitors as C99 (from a gains file)
-``assembly``       spec + model -> plant, controller, monitors, scenarios
-``synthesis``      partition, LPV polytopes, LMIs, verification, gains export
-``report``         records -> HTML/Markdown report and figures
-``logs``           the robot-log format: written from a run, read back checked
-``validation``     closed-loop scenarios and campaigns, scored against checks
-``pipeline``       the jobs strung together (``loadwatch run``)
-``cli``            the ``loadwatch`` command, a thin shell over the pipeline
-=================  ==========================================================
+===================  ==========================================================
+``spec``             the YAML design document, validated; JSON Schema; examples
+``model``            CasADi robot and friction models, C compilation, reference
+``codegen``          the runtime monitors as C99 (from a gains file)
+``assembly``         spec + model -> plant, controller, monitors, scenarios
+``synthesis``        partition, LPV polytopes, LMIs, verification, gains export
+``report``           records -> HTML/Markdown report and figures
+``logs``             the robot-log format: written from a run, read back checked
+``identification``   the friction experiment and the IPOPT fit of its logs
+``validation``       closed-loop scenarios and campaigns, scored against checks
+``pipeline``         the jobs strung together (``loadwatch run``)
+``cli``              the ``loadwatch`` command, a thin shell over the pipeline
+===================  ==========================================================
 
 :mod:`design.errors` (exception types), :mod:`design.records` (JSON
 records, atomic writes, the checks that records belong together) and

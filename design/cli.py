@@ -113,6 +113,32 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    ex = sub.add_parser("experiment", help="write the friction identification experiment: "
+                        "constant-speed sweeps at several payloads, as a spec the robot runs")
+    _add_spec_arguments(ex, optional=True)
+    ex.add_argument("--out", metavar="FILE.yaml", required=True, help="the experiment spec to write")
+    ex.add_argument("--load-scales", default="0.5,1,1.5", metavar="S,S,...",
+                    help="payloads as multiples of the nominal loads, one scenario each (default 0.5,1,1.5)")
+    ex.add_argument("--levels", type=int, default=9, metavar="N", help="speed levels per joint (default 9)")
+    ex.add_argument("--hold", type=float, default=1.2, metavar="SECONDS",
+                    help="time each speed is held per direction (default 1.2 s)")
+    ex.add_argument("--seed", type=int, metavar="N", help="the experiment's simulation seed")
+
+    idf = sub.add_parser("identify", help="fit the load-dependent friction law (eqs 6-8) to logged "
+                         "constant-speed segments; write the identified spec")
+    idf.add_argument("logs", nargs="+", metavar="LOG", help="logs of the experiment (.csv or .parquet)")
+    idf.add_argument("--spec", metavar="FILE", help="the robot's design spec (its rigid-body model "
+                     "and prior friction); default: the built-in paper-2dof example")
+    idf.add_argument("--example", metavar="NAME", help="use a built-in example: " + ", ".join(example_names()))
+    idf.add_argument("--out", metavar="FRAGMENT.yaml", required=True,
+                     help="the identified spec to write; its .identification.json and .residuals.png beside it")
+    idf.add_argument("--torque", choices=("tau", "tau_motor"),
+                     help="torque column (default: tau_motor where every log has it, else tau)")
+    idf.add_argument("--map", action="append", default=[], metavar="COLUMN=NAME",
+                     help="the log's name for a column of the format (repeatable): load1_Nm=payload_0")
+    idf.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
+                     help="a factor applied on reading (repeatable): q=0.017453292519943295")
+
     x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
     x.add_argument("dir", metavar="DIR", help="a directory with gains.json")
     x.add_argument("--out", metavar="OUTDIR", required=True, help="where observer.h and observer.c go")
@@ -340,12 +366,7 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from design.pipeline import find_gains, replay_stage
 
     spec = _load(args)
-    scale = {}
-    for key, value in _pairs(args.scale, "--scale").items():
-        try:
-            scale[key] = float(value)
-        except ValueError:
-            raise UsageError(f"--scale: {key}={value!r}: expected a number") from None
+    scale = _scales(args.scale)
     gains = find_gains(Path(args.out), Path(args.gains))
     assert gains is not None
     outcome = replay_stage(spec, Path(args.log), Path(args.out), gains=gains,
@@ -367,6 +388,61 @@ def _cmd_replay(args: argparse.Namespace) -> int:
             print(f"  {name} against the log's ground truth: {found}/{len(sc['events'])} events "
                   f"detected, {sc['false_alarms']} false alarm(s)")
     print(f"replay.json and figures in {args.out}")
+    return EXIT_OK
+
+
+def _scales(values: list[str]) -> dict[str, float]:
+    scale = {}
+    for key, value in _pairs(values, "--scale").items():
+        try:
+            scale[key] = float(value)
+        except ValueError:
+            raise UsageError(f"--scale: {key}={value!r}: expected a number") from None
+    return scale
+
+
+def _cmd_experiment(args: argparse.Namespace) -> int:
+    from design.pipeline import write_experiment
+
+    spec = _load(args)
+    try:
+        scales = tuple(float(x) for x in args.load_scales.split(","))
+    except ValueError:
+        raise UsageError(f"--load-scales: {args.load_scales!r}: expected numbers separated by commas") from None
+    plan = write_experiment(spec, args.spec, Path(args.out), load_scales=scales, levels=args.levels,
+                            hold_s=args.hold, seed=args.seed)
+    print(f"wrote {args.out}: {len(plan.scenario_names)} runs of {plan.duration_s:g} s "
+          f"({', '.join(plan.scenario_names)}), {plan.speeds_rad_s.shape[0]} speeds per joint "
+          "in both directions")
+    for j in range(plan.speeds_rad_s.shape[1]):
+        v = plan.speeds_rad_s[:, j]
+        print(f"  joint {j + 1}: {v.min():.3g} to {v.max():.3g} rad/s, at most "
+              f"{plan.excursion_rad[j]:.3g} rad from its start")
+    print("run each scenario on the robot, or: loadwatch simulate "
+          f"{shlex.quote(args.out)} --scenario {plan.scenario_names[0]} --log {plan.scenario_names[0]}.csv")
+    return EXIT_OK
+
+
+def _cmd_identify(args: argparse.Namespace) -> int:
+    from design.pipeline import identify_friction
+
+    spec = _load(args)
+    outcome = identify_friction(spec, args.spec, [Path(p) for p in args.logs], Path(args.out),
+                                rename=_pairs(args.map, "--map"), scale=_scales(args.scale),
+                                torque=args.torque)
+    fit = outcome.fit
+    print(f"{len(fit.segments)} constant-speed segments in {len(fit.logs)} log(s); torque column "
+          f"{fit.torque}")
+    for jf in fit.joints:
+        print(f"joint {jf.joint}: {jf.points} points, residual RMS {jf.residual_rms_Nm:.3g} Nm")
+        for name in jf.estimate:
+            lo, hi = jf.interval[name]
+            print(f"  {name:<11} {jf.estimate[name]:>10.5g}  +- {jf.standard_error[name]:.2g}  "
+                  f"95 % [{lo:.5g}, {hi:.5g}]" + ("  (at its bound)" if jf.at_bound[name] else ""))
+    bounds = fit.model_error_bounds()
+    print("model-error bounds from the intervals: "
+          + ", ".join(f"{k} {v:.3g}" for k, v in sorted(bounds.items())))
+    print("wrote " + ", ".join(str(f) for f in outcome.files))
     return EXIT_OK
 
 
@@ -427,6 +503,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_replay(args)
         if args.command == "simulate":
             return _cmd_simulate(args)
+        if args.command == "experiment":
+            return _cmd_experiment(args)
+        if args.command == "identify":
+            return _cmd_identify(args)
         if args.command == "export-c":
             return _cmd_export_c(args)
         if args.command == "examples":

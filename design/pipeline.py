@@ -8,6 +8,8 @@ together as ``loadwatch run`` does, with progress on stderr.  The command line
 
 from __future__ import annotations
 
+import io
+import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -17,7 +19,15 @@ from typing import Any
 from tqdm import tqdm
 
 from design.errors import UsageError
-from design.records import check_gains_pair, read_record
+from design.identification import (
+    ExperimentPlan,
+    FrictionFit,
+    experiment_text,
+    fragment_text,
+    identify_logs,
+)
+from design.records import atomic_write_bytes, atomic_write_json, check_gains_pair, read_record
+from design.report.figures import friction_fit_figure
 from design.report.render import write_report
 from design.spec import DesignSpec
 from design.synthesis.cells import SynthesisResult
@@ -30,17 +40,20 @@ from design.validation.validate import ValidationOutcome, validate
 from observers import load_gains
 
 __all__ = [
+    "IdentifyOutcome",
     "RunOutcome",
     "SynthesisOutcome",
     "ValidationOutcome",
     "ReplayOutcome",
     "campaign_stage",
     "find_gains",
+    "identify_friction",
     "replay_stage",
     "run_all",
     "simulate_to_log",
     "synthesize_design",
     "validate",
+    "write_experiment",
 ]
 
 
@@ -162,6 +175,67 @@ def replay_stage(
     _, files = write_report(Path(out_dir))
     outcome.files.extend(files)
     return outcome
+
+
+def write_experiment(spec: DesignSpec, spec_source: str | None, out: Path, **options: Any
+                     ) -> ExperimentPlan:
+    """Write the friction identification experiment for ``spec`` to ``out`` (a spec file).
+
+    ``options`` are :func:`design.identification.experiment_plan`'s; the file
+    is checked as a spec before it is written, and written atomically.
+    """
+    out = Path(out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise UsageError(f"--out: {str(out)!r}: expected a file ending in .yaml or .yml")
+    if not out.resolve().parent.is_dir():
+        raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
+    text, plan = experiment_text(spec, spec_source, out, **options)
+    atomic_write_bytes(out, text.encode("utf-8"))
+    return plan
+
+
+@dataclass
+class IdentifyOutcome:
+    """What :func:`identify_friction` wrote."""
+
+    fit: FrictionFit
+    files: list[Path]
+
+
+def identify_friction(spec: DesignSpec, spec_source: str | None, logs: list[Path], out: Path, *,
+                      rename: dict[str, str] | None = None, scale: dict[str, float] | None = None,
+                      torque: str | None = None) -> IdentifyOutcome:
+    """Fit the friction law to the logs' constant-speed segments; write the identified spec.
+
+    Writes ``out`` (a spec that extends ``spec`` with the fitted friction and
+    the model-error bounds of its intervals), ``<out stem>.identification.json``
+    (estimates, standard errors, correlations, every segment) and
+    ``<out stem>.residuals.png``.  Nothing is written unless all three can be.
+    """
+    out = Path(out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise UsageError(f"--out: {str(out)!r}: expected a file ending in .yaml or .yml")
+    folder = out.resolve().parent
+    if not folder.is_dir():
+        raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
+    fit = identify_logs(spec, logs, rename=rename, scale=scale, torque=torque)
+    if spec_source is None:
+        extends = spec.name
+    else:
+        try:
+            extends = os.path.relpath(Path(spec_source).resolve(), folder)
+        except ValueError:  # another drive
+            extends = str(Path(spec_source).resolve())
+    text = fragment_text(fit, spec, extends, out)
+    record = fit.as_dict()
+    figure = io.BytesIO()
+    friction_fit_figure(record["joints"], figure, f"{spec.name}: static friction identified "
+                        f"from {len(fit.segments)} constant-speed segments")
+    files = [out, folder / f"{out.stem}.identification.json", folder / f"{out.stem}.residuals.png"]
+    atomic_write_json(files[1], record, digits=None)
+    atomic_write_bytes(files[2], figure.getvalue())
+    atomic_write_bytes(out, text.encode("utf-8"))
+    return IdentifyOutcome(fit, files)
 
 
 @dataclass

@@ -15,9 +15,10 @@ every sample still are.
 
 Every sample is hostile until checked (:class:`SampleReader`): a
 :class:`ControllerSample` keeps all its fields in one block, read in one
-call; if the whole block is finite and within :data:`SAMPLE_LIMIT` only the
-inertia matrix is left to check (:func:`inertia_fault`), else the fields a
-monitor reads are judged one by one (:class:`SampleFault`).
+call; if the whole block's norm is finite and within half
+:data:`SAMPLE_LIMIT` (one ``math.hypot`` call) only the inertia matrix is left
+to check (:func:`inertia_fault`), else the fields a monitor reads are judged
+one by one (:class:`SampleFault`).
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ FloatArray = NDArray[np.float64]
 BoolArray = NDArray[np.bool_]
 
 _INF = math.inf
+_hypot = math.hypot
 
 __all__ = [
     "INERTIA_FLOOR",
@@ -121,10 +123,17 @@ class PerSampleArray:
     them -- a new array each sample, which keeps its values when the next one
     comes -- but nothing is built for an output nobody reads this sample.
     Assigning the attribute stores the given array as it is.
+
+    With ``by_value``, for outputs of few distinct values (flags: ``2^n``),
+    the array is copied from one kept per distinct value: copying a small
+    array costs about half of building one from a list.
     """
 
-    def __init__(self, dtype: type) -> None:
+    def __init__(self, dtype: type, *, by_value: bool = False) -> None:
         self.dtype = dtype
+        # Prototype arrays by their values (shared by every instance: only
+        # their copies are handed out).
+        self._prototypes: dict[tuple[Any, ...], Any] | None = {} if by_value else None
 
     def __set_name__(self, owner: type, name: str) -> None:
         self.name = name
@@ -137,7 +146,15 @@ class PerSampleArray:
         state = obj.__dict__
         arr = state[self.array]
         if arr is None:
-            arr = state[self.array] = np.array(state[self.values], dtype=self.dtype)
+            values = state[self.values]
+            if self._prototypes is None:
+                arr = np.array(values, dtype=self.dtype)
+            else:
+                proto = self._prototypes.get(key := tuple(values))
+                if proto is None:
+                    proto = self._prototypes[key] = np.array(values, dtype=self.dtype)
+                arr = proto.copy()
+            state[self.array] = arr
         return arr
 
     def __set__(self, obj: object, value: object) -> None:
@@ -173,6 +190,8 @@ PIVOT_RATIO = 1e-9
 # joint's far above it, and it bounds H^-1 so that H^-1 F_L tau of accepted
 # values stays finite.
 INERTIA_FLOOR = 1e-6
+# A sample whose norm is at most this is finite and within SAMPLE_LIMIT (SampleReader).
+_HALF_LIMIT = 0.5 * SAMPLE_LIMIT
 
 # The controller sample's fields, and those each part of a monitor reads.
 SAMPLE_FIELDS = ("q", "qdot", "qdd_d", "tau_pid", "u", "inertia", "coriolis", "gravity",
@@ -350,8 +369,17 @@ class SampleReader:
             size = self.n * self.n if f == "inertia" else self.n
             offsets[f] = slice(start, start + size)
             start += size
-        self._slices = [offsets[f] for f in self.names]
-        self._row = self.n
+        # The pieces of the block read, in one C call: each vector, and the
+        # inertia matrix row by row (read_checked nests its rows).
+        pieces = []
+        for f in self.names:
+            sl = offsets[f]
+            if f == "inertia":
+                pieces += [slice(i, i + self.n) for i in range(sl.start, sl.stop, self.n)]
+            else:
+                pieces.append(sl)
+        get_pieces = operator.itemgetter(*pieces)
+        self._pieces = get_pieces if len(pieces) > 1 else (lambda flat: (get_pieces(flat),))
         vectors = [i for i, f in enumerate(self.names) if f != "inertia"]
         pick = operator.itemgetter(*vectors) if vectors else None
         self._vectors = ((lambda v: ()) if pick is None else
@@ -366,23 +394,26 @@ class SampleReader:
     def read_checked(self, sample: object) -> tuple[list[list[Any]], int]:
         """:meth:`read` and :meth:`fault` at once.
 
-        A :class:`ControllerSample` is read in one call (its block); if every
-        value of the whole sample is finite and in range -- nearly always --
-        only the inertia matrix is left to check, else the fields read are
-        judged one by one, so that a bad value in a field no part reads does
-        not count.
+        A :class:`ControllerSample` is read in one call (its block); if the
+        norm of the whole sample is finite and at most half
+        :data:`SAMPLE_LIMIT` -- nearly always -- only the inertia matrix is
+        left to check, else the fields read are judged one by one
+        (:meth:`fault`), so that a bad value in a field no part reads does not
+        count.
         """
         if type(sample) is not ControllerSample or sample.n != self.n:
             values = self.read(sample)
             return values, self.fault(values)
         flat = sample._block.tolist()
-        values = [flat[sl] for sl in self._slices]
+        values = list(self._pieces(flat))
         h = self._inertia
         if h >= 0:
-            row = self._row
-            block = values[h]
-            values[h] = [block[i : i + row] for i in range(0, len(block), row)]
-        if not values_fault(flat):  # the whole sample is finite and in range
+            values[h : h + self.n] = [values[h : h + self.n]]  # the inertia rows, nested
+        # The Euclidean norm bounds every magnitude (and is a NaN or an infinity
+        # with any value that is one): within half the limit -- a margin far
+        # beyond hypot's rounding -- the whole sample is finite and in range,
+        # decided in one C call.  Anything else is judged exactly, field by field.
+        if _hypot(*flat) <= _HALF_LIMIT:
             return values, (inertia_fault(values[h]) if h >= 0 else _NONE)
         return values, self.fault(values)
 
@@ -438,11 +469,11 @@ class LoadGain:
         already, so the gain is NaN as with ``numpy.sign``.
         """
         exp = math.exp
-        terms = self._terms
-        gain = [0.0] * len(terms)
-        for j, (c, s, k) in enumerate(terms):
-            v = qdot[j]
-            gain[j] = (c + s * exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0))
+        gain = []
+        # A loop, not a comprehension: on Python 3.11 a comprehension is a
+        # function call, which costs more than two joints' arithmetic.
+        for (c, s, k), v in zip(self._terms, qdot, strict=True):
+            gain.append((c + s * exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0)))
         return gain
 
     def value(self, j: int, v: float) -> float:
@@ -490,7 +521,15 @@ class LowVelocityBand:
         Per-joint speeds, ``exit > enter >= 0``.
     dwell_samples:
         Consecutive samples above ``exit`` needed to leave the band (>= 1).
+
+    Attributes
+    ----------
+    observable:
+        Per joint, outside the band: a new array every sample (built when
+        first read), the one of the last sample while no new one comes.
     """
+
+    observable = PerSampleArray(bool, by_value=True)
 
     def __init__(self, enter_rad_s: object, exit_rad_s: object, dwell_samples: int) -> None:
         n = np.asarray(enter_rad_s, dtype=float).size
@@ -501,10 +540,10 @@ class LowVelocityBand:
         if int(dwell_samples) < 1:
             raise ValueError(f"dwell_samples: expected >= 1, got {dwell_samples!r}")
         self.dwell = int(dwell_samples)
-        self.observable = np.zeros(n, dtype=bool)
+        # The state is the list; the array (PerSampleArray) is built from it.
+        self._observable_values, self._observable_array = [False] * n, None
         self._speeds = list(zip(self.enter.tolist(), self.exit.tolist(), strict=True))
         self._run = [0] * n  # consecutive samples above exit, per joint
-        self._arrays: dict[tuple[bool, ...], BoolArray] = {}  # observable, by value
 
     @classmethod
     def from_seconds(
@@ -516,7 +555,8 @@ class LowVelocityBand:
 
     def reset(self) -> None:
         """Back to the initial state: every joint unobservable."""
-        self.observable[:] = False
+        self.observable[:] = False  # the current array too, as its holders saw before
+        self._observable_values = [False] * len(self._run)
         self._run = [0] * len(self._run)
 
     def update(self, qdot: FloatArray) -> BoolArray:
@@ -527,26 +567,24 @@ class LowVelocityBand:
     def advance(self, qdot: list[float]) -> list[bool]:
         """:meth:`update` on Python floats; returns ``observable`` as a list too.
 
-        ``observable`` becomes a new array (as ``update`` always made one); the
-        previous one is left as it was.
+        ``observable`` becomes a new array (as ``update`` always made one),
+        built when first read; the previous one is left as it was.
         """
-        observable = self.observable.tolist()
+        observable = self._observable_values[:]  # a new list: callers keep the last one
         run = self._run
         dwell = self.dwell
+        inf = _INF
         for j, (enter, exit_) in enumerate(self._speeds):
             # A comparison with NaN is false and ``< inf`` excludes infinities:
             # a non-finite speed is never above exit, nor outside the band.
             speed = abs(qdot[j])
-            r = run[j] = run[j] + 1 if exit_ < speed < _INF else 0
-            if observable[j]:
-                observable[j] = enter <= speed < _INF  # into the band at once below enter
+            if exit_ < speed < inf:
+                run[j] += 1
+                # out of it after dwell samples above exit (speed >= enter: stays out)
+                observable[j] = observable[j] or run[j] >= dwell
             else:
-                observable[j] = r >= dwell  # out of it after dwell samples above exit
-        # A new array, copied from one kept per distinct value: flags and
-        # statuses take few values (2^n, 3^n), and copying a small array costs
-        # about half of building one from a list.
-        arr = self._arrays.get(key := tuple(observable))
-        if arr is None:
-            arr = self._arrays[key] = np.array(observable, dtype=bool)
-        self.observable = arr.copy()
+                run[j] = 0
+                if observable[j]:
+                    observable[j] = enter <= speed < inf  # into the band at once below enter
+        self._observable_values, self._observable_array = observable, None
         return observable

@@ -321,8 +321,10 @@ class OverloadDetector:
         self, estimate: list[float], limits: list[float], observable: list[bool]
     ) -> BoolArray:
         """:meth:`update` on Python values, joint by joint."""
-        if not math.isfinite(sum(estimate) + sum(limits)) and not all(
-                map(math.isfinite, [*estimate, *limits])):
+        total = sum(estimate) + sum(limits)
+        # ``total - total`` is 0 for a finite sum only; a finite sum needs no
+        # per-value look (an infinity or a NaN makes the sum non-finite).
+        if total - total != 0.0 and not all(map(_isfinite, [*estimate, *limits])):
             return self.hold(_NON_FINITE)
         self.sample_fault = _FAULT_NONE
         alarm = self.alarm.tolist()
@@ -338,11 +340,16 @@ class OverloadDetector:
                 if alarm[i]:
                     if magnitude < release * limit:
                         alarm[i] = False  # hysteresis: cleared below release_ratio * limit
+                        status[i] = _S_NORMAL
+                    else:
+                        status[i] = _S_OVERLOAD
                 elif r >= persistence:
                     alarm[i] = True
                     rising = rising or [False] * self.n
                     rising[i] = True
-                status[i] = _S_OVERLOAD if alarm[i] else _S_NORMAL
+                    status[i] = _S_OVERLOAD
+                else:
+                    status[i] = _S_NORMAL
             elif not alarm[i] and run[i] >= persistence:
                 # In the band the run is held, and can still raise the alarm
                 # (the decision is held: it is never cleared there).
@@ -354,17 +361,20 @@ class OverloadDetector:
         arr = self._alarm_arrays.get(key := tuple(alarm))
         if arr is None:
             arr = self._alarm_arrays[key] = np.array(alarm, dtype=bool)
-        self.alarm = arr.copy()
+        self.alarm = arr = arr.copy()
         self._status_values, self._status_array = status, None  # the status array (PerSampleArray)
-        if rising is not None or True in alarm:
+        if rising is not None or True in key:
             self._classify(rising, alarm, estimate, limits)
         else:
-            # No incident going on.
-            self.incident = _I_NONE
-            self._incident_joints = [False] * self.n
-            self._incident_external = False
+            # No incident going on.  With none already (the incident's joints
+            # and external flag were cleared when it ended, or by reset()),
+            # only its age moves.
+            if self.incident != _I_NONE:
+                self.incident = _I_NONE
+                self._incident_joints = [False] * self.n
+                self._incident_external = False
             self._incident_age += 1
-        return self.alarm
+        return arr
 
     def _classify(self, rising: list[bool] | None, alarm: list[bool], estimate: list[float],
                   limits: list[float]) -> None:
@@ -394,4 +404,5 @@ class OverloadDetector:
 # per-sample code, and IntEnum members compare and convert as their ints.
 _S_NORMAL, _S_OVERLOAD, _S_UNOBSERVABLE, _S_INVALID = (int(s) for s in JointStatus)
 _FAULT_NONE, _NON_FINITE = SampleFault.NONE, int(SampleFault.NON_FINITE)
+_isfinite = math.isfinite
 _I_NONE, _I_OVERLOAD, _I_COLLISION = Incident.NONE, Incident.OVERLOAD, Incident.COLLISION

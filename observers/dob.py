@@ -27,11 +27,10 @@ non-finite number ever enters the estimate.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 
 from observers.core import (
+    BoolArray,
     ControllerSample,
     FloatArray,
     LoadGain,
@@ -100,11 +99,15 @@ class DisturbanceObserver:
         self._initial = np.broadcast_to(np.asarray(initial_Nm, dtype=float), (n,)).copy()
         self.estimate = self._initial.copy()
         self.gain = np.zeros(n)
-        self.observable = band.observable
         self.valid = True  # the last sample was used
         self.sample_fault = SampleFault.NONE  # why it was not
         self.rejected_samples = 0  # since construction or reset()
         self._reader = SampleReader(self.FIELDS, n)
+
+    @property
+    def observable(self) -> BoolArray:
+        """Per joint, outside the low-velocity band: the band's array (a new one every sample)."""
+        return self.band.observable
 
     def reset(self) -> None:
         """Back to the initial estimate, every joint unobservable; the counters restart."""
@@ -116,7 +119,6 @@ class DisturbanceObserver:
     def _restart(self) -> None:
         self.estimate[:] = self._initial
         self.band.reset()
-        self.observable = self.band.observable
 
     def step(self, sample: ControllerSample) -> FloatArray:
         """Advance one sample; returns the load estimate (held in the band).
@@ -163,26 +165,26 @@ class DisturbanceObserver:
         self.valid = True
         self.sample_fault = _FAULT_NONE
         observable = self.band.advance(qdot)
-        self.observable = self.band.observable
         gain = self.load_gain.values(qdot)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
-        estimate = self.estimate.tolist()
+        estimate_out = self.estimate
+        estimate = estimate_out.tolist()
         if True in observable:
             torque = matvec(H, tau_pid)  # H(q) tau_PID of eq 12
             updated = []
-            for i, alpha in enumerate(self._alpha):
-                g = gain[i]
-                if observable[i] and g != 0.0:
+            for i, (alpha, g, obs, t) in enumerate(zip(self._alpha, gain, observable, torque,
+                                                             strict=True)):
+                if obs and g != 0.0:
                     # tauhat += alpha (F_L^-1 H tau_PID - tauhat) (eq 14, discretised);
                     # held in the band.
                     e = estimate[i]
-                    estimate[i] = e + alpha * (torque[i] / g - e)
+                    estimate[i] = e + alpha * (t / g - e)
                     updated.append(i)
-            if not math.isfinite(sum(estimate)):
+            total = sum(estimate)
+            if total - total != 0.0:  # not finite: the arithmetic overflowed
                 self._restart()
                 self.reject(_NUMERIC)
                 return None
-            estimate_out = self.estimate
             for i in updated:
                 estimate_out[i] = estimate[i]
         return estimate, gain, observable

@@ -49,6 +49,7 @@ import math
 import numpy as np
 
 from observers.core import (
+    BoolArray,
     ControllerSample,
     FloatArray,
     LoadGain,
@@ -131,7 +132,6 @@ class MomentumObserver:
         self.residual = np.zeros(n)
         self.estimate = np.zeros(n)
         self.gain = np.zeros(n)
-        self.observable = band.observable
         self.valid = True  # the last sample was used
         self.sample_fault = SampleFault.NONE  # why it was not
         self.rejected_samples = 0  # since construction or reset()
@@ -140,6 +140,11 @@ class MomentumObserver:
         self._known: list[float] = [0.0] * n
         self._started = False
         self._elapsed = 1  # samples since the last one used
+
+    @property
+    def observable(self) -> BoolArray:
+        """Per joint, outside the low-velocity band: the band's array (a new one every sample)."""
+        return self.band.observable
 
     def reset(self) -> None:
         """Back to the start: zero residual and estimates, every joint unobservable."""
@@ -152,7 +157,6 @@ class MomentumObserver:
         self.residual[:] = 0.0
         self.estimate[:] = 0.0
         self.band.reset()
-        self.observable = self.band.observable
         self._started = False
         self._elapsed = 1
 
@@ -216,7 +220,6 @@ class MomentumObserver:
         self._started = True
         self._elapsed = 1
         observable = self.band.advance(qdot)
-        self.observable = self.band.observable
         gain = self.load_gain.values(qdot)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
         estimate = self.estimate.tolist()

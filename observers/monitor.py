@@ -112,8 +112,14 @@ class LoadMonitor:
             names = self._reader.names
             self._est_args = _getter([names.index(f) for f in est_fields])
             self._thr_args = _getter([names.index(f) for f in thr_fields])
+            # Bound once: a step calls them on every sample.  (The parts are
+            # exact package types, whose methods are not replaced.)
+            self._est_update = self._estimator.update  # type: ignore[attr-defined]
+            self._thr_update = self._threshold.update
+            self._det_advance = self._detector.advance
         else:
             self._reader = SampleReader(SAMPLE_FIELDS, self._estimator.n)
+        self._read_checked = self._reader.read_checked
 
     @property
     def fields(self) -> tuple[str, ...]:
@@ -166,24 +172,25 @@ class LoadMonitor:
         ValueError
             If a field of ``sample`` has the wrong shape (a wiring error).
         """
-        values, fault = self._reader.read_checked(sample)
+        values, fault = self._read_checked(sample)
         if fault:
             return self._reject(fault)
         if self._lists:
-            result = self._estimator.update(*self._est_args(values))  # type: ignore[attr-defined]
+            result = self._est_update(*self._est_args(values))
             if result is None:  # the estimator's arithmetic overflowed; it restarted
                 return self._reject(self._estimator.sample_fault, counted=True)  # type: ignore[attr-defined]
             estimate, gain, observable = result
-            self.limits, limits = self._threshold.update(  # type: ignore[union-attr]
-                *self._thr_args(values), gain, observable)
-            alarm = self._detector.advance(estimate, limits, observable)
+            self.limits, limits = self._thr_update(*self._thr_args(values), gain, observable)
+            alarm = self._det_advance(estimate, limits, observable)
+            fault = self._detector.sample_fault
         else:
             est = self._estimator.step(sample)
             observable = self._estimator.observable
             self.limits = self._threshold.limits(sample, self._estimator.gain, observable)
             alarm = self._detector.update(est, self.limits, observable)
-        self.sample_fault = self._detector.sample_fault
-        if self.sample_fault:
+            fault = self._detector.sample_fault
+        self.sample_fault = fault
+        if fault:
             self.rejected_samples += 1
         return alarm
 

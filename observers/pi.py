@@ -37,6 +37,7 @@ pays), so it is the same call on the same numbers as before.
 from __future__ import annotations
 
 import math
+import struct
 from bisect import bisect_right
 from pathlib import Path
 from typing import Any
@@ -214,7 +215,6 @@ class PIObserver:
         self.estimate = np.zeros(n)
         self.disturbance = np.zeros(n)  # band joints' friction torque, Nm
         self.gain = np.zeros(n)
-        self.observable: BoolArray = self.band.observable
         self.in_range = True
         self.has_gain = True
         self.gain_certified = True
@@ -227,6 +227,7 @@ class PIObserver:
         self._floor = self.schedule_floor.tolist()
         # The step's buffers: [dq; v_hat; xi_tau; u; y - C xi] and xi+.
         self._z = np.zeros(6 * n)
+        self._pack_z = struct.Struct(f"={6 * n}d").pack_into  # native float64, as _z
         self._out = np.zeros(3 * n)
         self._was_observable = [False] * n
         self._started = False
@@ -271,6 +272,11 @@ class PIObserver:
         self._dq = [0.0] * self.n
         self.v_hat[:] = qdot
 
+    @property
+    def observable(self) -> BoolArray:
+        """Per joint, outside the low-velocity band: the band's array (a new one every sample)."""
+        return self.band.observable
+
     def reset(self) -> None:
         """Forget the state; the next sample re-initialises the motion states.
 
@@ -292,7 +298,6 @@ class PIObserver:
         self.disturbance[:] = 0.0
         self._was_observable = [False] * self.n
         self.band.reset()
-        self.observable = self.band.observable
         self._config_idx = [-1] * (self.n - 1)
         self._speed_idx = [-1] * self.n
         self._started = False
@@ -381,7 +386,6 @@ class PIObserver:
         self.sample_fault = _FAULT_NONE
         n = self.n
         observable = self.band.advance(qdot)
-        self.observable = self.band.observable
         gain = self.load_gain.values(qdot)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
         estimate = self.estimate.tolist()
@@ -391,7 +395,7 @@ class PIObserver:
         # Per joint: the scheduled gain F~ (1 for band joints) and F~ tau~.
         f = [1.0] * n
         rhs = [0.0] * n
-        any_observable = False
+        any_observable = True in observable
         for j, floor in enumerate(self._floor):
             if observable[j] or was_observable[j]:
                 # F_L at max(|q'|, 5 qs): the scheduled gain of the torque
@@ -403,7 +407,6 @@ class PIObserver:
                 else:
                     scheduled = gain[j]
             if observable[j]:
-                any_observable = True
                 disturbance[j] = 0.0  # a joint leaving the band drops its disturbance
                 f[j] = scheduled
                 rhs[j] = scheduled * estimate[j]
@@ -462,7 +465,9 @@ class PIObserver:
             dq[j] = e
             neg_dq[j] = -e  # q - q_hat
             innovation[j] = qdot[j] - v
-        self._z[:] = [*dq, *v_hat, *xi, *u, *neg_dq, *innovation]
+        # Packed straight into the buffer's memory (struct): half the cost of
+        # converting a list, the same doubles.
+        self._pack_z(self._z, 0, *dq, *v_hat, *xi, *u, *neg_dq, *innovation)
         cell.G.dot(self._z, out=self._out)  # xi+ = [A_d, B_d, L_d] [xi; u; y - C xi]
         out = self._out.tolist()
         # tau~ = diag(F~)^-1 H xi_tau: the loads of observable joints, the

@@ -44,7 +44,7 @@ def build_scenario(spec: DesignSpec, scenario: ScenarioSpec) -> Scenario:
         duration_s=sim.duration_s,
         sample_time_s=spec.controller.sample_time_s,
         trajectory=build_trajectory(spec),
-        nominal_load_Nm=np.array(sim.loads.nominal_Nm),
+        nominal_load_Nm=np.array(sim.loads.nominal_Nm) * scenario.load_scale,
         load_noise_std_Nm=np.array(sim.loads.noise_std_Nm),
         position_noise_std_rad=sim.measurement_noise.position_std_rad,
         velocity_noise_std_rad_s=sim.measurement_noise.velocity_std_rad_s,

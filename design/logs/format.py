@@ -14,6 +14,8 @@ column              unit      meaning
 ``tau{j}_Nm``       N m       commanded joint torque
 ``tau_motor{j}_Nm`` N m       measured motor torque (optional)
 ``temp{j}_C``       deg C     joint temperature (optional)
+``load{j}_Nm``      N m       known joint load: the payload's share an experiment
+                              prescribes (optional; ``loadwatch identify`` needs it)
 ==================  ========  =====================================================
 
 ``t_s``, ``q`` and ``qd`` are required; the monitors need ``qdd_d`` and
@@ -62,6 +64,7 @@ QUANTITIES: dict[str, tuple[str, str]] = {
     "tau": ("Nm", "commanded joint torque"),
     "tau_motor": ("Nm", "measured motor torque"),
     "temp": ("C", "joint temperature"),
+    "load": ("Nm", "known joint load (the payload an experiment prescribes)"),
 }
 #: Ground truth of a simulated run.
 TRUTH_QUANTITIES: dict[str, tuple[str, str]] = {
@@ -112,6 +115,8 @@ def log_from_run(result: SimResult, metadata: dict[str, Any] | None = None
         "qdd_d": np.asarray(sig["qdd_d"], dtype=float),
         "tau_pid": result.tau_pid,
         "tau": result.tau,
+        # What the operator knows: the scenario's payload, not its noise or a fault.
+        "load": np.broadcast_to(np.asarray(result.scenario.nominal_load_Nm, dtype=float), (t.size, n)),
         "truth_q": result.q,
         "truth_qd": result.qd,
         "truth_load": np.asarray(sig["tau_L"], dtype=float),

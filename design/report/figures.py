@@ -18,7 +18,8 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-__all__ = ["OBSERVER_STYLE", "loads_figure", "observer_style", "tracking_figure", "trajectory_figure"]
+__all__ = ["OBSERVER_STYLE", "friction_fit_figure", "loads_figure", "observer_style", "tracking_figure",
+           "trajectory_figure"]
 
 #: Colour and legend label of each observer, in every figure.
 # (Orange shades the low-velocity band, red marks faults.)
@@ -180,3 +181,57 @@ def replay_figure(rows: Mapping[str, Any], path: Path, title: str) -> None:
     fig.suptitle(title, fontsize=10)
     _below_title(fig)
     _save(fig, path)
+
+
+def friction_fit_figure(joints: Sequence[Mapping[str, Any]], target: Path | Any, title: str) -> None:
+    """An identified friction law per joint: the Stribeck curves per payload, and the residuals.
+
+    ``joints``: the ``joints`` of an identification record (``points_data``
+    with ``velocity_rad_s``, ``load_Nm``, ``torque_Nm``, ``fitted_Nm``,
+    ``residual_Nm``; ``estimate`` with the parameters of eqs 6-8;
+    ``residual_std_Nm``).  Left: the segment torques and the fitted law
+    ``tau_F(v, tau_L)`` per payload on a log-speed axis, both directions
+    folded (``|tau_F|`` against ``|v|``).  Right: residuals against speed with
+    the band of two residual standard deviations, so a shape the law cannot
+    follow shows as a pattern, not noise.
+    """
+    n = len(joints)
+    fig, axes = plt.subplots(n, 2, figsize=(10, 2.8 * n), squeeze=False)
+    for j, jf in enumerate(joints):
+        d = {k: np.asarray(v, dtype=float) for k, v in jf["points_data"].items()}
+        p = jf["estimate"]
+        v, load = d["velocity_rad_s"], d["load_Nm"]
+        loads = np.unique(np.round(load, 9))
+        colors = plt.cm.viridis(np.linspace(0.1, 0.85, max(len(loads), 1)))
+        speed = np.abs(v)
+        grid = np.geomspace(speed.min() / 1.5, speed.max() * 1.5, 200)
+        ax, rx = axes[j, 0], axes[j, 1]
+        for L, c in zip(loads, colors, strict=True):
+            on = np.isclose(load, L)
+            stribeck = np.exp(-grid / p["qs_rad_s"])
+            law = (p["Fc_Nm"] + p["F_CL"] * L + (p["Fs_Nm"] - p["Fc_Nm"] + p["F_SCL"] * L) * stribeck
+                   + p["Fv_Nms_rad"] * grid)
+            ax.plot(grid, law, color=c, lw=1.0, label=f"load {L:.3g} Nm")
+            for sign, marker in ((1, "o"), (-1, "s")):
+                sel = on & (np.sign(v) == sign)
+                style = dict(marker=marker, ms=4, ls="none", color=c, mfc="none" if sign < 0 else c)
+                ax.plot(speed[sel], sign * d["torque_Nm"][sel], **style)
+                rx.plot(speed[sel], d["residual_Nm"][sel], **style)
+        ax.axvline(p["qs_rad_s"], color="tab:gray", ls=":", lw=0.8)
+        rx.axhline(0.0, color="k", lw=0.6)
+        band = 2 * jf["residual_std_Nm"]
+        rx.axhspan(-band, band, color="tab:gray", alpha=0.15, lw=0)
+        for a in (ax, rx):
+            a.set_xscale("log")
+            a.grid(alpha=0.3, which="both")
+        ax.set_ylabel(f"joint {jf['joint']}: |tau_F| (Nm)")
+        rx.set_ylabel("residual (Nm)")
+        ax.legend(loc="upper left", fontsize=7)
+    axes[0, 0].set_title("fitted law (lines), segments (filled: v > 0, open: v < 0), qs dotted",
+                         fontsize=8)
+    axes[0, 1].set_title("residuals (Nm); shaded: two residual standard deviations", fontsize=8)
+    for a in axes[-1]:
+        a.set_xlabel("|v| (rad/s)")
+    fig.suptitle(title, fontsize=10)
+    _below_title(fig)
+    _save(fig, target)

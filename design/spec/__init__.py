@@ -65,7 +65,7 @@ from design.spec.document import (
     trajectory_extent,
     uncertified_trajectory,
 )
-from design.spec.loading import example_names, example_text, load_spec
+from design.spec.loading import example_names, example_text, load_spec, load_spec_text
 from design.spec.schema import spec_json_schema
 
 __all__ = [
@@ -119,6 +119,7 @@ __all__ = [
     "example_names",
     "example_text",
     "load_spec",
+    "load_spec_text",
     "spec_from_mapping",
     "spec_warnings",
     "trajectory_extent",

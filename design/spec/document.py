@@ -507,6 +507,8 @@ class ScenarioSpec(Section):
                doc="names the scenario's figures and records")
     description: Text(allow_empty=True) = ""
     faults: tuple[Fault, ...]
+    load_scale: Number(ge=0, le=100, doc="multiplies every joint's nominal load in this scenario: "
+                       "the payload a run carries (identification experiments run several)") = 1.0
 
 
 class SimulationSpec(Section):

@@ -278,3 +278,19 @@ def load_spec(path: str | Path | None = None, *, example: str | None = None) -> 
         identity = str(p.resolve())
     data = _resolve_extends(parse_yaml(text_, source), source, here, ((identity, source),))
     return spec_from_mapping(data, source, spec_dir=here)
+
+
+def load_spec_text(text: str, source: str, here: str | Path) -> DesignSpec:
+    """A spec from YAML ``text`` that would live in folder ``here`` (its ``extends`` resolve there).
+
+    ``source`` names the text in problems (the file it is about to become).
+
+    Raises
+    ------
+    SpecError
+        If the text is malformed or the spec is invalid.
+    """
+    here = Path(here)
+    data = _resolve_extends(parse_yaml(text, source), source, here,
+                            ((str((here / Path(source).name).resolve()), source),))
+    return spec_from_mapping(data, source, spec_dir=here)

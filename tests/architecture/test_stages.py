@@ -27,7 +27,7 @@ PROJECT = ("design", "observers", "sim")
 # Stages of ``design`` (top-level modules stand for themselves), bottom up.
 FOUNDATION = {"design", "design.errors", "design.records", "design.workers"}
 STAGES = ("foundation", "spec", "model", "codegen", "assembly", "synthesis", "report", "logs",
-          "validation", "pipeline", "cli")
+          "identification", "validation", "pipeline", "cli")
 # What each stage may import besides itself and the standard library.
 ALLOWED: dict[str, set[str]] = {
     "foundation": {"numpy", "distributed"},  # design.workers: the optional Dask client
@@ -39,9 +39,12 @@ ALLOWED: dict[str, set[str]] = {
                   "cvxpy", "clarabel", "threadpoolctl", "control"},
     "report": {"foundation", "numpy", "matplotlib", "jinja2", "markupsafe"},
     "logs": {"foundation", "sim", "numpy", "pyarrow", "rosbags"},
+    "identification": {"foundation", "spec", "model", "logs", "report", "numpy", "scipy", "casadi",
+                       "yaml"},
     "validation": {"foundation", "spec", "model", "assembly", "report", "logs", "observers", "sim",
                    "numpy", "threadpoolctl", "distributed", "tqdm"},
-    "pipeline": {"foundation", "spec", "synthesis", "validation", "report", "observers", "tqdm"},
+    "pipeline": {"foundation", "spec", "synthesis", "identification", "validation", "report",
+                 "observers", "tqdm"},
     "cli": {"foundation", "spec", "codegen", "report", "pipeline", "observers"},
 }
 
