@@ -27,6 +27,7 @@ import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import yaml
@@ -72,7 +73,7 @@ class ExperimentPlan:
     duration_s: float
     scenario_names: tuple[str, ...]
     excursion_rad: np.ndarray
-    mapping: dict
+    mapping: dict[str, Any]  # the experiment spec's YAML content
 
     def text(self, header: str = "") -> str:
         """The experiment as YAML (a spec that extends the robot's)."""

@@ -16,16 +16,14 @@ the measured torque (``tau_motor`` when the log has it, else the commanded
 
 The six parameters per joint are the nonlinear least-squares fit of those
 points, solved by IPOPT through CasADi from a start found by variable
-projection (for fixed ``qs`` the law is linear in the other five).  Their
-covariance is the Gauss-Newton one, ``s^2 (J^T J)^-1`` with ``s^2`` the
-residual variance; the 95 % intervals use Student's t with ``m - 6``
-degrees of freedom.  The points are weighted equally: a segment mean's
-error is mostly the load's noise through ``F_CL`` and the acceleration's
-residue, alike at every speed (measured on ``paper-2dof``'s experiment: the
-residual spread varies by less than 2x from 0.01 to 1.4 rad/s), while a
-per-segment error estimate from the samples (batch means) sees the
-acceleration's noise that cancels in the whole segment's mean and
-overstates it about 3x, unevenly.
+projection (for fixed ``qs`` the law is linear in the other five), weighted
+by a noise model fitted to the residuals (:func:`fit_joint`).  Their
+covariance is the Gauss-Newton one, ``s^2 (J^T W J)^-1`` with ``s^2`` the
+weighted residual variance; the 95 % intervals use Student's t with
+``m - 6`` degrees of freedom.  A per-segment error estimate from the samples
+themselves (batch means) would see the acceleration's noise, which cancels
+in the whole segment's mean: it overstates the error about 3x, unevenly, so
+the weights come from the scatter of the points instead.
 
 What the static law leaves out shows at the slowest speeds.  There the
 bristles relax in a few milliseconds (rate ``sigma0 |v| / g``), slower than
@@ -55,6 +53,7 @@ from scipy.signal import savgol_filter
 from design.errors import UsageError
 from design.logs import LogData, read_log
 from design.model.arm import ArmModel, true_parameters
+from design.records import SAFE_NAME_MAX
 from design.spec import DesignSpec, load_spec_text
 
 __all__ = ["FRICTION_PARAMETERS", "FrictionFit", "JointFit", "Segment", "find_segments",
@@ -119,9 +118,9 @@ class JointFit:
     at_bound: dict[str, bool]
     correlation: np.ndarray
     points: int
-    residual_std_Nm: float  # s: the residual standard deviation, m - 6 degrees of freedom
+    noise_exponent: float  # b of the noise model var ~ |v|^b (fit_joint)
     residual_rms_Nm: float
-    data: dict[str, np.ndarray]  # v, load, y, fitted, residual per point
+    data: dict[str, np.ndarray]  # v, load, y, fitted, residual, fitted noise std per point
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form (units in the parameter names)."""
@@ -131,7 +130,7 @@ class JointFit:
             "interval": {k: list(v) for k, v in self.interval.items()},
             "at_bound": self.at_bound,
             "correlation": {"parameters": list(FRICTION_PARAMETERS), "matrix": self.correlation.tolist()},
-            "residual_std_Nm": self.residual_std_Nm, "residual_rms_Nm": self.residual_rms_Nm,
+            "noise_exponent": self.noise_exponent, "residual_rms_Nm": self.residual_rms_Nm,
             "points_data": {k: v.tolist() for k, v in self.data.items()},
         }
 
@@ -281,16 +280,18 @@ def _law(theta: Any, v: Any, load: Any, exp: Any, fabs: Any, sign: Any) -> Any:
     return sign(v) * (Fc + F_CL * load + (Fs - Fc + F_SCL * load) * stribeck) + Fv * v
 
 
-def _linear_start(v: np.ndarray, load: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, float]:
-    """Variable projection: the best ``qs`` on a grid, the other five by linear least squares."""
+def _linear_start(v: np.ndarray, load: np.ndarray, y: np.ndarray, w: np.ndarray
+                  ) -> tuple[np.ndarray, float]:
+    """Variable projection: the best ``qs`` on a grid, the other five by weighted linear least squares."""
     s, a = np.sign(v), np.abs(v)
+    sw = np.sqrt(w)
     best: tuple[float, np.ndarray | None] = (math.inf, None)
     for qs in np.geomspace(max(a.min() / 10, 1e-6), max(a.max(), 2e-6), 200):
         e = np.exp(-a / qs)
         # Columns: Fc, Fs, Fv, F_CL, F_SCL.
         X = np.column_stack([s * (1 - e), s * e, v, s * load, s * load * e])
-        coef, *_ = np.linalg.lstsq(X, y, rcond=None)
-        cost = float(np.sum((y - X @ coef) ** 2))
+        coef, *_ = np.linalg.lstsq(X * sw[:, None], y * sw, rcond=None)
+        cost = float(np.sum(w * (y - X @ coef) ** 2))
         if cost < best[0]:
             best = (cost, np.array([coef[0], coef[1], coef[2], qs, coef[3], coef[4]]))
     assert best[1] is not None
@@ -315,52 +316,84 @@ def _diagnose(joint: int, v: np.ndarray, load: np.ndarray, prior_qs: float) -> s
     return None
 
 
+_LOWER = np.array([0.0, 0.0, 0.0, 1e-6, 0.0, 0.0])  # physical signs (eqs 4, 7); no upper bounds
+#: The noise model's exponent is kept within this: a wider spread of weights
+#: than |v|^4 over a sweep would let a handful of points decide the fit.
+NOISE_EXPONENT_LIMIT = 4.0
+
+
+def _least_squares(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, w: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
+    """Weighted least squares of eqs 6-8 (IPOPT): ``(estimate, Jacobian, fitted, status)``."""
+    m, p = v.size, len(FRICTION_PARAMETERS)
+    start, start_cost = _linear_start(v, load, y, w)
+    theta = ca.SX.sym("theta", p)
+    V, L, Y, W = (ca.DM(x) for x in (v, load, y, w))
+    f = _law(theta, V, L, ca.exp, ca.fabs, ca.sign)
+    # In units of the start's residual variance, the objective is about m / 2 at
+    # the optimum: well above the interior point's first barrier weight, which
+    # would otherwise pull a fit with small torques towards the middle of its bounds.
+    scale = max(start_cost / (m - p), 1e-24 * max(1.0, float(np.mean(w * y**2))))
+    objective = 0.5 * ca.sum1(W * (Y - f) ** 2) / scale
+    nlp = {"x": theta, "f": objective, "g": theta[1] - theta[0]}  # Fs >= Fc (eq 4)
+    solver = ca.nlpsol("friction_fit", "ipopt", nlp, {
+        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
+        "ipopt.tol": 1e-9, "ipopt.max_iter": 1000})
+    x0 = np.maximum(start, _LOWER + 1e-9)
+    x0[1] = max(x0[1], x0[0])
+    sol = solver(x0=x0, lbx=_LOWER, ubx=[ca.inf] * p, lbg=0.0, ubg=ca.inf)
+    status = solver.stats()["return_status"]
+    # "Search direction too small": IPOPT stands still at machine precision;
+    # whether that is the optimum is checked by the caller, as for any status.
+    if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small"):
+        raise UsageError(f"joint {joint}: the friction fit did not converge (IPOPT: {status})")
+    est = np.asarray(sol["x"]).ravel()
+    J, fitted = (np.asarray(x) for x in ca.Function("J", [theta], [ca.jacobian(f, theta), f])(est))
+    return est, J, fitted.ravel(), status
+
+
+def _noise_exponent(v: np.ndarray, resid: np.ndarray) -> float:
+    """``b`` of the noise model ``var(y) ~ |v|^b``: log squared residuals regressed on log speed."""
+    floor = 1e-12 * max(1e-300, float(np.max(np.abs(resid))))  # noise-free points: no trend
+    X = np.column_stack([np.ones(v.size), np.log(np.abs(v))])
+    coef, *_ = np.linalg.lstsq(X, np.log(resid**2 + floor**2), rcond=None)
+    return float(np.clip(coef[1], -NOISE_EXPONENT_LIMIT, NOISE_EXPONENT_LIMIT))
+
+
 def fit_joint(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, prior_qs: float) -> JointFit:
-    """Least squares of eqs 6-8 for one joint (IPOPT), with its Gauss-Newton covariance.
+    """Two-stage weighted least squares of eqs 6-8 for one joint, with its covariance.
 
     ``v`` (rad/s), ``load`` (Nm) and ``y`` (Nm): one point per segment;
     ``prior_qs`` (rad/s): the Stribeck velocity the spec believes, for the
     check that slow enough points exist.
 
+    The points' noise is not alike at every speed: slow segments scatter more
+    (on ``paper-2dof`` about twice as much at 0.01 as at 1.4 rad/s), and a
+    pooled variance then makes the Stribeck parameters' intervals too
+    narrow and Fv's too wide.  So the fit is the feasible weighted least
+    squares of Carroll and Ruppert (1988): an unweighted fit, the variance
+    modelled as ``|v|^b`` from its residuals (:func:`_noise_exponent`), and
+    the fit again with weights ``|v|^-b``; the covariance is
+    ``s^2 (J^T W J)^-1`` with ``s^2`` the weighted residual variance.
+
     Raises
     ------
     UsageError
-        If the points cannot identify the six parameters (named reason).
+        If the points cannot identify the six parameters (named reason), or
+        the fit does not reach the optimum.
     """
     reason = _diagnose(joint, v, load, prior_qs)
     if reason is not None:
         raise UsageError(f"joint {joint}: cannot identify its friction: {reason}")
     m, p = v.size, len(FRICTION_PARAMETERS)
-    start, start_cost = _linear_start(v, load, y)
-    theta = ca.SX.sym("theta", p)
-    V, L, Y = (ca.DM(x) for x in (v, load, y))
-    f = _law(theta, V, L, ca.exp, ca.fabs, ca.sign)
-    # In units of the start's residual variance, the objective is about m / 2 at
-    # the optimum: well above the interior point's first barrier weight, which
-    # would otherwise pull a fit with small torques towards the middle of its bounds.
-    scale = max(start_cost / (m - p), 1e-24 * max(1.0, float(np.mean(y**2))))
-    objective = 0.5 * ca.sum1((Y - f) ** 2) / scale
-    nlp = {"x": theta, "f": objective, "g": theta[1] - theta[0]}  # Fs >= Fc (eq 4)
-    solver = ca.nlpsol("friction_fit", "ipopt", nlp, {
-        "ipopt.print_level": 0, "print_time": False, "ipopt.sb": "yes",
-        "ipopt.tol": 1e-9, "ipopt.max_iter": 1000})
-    lbx = [0.0, 0.0, 0.0, 1e-6, 0.0, 0.0]  # physical signs (eqs 4, 7); no upper bounds to pull
-    ubx = [ca.inf] * p
-    x0 = np.maximum(start, np.array(lbx) + 1e-9)
-    x0[1] = max(x0[1], x0[0])
-    sol = solver(x0=x0, lbx=lbx, ubx=ubx, lbg=0.0, ubg=ca.inf)
-    status = solver.stats()["return_status"]
-    # "Search direction too small": IPOPT stands still at machine precision;
-    # whether that is the optimum is checked below, as for any status.
-    if status not in ("Solve_Succeeded", "Solved_To_Acceptable_Level", "Search_Direction_Becomes_Too_Small"):
-        raise UsageError(f"joint {joint}: the friction fit did not converge (IPOPT: {status})")
-    est = np.asarray(sol["x"]).ravel()
-    jac = ca.Function("J", [theta], [ca.jacobian(f, theta), f])
-    J, fitted = (np.asarray(x) for x in jac(est))
-    fitted = fitted.ravel()
+    _, _, fitted, _ = _least_squares(joint, v, load, y, np.ones(m))
+    exponent = _noise_exponent(v, y - fitted)
+    w = np.abs(v) ** -exponent
+    w /= w.mean()
+    est, J, fitted, status = _least_squares(joint, v, load, y, w)
     resid = y - fitted
-    s2 = float(np.sum(resid**2) / (m - p))
-    info = J.T @ J
+    s2 = float(np.sum(w * resid**2) / (m - p))
+    info = J.T @ (w[:, None] * J)
     try:
         cov = s2 * np.linalg.inv(info)
     except np.linalg.LinAlgError:
@@ -369,8 +402,8 @@ def fit_joint(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, prior_
     sd = np.sqrt(np.clip(np.diag(cov), 0, None))
     # Optimality, independently of the solver: a Gauss-Newton step from the
     # estimate moves no free parameter by more than 1e-3 of its standard error.
-    step = np.linalg.solve(info, J.T @ resid)
-    free = est - np.array(lbx) > 1e-3 * sd
+    step = np.linalg.solve(info, J.T @ (w * resid))
+    free = est - _LOWER > 1e-3 * sd
     if np.any(np.abs(step[free]) > 1e-3 * sd[free] + 1e-12):
         raise UsageError(f"joint {joint}: the friction fit stopped short of the optimum (IPOPT: "
                          f"{status}; a Gauss-Newton step would still move it by "
@@ -379,7 +412,7 @@ def fit_joint(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, prior_
     corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
     tq = float(stats.t.ppf(0.5 + CONFIDENCE / 2, m - p))
     names = list(FRICTION_PARAMETERS)
-    at_bound = {nm: bool(est[i] - lbx[i] <= max(1e-8, 1e-3 * sd[i])) for i, nm in enumerate(names)}
+    at_bound = {nm: bool(est[i] - _LOWER[i] <= max(1e-8, 1e-3 * sd[i])) for i, nm in enumerate(names)}
     return JointFit(
         joint=joint,
         estimate={nm: float(est[i]) for i, nm in enumerate(names)},
@@ -388,10 +421,10 @@ def fit_joint(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, prior_
         at_bound=at_bound,
         correlation=corr,
         points=m,
-        residual_std_Nm=math.sqrt(s2),
+        noise_exponent=exponent,
         residual_rms_Nm=float(np.sqrt(np.mean(resid**2))),
         data={"velocity_rad_s": v, "load_Nm": load, "torque_Nm": y, "fitted_Nm": fitted,
-              "residual_Nm": resid},
+              "residual_Nm": resid, "noise_std_Nm": np.sqrt(s2 / w)},
     )
 
 
@@ -471,7 +504,7 @@ def fragment_text(fit: FrictionFit, spec: DesignSpec, extends: str, out: str | P
                        **{k: float(f"{jf.estimate[k]:.6g}") for k in FRICTION_PARAMETERS}})
     mapping: dict[str, Any] = {
         "extends": extends,
-        "name": f"{spec.name}-identified"[:64],
+        "name": f"{spec.name}-identified"[:SAFE_NAME_MAX],
         "friction": {"joints": joints},
         "controller": {"mismatch": {"friction": 0.0, "load_friction": 0.0}},
         "lmi": {"model_error_bounds": dict(bounds)},

@@ -188,12 +188,12 @@ def friction_fit_figure(joints: Sequence[Mapping[str, Any]], target: Path | Any,
 
     ``joints``: the ``joints`` of an identification record (``points_data``
     with ``velocity_rad_s``, ``load_Nm``, ``torque_Nm``, ``fitted_Nm``,
-    ``residual_Nm``; ``estimate`` with the parameters of eqs 6-8;
-    ``residual_std_Nm``).  Left: the segment torques and the fitted law
-    ``tau_F(v, tau_L)`` per payload on a log-speed axis, both directions
-    folded (``|tau_F|`` against ``|v|``).  Right: residuals against speed with
-    the band of two residual standard deviations, so a shape the law cannot
-    follow shows as a pattern, not noise.
+    ``residual_Nm``, ``noise_std_Nm``; ``estimate`` with the parameters of
+    eqs 6-8).  Left: the segment torques and the fitted law ``tau_F(v, tau_L)``
+    per payload on a log-speed axis, both directions folded (``|tau_F|``
+    against ``|v|``).  Right: residuals against speed within two standard
+    deviations of the fitted noise model, so a shape the law cannot follow
+    shows as a pattern, not noise.
     """
     n = len(joints)
     fig, axes = plt.subplots(n, 2, figsize=(10, 2.8 * n), squeeze=False)
@@ -219,8 +219,9 @@ def friction_fit_figure(joints: Sequence[Mapping[str, Any]], target: Path | Any,
                 rx.plot(speed[sel], d["residual_Nm"][sel], **style)
         ax.axvline(p["qs_rad_s"], color="tab:gray", ls=":", lw=0.8)
         rx.axhline(0.0, color="k", lw=0.6)
-        band = 2 * jf["residual_std_Nm"]
-        rx.axhspan(-band, band, color="tab:gray", alpha=0.15, lw=0)
+        order = np.argsort(speed)
+        band = 2 * d["noise_std_Nm"][order]
+        rx.fill_between(speed[order], -band, band, color="tab:gray", alpha=0.15, lw=0)
         for a in (ax, rx):
             a.set_xscale("log")
             a.grid(alpha=0.3, which="both")
@@ -229,7 +230,8 @@ def friction_fit_figure(joints: Sequence[Mapping[str, Any]], target: Path | Any,
         ax.legend(loc="upper left", fontsize=7)
     axes[0, 0].set_title("fitted law (lines), segments (filled: v > 0, open: v < 0), qs dotted",
                          fontsize=8)
-    axes[0, 1].set_title("residuals (Nm); shaded: two residual standard deviations", fontsize=8)
+    axes[0, 1].set_title("residuals (Nm); shaded: two standard deviations of the fitted noise",
+                         fontsize=8)
     for a in axes[-1]:
         a.set_xlabel("|v| (rad/s)")
     fig.suptitle(title, fontsize=10)

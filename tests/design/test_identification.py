@@ -43,14 +43,18 @@ def design_points() -> tuple[np.ndarray, np.ndarray]:
 
 
 # ----------------------------------------------------------------------- the fit
-def test_the_fit_returns_the_law_and_intervals_that_cover_at_their_rate():
+@pytest.mark.parametrize("noise_exponent", [0.0, -0.6], ids=["alike", "slow-segments-noisier"])
+def test_the_fit_returns_the_law_and_intervals_that_cover_at_their_rate(noise_exponent):
     v, load = design_points()
     rng = np.random.default_rng(20261223)
-    sigma = 0.01  # Nm: the segment-mean noise measured on paper-2dof's experiment
+    # Nm: the segment-mean noise measured on paper-2dof's experiment, 0.0135 Nm
+    # at 0.01 rad/s and 0.0078 at 1.4 rad/s: variance ~ |v|^-0.22 there.
+    sigma = 0.01 * (np.abs(v) / 0.1) ** (noise_exponent / 2)
     replicates = 200
     z = np.empty((replicates, 6))
     reported = np.empty((replicates, 6))
     estimates = np.empty((replicates, 6))
+    exponents = np.empty(replicates)
     for r in range(replicates):
         y = law(TRUE, v, load) + sigma * rng.standard_normal(v.size)
         fit = fit_joint(1, v, load, y, 0.02)
@@ -63,7 +67,7 @@ def test_the_fit_returns_the_law_and_intervals_that_cover_at_their_rate():
         np.testing.assert_allclose(hi - est, tq * sd, rtol=1e-12)
         np.testing.assert_allclose(est - lo, tq * sd, rtol=1e-12)
         z[r] = (est - TRUE) / sd
-        reported[r], estimates[r] = sd, est
+        reported[r], estimates[r], exponents[r] = sd, est, fit.noise_exponent
     coverage = np.mean(np.abs(z) <= stats.t.ppf(0.975, v.size - 6), axis=0)
     # 200 Bernoulli(0.95) draws: 0.90 is 3.2 standard deviations below the rate.
     assert np.all(coverage >= 0.90), dict(zip(NAMES, coverage, strict=True))
@@ -71,6 +75,9 @@ def test_the_fit_returns_the_law_and_intervals_that_cover_at_their_rate():
     # A second route to the standard error: the spread of the estimates themselves.
     spread = estimates.std(axis=0, ddof=1)
     np.testing.assert_allclose(reported.mean(axis=0), spread, rtol=0.15)
+    # The noise model finds the slope the noise has, to within what the residuals'
+    # uneven leverage shrinks it (measured: -0.555 for -0.6 over these replicates).
+    assert abs(exponents.mean() - noise_exponent) < 0.1
     # Unbiased: the mean estimate within 3 of its standard errors of the truth.
     assert np.all(np.abs(estimates.mean(axis=0) - TRUE) <= 3 * spread / math.sqrt(replicates))
 
