@@ -811,6 +811,43 @@ def _identify_seed(seed: int, folder: str) -> dict[str, Any]:
     return out
 
 
+def _validation_outcomes(spec: Any, out: Path) -> dict[tuple[str, str, str], tuple[Any, ...]]:
+    """Synthesize and validate ``spec``: per run, whether it passed, its false alarms and events."""
+    from design.pipeline import synthesize_design, validate
+
+    synthesize_design(spec, out, workers=1, show_progress=False)
+    gains = json.loads((out / "gains.json").read_text())
+    record = validate(spec, out, gains=gains, show_progress=False).record
+    return {(r["scenario"], r["controller"], r["observer"]):
+            (r["passed"], r["false_alarms"],
+             tuple((c["name"], c["passed"]) for c in r["checks"])) for r in record["runs"]}
+
+
+def _identified_design(folder: Path) -> dict[str, Any]:
+    """Design from an identified spec and from the true friction; the same validation?"""
+    from design.identification import experiment_text
+    from design.pipeline import identify_friction
+    from design.spec import load_spec, load_spec_text
+    from design.validation.recording import simulate_to_log
+
+    base = load_spec(example="paper-2dof")
+    text, plan = experiment_text(base, None, folder / "experiment.yaml", seed=0)
+    (folder / "experiment.yaml").write_text(text)
+    exp = load_spec(folder / "experiment.yaml")
+    logs = [simulate_to_log(exp, folder / f"{n}.csv", n, "pid")[0] for n in plan.scenario_names]
+    identify_friction(base, None, logs, folder / "identified.yaml")
+    identified = load_spec(folder / "identified.yaml")
+    truth = load_spec_text("extends: paper-2dof\nname: paper-2dof-true-friction\n"
+                           "controller: {mismatch: {friction: 0.0, load_friction: 0.0}}\n",
+                           str(folder / "truth.yaml"), folder)
+    a = _validation_outcomes(truth, folder / "truth")
+    b = _validation_outcomes(identified, folder / "identified")
+    same = sum(a[k] == b.get(k) for k in a)
+    return {"runs": len(a), "same": same, "passed": (sum(v[0] for v in a.values()),
+                                                     sum(v[0] for v in b.values())),
+            "bounds": identified.lmi.model_error_bounds.to_mapping()}
+
+
 def bench_identification(quick: bool) -> list[dict[str, Any]]:
     """Coverage of the identified friction's 95 % intervals over seeded simulated experiments."""
     from concurrent.futures import ProcessPoolExecutor
@@ -822,6 +859,7 @@ def bench_identification(quick: bool) -> list[dict[str, Any]]:
     with tempfile.TemporaryDirectory(prefix="lw-identify-") as tmp, \
             ProcessPoolExecutor(max_workers=min(2, os.cpu_count() or 1)) as pool:
         runs = list(pool.map(_identify_seed, seeds, [tmp] * len(seeds)))
+        design = _identified_design(Path(tmp))
     rows = []
     for joint in (1, 2):
         for name in FRICTION_PARAMETERS:
@@ -832,6 +870,18 @@ def bench_identification(quick: bool) -> list[dict[str, Any]]:
                             share, target=0.9, sense="min",
                             note=f"{len(runs)} seeds; (estimate - truth) / standard error: mean "
                                  f"{statistics.mean(z):+.2f}, spread {statistics.stdev(z):.2f} (1 if calibrated)"))
+    pooled = [r["covered"][k] for r in runs for k in r["covered"]]
+    z_all = [r["z"][k] for r in runs for k in r["z"]]
+    rows.append(row(g, "all parameters pooled: truth inside the 95 % interval", "fraction",
+                    sum(pooled) / len(pooled), target=(0.92, 0.98), sense="range",
+                    note=f"{len(pooled)} intervals; the band is 0.95 +- 3.4 binomial standard "
+                         f"deviations: narrower or wider intervals than stated fail; normalised errors "
+                         f"mean {statistics.mean(z_all):+.2f}, spread {statistics.stdev(z_all):.2f}"))
+    rows.append(row(g, "validation runs alike: identified vs true-friction design", "fraction",
+                    design["same"] / design["runs"], target=1.0, sense="min",
+                    note=f"seed 0's experiment; {design['runs']} runs (scenario x controller x "
+                         f"observer), passed {design['passed'][0]} / {design['passed'][1]}; the "
+                         f"identified spec's bounds {design['bounds']}"))
     rows.append(row(g, "identify: 3 logs of the experiment, both joints fitted", "s",
                     [r["identify_s"] for r in runs],
                     note=f"{runs[0]['experiment_s']:.0f} s of 1 kHz data; {runs[0]['points']} points per "

@@ -117,8 +117,9 @@ def _parser() -> argparse.ArgumentParser:
                         "constant-speed sweeps at several payloads, as a spec the robot runs")
     _add_spec_arguments(ex, optional=True)
     ex.add_argument("--out", metavar="FILE.yaml", required=True, help="the experiment spec to write")
-    ex.add_argument("--load-scales", default="0.5,1,1.5", metavar="S,S,...",
-                    help="payloads as multiples of the nominal loads, one scenario each (default 0.5,1,1.5)")
+    ex.add_argument("--load-scales", default="0.5,0.75,1", metavar="S,S,...",
+                    help="payloads as multiples of the nominal loads, one scenario each, below the "
+                         "overload thresholds (default 0.5,0.75,1)")
     ex.add_argument("--levels", type=int, default=9, metavar="N", help="speed levels per joint (default 9)")
     ex.add_argument("--hold", type=float, default=1.2, metavar="SECONDS",
                     help="time each speed is held per direction (default 1.2 s)")
@@ -138,6 +139,10 @@ def _parser() -> argparse.ArgumentParser:
                      help="the log's name for a column of the format (repeatable): load1_Nm=payload_0")
     idf.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
                      help="a factor applied on reading (repeatable): q=0.017453292519943295")
+    idf.add_argument("--topic", action="append", default=[], metavar="QUANTITY=TOPIC",
+                     help="a ROS 2 bag's topic (repeatable): joint_states=/joint_states, "
+                          "load=/payload, tau=/cmd_torque (Float64MultiArray)")
+    idf.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
 
     x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
     x.add_argument("dir", metavar="DIR", help="a directory with gains.json")
@@ -429,7 +434,9 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     spec = _load(args)
     outcome = identify_friction(spec, args.spec, [Path(p) for p in args.logs], Path(args.out),
                                 rename=_pairs(args.map, "--map"), scale=_scales(args.scale),
-                                torque=args.torque)
+                                torque=args.torque, topics=_pairs(args.topic, "--topic") or None,
+                                joint_names=[j.strip() for j in args.joints.split(",")]
+                                if args.joints else None)
     fit = outcome.fit
     print(f"{len(fit.segments)} constant-speed segments in {len(fit.logs)} log(s); torque column "
           f"{fit.torque}")

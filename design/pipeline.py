@@ -204,13 +204,16 @@ class IdentifyOutcome:
 
 def identify_friction(spec: DesignSpec, spec_source: str | None, logs: list[Path], out: Path, *,
                       rename: dict[str, str] | None = None, scale: dict[str, float] | None = None,
-                      torque: str | None = None) -> IdentifyOutcome:
+                      torque: str | None = None, topics: dict[str, str] | None = None,
+                      joint_names: list[str] | None = None) -> IdentifyOutcome:
     """Fit the friction law to the logs' constant-speed segments; write the identified spec.
 
     Writes ``out`` (a spec that extends ``spec`` with the fitted friction and
     the model-error bounds of its intervals), ``<out stem>.identification.json``
     (estimates, standard errors, correlations, every segment) and
-    ``<out stem>.residuals.png``.  Nothing is written unless all three can be.
+    ``<out stem>.residuals.png``.  All three are made before any is written,
+    each written atomically.  ``topics`` and ``joint_names`` read ROS 2 bags
+    (:class:`design.logs.rosbag.BagSource`).
     """
     out = Path(out)
     if out.suffix.lower() not in (".yaml", ".yml"):
@@ -218,7 +221,8 @@ def identify_friction(spec: DesignSpec, spec_source: str | None, logs: list[Path
     folder = out.resolve().parent
     if not folder.is_dir():
         raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
-    fit = identify_logs(spec, logs, rename=rename, scale=scale, torque=torque)
+    fit = identify_logs(spec, logs, rename=rename, scale=scale, torque=torque, topics=topics,
+                        joint_names=joint_names)
     if spec_source is None:
         extends = spec.name
     else:

@@ -12,7 +12,7 @@ per joint are identifiable from constant-speed segments that span
 * at least two payloads (the load terms ``F_CL``, ``F_SCL`` multiply it).
 
 :func:`experiment_plan` builds that experiment for a spec: every joint sweeps
-geometrically spaced speeds from a quarter of its (believed) ``qs`` up to the
+geometrically spaced speeds from half its (believed) ``qs`` up to the
 top of its certified range, each held in both directions, all joints on one
 time base so that every joint is at constant speed at once (then ``H q''``
 vanishes and the torque balance of eq 1 is ``tau = h(q, q') + tau_F``).  The
@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import math
 import os
+import shlex
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -33,8 +34,10 @@ import numpy as np
 import yaml
 
 from design.errors import UsageError
+from design.model.arm import true_parameters
+from design.model.urdf import joint_position_limits
 from design.records import SAFE_NAME_MAX
-from design.spec import DesignSpec, load_spec_text, trajectory_extent
+from design.spec import DesignSpec, UrdfRobotSpec, load_spec_text, trajectory_extent
 
 __all__ = ["ExperimentPlan", "experiment_plan", "experiment_text"]
 
@@ -106,7 +109,7 @@ def experiment_plan(
     spec: DesignSpec,
     extends: str,
     *,
-    load_scales: tuple[float, ...] = (0.5, 1.0, 1.5),
+    load_scales: tuple[float, ...] = (0.5, 0.75, 1.0),
     levels: int = 9,
     hold_s: float = 1.2,
     lowest_speed_per_qs: float = 0.5,
@@ -124,6 +127,9 @@ def experiment_plan(
         spec's path as the experiment file will find it.
     load_scales:
         Payloads as multiples of the nominal loads; at least two different.
+        The default stays at or below the nominal load, which is healthy by
+        the spec's own account: a payload near the overload threshold would
+        raise alarms while the robot runs the experiment.
     levels:
         Speed levels per joint (geometric from ``lowest_speed_per_qs * qs``
         to the top of the certified speed range).
@@ -142,8 +148,11 @@ def experiment_plan(
     Raises
     ------
     UsageError
-        For fewer than two distinct payloads, fewer than 3 levels, a hold
-        shorter than 0.5 s, or a speed range that is empty.
+        For fewer than two distinct payloads, a payload whose load (with
+        three standard deviations of its noise) reaches a joint's healthy
+        bound (``detector.threshold``: ``tau_Lmax_Nm``, or ``base_Nm`` of an
+        envelope), fewer than 3 levels, a hold shorter than 0.5 s, a
+        speed range that is empty, or a sweep that leaves a URDF joint's limits.
     """
     n = spec.n_joints
     scales = tuple(float(s) for s in load_scales)
@@ -154,6 +163,20 @@ def experiment_plan(
     if len(set(_scenario_name(s) for s in scales)) != len(scales):
         raise UsageError(f"--load-scales: {','.join(f'{s:g}' for s in scales)}: expected payloads "
                          "that differ by at least 0.01")
+    thr = spec.detector.threshold
+    bound = np.array(thr.tau_Lmax_Nm if thr.kind == "constant" else thr.base_Nm, dtype=float)
+    nominal = np.array(spec.simulation.loads.nominal_Nm, dtype=float)
+    noise = np.array(spec.simulation.loads.noise_std_Nm, dtype=float)
+    for scale in scales:
+        over = np.flatnonzero(nominal * scale + 3 * noise >= bound)
+        if over.size:
+            j = int(over[0])
+            raise UsageError(
+                f"--load-scales: {scale:g}: joint {j + 1} would carry {nominal[j] * scale:.4g} Nm "
+                f"(+- {3 * noise[j]:.3g} Nm of noise), up to its overload threshold "
+                f"{bound[j]:.4g} Nm (detector.threshold): expected payloads the monitors call healthy, "
+                f"below {float(np.min((bound - 3 * noise) / np.where(nominal > 0, nominal, np.inf))):.3g} "
+                "x the nominal loads")
     if levels < 3 or levels > 40:
         raise UsageError(f"--levels: {levels}: expected 3 to 40 speed levels (three fix qs at least)")
     if not (0.5 <= hold_s <= 60):
@@ -189,6 +212,16 @@ def experiment_plan(
         duration += 4 * ramp + 2 * hold_s + REST_S
     duration = math.ceil(duration * 1000) / 1000
     joints = spec.simulation.trajectory.joints
+    if isinstance(spec.robot, UrdfRobotSpec):
+        lower, upper = joint_position_limits(true_parameters(spec).body)  # type: ignore[arg-type]
+        for j in range(n):
+            q0, top = joints[j].q0_rad, joints[j].q0_rad + excursion[j]
+            limited = upper[j] - lower[j] < 2 * math.pi - 1e-9  # not a joint that turns fully
+            if limited and not (lower[j] <= q0 and top <= upper[j]):
+                raise UsageError(
+                    f"joint {j + 1}: the sweep moves it from {q0:.4g} to {top:.4g} rad: expected within "
+                    f"its URDF limits {lower[j]:.4g} to {upper[j]:.4g} rad (a shorter --hold, or a start "
+                    "angle in simulation.trajectory further from the upper limit, keeps it inside)")
     names = tuple(_scenario_name(s) for s in scales)
     name = f"{spec.name}-identification"
     if len(name) > SAFE_NAME_MAX:
@@ -237,9 +270,11 @@ def experiment_text(spec: DesignSpec, spec_source: str | None, out: str | Path, 
         except ValueError:  # another drive
             extends = str(src)
     plan = experiment_plan(spec, extends, **options)  # type: ignore[arg-type]
+    robot = f"--example {spec.name}" if spec_source is None else f"--spec {shlex.quote(extends)}"
     header = (f"# Loadwatch identification experiment for {spec.name} (spec {spec.sha256[:12]}).\n"
-              "# Run each scenario on the robot (or: loadwatch simulate THIS_FILE --scenario NAME\n"
-              "# --log NAME.csv), then: loadwatch identify LOG [LOG ...] --spec THIS_FILE --out FRAGMENT.yaml\n"
+              "# Run each scenario on the robot with its payload (or: loadwatch simulate THIS_FILE\n"
+              "# --scenario NAME --log NAME.csv), then, naming the robot's spec (not this file):\n"
+              f"# loadwatch identify LOG [LOG ...] {robot} --out FRAGMENT.yaml\n"
               f"# Largest excursion from the start angle per joint (rad): "
               f"{', '.join(f'{x:.3g}' for x in plan.excursion_rad)}.\n")
     text = plan.text(header)

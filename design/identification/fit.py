@@ -64,9 +64,6 @@ FRICTION_PARAMETERS: dict[str, str] = {
     "Fc_Nm": "Nm", "Fs_Nm": "Nm", "Fv_Nms_rad": "Nm s/rad", "qs_rad_s": "rad/s",
     "F_CL": "Nm/Nm", "F_SCL": "Nm/Nm",
 }
-#: Which design-model error group (``lmi.model_error_bounds``) each parameter belongs to.
-ERROR_GROUP = {"Fc_Nm": "friction", "Fs_Nm": "friction", "Fv_Nms_rad": "friction",
-               "F_CL": "load_friction", "F_SCL": "load_friction"}
 CONFIDENCE = 0.95
 
 
@@ -118,14 +115,47 @@ class JointFit:
     at_bound: dict[str, bool]
     correlation: np.ndarray
     points: int
+    degrees_of_freedom: int  # points - free parameters
     noise_exponent: float  # b of the noise model var ~ |v|^b (fit_joint)
     residual_rms_Nm: float
     data: dict[str, np.ndarray]  # v, load, y, fitted, residual, fitted noise std per point
+
+    def model_error(self) -> dict[str, dict[str, float]]:
+        """The relative error of each model-error group's torque the intervals leave, at its worst.
+
+        The design scales each group as a whole (``lmi.model_error_bounds``):
+        ``friction`` the static curve ``tau_FSS(v) = Fc + (Fs - Fc) e + Fv |v|``
+        (``e = exp(-|v|/qs)``), ``load_friction`` the load gain
+        ``F_L(v) = F_CL + F_SCL e`` (eq 8).  With every parameter anywhere in
+        its interval (to first order; ``qs`` through ``e``), each group's
+        torque is off by at most ``sum_i h_i |d/dtheta_i|``, ``h_i`` the
+        intervals' half-widths; over the points' speeds its largest ratio to
+        the torque is the group's error, ``{"friction": {"relative": .., "at_speed_rad_s": ..}}``.
+        """
+        est, iv = self.estimate, self.interval
+        h = {k: max(iv[k][1] - est[k], est[k] - iv[k][0]) for k in FRICTION_PARAMETERS}
+        a = np.abs(self.data["velocity_rad_s"])
+        qs = est["qs_rad_s"]
+        e = np.exp(-a / qs)
+        de = e * a / qs**2  # d e / d qs
+        curve = est["Fc_Nm"] * (1 - e) + est["Fs_Nm"] * e + est["Fv_Nms_rad"] * a
+        curve_err = (h["Fc_Nm"] * (1 - e) + h["Fs_Nm"] * e + h["Fv_Nms_rad"] * a
+                     + h["qs_rad_s"] * abs(est["Fs_Nm"] - est["Fc_Nm"]) * de)
+        gain = est["F_CL"] + est["F_SCL"] * e
+        gain_err = h["F_CL"] + h["F_SCL"] * e + h["qs_rad_s"] * est["F_SCL"] * de
+        out = {}
+        for group, err, ref in (("friction", curve_err, curve), ("load_friction", gain_err, gain)):
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rel = np.where(ref > 0, err / ref, np.inf)
+            k = int(np.argmax(rel))
+            out[group] = {"relative": float(rel[k]), "at_speed_rad_s": float(a[k])}
+        return out
 
     def as_dict(self) -> dict[str, Any]:
         """JSON form (units in the parameter names)."""
         return {
             "joint": self.joint, "points": self.points, "confidence": CONFIDENCE,
+            "degrees_of_freedom": self.degrees_of_freedom, "model_error": self.model_error(),
             "estimate": self.estimate, "standard_error": self.standard_error,
             "interval": {k: list(v) for k, v in self.interval.items()},
             "at_bound": self.at_bound,
@@ -148,14 +178,11 @@ class FrictionFit:
     kept: dict[str, list[float]] = field(default_factory=dict)  # sigma0, sigma1 from the spec
 
     def model_error_bounds(self) -> dict[str, float]:
-        """Relative 95 % half-widths, worst per error group (rounded up at 3 digits)."""
+        """Per model-error group, the worst joint's :meth:`JointFit.model_error` (rounded up at 3 digits)."""
         out: dict[str, float] = {}
         for jf in self.joints:
-            for name, group in ERROR_GROUP.items():
-                lo, hi = jf.interval[name]
-                est = jf.estimate[name]
-                rel = max(hi - est, est - lo) / abs(est) if est != 0 else math.inf
-                out[group] = max(out.get(group, 0.0), rel)
+            for group, err in jf.model_error().items():
+                out[group] = max(out.get(group, 0.0), err["relative"])
         return {g: _round_up(v) for g, v in out.items()}
 
     def as_dict(self) -> dict[str, Any]:
@@ -183,6 +210,18 @@ def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
     return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
 
 
+def _load_pieces(load: np.ndarray, start: int, stop: int, tolerance: float) -> list[tuple[int, int]]:
+    """``[start, stop)`` cut where a joint's load leaves ``tolerance`` of the piece's first value."""
+    pieces = []
+    while start < stop:
+        ref = load[start]
+        off = np.any(np.abs(load[start:stop] - ref) > tolerance * np.maximum(np.abs(ref), 1.0), axis=1)
+        end = start + int(np.argmax(off)) if off.any() else stop
+        pieces.append((start, end))
+        start = end
+    return pieces
+
+
 def _slope(t: np.ndarray, y: np.ndarray) -> np.ndarray:
     """Least-squares slope of each column of ``y`` against ``t``."""
     tc = t - t.mean()
@@ -198,15 +237,18 @@ def find_segments(
     min_duration_s: float = 0.3,
     acceleration_tol_rad_s2: float = 0.05,
     min_speed_rad_s: float = 1e-4,
+    load_tolerance: float = 0.02,
 ) -> list[Segment]:
     """The constant-speed, constant-load segments of ``log``.
 
     A row belongs to one when every joint's velocity, smoothed over 0.1 s
     (Savitzky-Golay, quadratic), changes by less than
-    ``acceleration_tol_rad_s2``, the load column stays the same, and every
-    value the fit reads is finite; the first ``settle_s`` of each run are
-    dropped (the closed loop settles after a ramp), and what is left must
-    last ``min_duration_s``.  A joint counts as moving in a segment when its
+    ``acceleration_tol_rad_s2``, every joint's load stays within
+    ``load_tolerance`` (relative, of at least 1 Nm) of where the segment
+    began -- a measured load may be noisy --, and every value the fit reads
+    is finite; the first ``settle_s`` of each run are dropped (the closed
+    loop settles after a ramp or a load change), and what is left must last
+    ``min_duration_s``.  A joint counts as moving in a segment when its
     smoothed velocity keeps one sign above ``min_speed_rad_s`` throughout.
     """
     T = log.sample_time_s
@@ -229,11 +271,8 @@ def find_segments(
             steady = np.all(np.abs(acc_s) <= acceleration_tol_rad_s2, axis=1)
             steady[: window // 2] = False  # the filter's edges are extrapolated
             steady[-(window // 2):] = False
-            same_load = np.concatenate([[True], np.all(load[sl][1:] == load[sl][:-1], axis=1)])
             for c, d in _runs(steady):
-                # A load change splits a run: each piece must hold one load.
-                cuts = [c, *(c + np.flatnonzero(~same_load[c + 1 : d]) + 1).tolist(), d]
-                for e, f in zip(cuts[:-1], cuts[1:], strict=True):
+                for e, f in _load_pieces(load[sl], c, d, load_tolerance):
                     e2 = e + int(round(settle_s / T))
                     if (f - e2) * T < min_duration_s or f - e2 < 3:
                         continue
@@ -244,7 +283,8 @@ def find_segments(
     if not out:
         raise UsageError(f"log {log.path.name}: no constant-speed segment of at least "
                          f"{settle_s + min_duration_s:g} s with every joint's acceleration under "
-                         f"{acceleration_tol_rad_s2:g} rad/s^2: expected the sweeps of "
+                         f"{acceleration_tol_rad_s2:g} rad/s^2 and its load within "
+                         f"{100 * load_tolerance:g} %: expected the sweeps of "
                          "`loadwatch experiment` (README: Friction identification)")
     return out
 
@@ -392,35 +432,62 @@ def fit_joint(joint: int, v: np.ndarray, load: np.ndarray, y: np.ndarray, prior_
     w /= w.mean()
     est, J, fitted, status = _least_squares(joint, v, load, y, w)
     resid = y - fitted
-    s2 = float(np.sum(w * resid**2) / (m - p))
+    names = list(FRICTION_PARAMETERS)
     info = J.T @ (w[:, None] * J)
     try:
-        cov = s2 * np.linalg.inv(info)
+        local = np.linalg.inv(info)  # as if no bound were active
     except np.linalg.LinAlgError:
         raise UsageError(f"joint {joint}: the friction parameters are not identifiable from these "
                          "segments (singular information matrix)") from None
-    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    # A parameter on its bound (a joint without load dependence has F_SCL = 0),
+    # or Fs on Fc (eq 4), is not free: the fit, its degrees of freedom and its
+    # optimality are those of the free parameters, through P (free -> all).
+    rough = np.sqrt(np.clip(np.diag(local), 0, None) * float(np.sum(w * resid**2) / (m - p)))
+    on_bound = est - _LOWER <= np.maximum(1e-8, 1e-3 * rough)
+    fs_on_fc = not on_bound[1] and est[1] - est[0] <= max(1e-8, 1e-3 * rough[1])
+    P = np.eye(p)
+    if fs_on_fc:
+        P[1, 0] = 1.0  # Fs moves with Fc
+    fixed = on_bound.copy()
+    fixed[1] |= fs_on_fc
+    P = P[:, ~fixed]
+    dof = m - P.shape[1]
+    s2 = float(np.sum(w * resid**2) / dof)
+    Jf = J @ P
+    info_free = Jf.T @ (w[:, None] * Jf)
+    cov = s2 * (P @ np.linalg.inv(info_free) @ P.T)
     # Optimality, independently of the solver: a Gauss-Newton step from the
     # estimate moves no free parameter by more than 1e-3 of its standard error.
-    step = np.linalg.solve(info, J.T @ (w * resid))
-    free = est - _LOWER > 1e-3 * sd
-    if np.any(np.abs(step[free]) > 1e-3 * sd[free] + 1e-12):
+    step = np.linalg.solve(info_free, Jf.T @ (w * resid))
+    sd_free = np.sqrt(np.diag(s2 * np.linalg.inv(info_free)))
+    if np.any(np.abs(step) > 1e-3 * sd_free + 1e-12):
         raise UsageError(f"joint {joint}: the friction fit stopped short of the optimum (IPOPT: "
                          f"{status}; a Gauss-Newton step would still move it by "
-                         f"{float(np.max(np.abs(step[free]) / np.maximum(sd[free], 1e-300))):.3g} "
+                         f"{float(np.max(np.abs(step) / np.maximum(sd_free, 1e-300))):.3g} "
                          "standard errors)")
-    corr = cov / np.outer(np.where(sd > 0, sd, 1), np.where(sd > 0, sd, 1))
-    tq = float(stats.t.ppf(0.5 + CONFIDENCE / 2, m - p))
-    names = list(FRICTION_PARAMETERS)
-    at_bound = {nm: bool(est[i] - _LOWER[i] <= max(1e-8, 1e-3 * sd[i])) for i, nm in enumerate(names)}
+    sd = np.sqrt(np.clip(np.diag(cov), 0, None))
+    # A parameter on its bound has no spread of its own in the constrained fit;
+    # its interval runs from the bound to where the unconstrained one would end.
+    sd_local = np.sqrt(np.clip(np.diag(local) * s2, 0, None))
+    tq = float(stats.t.ppf(0.5 + CONFIDENCE / 2, dof))
+    interval = {}
+    for i, nm in enumerate(names):
+        if fixed[i]:
+            lower = _LOWER[i] if on_bound[i] else est[0] - tq * sd[0]
+            interval[nm] = (float(max(lower, _LOWER[i])), float(est[i] + tq * sd_local[i]))
+        else:
+            interval[nm] = (float(max(est[i] - tq * sd[i], _LOWER[i])), float(est[i] + tq * sd[i]))
+    corr_cov = s2 * local
+    sc = np.sqrt(np.clip(np.diag(corr_cov), 1e-300, None))
     return JointFit(
         joint=joint,
         estimate={nm: float(est[i]) for i, nm in enumerate(names)},
-        standard_error={nm: float(sd[i]) for i, nm in enumerate(names)},
-        interval={nm: (float(est[i] - tq * sd[i]), float(est[i] + tq * sd[i])) for i, nm in enumerate(names)},
-        at_bound=at_bound,
-        correlation=corr,
+        standard_error={nm: float(sd_local[i] if fixed[i] else sd[i]) for i, nm in enumerate(names)},
+        interval=interval,
+        at_bound={nm: bool(fixed[i]) for i, nm in enumerate(names)},
+        correlation=corr_cov / np.outer(sc, sc),
         points=m,
+        degrees_of_freedom=dof,
         noise_exponent=exponent,
         residual_rms_Nm=float(np.sqrt(np.mean(resid**2))),
         data={"velocity_rad_s": v, "load_Nm": load, "torque_Nm": y, "fitted_Nm": fitted,
@@ -446,6 +513,7 @@ def fit_friction(spec: DesignSpec, segments: list[Segment], torque: str,
 
 def identify_logs(spec: DesignSpec, paths: list[Path], *, rename: dict[str, str] | None = None,
                   scale: dict[str, float] | None = None, torque: str | None = None,
+                  topics: dict[str, str] | None = None, joint_names: list[str] | None = None,
                   settle_s: float = 0.3) -> FrictionFit:
     """Read every log, find its segments, fit the friction law of every joint.
 
@@ -461,18 +529,19 @@ def identify_logs(spec: DesignSpec, paths: list[Path], *, rename: dict[str, str]
     """
     model = ArmModel(true_parameters(spec))
     logs = [read_log(p, n_joints=spec.n_joints, sample_time_s=spec.controller.sample_time_s,
-                     rename=rename, scale=scale) for p in paths]
+                     rename=rename, scale=scale, topics=topics, joint_names=joint_names)
+            for p in paths]
+    if torque is None:
+        torque = "tau_motor" if all("tau_motor" in log.columns for log in logs) else "tau"
     for log in logs:
         if "load" not in log.columns:
             raise UsageError(f"log {log.path.name}: no column load1_Nm: expected the known joint "
                              "load of each sample (Nm; a log written by `loadwatch simulate` has it; "
                              "name another column with --map load1_Nm=NAME)")
-        want = torque or "tau"
-        if want not in log.columns:
-            raise UsageError(f"log {log.path.name}: no column {want}1_Nm: expected the "
-                             f"{'measured motor' if want == 'tau_motor' else 'commanded'} joint torque (Nm)")
-    if torque is None:
-        torque = "tau_motor" if all("tau_motor" in log.columns for log in logs) else "tau"
+        if torque not in log.columns:
+            raise UsageError(f"log {log.path.name}: no column {torque}1_Nm: expected the "
+                             f"{'measured motor' if torque == 'tau_motor' else 'commanded'} joint "
+                             "torque (Nm) in every log")
     segments: list[Segment] = []
     for log in logs:
         segments += find_segments(log, model, torque=torque, settle_s=settle_s)
@@ -488,15 +557,28 @@ def fragment_text(fit: FrictionFit, spec: DesignSpec, extends: str, out: str | P
 
     The controller and observers use the identified values (friction
     mismatch 0); ``lmi.model_error_bounds`` and ``campaign.plant_error_bounds``
-    of the friction groups are the worst relative 95 % half-widths, so the
-    design is certified, and the campaign tested, over every plant the
-    identification cannot rule out.  Checked as a spec before it is returned.
+    of the friction groups are the worst relative errors of the groups'
+    torques with every parameter anywhere in its 95 % interval
+    (:meth:`JointFit.model_error`), so the design is certified, and the
+    campaign tested, over those plants (to first order).  Checked as a spec
+    before it is returned.
 
     Raises
     ------
     UsageError
-        If the identified values do not make a valid spec (the problems named).
+        If a group's error reaches the 50 % a spec allows (the joint, group
+        and speed named), or the identified values do not make a valid spec.
+    SpecError
+        If the identified spec is invalid for another reason (its problems named).
     """
+    for jf in fit.joints:
+        for group, err in jf.model_error().items():
+            if not err["relative"] < 0.5:
+                raise UsageError(
+                    f"joint {jf.joint}: the identified {group.replace('_', ' ')} is uncertain by "
+                    f"{100 * err['relative']:.3g} % at {err['at_speed_rad_s']:.3g} rad/s: expected under "
+                    "50 % (lmi.model_error_bounds); more payloads over a wider range, or longer holds, "
+                    "narrow the intervals")
     bounds = fit.model_error_bounds()
     joints = []
     for jf, prior in zip(fit.joints, spec.friction.joints, strict=True):

@@ -290,7 +290,10 @@ class LogReader:
                 block = np.full((batch.num_rows, len(self.header)), np.nan)
                 for k, i in enumerate(wanted):
                     block[:, i] = batch.column(k).to_numpy(zero_copy_only=False).astype(float)
+                # Let go of this batch and block before the next is decoded: one in memory at a time.
+                del batch
                 yield block
+                del block
             return
         with self.path.open(encoding="utf-8-sig", newline="") as f:
             for _ in range(self._data_line):
@@ -360,8 +363,12 @@ class LogReader:
                     entry[1] += int(bad[:, j].sum())
             self._check_units(t, cols, row)
             last_t = float(t[-1])
+            size = t.size
             yield LogChunk(row, t, cols, starts)
-            row += t.size
+            # Drop this chunk's arrays before the next block is read (the
+            # consumer has let go of its LogChunk by then): one chunk in memory.
+            del block, t, cols, values, bad
+            row += size
         self.rows = row
         if row == 0:
             raise LogError(f"log {self.path.name}: no data rows")

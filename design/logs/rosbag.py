@@ -50,7 +50,7 @@ class BagSource:
         The bag's folder (with ``metadata.yaml``).
     topics:
         ``"joint_states"`` -> the JointState topic (default ``/joint_states``),
-        and quantity (``tau``, ``qdd_d``, ``tau_pid``, ``tau_motor``, ``temp``)
+        and quantity (``tau``, ``qdd_d``, ``tau_pid``, ``tau_motor``, ``temp``, ``load``)
         -> a Float64MultiArray topic.
     joint_names:
         The joints in the log's order (default: the first message's order).

@@ -236,7 +236,8 @@ def replay_log(spec: DesignSpec, log_path: str | Path, gains: dict[str, Any], ou
         last_t = float(chunk.t_s[-1])
         if progress is not None:
             progress(chunk.start_row + chunk.t_s.size)
-        del chunk, c, traces  # before the reader builds the next chunk: one chunk in memory at a time
+        # Before the reader builds the next chunk: one chunk in memory at a time.
+        chunk = c = traces = tr = None  # type: ignore[assignment]
     assert reader.sample_time_s is not None
     record: dict[str, Any] = {
         "schema_version": REPLAY_SCHEMA_VERSION,

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from robot_data import needs_robots
 from scipy import stats
 
 from design.cli import main
@@ -107,6 +108,53 @@ def test_points_that_cannot_identify_the_law_are_refused_with_the_reason(cut, me
     assert message in str(err.value)
 
 
+@pytest.mark.parametrize(("case", "theta"), [
+    ("no-load-dependence-at-low-speed", np.array([3.0, 4.0, 1.5, 0.02, 0.15, 0.0])),
+    ("no-stribeck-excess", np.array([3.0, 3.0, 1.5, 0.02, 0.15, 0.05])),
+])
+def test_a_parameter_on_its_bound_is_reported_and_the_rest_fitted(case, theta):
+    v, load = design_points()
+    rng = np.random.default_rng(7)
+    y = law(theta, v, load) + 0.01 * rng.standard_normal(v.size)
+    fit = fit_joint(1, v, load, y, 0.02)
+    est = np.array([fit.estimate[k] for k in NAMES])
+    sd = np.array([fit.standard_error[k] for k in NAMES])
+    name = "F_SCL" if case.startswith("no-load") else "Fs_Nm"
+    if fit.at_bound[name]:
+        # One parameter (F_SCL on 0, or Fs on Fc) is not free: one more degree of freedom.
+        assert fit.degrees_of_freedom == v.size - 5
+        lo, hi = fit.interval[name]
+        assert lo <= theta[NAMES.index(name)] <= hi and hi > lo
+    else:
+        assert fit.degrees_of_freedom == v.size - 6
+    assert np.all(np.abs(est - theta) <= 4 * sd), dict(zip(NAMES, (est - theta) / sd, strict=True))
+    assert all(err["relative"] < 0.5 for err in fit.model_error().values())
+
+
+def test_the_groups_model_error_is_the_worst_corner_of_the_intervals():
+    v, load = design_points()
+    rng = np.random.default_rng(11)
+    fit = fit_joint(1, v, load, law(TRUE, v, load) + 0.01 * rng.standard_normal(v.size), 0.02)
+    est = np.array([fit.estimate[k] for k in NAMES])
+    half = np.array([max(fit.interval[k][1] - fit.estimate[k], fit.estimate[k] - fit.interval[k][0])
+                     for k in NAMES])
+    a = np.abs(v)
+
+    def curve(th):  # tau_FSS(|v|) and F_L(|v|) of eqs 6 and 8
+        e = np.exp(-a / th[3])
+        return th[0] * (1 - e) + th[1] * e + th[2] * a, th[4] + th[5] * e
+
+    base = curve(est)
+    worst = [np.zeros(a.size), np.zeros(a.size)]
+    for corner in np.array(np.meshgrid(*[[-1, 1]] * 6)).T.reshape(-1, 6):
+        for g, (c, b) in enumerate(zip(curve(est + corner * half), base, strict=True)):
+            worst[g] = np.maximum(worst[g], np.abs(c - b) / b)
+    err = fit.model_error()
+    # First order against the exact corners: equal to the intervals' own curvature.
+    assert err["friction"]["relative"] == pytest.approx(worst[0].max(), rel=0.02)
+    assert err["load_friction"]["relative"] == pytest.approx(worst[1].max(), rel=0.02)
+
+
 # ------------------------------------------------------------------- segments
 def _model_log(tmp_path: Path) -> tuple[LogData, ArmModel, list[tuple[float, float, float]]]:
     """Holds of known speed and load, with torques from the arm model plus the law."""
@@ -161,9 +209,21 @@ def test_a_load_change_or_a_bad_row_splits_a_segment(tmp_path):
     # The part before the change is kept; the rest would start with the loop's
     # settling (0.3 s) and is too short after it.
     assert len(split) == 1 and split[0].first_row == first.first_row and split[0].last_row < mid_row
-    log.columns["tau"][mid_row + 100, 1] = math.nan
-    pieces = find_segments(log, model, torque="tau")
-    assert all(not (s.first_row <= mid_row + 101 <= s.last_row) for s in pieces)
+
+    # A bad value in a ramp changes no segment; one inside a hold removes that
+    # hold's segment (what is left of it is shorter than the loop's settling).
+    clean, _, _ = _model_log(tmp_path)
+    reference = find_segments(clean, model, torque="tau")
+    ramp_row = reference[0].last_row + 100  # 1-based: 0.1 s into the ramp after hold 1
+    clean.columns["tau"][ramp_row - 1, 1] = math.nan
+    assert [(s.first_row, s.last_row) for s in find_segments(clean, model, torque="tau")] == \
+        [(s.first_row, s.last_row) for s in reference]
+    hold_row = (reference[1].first_row + reference[1].last_row) // 2
+    clean.columns["tau"][hold_row - 1, 0] = math.nan
+    pieces = find_segments(clean, model, torque="tau")
+    assert all(not (s.first_row <= hold_row <= s.last_row) for s in pieces)
+    assert [(s.first_row, s.last_row) for s in pieces] == \
+        [(s.first_row, s.last_row) for k, s in enumerate(reference) if k != 1]
 
 
 # ----------------------------------------------------------------- experiment
@@ -174,7 +234,7 @@ def test_the_experiment_stays_in_the_certified_range_and_spans_the_stribeck_curv
     path.write_text(plan.text())
     exp = load_spec(path)
     assert uncertified_trajectory(exp) == []
-    assert [s.load_scale for s in exp.simulation.scenarios] == [0.5, 1.0, 1.5]
+    assert [s.load_scale for s in exp.simulation.scenarios] == [0.5, 0.75, 1.0]
     for j, joint in enumerate(exp.simulation.trajectory.joints):
         ext = trajectory_extent(joint, exp.simulation.duration_s)
         assert ext["max_acceleration_rad_s2"] <= spec.scheduling.max_acceleration_rad_s2[j]
@@ -185,12 +245,14 @@ def test_the_experiment_stays_in_the_certified_range_and_spans_the_stribeck_curv
         assert ext["q_max_rad"] - joint.q0_rad == pytest.approx(plan.excursion_rad[j], rel=1e-6)
     # The payloads reach the plant: nominal loads times the scenario's scale.
     from design.assembly.scenarios import build_scenario
-    sc = build_scenario(exp, exp.simulation.scenarios[2])
-    np.testing.assert_allclose(sc.nominal_load_Nm, 1.5 * np.array(spec.simulation.loads.nominal_Nm))
+    sc = build_scenario(exp, exp.simulation.scenarios[0])
+    np.testing.assert_allclose(sc.nominal_load_Nm, 0.5 * np.array(spec.simulation.loads.nominal_Nm))
 
 
 @pytest.mark.parametrize(("args", "message"), [
     (["--load-scales", "1,1"], "at least two different payloads"),
+    # paper-2dof: 1.5 x 20 Nm + 3 x 1 Nm of noise reaches joint 1's 30 Nm threshold.
+    (["--load-scales", "0.5,1.5"], "joint 1 would carry 30 Nm (+- 3 Nm of noise), up to its overload"),
     (["--load-scales", "1,x"], "expected numbers separated by commas"),
     (["--levels", "2"], "3 to 40 speed levels"),
     (["--hold", "0.1"], "expected 0.5 to 60 s"),
@@ -202,13 +264,25 @@ def test_experiment_options_are_checked(tmp_path, capsys, args, message):
     assert not out.exists()
 
 
+@needs_robots
+def test_a_sweep_beyond_a_urdf_joint_limit_is_refused(tmp_path, capsys):
+    # Panda joint 2 (+-1.763 rad in its URDF): 0.57 rad/s held 3 s per direction goes past it.
+    out = tmp_path / "e.yaml"
+    assert main(["experiment", "--example", "panda", "--hold", "3", "--out", str(out)]) == 2
+    assert "joint 2: the sweep moves it from 0 to 2.321 rad: expected within its URDF limits " \
+        "-1.763 to 1.763 rad" in capsys.readouterr().err
+    assert not out.exists()
+    # The default hold stays inside every limit.
+    assert main(["experiment", "--example", "panda", "--out", str(out)]) == 0
+
+
 # ------------------------------------------------------------------ end to end
 @pytest.fixture(scope="module")
 def experiment_logs(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("identify")
     out = tmp / "experiment.yaml"
     assert main(["experiment", "--out", str(out), "--levels", "6", "--hold", "1.0",
-                 "--load-scales", "0.5,1.5", "--seed", "7"]) == 0
+                 "--load-scales", "0.5,1", "--seed", "7"]) == 0
     exp = load_spec(out)
     logs = [simulate_to_log(exp, tmp / f"{sc.name}.csv", sc.name, "pid")[0]
             for sc in exp.simulation.scenarios]
@@ -240,10 +314,11 @@ def test_identify_writes_a_spec_with_the_fit_and_its_bounds(experiment_logs, cap
     assert identified.lmi.model_error_bounds.load_friction == bounds["load_friction"]
     assert identified.campaign.plant_error_bounds.friction == bounds["friction"]
     assert identified.controller.mismatch.friction == 0.0
-    # The bound is the worst relative half-width of the intervals in its group, rounded up.
-    worst = max((jf["interval"][k][1] - jf["estimate"][k]) / jf["estimate"][k]
-                for jf in record["joints"] for k in ("Fc_Nm", "Fs_Nm", "Fv_Nms_rad"))
-    assert worst <= bounds["friction"] <= worst * 1.01
+    # Each bound is the worst joint's error of the group's torque (the corners
+    # test above checks what that error means), rounded up at 3 digits.
+    for group in ("friction", "load_friction"):
+        worst = max(jf["model_error"][group]["relative"] for jf in record["joints"])
+        assert worst <= bounds[group] <= worst * 1.01
     # The rest of the spec is the robot's.
     assert identified.robot == load_spec(example="paper-2dof").robot
 
@@ -265,3 +340,21 @@ def test_identify_refuses_logs_it_cannot_use_and_writes_nothing(experiment_logs,
     assert not out.exists()
     assert main(["identify", str(logs[0]), "--out", str(tmp_path / "fragment.txt")]) == 2
     assert "expected a file ending in .yaml" in capsys.readouterr().err
+
+
+def test_logs_with_only_the_measured_torque_are_fitted_the_same(experiment_logs, tmp_path):
+    from design.identification import identify_logs
+
+    _, logs = experiment_logs
+    spec = load_spec(example="paper-2dof")
+    renamed = []
+    for log in logs:
+        lines = log.read_text().splitlines()
+        lines[1] = ",".join(name.replace("tau", "tau_motor", 1) if name.startswith("tau") and
+                            not name.startswith("tau_pid") else name for name in lines[1].split(","))
+        renamed.append(tmp_path / log.name)
+        renamed[-1].write_text("\n".join(lines) + "\n")
+    commanded, measured = identify_logs(spec, logs), identify_logs(spec, renamed)
+    assert (commanded.torque, measured.torque) == ("tau", "tau_motor")
+    for a, b in zip(commanded.joints, measured.joints, strict=True):
+        assert a.estimate == b.estimate and a.standard_error == b.standard_error
