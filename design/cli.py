@@ -441,7 +441,12 @@ def _cmd_identify(args: argparse.Namespace) -> int:
     print(f"{len(fit.segments)} constant-speed segments in {len(fit.logs)} log(s); torque column "
           f"{fit.torque}")
     for jf in fit.joints:
-        print(f"joint {jf.joint}: {jf.points} points, residual RMS {jf.residual_rms_Nm:.3g} Nm")
+        names = list(jf.estimate)
+        pairs = [(abs(jf.correlation[a, b]), names[a], names[b], jf.correlation[a, b])
+                 for a in range(len(names)) for b in range(a + 1, len(names))]
+        _, first, second, rho = max(pairs)
+        print(f"joint {jf.joint}: {jf.points} points, residual RMS {jf.residual_rms_Nm:.3g} Nm, "
+              f"strongest correlation {first} / {second} {rho:+.2f}")
         for name in jf.estimate:
             lo, hi = jf.interval[name]
             print(f"  {name:<11} {jf.estimate[name]:>10.5g}  +- {jf.standard_error[name]:.2g}  "

@@ -20,7 +20,8 @@ projection (for fixed ``qs`` the law is linear in the other five), weighted
 by a noise model fitted to the residuals (:func:`fit_joint`).  Their
 covariance is the Gauss-Newton one, ``s^2 (J^T W J)^-1`` with ``s^2`` the
 weighted residual variance; the 95 % intervals use Student's t with
-``m - 6`` degrees of freedom.  A per-segment error estimate from the samples
+``m`` less the free parameters as degrees of freedom (a parameter on its
+bound is not free).  A per-segment error estimate from the samples
 themselves (batch means) would see the acceleration's noise, which cancels
 in the whole segment's mean: it overstates the error about 3x, unevenly, so
 the weights come from the scatter of the points instead.
@@ -31,10 +32,9 @@ a load that changes every sample, and they follow its harmonic mean, which
 is below its mean: with ``paper-2dof``'s white load noise the friction
 magnitude is 0.003-0.01 Nm below the law up to about 3 ``qs`` (measured over
 50 seeds), and ``Fs`` and ``F_SCL`` come out biased by about half a standard
-error.  The bristle parameters ``sigma0``,
-``sigma1`` act only in presliding (micro-radians around a reversal), which
-a joint log at the servo rate does not resolve: they are kept from the
-spec and marked so.
+error.  The bristle parameters ``sigma0`` and ``sigma1`` act only in
+presliding (micro-radians around a reversal), which a joint log at the
+servo rate does not resolve: they are kept from the spec and marked so.
 """
 
 from __future__ import annotations

@@ -296,13 +296,17 @@ def test_identify_writes_a_spec_with_the_fit_and_its_bounds(experiment_logs, cap
     out = tmp / "identified.yaml"
     assert main(["identify", *map(str, logs), "--example", "paper-2dof", "--out", str(out)]) == 0
     printed = capsys.readouterr().out
-    assert "95 %" in printed and "model-error bounds" in printed
+    assert "95 %" in printed and "model-error bounds" in printed and "strongest correlation" in printed
     record = json.loads((tmp / "identified.identification.json").read_text())
     assert (tmp / "identified.residuals.png").stat().st_size > 10_000
     truth = load_spec(example="paper-2dof").friction.joints
     identified = load_spec(out)
     for jf, tj, fj in zip(record["joints"], truth, identified.friction.joints, strict=True):
         assert jf["points"] == 6 * 2 * 2
+        corr = np.array(jf["correlation"]["matrix"])
+        np.testing.assert_allclose(np.diag(corr), 1.0, atol=1e-12)
+        np.testing.assert_allclose(corr, corr.T, atol=1e-12)
+        assert np.all(np.linalg.eigvalsh(corr) > -1e-12)
         for name in NAMES:
             est, sd = jf["estimate"][name], jf["standard_error"][name]
             # Within 4 standard errors of the truth (a 6e-5 chance per parameter if calibrated).
