@@ -59,6 +59,25 @@ def _add_campaign_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resume", action="store_true", help="complete an interrupted campaign")
 
 
+def _add_log_arguments(p: argparse.ArgumentParser, map_example: str, topic_example: str) -> None:
+    """How a robot's own log is read: its column names, units and ROS 2 topics."""
+    p.add_argument("--map", action="append", default=[], metavar="COLUMN=NAME",
+                   help=f"the log's name for a column of the format (repeatable): {map_example}")
+    p.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
+                   help="a factor applied on reading (repeatable): q=0.017453292519943295")
+    p.add_argument("--topic", action="append", default=[], metavar="QUANTITY=TOPIC",
+                   help="a ROS 2 bag's topic (repeatable): joint_states=/joint_states, "
+                        f"{topic_example} (Float64MultiArray)")
+    p.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
+
+
+def _log_options(args: argparse.Namespace) -> dict[str, Any]:
+    """The reading options of :func:`_add_log_arguments`, parsed."""
+    return {"rename": _pairs(args.map, "--map"), "scale": _scales(args.scale),
+            "topics": _pairs(args.topic, "--topic") or None,
+            "joint_names": [j.strip() for j in args.joints.split(",")] if args.joints else None}
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="loadwatch", description="Overload fault detection design workbench.")
     p.add_argument("--version", action="version", version=f"loadwatch {__version__}")
@@ -103,14 +122,7 @@ def _parser() -> argparse.ArgumentParser:
     _add_spec_arguments(rp, optional=True)
     rp.add_argument("--gains", metavar="FILE", required=True, help="the gains file the monitors run")
     rp.add_argument("--out", metavar="DIR", required=True, help="where replay.json and figures go")
-    rp.add_argument("--map", action="append", default=[], metavar="COLUMN=NAME",
-                    help="the log's name for a column of the format (repeatable): q1_rad=pos_0")
-    rp.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
-                    help="a factor applied on reading (repeatable): q=0.017453292519943295")
-    rp.add_argument("--topic", action="append", default=[], metavar="QUANTITY=TOPIC",
-                    help="a ROS 2 bag's topic (repeatable): joint_states=/joint_states, "
-                         "qdd_d=/ref_acc, tau_pid=/pid (Float64MultiArray)")
-    rp.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
+    _add_log_arguments(rp, "q1_rad=pos_0", "qdd_d=/ref_acc, tau_pid=/pid")
     rp.add_argument("--quiet", action="store_true", help="no progress bar")
 
     ex = sub.add_parser("experiment", help="write the friction identification experiment: "
@@ -135,14 +147,7 @@ def _parser() -> argparse.ArgumentParser:
                      help="the identified spec to write; its .identification.json and .residuals.png beside it")
     idf.add_argument("--torque", choices=("tau", "tau_motor"),
                      help="torque column (default: tau_motor where every log has it, else tau)")
-    idf.add_argument("--map", action="append", default=[], metavar="COLUMN=NAME",
-                     help="the log's name for a column of the format (repeatable): load1_Nm=payload_0")
-    idf.add_argument("--scale", action="append", default=[], metavar="QUANTITY=FACTOR",
-                     help="a factor applied on reading (repeatable): q=0.017453292519943295")
-    idf.add_argument("--topic", action="append", default=[], metavar="QUANTITY=TOPIC",
-                     help="a ROS 2 bag's topic (repeatable): joint_states=/joint_states, "
-                          "load=/payload, tau=/cmd_torque (Float64MultiArray)")
-    idf.add_argument("--joints", metavar="NAME,NAME", help="a ROS 2 bag's joints, in the design's order")
+    _add_log_arguments(idf, "load1_Nm=payload_0", "load=/payload, tau=/cmd_torque")
 
     x = sub.add_parser("export-c", help="write a dependency-free C99 observer for DIR/gains.json")
     x.add_argument("dir", metavar="DIR", help="a directory with gains.json")
@@ -371,13 +376,10 @@ def _cmd_replay(args: argparse.Namespace) -> int:
     from design.pipeline import find_gains, replay_stage
 
     spec = _load(args)
-    scale = _scales(args.scale)
+    options = _log_options(args)
     gains = find_gains(Path(args.out), Path(args.gains))
     assert gains is not None
-    outcome = replay_stage(spec, Path(args.log), Path(args.out), gains=gains,
-                           rename=_pairs(args.map, "--map"), scale=scale,
-                           topics=_pairs(args.topic, "--topic") or None,
-                           joint_names=[j.strip() for j in args.joints.split(",")] if args.joints else None,
+    outcome = replay_stage(spec, Path(args.log), Path(args.out), gains=gains, **options,
                            show_progress=not args.quiet)
     rec = outcome.record
     log = rec["log"]
@@ -433,10 +435,7 @@ def _cmd_identify(args: argparse.Namespace) -> int:
 
     spec = _load(args)
     outcome = identify_friction(spec, args.spec, [Path(p) for p in args.logs], Path(args.out),
-                                rename=_pairs(args.map, "--map"), scale=_scales(args.scale),
-                                torque=args.torque, topics=_pairs(args.topic, "--topic") or None,
-                                joint_names=[j.strip() for j in args.joints.split(",")]
-                                if args.joints else None)
+                                torque=args.torque, **_log_options(args))
     fit = outcome.fit
     print(f"{len(fit.segments)} constant-speed segments in {len(fit.logs)} log(s); torque column "
           f"{fit.torque}")
