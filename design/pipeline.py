@@ -9,7 +9,6 @@ together as ``loadwatch run`` does, with progress on stderr.  The command line
 from __future__ import annotations
 
 import io
-import os
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -23,6 +22,7 @@ from design.identification import (
     ExperimentPlan,
     FrictionFit,
     experiment_text,
+    extends_reference,
     fragment_text,
     identify_logs,
 )
@@ -177,6 +177,16 @@ def replay_stage(
     return outcome
 
 
+def _yaml_out(out: Path) -> Path:
+    """``--out`` of a spec to write: a ``.yaml`` / ``.yml`` file in a folder that exists."""
+    out = Path(out)
+    if out.suffix.lower() not in (".yaml", ".yml"):
+        raise UsageError(f"--out: {str(out)!r}: expected a file ending in .yaml or .yml")
+    if not out.resolve().parent.is_dir():
+        raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
+    return out
+
+
 def write_experiment(spec: DesignSpec, spec_source: str | None, out: Path, **options: Any
                      ) -> ExperimentPlan:
     """Write the friction identification experiment for ``spec`` to ``out`` (a spec file).
@@ -184,11 +194,7 @@ def write_experiment(spec: DesignSpec, spec_source: str | None, out: Path, **opt
     ``options`` are :func:`design.identification.experiment_plan`'s; the file
     is checked as a spec before it is written, and written atomically.
     """
-    out = Path(out)
-    if out.suffix.lower() not in (".yaml", ".yml"):
-        raise UsageError(f"--out: {str(out)!r}: expected a file ending in .yaml or .yml")
-    if not out.resolve().parent.is_dir():
-        raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
+    out = _yaml_out(out)
     text, plan = experiment_text(spec, spec_source, out, **options)
     atomic_write_bytes(out, text.encode("utf-8"))
     return plan
@@ -215,22 +221,11 @@ def identify_friction(spec: DesignSpec, spec_source: str | None, logs: list[Path
     each written atomically.  ``topics`` and ``joint_names`` read ROS 2 bags
     (:class:`design.logs.rosbag.BagSource`).
     """
-    out = Path(out)
-    if out.suffix.lower() not in (".yaml", ".yml"):
-        raise UsageError(f"--out: {str(out)!r}: expected a file ending in .yaml or .yml")
+    out = _yaml_out(out)
     folder = out.resolve().parent
-    if not folder.is_dir():
-        raise UsageError(f"--out: {str(out)!r}: its folder does not exist")
     fit = identify_logs(spec, logs, rename=rename, scale=scale, torque=torque, topics=topics,
                         joint_names=joint_names)
-    if spec_source is None:
-        extends = spec.name
-    else:
-        try:
-            extends = os.path.relpath(Path(spec_source).resolve(), folder)
-        except ValueError:  # another drive
-            extends = str(Path(spec_source).resolve())
-    text = fragment_text(fit, spec, extends, out)
+    text = fragment_text(fit, spec, extends_reference(spec, spec_source, out), out)
     record = fit.as_dict()
     figure = io.BytesIO()
     friction_fit_figure(record["joints"], figure, f"{spec.name}: static friction identified "

@@ -12,7 +12,12 @@ May import: :mod:`design.errors`, :mod:`design.records`, :mod:`design.spec`,
 ``scipy``, ``casadi`` (IPOPT ships with it) and ``yaml``.
 """
 
-from design.identification.experiment import ExperimentPlan, experiment_plan, experiment_text
+from design.identification.experiment import (
+    ExperimentPlan,
+    experiment_plan,
+    experiment_text,
+    extends_reference,
+)
 from design.identification.fit import (
     FRICTION_PARAMETERS,
     FrictionFit,
@@ -32,6 +37,7 @@ __all__ = [
     "Segment",
     "experiment_plan",
     "experiment_text",
+    "extends_reference",
     "find_segments",
     "fit_friction",
     "fragment_text",

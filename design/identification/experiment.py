@@ -37,9 +37,15 @@ from design.errors import UsageError
 from design.model.arm import true_parameters
 from design.model.urdf import joint_position_limits
 from design.records import SAFE_NAME_MAX
-from design.spec import DesignSpec, UrdfRobotSpec, load_spec_text, trajectory_extent
+from design.spec import (
+    DesignSpec,
+    JointTrajectorySpec,
+    UrdfRobotSpec,
+    load_spec_text,
+    trajectory_extent,
+)
 
-__all__ = ["ExperimentPlan", "experiment_plan", "experiment_text"]
+__all__ = ["ExperimentPlan", "experiment_plan", "experiment_text", "extends_reference"]
 
 #: At rest before the first sweep and after each speed level (s).
 REST_S = 0.5
@@ -193,7 +199,6 @@ def experiment_plan(
     acc = np.array([_max_acceleration(spec, j) for j in range(n)])
     phases: list[list[dict[str, float]]] = [[{"duration_s": REST_S, "to_rad_s": 0.0}] for _ in range(n)]
     duration = REST_S
-    excursion = np.zeros(n)
     for k in range(levels):
         v = speeds[k]
         # A raised cosine over T changes the velocity by dv with peak acceleration pi dv / (2 T).
@@ -207,21 +212,26 @@ def experiment_plan(
                           {"duration_s": hold_s, "to_rad_s": -vj},
                           {"duration_s": ramp, "to_rad_s": 0.0},
                           {"duration_s": REST_S, "to_rad_s": 0.0}]
-        # Up the ramp, the hold, and the first half of the reversal (a cosine from v to -v over 2 ramps).
-        excursion = np.maximum(excursion, v * (ramp / 2 + hold_s + 2 * ramp / math.pi))
         duration += 4 * ramp + 2 * hold_s + REST_S
     duration = math.ceil(duration * 1000) / 1000
     joints = spec.simulation.trajectory.joints
+    # The angles the sweep reaches, in closed form (the spec's own rule for a trajectory's range).
+    extents = [trajectory_extent(JointTrajectorySpec.model_validate(
+        {"q0_rad": joints[j].q0_rad, "phases": phases[j]}), duration) for j in range(n)]
+    # Rounded at 1e-9 rad: the closed form's last bits (a start at 0 reads -8e-17) are not motion.
+    low = np.round([e["q_min_rad"] for e in extents], 9) + 0.0
+    high = np.round([e["q_max_rad"] for e in extents], 9) + 0.0
     if isinstance(spec.robot, UrdfRobotSpec):
         lower, upper = joint_position_limits(true_parameters(spec).body)  # type: ignore[arg-type]
         for j in range(n):
-            q0, top = joints[j].q0_rad, joints[j].q0_rad + excursion[j]
             limited = upper[j] - lower[j] < 2 * math.pi - 1e-9  # not a joint that turns fully
-            if limited and not (lower[j] <= q0 and top <= upper[j]):
+            if limited and not (lower[j] <= low[j] and high[j] <= upper[j]):
                 raise UsageError(
-                    f"joint {j + 1}: the sweep moves it from {q0:.4g} to {top:.4g} rad: expected within "
-                    f"its URDF limits {lower[j]:.4g} to {upper[j]:.4g} rad (a shorter --hold, or a start "
-                    "angle in simulation.trajectory further from the upper limit, keeps it inside)")
+                    f"joint {j + 1}: the sweep moves it from {low[j]:.4g} to {high[j]:.4g} rad: expected "
+                    f"within its URDF limits {lower[j]:.4g} to {upper[j]:.4g} rad (a shorter --hold, or "
+                    "a start angle in simulation.trajectory further from the upper limit, keeps it inside)")
+    excursion = np.maximum(high - np.array([jt.q0_rad for jt in joints[:n]]),
+                           np.array([jt.q0_rad for jt in joints[:n]]) - low)
     names = tuple(_scenario_name(s) for s in scales)
     name = f"{spec.name}-identification"
     if len(name) > SAFE_NAME_MAX:
@@ -244,6 +254,18 @@ def experiment_plan(
     return ExperimentPlan(speeds, scales, hold_s, duration, names, excursion, mapping)
 
 
+def extends_reference(spec: DesignSpec, spec_source: str | None, out: str | Path) -> str:
+    """What a spec written at ``out`` says to ``extends`` ``spec``: the built-in example's name
+    (``spec_source`` None), else the spec file's path relative to ``out``'s folder."""
+    if spec_source is None:
+        return spec.name
+    src = Path(spec_source).resolve()
+    try:
+        return os.path.relpath(src, Path(out).resolve().parent)
+    except ValueError:  # another drive
+        return str(src)
+
+
 def experiment_text(spec: DesignSpec, spec_source: str | None, out: str | Path, **options: object
                     ) -> tuple[str, ExperimentPlan]:
     """The experiment file for ``spec`` to be written at ``out``, checked as a spec.
@@ -261,14 +283,7 @@ def experiment_text(spec: DesignSpec, spec_source: str | None, out: str | Path, 
         spec allows; the problems name the trajectory's joint).
     """
     out = Path(out)
-    if spec_source is None:
-        extends = spec.name
-    else:
-        src = Path(spec_source).resolve()
-        try:
-            extends = os.path.relpath(src, out.resolve().parent)
-        except ValueError:  # another drive
-            extends = str(src)
+    extends = extends_reference(spec, spec_source, out)
     plan = experiment_plan(spec, extends, **options)  # type: ignore[arg-type]
     robot = f"--example {spec.name}" if spec_source is None else f"--spec {shlex.quote(extends)}"
     header = (f"# Loadwatch identification experiment for {spec.name} (spec {spec.sha256[:12]}).\n"

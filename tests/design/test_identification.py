@@ -242,7 +242,12 @@ def test_the_experiment_stays_in_the_certified_range_and_spans_the_stribeck_curv
         qs = spec.friction.joints[j].qs_rad_s
         assert plan.speeds_rad_s[0, j] == pytest.approx(0.5 * qs)
         assert plan.speeds_rad_s[-1, j] > 50 * qs
-        assert ext["q_max_rad"] - joint.q0_rad == pytest.approx(plan.excursion_rad[j], rel=1e-6)
+        # By hand, for the fastest level: up its ramp, the hold, and the first half of the
+        # reversal (a cosine from v to -v over two ramps) -- v (T/2 + hold + 2 T / pi).
+        v = plan.speeds_rad_s[-1, j]
+        ramp = math.ceil(math.pi * plan.speeds_rad_s[-1].max() / (2 * 0.95 * 2.0) * 1000) / 1000
+        assert plan.excursion_rad[j] == pytest.approx(v * (ramp / 2 + 1.2 + 2 * ramp / math.pi), abs=1e-9)
+        assert ext["q_max_rad"] - joint.q0_rad == pytest.approx(plan.excursion_rad[j], abs=1e-9)
     # The payloads reach the plant: nominal loads times the scenario's scale.
     from design.assembly.scenarios import build_scenario
     sc = build_scenario(exp, exp.simulation.scenarios[0])
