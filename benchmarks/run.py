@@ -27,7 +27,9 @@ synthesis
 runtime
     Step time of the DOB, the PI observer, the momentum observer and the Kalman filter from
     Python (numpy runtime and the compiled export through ctypes) and in a C
-    loop, on samples recorded from a closed-loop run.
+    loop, on samples recorded from a closed-loop run; a fixed numpy step (one
+    matrix-vector product on preallocated buffers) timed with them gives the
+    machine's speed in the run, and each numpy row its ratio to it.
 robots
     URDF robots (``panda``, ``ur5``; needs the ``[robots]`` extra): the
     workspace design's wall time against the number of joints (planar 2, 3,
@@ -493,6 +495,35 @@ def _python_step_times(monitor, rec, sample) -> tuple[float, np.ndarray]:
     return total * 1e-9 / N, est
 
 
+class _FixedNumpyStep:
+    """A fixed numpy step, timed with the monitors for the machine's speed in the run.
+
+    Five slice copies from the sample into a preallocated buffer and one
+    product with the PI observer's first ``[A_d, B_d, L_d]`` (``3n x 6n``):
+    what a step written as one matrix-vector product costs.  Its ratio to a
+    monitor's step does not depend on how busy the shared machine is.
+    """
+
+    def __init__(self, step_matrix: list[list[float]], n: int) -> None:
+        self.G = np.array(step_matrix)
+        self.n = n
+        self.z = np.zeros(6 * n)
+        self.estimate = np.zeros(3 * n)
+        self.estimator = self
+
+    def reset(self) -> None:
+        self.z[:] = 0.0
+
+    def step(self, sample) -> np.ndarray:
+        n, z = self.n, self.z
+        z[:n] = sample.q
+        z[n : 2 * n] = sample.qdot
+        z[3 * n : 4 * n] = sample.u
+        z[4 * n : 5 * n] = sample.q
+        z[5 * n :] = sample.qdot
+        return self.G.dot(z, out=self.estimate)
+
+
 def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     """Observer steps from Python and in a C loop on a recorded 15 s run."""
     from design.assembly.monitors import build_monitors
@@ -525,8 +556,11 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     native = {k: NativeMonitor(str(lib), k, n) for k in kinds}
     sample = ControllerSample(n)
     times: dict[str, list[float]] = {f"{w}-{k}": [] for w in ("numpy", "c") for k in kinds}
+    fixed = _FixedNumpyStep(gains["cells"][0]["step_matrix"], n)
+    times["fixed"] = []
     estimates: dict[str, np.ndarray] = {}
     for _ in range(repeats):
+        times["fixed"].append(_python_step_times(fixed, rec, sample)[0] * 1e6)
         for kind in kinds:
             for key, mon in ((f"numpy-{kind}", numpy_monitors[kind]), (f"c-{kind}", native[kind])):
                 t, est = _python_step_times(mon, rec, sample)
@@ -535,10 +569,15 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     agree = {k: float(np.abs(estimates[f"c-{k}"] - estimates[f"numpy-{k}"]).max()) for k in kinds}
     labels = (("pi", "PI observer"), ("dob", "DOB"), ("momentum", "momentum observer"),
               ("kalman", "Kalman filter"))
+    fixed_us = statistics.median(times["fixed"])
+    rows.append(row(g, f"fixed numpy step from Python (5 copies, one {3 * n} x {6 * n} product)", "us",
+                    times["fixed"], note="the machine's speed in this run, timed with the monitors"))
     for obs, label in labels:
+        numpy_us = statistics.median(times[f"numpy-{obs}"])
         rows.append(row(g, f"{label} step from Python, numpy runtime", "us", times[f"numpy-{obs}"],
                         target={"pi": 10.0, "dob": 5.0}.get(obs),
-                        note="whole monitor: estimator, threshold, detector"))
+                        note=f"whole monitor: estimator, threshold, detector; "
+                             f"{numpy_us / fixed_us:.2f}x the fixed numpy step"))
         rows.append(row(g, f"{label} step from Python, compiled export (ctypes)", "us",
                         times[f"c-{obs}"], target=3.0,
                         note=f"{statistics.median(times[f'numpy-{obs}']) / statistics.median(times[f'c-{obs}']):.1f}x "

@@ -18,7 +18,10 @@ Every sample is hostile until checked (:class:`SampleReader`): a
 call; if the whole block's norm is finite and within half
 :data:`SAMPLE_LIMIT` (one ``math.hypot`` call) only the inertia matrix is left
 to check (:func:`inertia_fault`), else the fields a monitor reads are judged
-one by one (:class:`SampleFault`).
+one by one (:class:`SampleFault`).  The inertia matrix travels as its
+row-major values (a flat list of ``n * n``), as it lies in the block and in
+observer.c: nesting it into rows every sample would cost more than the
+products that use it.
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from __future__ import annotations
 import enum
 import math
 import operator
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -81,21 +85,25 @@ def flags(values: object) -> list:
     return np.asarray(values, dtype=bool).tolist()
 
 
-def matvec(rows: list[list[float]], x: list[float]) -> list[float]:
-    """``A x`` on Python floats (``A`` as the nested lists of ``tolist``).
+def matvec(matrix: list[float], x: list[float]) -> list[float]:
+    """``A x`` on Python floats, for a square ``A`` given by its row-major values.
 
-    Each row is summed left to right, as observer.c does.  Two joints, the
-    common case, are written out: a Python loop costs more than the four
-    products.
+    ``matrix`` is the flat list of ``len(x) ** 2`` values (as a sample's
+    inertia travels).  Each row is summed left to right, as observer.c does.
+    Two joints, the common case, are written out: a Python loop costs more
+    than the four products.
     """
-    if len(x) == 2:
+    n = len(x)
+    if n == 2:
         x0, x1 = x
-        (a, b), (c, d) = rows
+        a, b, c, d = matrix
         return [a * x0 + b * x1, c * x0 + d * x1]
     out = []
-    for row in rows:
+    for start in range(0, n * n, n):
         acc = 0.0
-        for a, b in zip(row, x, strict=True):
+        # Not strict: each row is as long as x by construction, and a strict
+        # zip costs more than a joint's products.
+        for a, b in zip(matrix[start : start + n], x):
             acc += a * b
         out.append(acc)
     return out
@@ -126,11 +134,15 @@ class PerSampleArray:
 
     With ``by_value``, for outputs of few distinct values (flags: ``2^n``),
     the array is copied from one kept per distinct value: copying a small
-    array costs about half of building one from a list.
+    array costs about half of building one from a list.  With ``build``,
+    the step stores what the values follow from, and ``build`` of it gives
+    the values when the array is first read.
     """
 
-    def __init__(self, dtype: type, *, by_value: bool = False) -> None:
+    def __init__(self, dtype: type, *, by_value: bool = False,
+                 build: Callable[[Any], list[Any]] | None = None) -> None:
         self.dtype = dtype
+        self._build = build
         # Prototype arrays by their values (shared by every instance: only
         # their copies are handed out).
         self._prototypes: dict[tuple[Any, ...], Any] | None = {} if by_value else None
@@ -147,6 +159,8 @@ class PerSampleArray:
         arr = state[self.array]
         if arr is None:
             values = state[self.values]
+            if self._build is not None:
+                values = self._build(values)
             if self._prototypes is None:
                 arr = np.array(values, dtype=self.dtype)
             else:
@@ -263,8 +277,8 @@ class ControllerSample:
         self._inertia[...] = np.eye(n)
 
 
-def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[Any]]:
-    """The fields ``names`` of a controller sample as Python floats (``inertia`` as rows).
+def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[float]]:
+    """The fields ``names`` of a controller sample as Python floats (``inertia`` row-major, flat).
 
     A :class:`ControllerSample` of ``n`` joints is read with ``tolist``; any
     other object's fields go through ``numpy.asarray`` and must have ``n``
@@ -279,14 +293,14 @@ def read_sample(sample: object, n: int, names: tuple[str, ...]) -> list[list[Any
     if type(sample) is ControllerSample:
         if sample.n != n:
             raise ValueError(f"ControllerSample: expected {n} joints, got {sample.n}")
-        return [getattr(sample, f).tolist() for f in names]
+        return [getattr(sample, f).reshape(-1).tolist() for f in names]
     out = []
     for f in names:
         arr = np.asarray(getattr(sample, f), dtype=float)
         shape = (n, n) if f == "inertia" else (n,)
         if arr.shape != shape:
             raise ValueError(f"sample.{f}: expected shape {shape}, got {arr.shape}")
-        out.append(arr.tolist())
+        out.append(arr.reshape(-1).tolist())
     return out
 
 
@@ -307,9 +321,10 @@ def values_fault(values: list[float]) -> int:
     return _NONE
 
 
-def inertia_fault(H: list[list[float]]) -> int:
+def inertia_fault(H: list[float]) -> int:
     """``SampleFault.INERTIA`` unless ``H`` is safely positive definite, else ``NONE``.
 
+    ``H`` is given by its row-major values (a flat list of ``n * n``).
     Gaussian elimination without row exchanges (Sylvester's criterion for a
     symmetric ``H``): every pivot must exceed :data:`PIVOT_RATIO` times its
     diagonal entry's magnitude and :data:`INERTIA_FLOOR`.  ``H`` must be
@@ -318,17 +333,17 @@ def inertia_fault(H: list[list[float]]) -> int:
     (it reuses the elimination for its solve): the same operations in the
     same order.
     """
-    n = len(H)
-    if n == 2:
-        (a, b), (c, d) = H
+    if len(H) == 4:  # two joints
+        a, b, c, d = H
         if not (a > PIVOT_RATIO * abs(a) and a >= INERTIA_FLOOR):
             return _INERTIA
         pivot = d - (c * (1.0 / a)) * b
         return _NONE if pivot > PIVOT_RATIO * abs(d) and pivot >= INERTIA_FLOOR else _INERTIA
-    M = [list(row) for row in H]
+    n = math.isqrt(len(H))
+    M = [H[start : start + n] for start in range(0, n * n, n)]  # rows (copies)
     for k in range(n):
         pivot = M[k][k]
-        if not (pivot > PIVOT_RATIO * abs(H[k][k]) and pivot >= INERTIA_FLOOR):
+        if not (pivot > PIVOT_RATIO * abs(H[k * n + k]) and pivot >= INERTIA_FLOOR):
             return _INERTIA
         inv_pivot = 1.0 / pivot
         row_k = M[k]
@@ -359,9 +374,6 @@ class SampleReader:
             raise ValueError(f"names: unknown sample fields {sorted(unknown)}")
         self.names = tuple(f for f in SAMPLE_FIELDS if f in wanted)
         self.n = int(n)
-        slots = [f"_{f}" for f in self.names]
-        get = operator.attrgetter(*slots)
-        self._buffers = get if len(slots) > 1 else (lambda s: (get(s),))
         self._inertia = self.names.index("inertia") if "inertia" in wanted else -1
         # Where each field lies in a ControllerSample's block.
         offsets, start = {}, 0
@@ -369,46 +381,48 @@ class SampleReader:
             size = self.n * self.n if f == "inertia" else self.n
             offsets[f] = slice(start, start + size)
             start += size
-        # The pieces of the block read, in one C call: each vector, and the
-        # inertia matrix row by row (read_checked nests its rows).
-        pieces = []
-        for f in self.names:
-            sl = offsets[f]
-            if f == "inertia":
-                pieces += [slice(i, i + self.n) for i in range(sl.start, sl.stop, self.n)]
-            else:
-                pieces.append(sl)
+        # The span of the block that holds the fields read, and the fields'
+        # pieces of it (the inertia matrix as its row-major values): one C
+        # call reads them all.
+        lo = min(offsets[f].start for f in self.names)
+        self._span = slice(lo, max(offsets[f].stop for f in self.names))
+        pieces = [slice(offsets[f].start - lo, offsets[f].stop - lo) for f in self.names]
         get_pieces = operator.itemgetter(*pieces)
+        # The last ControllerSample read and its span (a view): a monitor
+        # reads the same sample object every step, and a view costs about as
+        # much as reading the span.
+        self._sample: ControllerSample | None = None
+        self._view: FloatArray | None = None
         self._pieces = get_pieces if len(pieces) > 1 else (lambda flat: (get_pieces(flat),))
         vectors = [i for i, f in enumerate(self.names) if f != "inertia"]
         pick = operator.itemgetter(*vectors) if vectors else None
         self._vectors = ((lambda v: ()) if pick is None else
                          pick if len(vectors) > 1 else (lambda v: (pick(v),)))
 
-    def read(self, sample: object) -> list[list[Any]]:
+    def read(self, sample: object) -> list[list[float]]:
         """The fields' values as Python floats (see :func:`read_sample`)."""
         if type(sample) is ControllerSample and sample.n == self.n:
-            return [a.tolist() for a in self._buffers(sample)]
+            return list(self._pieces(sample._block[self._span].tolist()))
         return read_sample(sample, self.n, self.names)
 
-    def read_checked(self, sample: object) -> tuple[list[list[Any]], int]:
+    def read_checked(self, sample: object) -> tuple[Any, int]:
         """:meth:`read` and :meth:`fault` at once.
 
-        A :class:`ControllerSample` is read in one call (its block); if the
-        norm of the whole sample is finite and at most half
-        :data:`SAMPLE_LIMIT` -- nearly always -- only the inertia matrix is
-        left to check, else the fields read are judged one by one
-        (:meth:`fault`), so that a bad value in a field no part reads does not
-        count.
+        A :class:`ControllerSample` is read in one call (the span of its
+        block that holds the fields read); if the norm of that span is finite
+        and at most half :data:`SAMPLE_LIMIT` -- nearly always -- only the
+        inertia matrix is left to check, else the fields read are judged one
+        by one (:meth:`fault`), so that a bad value in a field no part reads
+        does not count.
         """
-        if type(sample) is not ControllerSample or sample.n != self.n:
-            values = self.read(sample)
-            return values, self.fault(values)
-        flat = sample._block.tolist()
-        values = list(self._pieces(flat))
+        if sample is not self._sample:
+            if type(sample) is not ControllerSample or sample.n != self.n:
+                values = self.read(sample)
+                return values, self.fault(values)
+            self._sample, self._view = sample, sample._block[self._span]
+        flat = self._view.tolist()  # type: ignore[union-attr]
+        values = self._pieces(flat)  # a tuple of the fields' lists
         h = self._inertia
-        if h >= 0:
-            values[h : h + self.n] = [values[h : h + self.n]]  # the inertia rows, nested
         # The Euclidean norm bounds every magnitude (and is a NaN or an infinity
         # with any value that is one): within half the limit -- a margin far
         # beyond hypot's rounding -- the whole sample is finite and in range,
@@ -417,7 +431,7 @@ class SampleReader:
             return values, (inertia_fault(values[h]) if h >= 0 else _NONE)
         return values, self.fault(values)
 
-    def fault(self, values: list[list[Any]]) -> int:
+    def fault(self, values: Any) -> int:
         """:class:`SampleFault` of values :meth:`read` returned.
 
         ``NON_FINITE`` first, then ``OUT_OF_RANGE`` (:func:`values_fault`),
@@ -425,7 +439,7 @@ class SampleReader:
         """
         h = self._inertia
         H = values[h] if h >= 0 else []
-        fault = values_fault(sum(self._vectors(values), sum(H, [])))  # one flat list
+        fault = values_fault(sum(self._vectors(values), list(H)))  # one flat list
         if fault:
             return fault
         return inertia_fault(H) if h >= 0 else _NONE
@@ -471,8 +485,10 @@ class LoadGain:
         exp = math.exp
         gain = []
         # A loop, not a comprehension: on Python 3.11 a comprehension is a
-        # function call, which costs more than two joints' arithmetic.
-        for (c, s, k), v in zip(self._terms, qdot, strict=True):
+        # function call, which costs more than two joints' arithmetic.  The
+        # zip is not strict (a strict one costs as much as the arithmetic):
+        # the sample reader gave qdot the joints' count.
+        for (c, s, k), v in zip(self._terms, qdot):
             gain.append((c + s * exp(abs(v) * k)) * ((v > 0.0) - (v < 0.0)))
         return gain
 
@@ -588,3 +604,33 @@ class LowVelocityBand:
                     observable[j] = enter <= speed < inf  # into the band at once below enter
         self._observable_values, self._observable_array = observable, None
         return observable
+
+    def advance_with_gain(self, qdot: list[float],
+                          load_gain: LoadGain) -> tuple[list[bool], list[float]]:
+        """:meth:`advance` and ``load_gain.values(qdot)`` in one pass over the joints.
+
+        The per-sample start of every load observer: the same values as the
+        two calls, for the cost of one loop (on a few joints a loop and a
+        call cost as much as the arithmetic).  Returns ``(observable, gain)``.
+        """
+        observable = self._observable_values[:]  # a new list: callers keep the last one
+        run = self._run
+        dwell = self.dwell
+        inf = _INF
+        exp = math.exp
+        terms = load_gain._terms
+        gain = []
+        for j, (enter, exit_) in enumerate(self._speeds):
+            v = qdot[j]
+            speed = abs(v)
+            if exit_ < speed < inf:  # as in advance()
+                run[j] += 1
+                observable[j] = observable[j] or run[j] >= dwell
+            else:
+                run[j] = 0
+                if observable[j]:
+                    observable[j] = enter <= speed < inf
+            c, s, k = terms[j]
+            gain.append((c + s * exp(speed * k)) * ((v > 0.0) - (v < 0.0)))  # as in values()
+        self._observable_values, self._observable_array = observable, None
+        return observable, gain

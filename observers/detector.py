@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import enum
 import math
+from typing import Any
 
 import numpy as np
 
@@ -66,6 +67,10 @@ class ConstantThreshold:
         self.value = as_vector(tau_Lmax_Nm, n, "tau_Lmax_Nm")
         if np.any(self.value <= 0):
             raise ValueError(f"tau_Lmax_Nm: expected > 0, got {self.value.tolist()}")
+        # Read-only, so that its values stay the finite positive ones checked
+        # here: a monitor's detector relies on that (OverloadDetector.decide).
+        self.value.flags.writeable = False
+        self._values = self.value.tolist()  # read, never written, by its users
 
     def reset(self) -> None:
         """Stateless; present for a uniform interface."""
@@ -80,11 +85,11 @@ class ConstantThreshold:
         self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
     ) -> tuple[FloatArray, list[float]]:
         """:meth:`limits` on Python values: the array it returns, and its values."""
-        return self.value, self.value.tolist()
+        return self.value, self._values[:]
 
     def update(self, load_gain: list[float], observable: list[bool]) -> tuple[FloatArray, list[float]]:
         """:meth:`advance` on a checked sample (the constant reads no field)."""
-        return self.value, self.value.tolist()
+        return self.value, self._values[:]
 
 
 class EnvelopeThreshold:
@@ -148,6 +153,7 @@ class EnvelopeThreshold:
         self.eps_mass = mass
         self.eps_friction = friction
         self.floor = self.base / (1.0 - load_friction)
+        self.floor.flags.writeable = False  # finite and positive, as checked (see decide)
         self.bias = np.zeros(n)
         self._value = self.floor.copy()
         self._reader = SampleReader(self.FIELDS, n)
@@ -185,10 +191,12 @@ class EnvelopeThreshold:
             return self._value, self._value.tolist()
         return self.update(*values, load_gain, observable)
 
-    def update(self, qdd_d: list[float], H: list[list[float]], coriolis: list[float],
+    def update(self, qdd_d: list[float], H: list[float], coriolis: list[float],
                gravity: list[float], friction: list[float], load_gain: list[float],
                observable: list[bool]) -> tuple[FloatArray, list[float]]:
         """One step on values already checked (finite, in range).
+
+        ``H`` is the inertia matrix by its row-major values (a flat list).
 
         Joint by joint on Python floats: ``|H| |q''_d| + |C q'|`` and the
         numerator of ``b_i`` in the order of the formula above, the filtered
@@ -197,7 +205,7 @@ class EnvelopeThreshold:
         finite (a gain ``F_L`` that underflowed) is held instead.
         """
         # |H| |q''_d|
-        inertial = matvec([[abs(h) for h in row] for row in H], [abs(a) for a in qdd_d])
+        inertial = matvec([abs(h) for h in H], [abs(a) for a in qdd_d])
         bias = self.bias.tolist()
         limits = [0.0] * len(bias)
         eps_inertial, eps_mass, eps_friction = self.eps_inertial, self.eps_mass, self.eps_friction
@@ -251,9 +259,20 @@ class OverloadDetector:
         Samples over the threshold before an alarm (>= 1).
     collision_window_samples:
         Window grouping alarms into one incident (>= 0).
+
+    Attributes
+    ----------
+    alarm:
+        Per joint, the alarm after the last sample: a new read-only array
+        every sample (a caller may keep it; it keeps its values).
+    status:
+        :class:`JointStatus` per joint: a new array every sample.
+    incident:
+        :class:`Incident` of the alarms going on.
     """
 
-    status = PerSampleArray(np.int8)  # JointStatus per joint: a new array every sample
+    # JointStatus per joint: a new array every sample, built when read.
+    status = PerSampleArray(np.int8, build=lambda state: _joint_statuses(*state))
 
     def __init__(
         self,
@@ -271,14 +290,16 @@ class OverloadDetector:
         self.release_ratio = float(release_ratio)
         self.persistence = int(persistence_samples)
         self.window = int(collision_window_samples)
-        self.alarm = np.zeros(self.n, dtype=bool)
+        # Read-only arrays, one per distinct value, whose views are handed out.
+        self._alarm_arrays: dict[tuple[bool, ...], BoolArray] = {}
+        self._alarm_values = [False] * self.n  # the state; ``alarm`` is its array
+        self.alarm = self._alarm_array(self._alarm_values)
         self.status = np.full(self.n, JointStatus.UNOBSERVABLE, dtype=np.int8)
         self.incident = Incident.NONE
         self._run = [0] * self.n  # observable samples over the limit, per joint
         self._incident_joints = [False] * self.n
         self._incident_external = False
         self._incident_age = 0
-        self._alarm_arrays: dict[tuple[bool, ...], BoolArray] = {}  # one per value, to copy from
         self.sample_fault = SampleFault.NONE  # of the last sample
         self.rejected_samples = 0  # since construction or reset()
 
@@ -289,15 +310,16 @@ class OverloadDetector:
         """
         self.sample_fault = SampleFault(fault)
         self.rejected_samples += 1
-        self.alarm = self.alarm.copy()
-        self._status_values, self._status_array = [_S_INVALID] * self.n, None
+        self.alarm = self.alarm.view()
+        self._status_values, self._status_array = (None, self.n), None  # every joint INVALID
         return self.alarm
 
     def reset(self) -> None:
         """Clear every alarm and incident; the rejected-sample count restarts."""
         self.sample_fault = SampleFault.NONE
         self.rejected_samples = 0
-        self.alarm[:] = False
+        self._alarm_values = [False] * self.n
+        self.alarm = self._alarm_array(self._alarm_values)
         self.status[:] = JointStatus.UNOBSERVABLE
         self.incident = Incident.NONE
         self._run = [0] * self.n
@@ -309,7 +331,7 @@ class OverloadDetector:
         """Advance one sample; returns the per-joint alarms (eq 10).
 
         ``alarm`` and ``status`` are new arrays every sample (callers may keep
-        the previous ones).
+        the previous ones); ``alarm`` is read-only.
         """
         try:
             estimate, limits, observable = estimate.tolist(), limits.tolist(), observable.tolist()
@@ -326,12 +348,23 @@ class OverloadDetector:
         # per-value look (an infinity or a NaN makes the sum non-finite).
         if total - total != 0.0 and not all(map(_isfinite, [*estimate, *limits])):
             return self.hold(_NON_FINITE)
+        return self.decide(estimate, limits, observable)
+
+    def decide(
+        self, estimate: list[float], limits: list[float], observable: list[bool]
+    ) -> BoolArray:
+        """:meth:`advance` on values known to be finite.
+
+        A :class:`~observers.LoadMonitor` built from this package's parts
+        calls it: their estimators restart rather than return a non-finite
+        estimate, and their thresholds are finite by construction (read-only
+        arrays, a bias held where it would not be finite).
+        """
         self.sample_fault = _FAULT_NONE
-        alarm = self.alarm.tolist()
+        alarm = self._alarm_values
         run = self._run
         persistence, release = self.persistence, self.release_ratio
         rising = None  # joints whose alarm rises this sample, if any
-        status = [_S_UNOBSERVABLE] * self.n
         for i, obs in enumerate(observable):
             if obs:
                 magnitude = abs(estimate[i])
@@ -340,29 +373,20 @@ class OverloadDetector:
                 if alarm[i]:
                     if magnitude < release * limit:
                         alarm[i] = False  # hysteresis: cleared below release_ratio * limit
-                        status[i] = _S_NORMAL
-                    else:
-                        status[i] = _S_OVERLOAD
                 elif r >= persistence:
                     alarm[i] = True
                     rising = rising or [False] * self.n
                     rising[i] = True
-                    status[i] = _S_OVERLOAD
-                else:
-                    status[i] = _S_NORMAL
             elif not alarm[i] and run[i] >= persistence:
                 # In the band the run is held, and can still raise the alarm
                 # (the decision is held: it is never cleared there).
                 alarm[i] = True
                 rising = rising or [False] * self.n
                 rising[i] = True
-        # A new array, copied from one kept per distinct value: copying a small
-        # array costs about half of building one from a list.
-        arr = self._alarm_arrays.get(key := tuple(alarm))
-        if arr is None:
-            arr = self._alarm_arrays[key] = np.array(alarm, dtype=bool)
-        self.alarm = arr = arr.copy()
-        self._status_values, self._status_array = status, None  # the status array (PerSampleArray)
+        arr = self._alarm_arrays.get(key := tuple(alarm))  # as _alarm_array, inline
+        self.alarm = arr = arr.view() if arr is not None else self._alarm_array(key)
+        # The statuses follow from the alarms and observability: built when read.
+        self._status_values, self._status_array = (key, observable), None
         if rising is not None or True in key:
             self._classify(rising, alarm, estimate, limits)
         else:
@@ -375,6 +399,18 @@ class OverloadDetector:
                 self._incident_external = False
             self._incident_age += 1
         return arr
+
+    def _alarm_array(self, alarm: tuple[bool, ...] | list[bool]) -> BoolArray:
+        """Return a new read-only array of ``alarm``: a view of the one kept for that value.
+
+        A view costs a third of a copy and a fifth of an array built from a
+        list; read-only, it keeps its values when the next sample comes.
+        """
+        arr = self._alarm_arrays.get(key := tuple(alarm))
+        if arr is None:
+            arr = self._alarm_arrays[key] = np.array(key, dtype=bool)
+            arr.flags.writeable = False
+        return arr.view()
 
     def _classify(self, rising: list[bool] | None, alarm: list[bool], estimate: list[float],
                   limits: list[float]) -> None:
@@ -398,6 +434,19 @@ class OverloadDetector:
         several = self._incident_joints.count(True) >= 2
         self.incident = _I_COLLISION if several or self._incident_external else _I_OVERLOAD
         self._incident_age += 1
+
+
+def _joint_statuses(alarms: tuple[bool, ...] | None, observable: Any) -> list[int]:
+    """Give the :class:`JointStatus` of each joint after a sample.
+
+    ``OVERLOAD`` or ``NORMAL`` by the alarm where the joint is observable,
+    else ``UNOBSERVABLE``; every joint ``INVALID`` (``alarms`` None,
+    ``observable`` the joints' count) for a rejected sample.
+    """
+    if alarms is None:
+        return [_S_INVALID] * observable
+    return [(_S_OVERLOAD if a else _S_NORMAL) if o else _S_UNOBSERVABLE
+            for a, o in zip(alarms, observable)]
 
 
 # Members bound once: attribute access on an enum class is slow in the

@@ -78,7 +78,7 @@ class DisturbanceObserver:
     """
 
     gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
-    FIELDS = ("qdot", "inertia", "tau_pid")  # the sample fields it reads, as update() takes them
+    FIELDS = ("qdot", "tau_pid", "inertia")  # the sample fields it reads, as update() takes them
 
     def __init__(
         self,
@@ -141,8 +141,7 @@ class DisturbanceObserver:
         if fault:
             self.reject(fault)
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
-        qdot, tau_pid, H = values  # read in SAMPLE_FIELDS order
-        result = self.update(qdot, H, tau_pid)
+        result = self.update(*values)  # qdot, tau_pid, H: SAMPLE_FIELDS order
         if result is None:
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
         return result
@@ -153,9 +152,11 @@ class DisturbanceObserver:
         self.sample_fault = SampleFault(fault)
         self.rejected_samples += 1
 
-    def update(self, qdot: list[float], H: list[list[float]],
-               tau_pid: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
+    def update(self, qdot: list[float], tau_pid: list[float],
+               H: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
         """One step on a sample already checked (finite, in range, ``H`` positive definite).
+
+        ``H`` is the inertia matrix by its row-major values (a flat list).
 
         On Python floats, joint by joint.  Returns ``estimate``, ``gain`` and
         ``observable`` as lists, or None if the arithmetic overflowed (a gain
@@ -164,27 +165,23 @@ class DisturbanceObserver:
         """
         self.valid = True
         self.sample_fault = _FAULT_NONE
-        observable = self.band.advance(qdot)
-        gain = self.load_gain.values(qdot)
+        observable, gain = self.band.advance_with_gain(qdot, self.load_gain)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
         estimate_out = self.estimate
         estimate = estimate_out.tolist()
         if True in observable:
             torque = matvec(H, tau_pid)  # H(q) tau_PID of eq 12
-            updated = []
-            for i, (alpha, g, obs, t) in enumerate(zip(self._alpha, gain, observable, torque,
-                                                             strict=True)):
-                if obs and g != 0.0:
+            alpha = self._alpha
+            for i in range(self.n):
+                g = gain[i]
+                if observable[i] and g != 0.0:
                     # tauhat += alpha (F_L^-1 H tau_PID - tauhat) (eq 14, discretised);
                     # held in the band.
                     e = estimate[i]
-                    estimate[i] = e + alpha * (t / g - e)
-                    updated.append(i)
-            total = sum(estimate)
-            if total - total != 0.0:  # not finite: the arithmetic overflowed
-                self._restart()
-                self.reject(_NUMERIC)
-                return None
-            for i in updated:
-                estimate_out[i] = estimate[i]
+                    e = e + alpha[i] * (torque[i] / g - e)
+                    if e - e != 0.0:  # not finite: the arithmetic overflowed
+                        self._restart()  # (which overwrites what this loop wrote)
+                        self.reject(_NUMERIC)
+                        return None
+                    estimate[i] = estimate_out[i] = e
         return estimate, gain, observable

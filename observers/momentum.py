@@ -109,7 +109,7 @@ class MomentumObserver:
 
     gain = PerSampleArray(float)  # F_L(q') of the last sample: a new array every sample
     # The sample fields it reads, as update() takes them.
-    FIELDS = ("qdot", "inertia", "u", "coriolis", "coriolis_transposed")
+    FIELDS = ("qdot", "u", "inertia", "coriolis", "coriolis_transposed")
 
     def __init__(
         self,
@@ -182,8 +182,7 @@ class MomentumObserver:
         if fault:
             self.reject(fault)
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
-        qdot, u, H, c, c_t = values  # read in SAMPLE_FIELDS order
-        result = self.update(qdot, H, u, c, c_t)
+        result = self.update(*values)  # qdot, u, H, C q', C^T q': SAMPLE_FIELDS order
         if result is None:
             return self.estimate.tolist(), self.gain.tolist(), self.observable.tolist()
         return result
@@ -195,9 +194,11 @@ class MomentumObserver:
         self.rejected_samples += 1
         self._elapsed += 1
 
-    def update(self, qdot: list[float], H: list[list[float]], u: list[float], coriolis: list[float],
+    def update(self, qdot: list[float], u: list[float], H: list[float], coriolis: list[float],
                coriolis_transposed: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
         """One step on a sample already checked (finite, in range, ``H`` positive definite).
+
+        ``H`` is the inertia matrix by its row-major values (a flat list).
 
         Returns ``estimate``, ``gain`` and ``observable`` as lists, or None if
         the arithmetic overflowed: the observer then restarts as after
@@ -219,8 +220,7 @@ class MomentumObserver:
                 residual[i] = a * residual[i] + (1.0 - a) * unexplained
         self._started = True
         self._elapsed = 1
-        observable = self.band.advance(qdot)
-        gain = self.load_gain.values(qdot)
+        observable, gain = self.band.advance_with_gain(qdot, self.load_gain)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
         estimate = self.estimate.tolist()
         for i, g in enumerate(gain):

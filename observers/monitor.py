@@ -26,6 +26,8 @@ from observers.pi import PIObserver
 
 __all__ = ["LoadEstimator", "LoadMonitor", "monitors_from_gains"]
 
+_FAULT_NONE = SampleFault.NONE  # bound once: enum attribute access is slow per sample
+
 
 class LoadEstimator(Protocol):
     """What a load observer offers a monitor."""
@@ -110,13 +112,21 @@ class LoadMonitor:
             est_fields, thr_fields = self._estimator.FIELDS, self._threshold.FIELDS  # type: ignore[attr-defined]
             self._reader = SampleReader((*est_fields, *thr_fields), self._estimator.n)
             names = self._reader.names
-            self._est_args = _getter([names.index(f) for f in est_fields])
+            positions = [names.index(f) for f in est_fields]
+            # None: the estimator takes every field read, in order (the
+            # parts' FIELDS follow the sample's order).
+            self._est_args = None if positions == list(range(len(names))) else _getter(positions)
             self._thr_args = _getter([names.index(f) for f in thr_fields])
             # Bound once: a step calls them on every sample.  (The parts are
             # exact package types, whose methods are not replaced.)
             self._est_update = self._estimator.update  # type: ignore[attr-defined]
-            self._thr_update = self._threshold.update
-            self._det_advance = self._detector.advance
+            # A constant threshold has nothing to do per sample: its read-only
+            # array and values are handed on as they are.
+            constant = type(self._threshold) is ConstantThreshold
+            self._thr_update = None if constant else self._threshold.update
+            self._constant = (self._threshold.value, self._threshold._values) if constant else None
+            # The package's estimators and thresholds give finite values only.
+            self._det_decide = self._detector.decide
         else:
             self._reader = SampleReader(SAMPLE_FIELDS, self._estimator.n)
         self._read_checked = self._reader.read_checked
@@ -176,13 +186,18 @@ class LoadMonitor:
         if fault:
             return self._reject(fault)
         if self._lists:
-            result = self._est_update(*self._est_args(values))
+            result = self._est_update(*(values if self._est_args is None else
+                                        self._est_args(values)))
             if result is None:  # the estimator's arithmetic overflowed; it restarted
                 return self._reject(self._estimator.sample_fault, counted=True)  # type: ignore[attr-defined]
             estimate, gain, observable = result
-            self.limits, limits = self._thr_update(*self._thr_args(values), gain, observable)
-            alarm = self._det_advance(estimate, limits, observable)
-            fault = self._detector.sample_fault
+            if self._thr_update is None:
+                self.limits, limits = self._constant
+            else:
+                self.limits, limits = self._thr_update(*self._thr_args(values), gain, observable)
+            # decide() takes every sample it is given (it rejects none).
+            self.sample_fault = _FAULT_NONE
+            return self._det_decide(estimate, limits, observable)
         else:
             est = self._estimator.step(sample)
             observable = self._estimator.observable

@@ -375,8 +375,10 @@ class PIObserver:
         return result
 
     def update(self, q: list[float], qdot: list[float], u: list[float],
-               H: list[list[float]]) -> tuple[list[float], list[float], list[bool]] | None:
+               H: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
         """One step on a sample already checked (finite, in range, ``H`` positive definite).
+
+        ``H`` is the inertia matrix by its row-major values (a flat list).
 
         Returns ``estimate``, ``gain`` and ``observable`` as lists, or None if
         the arithmetic overflowed: the observer then restarts as after
@@ -385,8 +387,7 @@ class PIObserver:
         self.valid = True
         self.sample_fault = _FAULT_NONE
         n = self.n
-        observable = self.band.advance(qdot)
-        gain = self.load_gain.values(qdot)
+        observable, gain = self.band.advance_with_gain(qdot, self.load_gain)
         self._gain_values, self._gain_array = gain, None  # the gain array (PerSampleArray)
         estimate = self.estimate.tolist()
         disturbance = self.disturbance.tolist()
@@ -447,12 +448,12 @@ class PIObserver:
         self.cell = cell.index
         # xi_tau = M tau~ = H^-1 (F~ tau~): Cramer's rule on two joints, else LAPACK.
         if n == 2:
-            (a, b), (c, d) = H
+            a, b, c, d = H
             det = a * d - b * c
             inv_det = 1.0 / det if det else divide(1.0, det)
             xi = [(d * rhs[0] - b * rhs[1]) * inv_det, (a * rhs[1] - c * rhs[0]) * inv_det]
         else:
-            xi = np.linalg.solve(np.array(H), np.array(rhs)).tolist()
+            xi = np.linalg.solve(np.array(H).reshape(n, n), np.array(rhs)).tolist()
         # z = [dq; v_hat; xi_tau; u; y - C xi], with dq = q_hat - q =
         # (q_ref - q) + dq_pred: the measured step is exact.
         v_hat = self.v_hat.tolist()
@@ -473,7 +474,10 @@ class PIObserver:
         # tau~ = diag(F~)^-1 H xi_tau: the loads of observable joints, the
         # disturbances of the others.
         torque = matvec(H, out[2 * n :])
-        values = [t / fi if fi else divide(t, fi) for t, fi in zip(torque, f, strict=True)]
+        values = []
+        for i, t in enumerate(torque):  # a loop: a comprehension is a call on Python 3.11
+            fi = f[i]
+            values.append(t / fi if fi else divide(t, fi))
         if not math.isfinite(sum(out) + sum(values)):
             self._restart()
             self.reject(_NUMERIC)

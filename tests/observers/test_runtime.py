@@ -214,6 +214,32 @@ def test_detector_classifies_incidents():
     assert det.incident == Incident.OVERLOAD
 
 
+def test_alarm_arrays_are_read_only_new_every_sample_and_keep_their_values():
+    det = OverloadDetector(2, persistence_samples=1)
+    history = [_run(det, est, [10.0, 10.0], [True, True])
+               for est in ([12.0, 1.0], [12.0, 1.0], [1.0, 12.0], [1.0, 1.0])]
+    assert [a.tolist() for a in history] == [[True, False], [True, False], [False, True],
+                                             [False, False]]
+    assert len({id(a) for a in history}) == len(history)  # a new array every sample
+    for a in history:
+        assert not a.flags.writeable
+        with pytest.raises(ValueError, match="read-only"):
+            a[0] = True
+    det.reset()
+    assert det.alarm.tolist() == [False, False] and history[0].tolist() == [True, False]
+    held = det.hold(1)  # a rejected sample: the held alarms, as a new read-only array
+    assert held is det.alarm and all(held is not a for a in history)
+    assert held.tolist() == [False, False] and not held.flags.writeable
+    assert det.status.tolist() == [int(JointStatus.INVALID)] * 2
+
+
+def test_a_constant_threshold_cannot_be_changed_under_its_detector():
+    thr = ConstantThreshold([10.0, 12.0])
+    with pytest.raises(ValueError, match="read-only"):
+        thr.value[0] = float("nan")  # it would blind the detector (decide() trusts it)
+    assert thr.update([0.1, 0.1], [True, True])[1] == [10.0, 12.0]
+
+
 def test_negative_apparent_load_is_an_external_force():
     det = OverloadDetector(2, persistence_samples=1)
     _run(det, [-15.0, 1.0], [10.0, 10.0], [True, True])
