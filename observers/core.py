@@ -14,14 +14,14 @@ were: arrays updated in place stay the same objects, arrays that were new
 every sample still are.
 
 Every sample is hostile until checked (:class:`SampleReader`): a
-:class:`ControllerSample` keeps all its fields in one block, read in one
-call; if the whole block's norm is finite and within half
-:data:`SAMPLE_LIMIT` (one ``math.hypot`` call) only the inertia matrix is left
-to check (:func:`inertia_fault`), else the fields a monitor reads are judged
-one by one (:class:`SampleFault`).  The inertia matrix travels as its
-row-major values (a flat list of ``n * n``), as it lies in the block and in
-observer.c: nesting it into rows every sample would cost more than the
-products that use it.
+:class:`ControllerSample` keeps all its fields in one block, and the span of
+it that holds the fields a monitor reads is read in one call; if that span's
+norm is finite and within half :data:`SAMPLE_LIMIT` (one ``math.hypot``
+call) only the inertia matrix is left to check (:func:`inertia_fault`), else
+the fields a monitor reads are judged one by one (:class:`SampleFault`).  The
+inertia matrix travels as its row-major values (a flat list of ``n * n``), as
+it lies in the block and in observer.c: nesting it into rows every sample
+would cost more than the products that use it.
 """
 
 from __future__ import annotations
