@@ -60,6 +60,21 @@ def test_band_non_finite_speed_is_unobservable():
     assert obs.tolist() == [False, True]
 
 
+def test_band_with_gain_is_the_band_and_the_gain_in_one_pass():
+    """advance_with_gain gives exactly what advance and LoadGain.values give,
+    on speeds through the band, at standstill, signed zeros and non-finite."""
+    rng = np.random.default_rng(7)
+    gain = LoadGain([0.14, 0.2, 0.0], [0.05, 0.0, 0.03], [0.02, 0.1, 0.05])
+    fused, apart = _band(3, dwell=2), _band(3, dwell=2)
+    speeds = rng.choice([0.0, -0.0, 0.04, -0.07, 0.09, 0.3, -1.2, 40.0, np.nan, np.inf],
+                        size=(400, 3)).tolist()
+    for qdot in speeds:
+        observable, values = fused.advance_with_gain(qdot, gain)
+        assert observable == apart.advance(qdot)
+        np.testing.assert_array_equal(values, gain.values(qdot))  # value for value, NaN where NaN
+        assert fused.observable.tolist() == observable
+
+
 def test_band_rejects_bad_parameters():
     with pytest.raises(ValueError, match="exit > enter"):
         LowVelocityBand([0.1], [0.1], 1)
