@@ -560,6 +560,7 @@ class LowVelocityBand:
         self._observable_values, self._observable_array = [False] * n, None
         self._speeds = list(zip(self.enter.tolist(), self.exit.tolist(), strict=True))
         self._run = [0] * n  # consecutive samples above exit, per joint
+        self._no_load_gain = LoadGain([0.0] * n, [0.0] * n, [1.0] * n)  # for advance()
 
     @classmethod
     def from_seconds(
@@ -584,26 +585,11 @@ class LowVelocityBand:
         """:meth:`update` on Python floats; returns ``observable`` as a list too.
 
         ``observable`` becomes a new array (as ``update`` always made one),
-        built when first read; the previous one is left as it was.
+        built when first read; the previous one is left as it was.  The band
+        of :meth:`advance_with_gain` (one state machine), with a load gain of
+        zero: the estimators call that method, not this one.
         """
-        observable = self._observable_values[:]  # a new list: callers keep the last one
-        run = self._run
-        dwell = self.dwell
-        inf = _INF
-        for j, (enter, exit_) in enumerate(self._speeds):
-            # A comparison with NaN is false and ``< inf`` excludes infinities:
-            # a non-finite speed is never above exit, nor outside the band.
-            speed = abs(qdot[j])
-            if exit_ < speed < inf:
-                run[j] += 1
-                # out of it after dwell samples above exit (speed >= enter: stays out)
-                observable[j] = observable[j] or run[j] >= dwell
-            else:
-                run[j] = 0
-                if observable[j]:
-                    observable[j] = enter <= speed < inf  # into the band at once below enter
-        self._observable_values, self._observable_array = observable, None
-        return observable
+        return self.advance_with_gain(qdot, self._no_load_gain)[0]
 
     def advance_with_gain(self, qdot: list[float],
                           load_gain: LoadGain) -> tuple[list[bool], list[float]]:
@@ -622,14 +608,17 @@ class LowVelocityBand:
         gain = []
         for j, (enter, exit_) in enumerate(self._speeds):
             v = qdot[j]
+            # A comparison with NaN is false and ``< inf`` excludes infinities:
+            # a non-finite speed is never above exit, nor outside the band.
             speed = abs(v)
-            if exit_ < speed < inf:  # as in advance()
+            if exit_ < speed < inf:
                 run[j] += 1
+                # out of it after dwell samples above exit (speed >= enter: stays out)
                 observable[j] = observable[j] or run[j] >= dwell
             else:
                 run[j] = 0
                 if observable[j]:
-                    observable[j] = enter <= speed < inf
+                    observable[j] = enter <= speed < inf  # into the band at once below enter
             c, s, k = terms[j]
             gain.append((c + s * exp(speed * k)) * ((v > 0.0) - (v < 0.0)))  # as in values()
         self._observable_values, self._observable_array = observable, None

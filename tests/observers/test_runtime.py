@@ -61,18 +61,23 @@ def test_band_non_finite_speed_is_unobservable():
 
 
 def test_band_with_gain_is_the_band_and_the_gain_in_one_pass():
-    """advance_with_gain gives exactly what advance and LoadGain.values give,
-    on speeds through the band, at standstill, signed zeros and non-finite."""
+    """advance_with_gain gives the reference runtime's band and what
+    LoadGain.values gives, on speeds through the band, at standstill, signed
+    zeros and non-finite values."""
+    import equivalence  # tests/observers, on pytest's pythonpath
+
+    reference = equivalence.load_reference()
     rng = np.random.default_rng(7)
     gain = LoadGain([0.14, 0.2, 0.0], [0.05, 0.0, 0.03], [0.02, 0.1, 0.05])
-    fused, apart = _band(3, dwell=2), _band(3, dwell=2)
+    fused, alone = _band(3, dwell=2), _band(3, dwell=2)
+    ref_band = reference.LowVelocityBand([0.05] * 3, [0.1] * 3, 2)
     speeds = rng.choice([0.0, -0.0, 0.04, -0.07, 0.09, 0.3, -1.2, 40.0, np.nan, np.inf],
                         size=(400, 3)).tolist()
     for qdot in speeds:
         observable, values = fused.advance_with_gain(qdot, gain)
-        assert observable == apart.advance(qdot)
+        assert observable == ref_band.update(np.array(qdot)).tolist()
         np.testing.assert_array_equal(values, gain.values(qdot))  # value for value, NaN where NaN
-        assert fused.observable.tolist() == observable
+        assert fused.observable.tolist() == observable == alone.advance(qdot)  # the band alone
 
 
 def test_band_rejects_bad_parameters():
