@@ -61,9 +61,10 @@ References
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from typing import Any
 
@@ -79,8 +80,10 @@ __all__ = [
     "disk_lmi",
     "hinf_lmi",
     "isotropic_output_bound",
+    "kalman_bucy_load_variance",
     "mean_square_lmi",
     "mean_square_output",
+    "minimum_variance_gain",
     "observer_lmi",
     "problem_for",
     "unobservable_modes",
@@ -175,6 +178,8 @@ class LMISolution:
     iterations: int | None
     solve_time_s: float
     wall_time_s: float
+    gain_step: float = 0.0
+    """How far :func:`minimum_variance_gain` moved ``Y`` (0: as solved, 1: all the way)."""
 
 
 def _sym(M: cp.Expression) -> cp.Expression:
@@ -236,6 +241,14 @@ def isotropic_output_bound(p: cp.Expression, t: cp.Expression, W: cp.Expression,
     cons = [_sym(cp.bmat([[p, e3], [e3.T, cp.reshape(t, (1, 1), order="F")]])) >> 0]
     cons += [_sym(W - t * G) >> 0 for G in gramians]
     return cons
+
+
+TIE_BREAK_WEIGHT = 1e-2
+"""Weight of ``trace (p^-1)``, in the load's units (times the output's Gramian), beside ``trace W``.
+
+Measured on paper-2dof's 192 cells: it moves the certified bound by at most
+2e-5 (relative), and pins the gain to 2e-6 where the Riccati equation gives it.
+"""
 
 
 def _symmetric(name: str, size: int) -> tuple[cp.Variable, cp.Expression, np.ndarray]:
@@ -392,7 +405,19 @@ class ObserverLMI:
             for v in range(n_inputs):
                 cons.append(mean_square_lmi(decay, P @ bw(v), Y @ D, m))
             cons += isotropic_output_bound(p, t, W, [cz(v) for v in range(n_outputs)])
-            objective = cp.trace(W)
+            # Clarabel judges its gap against max(1, |objective|): a bound of
+            # order 1e-3 would be "solved" at an absolute gap of 1e-8 that is
+            # still several per cent of it.  The scale brings it near 1.
+            self.objective_scale = cp.Parameter(pos=True, name="objective_scale")
+            self.tie_break = cp.Parameter(nonneg=True, name="tie_break")
+            # trace W alone leaves the position and velocity blocks of P^-1
+            # free (only the load block is priced): a valley of equal bounds,
+            # whose gains differ by 1e-4.  A small price on the whole bound
+            # picks its tightest member -- where nothing else binds, the
+            # Kalman-Bucy filter, which is tightest in every direction.
+            _, x, _ = _symmetric("x", 3)
+            cons.append(_sym(cp.bmat([[x, np.eye(3)], [np.eye(3), p]])) >> 0)  # x >= p^-1
+            objective = self.objective_scale * cp.trace(W) + self.tie_break * cp.trace(x)
             self._vars += [w_vec, t]
         self.constraints = cons
         self.problem = cp.Problem(cp.Minimize(objective), cons)
@@ -410,7 +435,7 @@ class ObserverLMI:
         else:
             inputs = data.unique_inputs
             outputs = np.einsum("vij,vlj->vil", data.unique_outputs, data.unique_outputs)
-        return {
+        values = {
             self.Bw: np.concatenate(list(inputs), axis=0),
             self.Cz: np.concatenate(list(outputs), axis=0),
             self.d: np.asarray(data.measurement, dtype=float),
@@ -418,6 +443,12 @@ class ObserverLMI:
             self.rate2: np.asarray(data.rate**2, dtype=float),
             self.margin: np.asarray(data.margin, dtype=float),
         }
+        if self.formulation == "mean_square":
+            # In the objective's units: the optimum (P, Y) does not depend on the load's unit.
+            scale = 1.0 / kalman_bucy_load_variance(data)
+            values[self.objective_scale] = np.asarray(scale)
+            values[self.tie_break] = np.asarray(scale * TIE_BREAK_WEIGHT * _output_gram(data))
+        return values
 
     def set_parameters(self, data: LMIData) -> None:
         """Assign ``data`` to the parameters (validated), e.g. for :meth:`cvxpy.Problem.solve`."""
@@ -496,7 +527,7 @@ class ObserverLMI:
             else:
                 W = (self._w_basis @ values[3]).reshape(self.k, self.k, order="F")
                 objective = float(np.sqrt(max(float(np.trace(W)), 0.0)))
-        return LMISolution(
+        solution = LMISolution(
             status=status,
             P=P,
             Y=Y,
@@ -504,8 +535,124 @@ class ObserverLMI:
             objective=objective,
             iterations=iterations,
             solve_time_s=solve_time,
-            wall_time_s=time.perf_counter() - t0,
+            wall_time_s=0.0,
         )
+        if ok and self.formulation == "mean_square":
+            solution = minimum_variance_gain(data, solution)
+        return replace(solution, wall_time_s=time.perf_counter() - t0)
+
+
+def _output_gram(data: LMIData) -> float:
+    """Largest ``trace C_v C_v^T`` over the cell's output vertices."""
+    return max(float(np.sum(c * c)) for c in data.unique_outputs)
+
+
+def kalman_bucy_load_variance(data: LMIData) -> float:
+    """Order of magnitude of the mean-square optimum ``trace W``, for scaling it.
+
+    One joint's chain shifted by the decay rate, driven by the largest noise
+    intensity of the cell's ``B_w`` vertices and measured with the largest
+    noise of each channel: its steady-state Kalman-Bucy load variance (the
+    Riccati equation, no pole constraint) times the largest ``trace C_v
+    C_v^T``.  The constrained, robust optimum lies above it: 1.07 to 1.19
+    times it on paper-2dof's cells.  1.0 where the Riccati equation has no
+    stabilising solution (a noise-free channel).
+    """
+    from scipy.linalg import solve_continuous_are
+
+    n = data.n
+    d = np.asarray(data.measurement, dtype=float)
+    beta2 = max(float(np.linalg.eigvalsh(B @ B.T)[-1]) for B in data.unique_inputs)
+    A = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, -1.0], [0.0, 0.0, 0.0]]) + data.alpha * np.eye(3)
+    C = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    gram = _output_gram(data)
+    try:
+        S = solve_continuous_are(A.T, C.T, np.diag([0.0, beta2, 0.0]),
+                                 np.diag([d[:n].max() ** 2, d[n:].max() ** 2]))
+        value = float(S[2, 2]) * gram
+    except (np.linalg.LinAlgError, ValueError):
+        return 1.0
+    return value if math.isfinite(value) and value > 0.0 else 1.0
+
+
+def _lmi_blocks(data: LMIData, P: np.ndarray, Y: np.ndarray, eps: float) -> list[np.ndarray]:
+    """The cell's LMIs that involve ``Y``, as stacks of equal-size matrices (numpy).
+
+    Pole disk, robust decay, then the mean-square LMI at every distinct
+    ``B_w`` vertex; each must be negative definite (margin aside).
+    """
+    n = data.n
+    A, _, C, E = chain_matrices(n)
+    PA = P @ A - Y @ C
+    decay = PA + PA.T + 2 * data.alpha * P
+    YD = Y * np.asarray(data.measurement, dtype=float)[None, :]
+    stacks = []
+    if data.pole_disk:
+        stacks.append(np.block([[-P, P + PA], [P.T + PA.T, -P]])[None])
+        PE = P @ E
+        stacks.append(np.block([[decay + data.rate**2 * eps * (E @ E.T), PE], [PE.T, -eps * np.eye(n)]])[None])
+    stacks.append(np.array([np.block([
+        [decay, P[:, n : 2 * n] @ Bv, -YD],
+        [(P[:, n : 2 * n] @ Bv).T, -np.eye(n), np.zeros((n, 2 * n))],
+        [-YD.T, np.zeros((2 * n, n)), -np.eye(2 * n)],
+    ]) for Bv in data.unique_inputs]))
+    return stacks
+
+
+def minimum_variance_gain(data: LMIData, sol: LMISolution, steps: int = 20) -> LMISolution:
+    """Among the gains that ``sol.P`` certifies, move toward the one of least Riccati residual.
+
+    ``P`` alone fixes the mean-square bound (``E|e_tau|^2 <= trace C_z P^-1
+    C_z^T``, :func:`design.synthesis.verify.rebuild_lmis`), and the bound is
+    flat in ``Y``: an interior-point solver stops with ``Y`` anywhere in a
+    shallow valley (its error costs the objective only to second order), so
+    ``L = P^-1 Y`` is pinned to ~1e-4 while ``P`` is pinned to ~1e-6.  The
+    mean-square LMI's Schur complement is ``He(P A) + 2 alpha P + margin I +
+    (P B_w B_w^T P + Y D D^T Y^T) / (1 - margin) - Y C - C^T Y^T``,
+    matrix-convex in ``Y`` with its least value at ``Y* = (1 - margin) C^T
+    (D D^T)^-1``: ``L = P^-1 C^T R^-1``, the Kalman gain of the covariance
+    bound.  Every LMI is affine in ``Y``, so the ``theta`` in ``[0, 1]`` for
+    which ``Y + theta (Y* - Y)`` keeps each LMI's largest eigenvalue at or
+    below ``-margin`` (or at its value as solved, where the solver left less
+    slack) form an interval from 0; bisection finds its end to ``2^-steps``.
+    The bound is unchanged and every LMI keeps its slack.  Where no pole
+    constraint binds (one vertex, no disk) the step is 1 and the gain is the
+    steady-state Kalman-Bucy filter's; in a design's cells the disk binds
+    and the step is mostly 0.  The exported gain is verified as any other.
+    Skipped (step 0) for a noise-free channel or a measurement noise that
+    differs between joints (``Y*`` would not be isotropic).
+    """
+    if sol.P is None or sol.Y is None or sol.eps is None:
+        return sol
+    n = data.n
+    d = np.asarray(data.measurement, dtype=float)
+    if np.any(d <= 0.0):  # a noise-free channel: no finite least-residual gain
+        return sol
+    if np.ptp(d[:n]) > 0.0 or np.ptp(d[n:]) > 0.0:  # Y* would not be isotropic, y (x) I
+        return sol
+    P, Y0, eps = sol.P, sol.Y, sol.eps
+    _, _, C, _ = chain_matrices(n)
+    step = (1.0 - data.margin) * C.T / (d * d)[None, :] - Y0
+    # Affine in theta: M(theta) = M(0) + theta (M(1) - M(0)).
+    start = _lmi_blocks(data, P, Y0, eps)
+    slope = [m1 - m0 for m0, m1 in zip(start, _lmi_blocks(data, P, Y0 + step, eps), strict=True)]
+    limits = [np.maximum(np.linalg.eigvalsh(0.5 * (m + m.transpose(0, 2, 1)))[:, -1], -data.margin)
+              for m in start]
+
+    def holds(theta: float) -> bool:
+        for m0, dm, limit in zip(start, slope, limits, strict=True):
+            m = m0 + theta * dm
+            if np.any(np.linalg.eigvalsh(0.5 * (m + m.transpose(0, 2, 1)))[:, -1] > limit):
+                return False
+        return True
+
+    lo = 1.0 if holds(1.0) else 0.0
+    if lo == 0.0:
+        hi = 1.0
+        for _ in range(steps):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if holds(mid) else (lo, mid)
+    return sol if lo == 0.0 else replace(sol, Y=Y0 + lo * step, gain_step=lo)
 
 
 _CACHE: dict[tuple[int, int, int, int, str], ObserverLMI] = {}

@@ -139,6 +139,79 @@ def test_cells_start_where_the_band_ends():
 
 
 # ------------------------------------------------------------ certificates
+def test_the_mean_square_bound_is_in_proportion_to_its_output_units(paper_design):
+    """The cell's optimal bound scales exactly with the unit of the load error.
+
+    A solver that judges its gap in absolute terms stops early on a bound of
+    order 1e-3: before the objective was scaled, paper-2dof's cells stopped
+    up to 8 % above their optimum, reported as optimal, and measured in half
+    or twice the unit their bounds spread by 25 %.  Now the spread is the
+    solver's accuracy: at most 9e-4 over the 48 distinct problems.
+    """
+    from dataclasses import replace
+
+    from design.synthesis.lmi import lmi_digest, problem_for
+
+    distinct = {lmi_digest(d.lmi, "mean_square"): d for d in paper_design.cells}
+    for d in list(distinct.values())[:8]:
+        bounds = []
+        for factor in (0.5, 1.0, 2.0):
+            data = replace(d.lmi, output=d.lmi.output * factor)
+            sol = problem_for(data, "mean_square").solve(data)
+            assert sol.status in ("optimal", "optimal_inaccurate")
+            bounds.append(sol.objective / factor)
+        assert max(bounds) - min(bounds) <= 2e-3 * bounds[1]
+
+
+def _lmi_largest_eigenvalues(data, P, Y, eps):
+    """Pole disk, robust decay and mean-square LMI, written out from design.synthesis.lmi's docstring."""
+    n = data.n
+    A = np.zeros((3 * n, 3 * n))
+    A[:n, n : 2 * n], A[n : 2 * n, 2 * n :] = np.eye(n), -np.eye(n)
+    C = np.eye(2 * n, 3 * n)
+    E = np.vstack([np.zeros((2 * n, n)), np.eye(n)])
+    PA = P @ (A - np.linalg.solve(P, Y) @ C)
+    He = PA + PA.T + 2 * data.alpha * P
+    YD = Y @ np.diag(data.measurement)
+    out = [np.block([[-P, P + PA], [(P + PA).T, -P]]),
+           np.block([[He + data.rate**2 * eps * E @ E.T, P @ E], [(P @ E).T, -eps * np.eye(n)]])]
+    for Bv in data.noise_input:
+        PB = P @ np.vstack([np.zeros((n, n)), Bv, np.zeros((n, n))])
+        out.append(np.block([[He, PB, -YD], [PB.T, -np.eye(n), np.zeros((n, 2 * n))],
+                             [-YD.T, np.zeros((2 * n, n)), -np.eye(2 * n)]]))
+    return np.array([np.linalg.eigvalsh(0.5 * (M + M.T)).max() for M in out])
+
+
+def test_the_least_residual_step_keeps_the_bound_and_every_lmi_and_goes_as_far_as_they_allow():
+    """A solution with 3e-2 of slack, stepped for a 1e-6 margin: it may use the slack, no more.
+
+    P (hence the certified bound) is untouched; every LMI holds with the
+    margin at the step taken, and one bisection interval further the first
+    LMI to bind is broken.
+    """
+    from dataclasses import replace
+
+    from design.synthesis.lmi import LMIData, minimum_variance_gain, problem_for
+
+    n = 2
+    loose = LMIData(noise_input=0.3 * np.eye(n)[None], output=np.eye(n)[None],
+                    measurement=np.array([0.1] * 2 * n), alpha=0.3, rate=0.02, margin=3e-2)
+    solved = problem_for(loose, "mean_square").solve(loose)
+    tight = replace(loose, margin=1e-6)
+    before = _lmi_largest_eigenvalues(tight, solved.P, solved.Y, solved.eps)
+    assert before.max() <= -3e-2 * (1 - 1e-6)
+    stepped = minimum_variance_gain(tight, replace(solved, gain_step=0.0), steps=20)
+    assert 1e-3 < stepped.gain_step < 1.0
+    np.testing.assert_array_equal(stepped.P, solved.P)
+    after = _lmi_largest_eigenvalues(tight, stepped.P, stepped.Y, stepped.eps)
+    assert after.max() <= -1e-6
+    Y_star = np.eye(3 * n, 2 * n) * (1 - 1e-6) / 0.1**2
+    further = solved.Y + (stepped.gain_step + 2.0**-20) * (Y_star - solved.Y)
+    assert _lmi_largest_eigenvalues(tight, solved.P, further, solved.eps).max() > -1e-6
+    np.testing.assert_allclose(stepped.Y, solved.Y + stepped.gain_step * (Y_star - solved.Y),
+                               rtol=0, atol=1e-12 * np.abs(Y_star).max())
+
+
 def test_every_paper_cell_is_verified(paper_design):
     assert paper_design.feasible
     assert len(paper_design.cells) == 192

@@ -142,9 +142,12 @@ def test_the_mean_square_lmi_without_pole_constraints_is_the_kalman_bucy_filter(
     in continuous time (the exported gain is their exact discretisation), so
     the continuous filter is the reference.
 
-    The covariance bound P^-1 -- what the LMIs optimise -- agrees to 1e-5;
-    the gain L = P^-1 Y sits on a flat optimum (its error costs the objective
-    only to second order), so Clarabel's default tolerances pin it to 5e-3.
+    The covariance bound P^-1 -- what the LMIs optimise -- and the gain
+    L = P^-1 Y agree to 1e-5 (measured: 2e-6 and below).  The gain sits on a
+    flat optimum (its error costs the objective only to second order): the
+    solver alone pins it to ~1e-4, the tie-break and the least-residual step
+    (:func:`design.synthesis.lmi.minimum_variance_gain`) to the Riccati
+    equation's.
     """
     from design.synthesis.lmi import LMIData, chain_matrices, problem_for
 
@@ -161,8 +164,9 @@ def test_the_mean_square_lmi_without_pole_constraints_is_the_kalman_bucy_filter(
     S = np.linalg.inv(sol.P)
     L = S @ sol.Y
     load = slice(2 * n, 3 * n)
-    assert np.abs(S[load, load] - S_ref[load, load]).max() <= 1e-5 * np.abs(S_ref[load, load]).max()
-    assert np.abs(L - L_ref).max() <= 5e-3 * np.abs(L_ref).max()
+    assert np.abs(S - S_ref).max() <= 1e-5 * np.abs(S_ref).max()
+    assert sol.gain_step == 1.0  # nothing binds: all the way to the least residual
+    assert np.abs(L - L_ref).max() <= 1e-5 * np.abs(L_ref).max()
     # And the LMI's gain performs as the Kalman gain: its true stationary load
     # covariance (a Lyapunov equation) exceeds the optimum by at most 1e-5.
     from scipy.linalg import solve_continuous_lyapunov

@@ -216,7 +216,9 @@ def test_direct_data_resolve_matches_cvxpy_solve():
     # Same data (the map was checked equal to cvxpy's) into the same
     # deterministic solver: the two routes differ only in how the primal
     # vector is unpacked, so they agree to rounding.
-    assert math.sqrt(prob.problem.value) == pytest.approx(direct.objective, rel=1e-12)
+    # The problem's value is the scaled objective with its tie-break; the
+    # bound is sqrt(trace W).
+    assert math.sqrt(np.trace(prob.W.value)) == pytest.approx(direct.objective, rel=1e-12)
     np.testing.assert_allclose(np.kron(prob.p.value, np.eye(3)), direct.P, rtol=1e-12, atol=0)
 
 
