@@ -165,9 +165,10 @@ def read_json(path: Path) -> Any:
 #: other rules, and is refused rather than mixed with these.  3: the momentum
 #: observer's runs, marked as a baseline outside the verdict.  Campaign 4: the
 #: estimate's noise and bias in every healthy run, delay quantiles per
-#: overload magnitude.
+#: overload magnitude.  Campaign 5: where each healthy run's estimate peaks
+#: (steady motion or transients), and the levels a threshold must clear.
 SIM_SCHEMA_VERSION = 3
-CAMPAIGN_SCHEMA_VERSION = 4
+CAMPAIGN_SCHEMA_VERSION = 5
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

@@ -68,7 +68,8 @@ from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
 from sim.metrics import estimate_accuracy, event_window
 
-__all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "run_campaign", "simulate_run"]
+__all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "healthy_peaks", "run_campaign",
+           "simulate_run"]
 
 #: How the healthy runs' estimate is split into noise and bias (sim.metrics.estimate_accuracy).
 _SETTLE_S, _NOISE_WINDOW_S = 0.3, 0.2
@@ -266,6 +267,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         rec: dict[str, Any] = {}
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
+            rec["healthy_peaks"] = healthy_peaks(result, log, persistence)
             # Noise and bias of the estimate where nothing happens but the motion.
             accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
                                          noise_window_s=_NOISE_WINDOW_S)
@@ -293,6 +295,36 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         "observers": observers,
         "wall_time_s": time.perf_counter() - t0,
     }
+
+
+def healthy_peaks(result: SimResult, log: Any, persistence: int) -> dict[str, list[Any]]:
+    """Where a healthy run's sustained ``|estimate|`` peaks, per joint.
+
+    The estimate is sustained over the detector's persistence window as the
+    detector sees it (:func:`_sustained`), from ``_SETTLE_S`` on.  A sample
+    is *steady* when every joint's commanded acceleration is zero (constant
+    speed or rest: no inertial model error), *transient* otherwise.  The
+    excess is the steady peak over the run's own nominal load: what a
+    threshold that knew the payload would still have to clear.
+    """
+    est = np.where(log.observable, np.abs(log.estimate), 0.0)
+    held = _sustained(est, persistence, log.observable)
+    settled = result.t >= _SETTLE_S
+    steady = np.all(result.signals["qdd_d"] == 0.0, axis=1)
+    nominal = np.asarray(result.scenario.nominal_load_Nm, dtype=float)
+    out: dict[str, list[Any]] = {"peak_Nm": [], "steady_peak_Nm": [], "transient_peak_Nm": [],
+                                 "peak_in_transient": [], "steady_excess_over_load_Nm": []}
+    for j in range(held.shape[1]):
+        seen = settled & log.observable[:, j]
+        peak = float(held[seen, j].max(initial=0.0))
+        calm = float(held[seen & steady, j].max(initial=0.0))
+        moving = float(held[seen & ~steady, j].max(initial=0.0))
+        out["peak_Nm"].append(peak)
+        out["steady_peak_Nm"].append(calm)
+        out["transient_peak_Nm"].append(moving)
+        out["peak_in_transient"].append(bool(moving > calm))
+        out["steady_excess_over_load_Nm"].append(calm - float(nominal[j]))
+    return out
 
 
 def _faulty_run_scores(spec: DesignSpec, fault: Fault, t: np.ndarray, r_p: np.ndarray,
@@ -751,6 +783,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
             "baseline": name in BASELINE_OBSERVERS,  # compared with, not part of the verdict
             "roc": roc, "threshold_design": {"scale_per_joint": chosen, **design},
             "healthy_estimate": _healthy_accuracy(healthy, name, n),
+            "healthy_peaks": _healthy_peak_levels(spec, healthy, name, n, camp.false_alarm_target),
             # Share of samples a scheduled observer (PI, Kalman) ran on no certified gain (None: no cells).
             "uncertified_fraction": None if not off else {
                 "mean": float(np.mean(off)), "max": float(np.max(off)),
@@ -783,6 +816,37 @@ def _healthy_accuracy(healthy: list[dict[str, Any]], name: str, n: int) -> dict[
                 "runs": int(v.size), "p50": float(np.median(v)), "p90": float(np.quantile(v, 0.9))})
         out[key] = per_joint
     return out
+
+
+def _healthy_peak_levels(spec: DesignSpec, healthy: list[dict[str, Any]], name: str, n: int,
+                         target: float) -> dict[str, Any] | None:
+    """The levels a threshold must clear for the false-alarm target, and where they come from.
+
+    Per joint, the ``1 - target`` quantile over the healthy runs of each
+    peak of :func:`healthy_peaks`: overall (what a constant threshold must
+    exceed), in steady motion and in transients; the share of runs whose
+    peak came in a transient; and the steady excess over the run's own load.
+    """
+    runs = [r["observers"][name]["healthy_peaks"] for r in healthy
+            if "healthy_peaks" in r["observers"][name]]
+    if not runs:
+        return None
+    nominal = [float(v) for v in spec.simulation.loads.nominal_Nm]
+    level = 1.0 - target
+
+    def quantile(key: str, j: int) -> float:
+        return float(np.quantile([r[key][j] for r in runs], level))
+
+    return {
+        "quantile": level, "runs": len(runs), "nominal_load_Nm": nominal,
+        "joints": [{
+            "peak_Nm": quantile("peak_Nm", j),
+            "steady_peak_Nm": quantile("steady_peak_Nm", j),
+            "transient_peak_Nm": quantile("transient_peak_Nm", j),
+            "share_peaking_in_transients": float(np.mean([r["peak_in_transient"][j] for r in runs])),
+            "steady_excess_over_load_Nm": quantile("steady_excess_over_load_Nm", j),
+        } for j in range(n)],
+    }
 
 
 def _median(values: np.ndarray) -> float | None:

@@ -307,6 +307,20 @@ def test_campaign_records_roc_and_threshold_design(small_run):
             assert all(v is not None and v > 0.0 for v in values), (name, j, values)  # settled samples in every run
             assert summary[j]["runs"] == len(values)
             assert summary[j]["p50"] == pytest.approx(float(np.median(values)), rel=1e-5)  # 6 digits kept
+    # Healthy peaks: the constant threshold's ratio peak is a second route to the
+    # same sustained estimate (over every sample, the settling time included).
+    limit = rec["spec"]["detector"]["threshold"]["tau_Lmax_Nm"]
+    for name in ("dob", "pi"):
+        levels = rec["observers"][name]["healthy_peaks"]
+        assert levels["runs"] == len(healthy)
+        for j in range(2):
+            for r in healthy:
+                hp = r["observers"][name]["healthy_peaks"]
+                assert hp["peak_Nm"][j] <= r["observers"][name]["fa_peak"][j] * limit[j] * (1 + 1e-12)
+                assert hp["peak_Nm"][j] == max(hp["steady_peak_Nm"][j], hp["transient_peak_Nm"][j])
+            values = [r["observers"][name]["healthy_peaks"]["peak_Nm"][j] for r in healthy]
+            assert levels["joints"][j]["peak_Nm"] == pytest.approx(
+                float(np.quantile(values, levels["quantile"])), rel=1e-5)  # 6 digits kept
 
 
 def test_campaign_resumes_after_being_killed(small_run, tmp_path):
@@ -379,8 +393,8 @@ def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run,
     _, _, out = small_run
     lines = (out / "campaign-runs.jsonl").read_text().splitlines()
     head = json.loads(lines[0])
-    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 4
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 5
     head["schema_version"] = 1
     (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
-    with pytest.raises(UsageError, match="campaign schema 1, not 4"):
+    with pytest.raises(UsageError, match="campaign schema 1, not 5"):
         run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)

@@ -16,7 +16,12 @@ import pytest
 from design.assembly.contact import apparent_contact_load
 from design.model.arm import model_parameters
 from design.spec import load_spec
-from design.validation.campaign import _faulty_run_scores, scales
+from design.validation.campaign import (
+    _faulty_run_scores,
+    _healthy_peak_levels,
+    healthy_peaks,
+    scales,
+)
 from sim.closed_loop import MonitorLog
 from sim.faults import CollisionFault, RampFault, StepFault
 
@@ -225,3 +230,55 @@ def test_the_dominance_note_looks_first_where_a_monitor_would_run():
     far = _dominance(pi_ok, rival, runs, grid, "dob", operating_max=0.1)
     assert far["dominates_at_operating_levels"] is True and far["largest_shortfall"]["false_alarm_rate"] == 0.9
     assert "only above the false-alarm rates a monitor would run at" in far["note"]
+
+
+def test_healthy_peaks_sit_where_the_construction_puts_them():
+    """A hand-made healthy run: a sustained spike in a transient, a lower one in
+    steady motion, one shorter than the persistence, one before the settling
+    time and one while the joint is in the band."""
+    from types import SimpleNamespace
+
+    t = np.arange(N) * TS
+    qdd_d = np.zeros((N, 2))
+    qdd_d[800:1000, 1] = 1.5  # joint 2 accelerates: a transient for both joints
+    est = np.full((N, 2), 10.0)
+    est[:, 1] = 5.0
+    est[100:103, 0] = 90.0    # before the 0.3 s settling time
+    est[900:903, 0] = 25.0    # transient, 3 samples: sustained
+    est[1500:1503, 0] = 18.0  # steady, 3 samples
+    est[2000:2002, 0] = 40.0  # steady, 2 samples: shorter than the persistence
+    est[2500:2503, 0] = -21.0  # steady and negative: |estimate|
+    observable = np.ones((N, 2), dtype=bool)
+    observable[1200:1300, 1] = False
+    est[1240:1260, 1] = 60.0  # in the band: not seen
+    est[1700:1703, 1] = 7.0   # steady
+    log = SimpleNamespace(estimate=est, observable=observable)
+    result = SimpleNamespace(t=t, signals={"qdd_d": qdd_d},
+                             scenario=SimpleNamespace(nominal_load_Nm=np.array([12.0, 4.0])))
+    peaks = healthy_peaks(result, log, persistence=3)
+    assert peaks["peak_Nm"] == [25.0, 7.0]
+    assert peaks["transient_peak_Nm"] == [25.0, 5.0]
+    assert peaks["steady_peak_Nm"] == [21.0, 7.0]
+    assert peaks["peak_in_transient"] == [True, False]
+    assert peaks["steady_excess_over_load_Nm"] == [9.0, 3.0]
+
+
+def test_healthy_peak_levels_are_the_quantiles_of_the_runs(spec):
+    rng = np.random.default_rng(11)
+    runs = []
+    for _ in range(40):
+        steady, moving = rng.uniform(20, 30, 2), rng.uniform(15, 35, 2)
+        runs.append({"observers": {"pi": {"healthy_peaks": {
+            "peak_Nm": np.maximum(steady, moving).tolist(), "steady_peak_Nm": steady.tolist(),
+            "transient_peak_Nm": moving.tolist(), "peak_in_transient": (moving > steady).tolist(),
+            "steady_excess_over_load_Nm": (steady - 20.0).tolist()}}}})
+    levels = _healthy_peak_levels(spec, runs, "pi", 2, 0.05)
+    assert levels["quantile"] == 0.95 and levels["runs"] == 40
+    assert levels["nominal_load_Nm"] == [20.0, 10.0]
+    for j, got in enumerate(levels["joints"]):
+        col = {k: np.array([r["observers"]["pi"]["healthy_peaks"][k][j] for r in runs])
+               for k in ("peak_Nm", "steady_peak_Nm", "transient_peak_Nm", "steady_excess_over_load_Nm")}
+        for key, values in col.items():
+            assert got[key] == pytest.approx(np.sort(values)[37] + 0.05 * (np.sort(values)[38] - np.sort(values)[37]))
+        assert got["share_peaking_in_transients"] == np.mean(col["transient_peak_Nm"] > col["steady_peak_Nm"])
+    assert _healthy_peak_levels(spec, [], "pi", 2, 0.05) is None
