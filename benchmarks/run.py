@@ -336,16 +336,22 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
     import cvxpy as cp
 
     formulation = spec.lmi.formulation
-    ratios, own_ratios, gaps = [], [], []
+    from design.synthesis.lmi import minimum_variance_gain
+
+    ratios, own_ratios, gaps, steps_ms, step_shares = [], [], [], [], []
     distinct = [d for d in result.cells if d.lmi is not None and d.shared_with is None]
     for d in distinct[: 12 if quick else len(distinct)]:
         prob = problem_for(d.lmi, formulation)
-        prob.solve(d.lmi)  # compiled, caches warm
-        via_map, via_solve, direct = [], [], []
+        sol = prob.solve(d.lmi)  # compiled, caches warm
+        via_map, via_solve, direct, step = [], [], [], []
         for _ in range(3 if quick else 5):
             t0 = time.perf_counter()
-            sol = prob.solve(d.lmi)
+            prob._solve_via_data(d.lmi)  # the map and Clarabel, without the gain step
             via_map.append(time.perf_counter() - t0)
+            if formulation == "mean_square":
+                t0 = time.perf_counter()
+                minimum_variance_gain(d.lmi, sol)
+                step.append(time.perf_counter() - t0)
             t0 = time.perf_counter()
             prob.set_parameters(d.lmi)
             prob.problem.solve(solver=cp.CLARABEL)
@@ -354,9 +360,14 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
             direct.append(wall)
         ratios.append(statistics.median(via_map) / statistics.median(direct))
         own_ratios.append(statistics.median(via_solve) / statistics.median(direct))
+        if step:
+            steps_ms.append(statistics.median(step) * 1e3)
+            step_shares.append(statistics.median(step) / statistics.median(via_map))
         value = sol.objective if formulation == "hinf" else sol.objective**2  # gamma or trace W
-        # Second route: cvxpy's own solve of the same parametrised problem.
-        gaps.append(abs(value - prob.problem.value) / max(1.0, abs(prob.problem.value)))
+        # Second route: cvxpy's own solve of the same parametrised problem (the
+        # mean-square problem's value is its scaled objective with the tie-break).
+        other = prob.problem.value if formulation == "hinf" else float(np.trace(prob.W.value))
+        gaps.append(abs(value - other) / max(1e-12, abs(other)))
 
     # Wall time against the number of cells: finer configuration partitions.
     counts = [4, 8, 16] if quick else [4, 8, 16, 32, 64]
@@ -395,6 +406,9 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         row(g, "cvxpy Problem.solve (same problem) / direct Clarabel call, per problem", "ratio",
             own_ratios, note="for comparison: cvxpy's solve also validates the parameters and "
                              "recovers the duals of every LMI"),
+        *([row(g, "least-residual gain step after each mean-square solve, per problem", "ms", steps_ms,
+               note=f"lmi.minimum_variance_gain: {statistics.median(step_shares):.1%} of the re-solve "
+                    "(median); the bisection over every LMI's largest eigenvalue")] if steps_ms else []),
         row(g, f"wall time vs cells, log-log slope ({sizes[0]}..{sizes[-1]} cells)", "-", slope,
             target=(0.8, 1.2), sense="range",
             note="walls " + ", ".join(f"{n}: {w:.1f} s" for n, w in zip(sizes, walls, strict=True))

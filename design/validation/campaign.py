@@ -772,11 +772,9 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         }
         # Threshold design: per joint the smallest scale whose false-alarm
         # rate on the healthy runs is at or below the target.
-        chosen = []
-        for j in range(n):
-            ok = np.flatnonzero(fa_joint[j] <= camp.false_alarm_target) if len(healthy) else np.array([])
-            chosen.append(float(grid[ok[0]]) if ok.size else None)
+        chosen = _chosen_scales(peaks, grid, camp.false_alarm_target) if len(healthy) else [None] * n
         design = _performance_at(spec, faulty, name, grid, chosen, delays, isolated, kinds, mags)
+        design["out_of_sample"] = _out_of_sample_false_alarms(peaks, grid, camp.false_alarm_target)
         off = [r["observers"][name]["uncertified_fraction"] for r in runs
                if "uncertified_fraction" in r["observers"][name]]
         out["observers"][name] = {
@@ -798,6 +796,41 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
                                               operating)
                             for other in names if other != "pi"}
     return out
+
+
+def _chosen_scales(peaks: np.ndarray, grid: np.ndarray, target: float) -> list[float | None]:
+    """Per joint, the smallest scale whose false-alarm rate on ``peaks`` (runs x joints) meets ``target``."""
+    rate = (peaks[:, :, None] > grid[None, None, :]).mean(axis=0)
+    return [float(grid[ok[0]]) if (ok := np.flatnonzero(rate[j] <= target)).size else None
+            for j in range(peaks.shape[1])]
+
+
+def _out_of_sample_false_alarms(peaks: np.ndarray, grid: np.ndarray, target: float) -> dict[str, Any] | None:
+    """False alarms at thresholds designed without the runs they are counted on.
+
+    The designed scales are chosen on the healthy runs themselves, where they
+    meet the target by construction.  Here the healthy runs are split in two
+    (alternate runs in index order); each half is scored at the scales chosen
+    on the other half, so every healthy run is counted once, by thresholds
+    that never saw it.
+    """
+    if peaks.shape[0] < 2:
+        return None
+    runs_alarmed = 0
+    joint_alarms = np.zeros(peaks.shape[1], dtype=int)
+    scales_by_fold = []
+    for fold in (0, 1):
+        test = np.arange(peaks.shape[0]) % 2 == fold
+        chosen = _chosen_scales(peaks[~test], grid, target)
+        scales_by_fold.append(chosen)
+        # No scale met the target on the other half: every run of this half counts as alarmed.
+        limit = np.array([np.inf if c is None else c for c in chosen])
+        over = peaks[test] > limit[None, :]
+        over[:, [c is None for c in chosen]] = True
+        runs_alarmed += int(over.any(axis=1).sum())
+        joint_alarms += over.sum(axis=0)
+    return {"healthy_runs": int(peaks.shape[0]), "runs_with_a_false_alarm": runs_alarmed,
+            "false_alarms_per_joint": joint_alarms.tolist(), "scales_per_fold": scales_by_fold}
 
 
 def _healthy_accuracy(healthy: list[dict[str, Any]], name: str, n: int) -> dict[str, Any]:
@@ -1025,6 +1058,15 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
     peaks = {name: max((max(r["observers"][name]["fa_peak"]) for r in healthy), default=float("nan"))
              for name in ("pi", other)}
     out["healthy_peak_ratio"] = peaks
+    # Where those peaks come from: the share of healthy runs whose highest
+    # ratio (over the joints) came in a transient (commanded acceleration).
+    transient = {}
+    for name in ("pi", other):
+        flags = [r["observers"][name]["healthy_peaks"]["peak_in_transient"][
+                     int(np.argmax(r["observers"][name]["fa_peak"]))]
+                 for r in healthy if "healthy_peaks" in r["observers"][name]]
+        transient[name] = float(np.mean(flags)) if flags else None
+    out["healthy_peaks_in_transients"] = transient
     median_late = float(np.median(late)) if late else float("nan")
     where_text = ("at the false-alarm rates a monitor would run at (up to "
                   f"{operating_max:.3g})" if operating else
@@ -1037,6 +1079,10 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
         + f", which {label} detected {median_late:.2g} s after onset (median), not at the onset; "
         f"the highest healthy peak of |estimate|/threshold is {peaks['pi']:.3g} for the PI "
         f"observer and {peaks[other]:.3g} for {label}, which sets their zero-false-alarm thresholds"
+        + (f"; that peak came during a commanded acceleration (where the inertia model error acts, "
+           f"divided by F_L in the estimate) in {100 * transient['pi']:.0f} % of the healthy runs for the PI observer "
+           f"and {100 * transient[other]:.0f} % for {label}"
+           if transient["pi"] is not None and transient[other] is not None else "")
     )
     return out
 

@@ -293,6 +293,9 @@ def test_campaign_records_roc_and_threshold_design(small_run):
             if s is not None:
                 k = rec["threshold_scales"].index(s)
                 assert roc["false_alarm_rate_per_joint"][j][k] <= rec["false_alarm_target"]
+        oos = rec["observers"][name]["threshold_design"]["out_of_sample"]
+        assert oos["healthy_runs"] == rec["healthy_runs"]
+        assert 0 <= oos["runs_with_a_false_alarm"] <= rec["healthy_runs"]
     # The PI observer against each of the others, the baselines included.
     assert sorted(rec["dominance"]) == ["dob", "kalman", "momentum"]
     assert all(isinstance(d["dominates"], bool) for d in rec["dominance"].values())

@@ -19,6 +19,7 @@ from design.spec import load_spec
 from design.validation.campaign import (
     _faulty_run_scores,
     _healthy_peak_levels,
+    _out_of_sample_false_alarms,
     healthy_peaks,
     scales,
 )
@@ -230,6 +231,18 @@ def test_the_dominance_note_looks_first_where_a_monitor_would_run():
     far = _dominance(pi_ok, rival, runs, grid, "dob", operating_max=0.1)
     assert far["dominates_at_operating_levels"] is True and far["largest_shortfall"]["false_alarm_rate"] == 0.9
     assert "only above the false-alarm rates a monitor would run at" in far["note"]
+    assert out["healthy_peaks_in_transients"] == {"pi": None, "dob": None}  # runs of schema 4
+    # Where each observer's highest healthy ratio came: the joint of the run's largest ratio.
+    def peaked(fa_pi, where_pi, fa_dob, where_dob):
+        return {"fault": None, "observers": {
+            "pi": {"fa_peak": fa_pi, "healthy_peaks": {"peak_in_transient": where_pi}},
+            "dob": {"fa_peak": fa_dob, "healthy_peaks": {"peak_in_transient": where_dob}}}}
+    runs = runs[:2] + [peaked([0.9, 0.8], [True, False], [0.8, 0.7], [False, True]),
+                       peaked([0.5, 0.95], [False, True], [0.6, 0.4], [True, False]),
+                       peaked([0.3, 0.2], [False, True], [0.3, 0.2], [True, True])]
+    out = _dominance(pi, rival, runs, grid, "dob", operating_max=0.1)
+    assert out["healthy_peaks_in_transients"] == {"pi": pytest.approx(2 / 3), "dob": pytest.approx(2 / 3)}
+    assert "in 67 % of the healthy runs for the PI observer and 67 % for the DOB" in out["note"]
 
 
 def test_healthy_peaks_sit_where_the_construction_puts_them():
@@ -282,3 +295,24 @@ def test_healthy_peak_levels_are_the_quantiles_of_the_runs(spec):
             assert got[key] == pytest.approx(np.sort(values)[37] + 0.05 * (np.sort(values)[38] - np.sort(values)[37]))
         assert got["share_peaking_in_transients"] == np.mean(col["transient_peak_Nm"] > col["steady_peak_Nm"])
     assert _healthy_peak_levels(spec, [], "pi", 2, 0.05) is None
+
+
+def test_out_of_sample_false_alarms_count_each_healthy_run_once_at_the_other_halfs_thresholds():
+    """Six healthy runs, no false alarm allowed: each half is scored at the
+    smallest grid scale over the other half's peaks."""
+    grid = np.array([0.5, 1.0, 1.5, 2.0])
+    peaks = np.array([[0.9, 0.4], [1.2, 0.3], [0.8, 1.6], [0.7, 0.2], [1.9, 0.1], [0.6, 0.45]])
+    got = _out_of_sample_false_alarms(peaks, grid, 0.0)
+    # Runs 0, 2, 4 at the scales of runs 1, 3, 5 (1.5, 0.5): run 2 on joint 2, run 4 on
+    # joint 1.  Runs 1, 3, 5 at those of runs 0, 2, 4 (2.0, 2.0): none.
+    assert got["scales_per_fold"] == [[1.5, 0.5], [2.0, 2.0]]
+    assert got["runs_with_a_false_alarm"] == 2 and got["false_alarms_per_joint"] == [1, 1]
+    assert got["healthy_runs"] == 6
+    # A half whose peaks no scale of the grid clears leaves the other half
+    # unprotected (runs 0, 2, 4 all alarm on joint 1), and run 1's 2.5 now
+    # exceeds the other half's 2.0.
+    peaks[1, 0] = 2.5
+    got = _out_of_sample_false_alarms(peaks, grid, 0.0)
+    assert got["scales_per_fold"] == [[None, 0.5], [2.0, 2.0]]
+    assert got["runs_with_a_false_alarm"] == 4 and got["false_alarms_per_joint"] == [4, 1]
+    assert _out_of_sample_false_alarms(peaks[:1], grid, 0.0) is None
