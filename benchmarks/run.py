@@ -397,11 +397,12 @@ def bench_synthesis(quick: bool) -> list[dict[str, Any]]:
         row(g, "machine reference: CPU-bound pure-Python task, 2 processes vs 1", "x", ceiling,
             note="what two processes on this machine give work with no sharing at all, measured "
                  "between the synthesis repeats"),
-        row(g, "cvxpy re-solve (compiled parameter map) / direct Clarabel call, per problem", "ratio",
-            ratios, target=1.1,
+        row(g, "cvxpy re-solve (compiled parameter map, gain step apart) / direct Clarabel call, per problem",
+            "ratio", ratios, target=1.1,
             note=f"{len(ratios)} problems, medians of repeats, interleaved; the workbench's path "
                  "(cp.Parameter problem built once, parameters applied through cvxpy's compiled "
-                 "map, primal read back); objectives agree with cvxpy's own Problem.solve to "
+                 "map, primal read back; the least-residual gain step, timed in its own row, "
+                 "comes on top); objectives agree with cvxpy's own Problem.solve to "
                  f"{max(gaps):.1e} (relative)"),
         row(g, "cvxpy Problem.solve (same problem) / direct Clarabel call, per problem", "ratio",
             own_ratios, note="for comparison: cvxpy's solve also validates the parameters and "

@@ -283,6 +283,8 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
                     "solve_time_s": d.solution.solve_time_s,
                     "wall_time_s": d.solution.wall_time_s,
                     "shared_with": d.shared_with,
+                    # How far lmi.minimum_variance_gain moved the solver's Y (0: not at all).
+                    "gain_step": d.solution.gain_step,
                 },
                 "verification": d.verification,
                 "scaling": d.scaling,

@@ -180,6 +180,8 @@ class LMISolution:
     wall_time_s: float
     gain_step: float = 0.0
     """How far :func:`minimum_variance_gain` moved ``Y`` (0: as solved, 1: all the way)."""
+    Y_solved: np.ndarray | None = None
+    """``Y`` as the solver returned it, before that step (None: not stepped)."""
 
 
 def _sym(M: cp.Expression) -> cp.Expression:
@@ -246,8 +248,10 @@ def isotropic_output_bound(p: cp.Expression, t: cp.Expression, W: cp.Expression,
 TIE_BREAK_WEIGHT = 1e-2
 """Weight of ``trace (p^-1)``, in the load's units (times the output's Gramian), beside ``trace W``.
 
-Measured on paper-2dof's 192 cells: it moves the certified bound by at most
-2e-5 (relative), and pins the gain to 2e-6 where the Riccati equation gives it.
+Measured: it moves the certified bound by at most 6.2e-5 (relative) on
+paper-2dof's cells and 8.7e-5 on planar-3dof's, and pins the whole ``P^-1``
+to 1e-7..1e-6 where the Riccati equation gives it (up to 5.5e-5 without it);
+the gain then follows from :func:`minimum_variance_gain`.
 """
 
 
@@ -423,7 +427,7 @@ class ObserverLMI:
         self.problem = cp.Problem(cp.Minimize(objective), cons)
         self._static: tuple[Any, ...] | None = None
 
-    def parameter_values(self, data: LMIData) -> dict[cp.Parameter, np.ndarray]:
+    def parameter_values(self, data: LMIData, scale: float | None = None) -> dict[cp.Parameter, np.ndarray]:
         """The value of every parameter for ``data``'s cell.
 
         :meth:`solver_data` applies these without cvxpy's validation of the
@@ -445,7 +449,8 @@ class ObserverLMI:
         }
         if self.formulation == "mean_square":
             # In the objective's units: the optimum (P, Y) does not depend on the load's unit.
-            scale = 1.0 / kalman_bucy_load_variance(data)
+            if scale is None:
+                scale = 1.0 / kalman_bucy_load_variance(data)
             values[self.objective_scale] = np.asarray(scale)
             values[self.tie_break] = np.asarray(scale * TIE_BREAK_WEIGHT * _output_gram(data))
         return values
@@ -455,7 +460,7 @@ class ObserverLMI:
         for param, value in self.parameter_values(data).items():
             param.value = value
 
-    def solver_data(self, data: LMIData) -> tuple[Any, ...]:
+    def solver_data(self, data: LMIData, scale: float | None = None) -> tuple[Any, ...]:
         """Clarabel's ``(P, q, A, b, cones, settings)`` for ``data``'s cell.
 
         The first call compiles the problem (cvxpy's reductions, DPP) and
@@ -471,7 +476,7 @@ class ObserverLMI:
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import dims_to_solver_cones
         from scipy import sparse
 
-        values = {p.id: v for p, v in self.parameter_values(data).items()}
+        values = {p.id: v for p, v in self.parameter_values(data, scale).items()}
         if self._static is None:
             self.set_parameters(data)
             compiled, _, _ = self.problem.get_problem_data(cp.CLARABEL)
@@ -488,12 +493,13 @@ class ObserverLMI:
         q, A, b = static.apply(values)
         return quad, q, A, b, cones, settings
 
-    def _solve_via_data(self, data: LMIData) -> tuple[str, int | None, float, list[np.ndarray] | None]:
+    def _solve_via_data(self, data: LMIData, scale: float | None = None
+                        ) -> tuple[str, int | None, float, list[np.ndarray] | None]:
         """Clarabel on :meth:`solver_data`: status, iterations, solve time and the variables' values."""
         import clarabel
         from cvxpy.reductions.solvers.conic_solvers.clarabel_conif import CLARABEL
 
-        problem_data = self.solver_data(data)
+        problem_data = self.solver_data(data, scale)
         assert self._static is not None
         columns = self._static[1]
         raw = clarabel.DefaultSolver(*problem_data).solve()
@@ -504,14 +510,40 @@ class ObserverLMI:
             values = [x[columns[v.id] : columns[v.id] + v.size] for v in self._vars]
         return status, int(raw.iterations), float(raw.solve_time), values
 
+    def _rescaled(self, data: LMIData, first: tuple[Any, ...]) -> tuple[Any, ...]:
+        """Solve again, scaled by the bound found, when the estimate of its order was off.
+
+        :func:`kalman_bucy_load_variance` tracks the optimum while the decay
+        rate is not small; as it goes to zero the Kalman-Bucy load variance
+        does too and the pole constraints, not the noise, set the optimum.
+        Then (the scaled objective outside [0.1, 10], or the solve not
+        optimal) the value found sets the scale of a second solve, kept if
+        it ends no worse.
+        """
+        status, iterations, solve_time, values = first
+        trace_w = float(np.trace((self._w_basis @ values[3]).reshape(self.k, self.k, order="F")))
+        scale = 1.0 / kalman_bucy_load_variance(data)
+        if status == "optimal" and 0.1 <= trace_w * scale <= 10.0:
+            return first
+        if not (math.isfinite(trace_w) and trace_w > 0.0):
+            return first
+        again = self._solve_via_data(data, 1.0 / trace_w)
+        rank = {"optimal": 0, "optimal_inaccurate": 1}
+        if again[3] is None or rank.get(again[0], 2) > rank.get(status, 2):
+            return first
+        return again[0], (iterations or 0) + (again[1] or 0), solve_time + again[2], again[3]
+
     def solve(self, data: LMIData) -> LMISolution:
-        """Set the cell's data and solve with Clarabel."""
+        """Set the cell's data and solve with Clarabel (twice where :meth:`_rescaled` asks)."""
         t0 = time.perf_counter()
         try:
             with warnings.catch_warnings():
                 # "optimal_inaccurate" is a status here, judged by the verification.
                 warnings.simplefilter("ignore", UserWarning)
                 status, iterations, solve_time, values = self._solve_via_data(data)
+                if self.formulation == "mean_square" and values is not None:
+                    status, iterations, solve_time, values = self._rescaled(
+                        data, (status, iterations, solve_time, values))
         except (cp.error.SolverError, ValueError, KeyError):
             status, iterations, solve_time, values = "solver_error", None, 0.0, None
         ok = status in ("optimal", "optimal_inaccurate") and values is not None
@@ -555,8 +587,11 @@ def kalman_bucy_load_variance(data: LMIData) -> float:
     noise of each channel: its steady-state Kalman-Bucy load variance (the
     Riccati equation, no pole constraint) times the largest ``trace C_v
     C_v^T``.  The constrained, robust optimum lies above it: 1.07 to 1.19
-    times it on paper-2dof's cells.  1.0 where the Riccati equation has no
-    stabilising solution (a noise-free channel).
+    times it on paper-2dof's cells.  As the decay rate goes to zero the
+    Kalman-Bucy load variance does too (the load carries no process noise)
+    while the pole constraints keep the optimum up; :meth:`ObserverLMI._rescaled`
+    then re-solves at the scale of the value found.  1.0 where the Riccati
+    equation has no stabilising solution (a noise-free channel, zero decay).
     """
     from scipy.linalg import solve_continuous_are
 
@@ -615,10 +650,15 @@ def minimum_variance_gain(data: LMIData, sol: LMISolution, steps: int = 20) -> L
     which ``Y + theta (Y* - Y)`` keeps each LMI's largest eigenvalue at or
     below ``-margin`` (or at its value as solved, where the solver left less
     slack) form an interval from 0; bisection finds its end to ``2^-steps``.
-    The bound is unchanged and every LMI keeps its slack.  Where no pole
-    constraint binds (one vertex, no disk) the step is 1 and the gain is the
-    steady-state Kalman-Bucy filter's; in a design's cells the disk binds
-    and the step is mostly 0.  The exported gain is verified as any other.
+    The bound is unchanged and every LMI keeps at least the margin (a step
+    may use up the slack above it).  Where no pole constraint binds (one
+    vertex, no disk) the step is 1 and the gain is ``(1 - margin) P^-1 C^T
+    R^-1``, the steady-state Kalman-Bucy filter's to the accuracy of ``P``;
+    in the examples' cells the disk binds at the solver's point and the step
+    is 0 (measured on paper-2dof's 48 and planar-3dof's problems), so their
+    gains are the solver's.  The exported gain is verified as any other, and
+    a cell whose stepped gain fails that verification is verified again
+    with ``Y`` as solved (``Y_solved``).
     Skipped (step 0) for a noise-free channel or a measurement noise that
     differs between joints (``Y*`` would not be isotropic).
     """
@@ -652,7 +692,7 @@ def minimum_variance_gain(data: LMIData, sol: LMISolution, steps: int = 20) -> L
         for _ in range(steps):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if holds(mid) else (lo, mid)
-    return sol if lo == 0.0 else replace(sol, Y=Y0 + lo * step, gain_step=lo)
+    return sol if lo == 0.0 else replace(sol, Y=Y0 + lo * step, gain_step=lo, Y_solved=Y0)
 
 
 _CACHE: dict[tuple[int, int, int, int, str], ObserverLMI] = {}

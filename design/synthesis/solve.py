@@ -401,6 +401,12 @@ def finish_cell(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> None:
     d.verification = verify_cell(d, lpv, formulation=spec.lmi.formulation, seed=d.cell.index)
     certified = d.verification.get("certified_objective")
     d.objective = None if certified is None else certified * d.scaling["output_scale_Nm"]
+    if not d.verification["passed"] and sol.Y_solved is not None:
+        # The least-residual step judged the LMIs only; the discrete checks
+        # may still reject its gain: verify the solver's own instead.
+        d.solution = replace(sol, Y=sol.Y_solved, gain_step=0.0, Y_solved=None)
+        finish_cell(spec, lpv, d)
+        return
     d.status = "verified" if d.verification["passed"] else "failed_verification"
     if not d.verification["passed"]:
         d.diagnosis = "; ".join(d.verification["failures"])

@@ -303,27 +303,37 @@ def healthy_peaks(result: SimResult, log: Any, persistence: int) -> dict[str, li
     The estimate is sustained over the detector's persistence window as the
     detector sees it (:func:`_sustained`), from ``_SETTLE_S`` on.  A sample
     is *steady* when every joint's commanded acceleration is zero (constant
-    speed or rest: no inertial model error), *transient* otherwise.  The
-    excess is the steady peak over the run's own nominal load: what a
-    threshold that knew the payload would still have to clear.
+    speed or rest; the estimate may still lag a transient that just ended),
+    *transient* otherwise.  The excess is the steady peak over the run's own
+    nominal load: what a threshold that knew the payload would still have to
+    clear.  A class without samples gives ``None``.
+    ``ratio_peak_in_transient`` says whether the sample where the sustained
+    ``|estimate| / threshold`` peaks over the whole run (the run's
+    ``fa_peak``) is a transient one.
     """
     est = np.where(log.observable, np.abs(log.estimate), 0.0)
     held = _sustained(est, persistence, log.observable)
+    ratio = _sustained(np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0), persistence,
+                       log.observable)
     settled = result.t >= _SETTLE_S
     steady = np.all(result.signals["qdd_d"] == 0.0, axis=1)
     nominal = np.asarray(result.scenario.nominal_load_Nm, dtype=float)
     out: dict[str, list[Any]] = {"peak_Nm": [], "steady_peak_Nm": [], "transient_peak_Nm": [],
-                                 "peak_in_transient": [], "steady_excess_over_load_Nm": []}
+                                 "peak_in_transient": [], "steady_excess_over_load_Nm": [],
+                                 "ratio_peak_in_transient": []}
+
+    def peak(mask: np.ndarray, j: int) -> float | None:
+        return float(held[mask, j].max()) if mask.any() else None
+
     for j in range(held.shape[1]):
         seen = settled & log.observable[:, j]
-        peak = float(held[seen, j].max(initial=0.0))
-        calm = float(held[seen & steady, j].max(initial=0.0))
-        moving = float(held[seen & ~steady, j].max(initial=0.0))
-        out["peak_Nm"].append(peak)
+        overall, calm, moving = peak(seen, j), peak(seen & steady, j), peak(seen & ~steady, j)
+        out["peak_Nm"].append(overall)
         out["steady_peak_Nm"].append(calm)
         out["transient_peak_Nm"].append(moving)
-        out["peak_in_transient"].append(bool(moving > calm))
-        out["steady_excess_over_load_Nm"].append(calm - float(nominal[j]))
+        out["peak_in_transient"].append(bool(moving is not None and (calm is None or moving > calm)))
+        out["steady_excess_over_load_Nm"].append(None if calm is None else calm - float(nominal[j]))
+        out["ratio_peak_in_transient"].append(bool(not steady[int(np.argmax(ratio[:, j]))]))
     return out
 
 
@@ -851,33 +861,47 @@ def _healthy_accuracy(healthy: list[dict[str, Any]], name: str, n: int) -> dict[
     return out
 
 
+def clearing_level(values: list[float], target: float) -> float:
+    """The smallest level that at most a ``target`` share of ``values`` exceed.
+
+    ``floor(target N)`` values may lie above it: the order statistic, not an
+    interpolated quantile (with fewer than ``1 / target`` runs it is the
+    largest value).  The campaign's designed scales follow the same rule.
+    """
+    v = np.sort(np.asarray(values, dtype=float))
+    allowed = int(math.floor(target * v.size + 1e-9))
+    return float(v[v.size - 1 - min(allowed, v.size - 1)])
+
+
 def _healthy_peak_levels(spec: DesignSpec, healthy: list[dict[str, Any]], name: str, n: int,
                          target: float) -> dict[str, Any] | None:
     """The levels a threshold must clear for the false-alarm target, and where they come from.
 
-    Per joint, the ``1 - target`` quantile over the healthy runs of each
-    peak of :func:`healthy_peaks`: overall (what a constant threshold must
-    exceed), in steady motion and in transients; the share of runs whose
-    peak came in a transient; and the steady excess over the run's own load.
+    Per joint, :func:`clearing_level` over the healthy runs of each peak of
+    :func:`healthy_peaks`: overall (what a constant threshold must exceed),
+    in steady motion and in transients (over the runs that have such
+    samples); the share of runs whose peak came in a transient; and the
+    steady excess over the run's own load.
     """
     runs = [r["observers"][name]["healthy_peaks"] for r in healthy
             if "healthy_peaks" in r["observers"][name]]
     if not runs:
         return None
     nominal = [float(v) for v in spec.simulation.loads.nominal_Nm]
-    level = 1.0 - target
 
-    def quantile(key: str, j: int) -> float:
-        return float(np.quantile([r[key][j] for r in runs], level))
+    def level(key: str, j: int) -> float | None:
+        values = [r[key][j] for r in runs if r[key][j] is not None]
+        return clearing_level(values, target) if values else None
 
     return {
-        "quantile": level, "runs": len(runs), "nominal_load_Nm": nominal,
+        "false_alarm_target": target, "allowed_exceedances": int(math.floor(target * len(runs) + 1e-9)),
+        "runs": len(runs), "nominal_load_Nm": nominal,
         "joints": [{
-            "peak_Nm": quantile("peak_Nm", j),
-            "steady_peak_Nm": quantile("steady_peak_Nm", j),
-            "transient_peak_Nm": quantile("transient_peak_Nm", j),
+            "peak_Nm": level("peak_Nm", j),
+            "steady_peak_Nm": level("steady_peak_Nm", j),
+            "transient_peak_Nm": level("transient_peak_Nm", j),
             "share_peaking_in_transients": float(np.mean([r["peak_in_transient"][j] for r in runs])),
-            "steady_excess_over_load_Nm": quantile("steady_excess_over_load_Nm", j),
+            "steady_excess_over_load_Nm": level("steady_excess_over_load_Nm", j),
         } for j in range(n)],
     }
 
@@ -1062,9 +1086,9 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
     # ratio (over the joints) came in a transient (commanded acceleration).
     transient = {}
     for name in ("pi", other):
-        flags = [r["observers"][name]["healthy_peaks"]["peak_in_transient"][
+        flags = [r["observers"][name]["healthy_peaks"]["ratio_peak_in_transient"][
                      int(np.argmax(r["observers"][name]["fa_peak"]))]
-                 for r in healthy if "healthy_peaks" in r["observers"][name]]
+                 for r in healthy if "ratio_peak_in_transient" in r["observers"][name].get("healthy_peaks", {})]
         transient[name] = float(np.mean(flags)) if flags else None
     out["healthy_peaks_in_transients"] = transient
     median_late = float(np.median(late)) if late else float("nan")
@@ -1079,8 +1103,8 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
         + f", which {label} detected {median_late:.2g} s after onset (median), not at the onset; "
         f"the highest healthy peak of |estimate|/threshold is {peaks['pi']:.3g} for the PI "
         f"observer and {peaks[other]:.3g} for {label}, which sets their zero-false-alarm thresholds"
-        + (f"; that peak came during a commanded acceleration (where the inertia model error acts, "
-           f"divided by F_L in the estimate) in {100 * transient['pi']:.0f} % of the healthy runs for the PI observer "
+        + (f"; the run's highest ratio came during a commanded acceleration in "
+           f"{100 * transient['pi']:.0f} % of the healthy runs for the PI observer "
            f"and {100 * transient[other]:.0f} % for {label}"
            if transient["pi"] is not None and transient[other] is not None else "")
     )

@@ -321,9 +321,11 @@ def test_campaign_records_roc_and_threshold_design(small_run):
                 hp = r["observers"][name]["healthy_peaks"]
                 assert hp["peak_Nm"][j] <= r["observers"][name]["fa_peak"][j] * limit[j] * (1 + 1e-12)
                 assert hp["peak_Nm"][j] == max(hp["steady_peak_Nm"][j], hp["transient_peak_Nm"][j])
-            values = [r["observers"][name]["healthy_peaks"]["peak_Nm"][j] for r in healthy]
-            assert levels["joints"][j]["peak_Nm"] == pytest.approx(
-                float(np.quantile(values, levels["quantile"])), rel=1e-5)  # 6 digits kept
+            values = np.array([r["observers"][name]["healthy_peaks"]["peak_Nm"][j] for r in healthy])
+            level = levels["joints"][j]["peak_Nm"]
+            # Fewer runs than 1 / target: no run may exceed it, so it is the largest peak.
+            assert levels["allowed_exceedances"] == 0
+            assert level == pytest.approx(float(values.max()), rel=1e-5)  # 6 digits kept
 
 
 def test_campaign_resumes_after_being_killed(small_run, tmp_path):

@@ -235,8 +235,8 @@ def test_the_dominance_note_looks_first_where_a_monitor_would_run():
     # Where each observer's highest healthy ratio came: the joint of the run's largest ratio.
     def peaked(fa_pi, where_pi, fa_dob, where_dob):
         return {"fault": None, "observers": {
-            "pi": {"fa_peak": fa_pi, "healthy_peaks": {"peak_in_transient": where_pi}},
-            "dob": {"fa_peak": fa_dob, "healthy_peaks": {"peak_in_transient": where_dob}}}}
+            "pi": {"fa_peak": fa_pi, "healthy_peaks": {"ratio_peak_in_transient": where_pi}},
+            "dob": {"fa_peak": fa_dob, "healthy_peaks": {"ratio_peak_in_transient": where_dob}}}}
     runs = runs[:2] + [peaked([0.9, 0.8], [True, False], [0.8, 0.7], [False, True]),
                        peaked([0.5, 0.95], [False, True], [0.6, 0.4], [True, False]),
                        peaked([0.3, 0.2], [False, True], [0.3, 0.2], [True, True])]
@@ -265,7 +265,7 @@ def test_healthy_peaks_sit_where_the_construction_puts_them():
     observable[1200:1300, 1] = False
     est[1240:1260, 1] = 60.0  # in the band: not seen
     est[1700:1703, 1] = 7.0   # steady
-    log = SimpleNamespace(estimate=est, observable=observable)
+    log = SimpleNamespace(estimate=est, observable=observable, limit=np.tile([30.0, 15.0], (N, 1)))
     result = SimpleNamespace(t=t, signals={"qdd_d": qdd_d},
                              scenario=SimpleNamespace(nominal_load_Nm=np.array([12.0, 4.0])))
     peaks = healthy_peaks(result, log, persistence=3)
@@ -274,26 +274,41 @@ def test_healthy_peaks_sit_where_the_construction_puts_them():
     assert peaks["steady_peak_Nm"] == [21.0, 7.0]
     assert peaks["peak_in_transient"] == [True, False]
     assert peaks["steady_excess_over_load_Nm"] == [9.0, 3.0]
+    # The ratio's peak over the whole run (the run's fa_peak) is the 90 Nm spike
+    # before the settling time on joint 1, the steady 7 Nm on joint 2.
+    assert peaks["ratio_peak_in_transient"] == [False, False]
+    # Accelerating throughout: no steady sample, nothing to report for it.
+    result.signals["qdd_d"] = np.full((N, 2), 0.5)
+    always = healthy_peaks(result, log, persistence=3)
+    assert always["steady_peak_Nm"] == [None, None] and always["steady_excess_over_load_Nm"] == [None, None]
+    assert always["peak_in_transient"] == [True, True] and always["transient_peak_Nm"] == [25.0, 7.0]
+    assert always["ratio_peak_in_transient"] == [True, True]
 
 
-def test_healthy_peak_levels_are_the_quantiles_of_the_runs(spec):
+def test_healthy_peak_levels_are_what_a_constant_threshold_must_clear(spec):
+    """At most floor(target N) runs may exceed the level, and none fewer: 40 runs at
+    5 % allow two, so the level is the third largest; a run without steady samples
+    does not count for the steady level."""
     rng = np.random.default_rng(11)
     runs = []
-    for _ in range(40):
+    for i in range(40):
         steady, moving = rng.uniform(20, 30, 2), rng.uniform(15, 35, 2)
+        calm = [None, float(steady[1])] if i == 0 else steady.tolist()
         runs.append({"observers": {"pi": {"healthy_peaks": {
-            "peak_Nm": np.maximum(steady, moving).tolist(), "steady_peak_Nm": steady.tolist(),
+            "peak_Nm": np.maximum(steady, moving).tolist(), "steady_peak_Nm": calm,
             "transient_peak_Nm": moving.tolist(), "peak_in_transient": (moving > steady).tolist(),
-            "steady_excess_over_load_Nm": (steady - 20.0).tolist()}}}})
+            "steady_excess_over_load_Nm": [None if c is None else c - 20.0 for c in calm]}}}})
     levels = _healthy_peak_levels(spec, runs, "pi", 2, 0.05)
-    assert levels["quantile"] == 0.95 and levels["runs"] == 40
+    assert levels["false_alarm_target"] == 0.05 and levels["runs"] == 40 and levels["allowed_exceedances"] == 2
     assert levels["nominal_load_Nm"] == [20.0, 10.0]
     for j, got in enumerate(levels["joints"]):
-        col = {k: np.array([r["observers"]["pi"]["healthy_peaks"][k][j] for r in runs])
-               for k in ("peak_Nm", "steady_peak_Nm", "transient_peak_Nm", "steady_excess_over_load_Nm")}
-        for key, values in col.items():
-            assert got[key] == pytest.approx(np.sort(values)[37] + 0.05 * (np.sort(values)[38] - np.sort(values)[37]))
-        assert got["share_peaking_in_transients"] == np.mean(col["transient_peak_Nm"] > col["steady_peak_Nm"])
+        for key in ("peak_Nm", "steady_peak_Nm", "transient_peak_Nm", "steady_excess_over_load_Nm"):
+            values = np.array([r["observers"]["pi"]["healthy_peaks"][key][j] for r in runs
+                               if r["observers"]["pi"]["healthy_peaks"][key][j] is not None])
+            allowed = int(0.05 * values.size + 1e-9)  # 2 of 40, 1 of 39
+            assert np.sum(values > got[key]) <= allowed < np.sum(values >= got[key])
+        moving = np.array([r["observers"]["pi"]["healthy_peaks"]["peak_in_transient"][j] for r in runs])
+        assert got["share_peaking_in_transients"] == moving.mean()
     assert _healthy_peak_levels(spec, [], "pi", 2, 0.05) is None
 
 

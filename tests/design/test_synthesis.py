@@ -146,7 +146,9 @@ def test_the_mean_square_bound_is_in_proportion_to_its_output_units(paper_design
     order 1e-3: before the objective was scaled, paper-2dof's cells stopped
     up to 8 % above their optimum, reported as optimal, and measured in half
     or twice the unit their bounds spread by 25 %.  Now the spread is the
-    solver's accuracy: at most 9e-4 over the 48 distinct problems.
+    solver's accuracy: at most 9e-4 over the 48 distinct problems (measured;
+    eight of them are checked here).  The scale follows the unit, so this
+    checks that the scaled problems are the same problem.
     """
     from dataclasses import replace
 
@@ -210,6 +212,37 @@ def test_the_least_residual_step_keeps_the_bound_and_every_lmi_and_goes_as_far_a
     assert _lmi_largest_eigenvalues(tight, solved.P, further, solved.eps).max() > -1e-6
     np.testing.assert_allclose(stepped.Y, solved.Y + stepped.gain_step * (Y_star - solved.Y),
                                rtol=0, atol=1e-12 * np.abs(Y_star).max())
+
+
+def test_a_stepped_gain_that_fails_verification_falls_back_to_the_solvers(paper_design, monkeypatch):
+    """The least-residual step judges the LMIs only; a gain it moved that a
+    discrete check rejects is replaced by the solver's own and verified again."""
+    import copy
+    from dataclasses import replace
+
+    import design.synthesis.solve as solve_module
+    from design.spec import load_spec
+
+    spec = load_spec(example="paper-2dof")
+    d = copy.deepcopy(paper_design.cells[0])
+    solved = d.solution
+    stepped = replace(solved, Y=solved.Y * 1.01, gain_step=0.5, Y_solved=solved.Y)
+    d.solution = stepped
+    real = solve_module.verify_cell
+    seen = []
+
+    def verify(cell, lpv, **kw):
+        seen.append(cell.solution.gain_step)
+        if cell.solution.gain_step > 0:
+            return {**real(cell, lpv, **kw), "passed": False, "failures": ["a discrete check, by construction"]}
+        return real(cell, lpv, **kw)
+
+    monkeypatch.setattr(solve_module, "verify_cell", verify)
+    solve_module.finish_cell(spec, paper_design.lpv, d)
+    assert seen == [0.5, 0.0]
+    assert d.status == "verified" and d.solution.gain_step == 0.0 and d.solution.Y_solved is None
+    np.testing.assert_array_equal(d.solution.Y, solved.Y)
+    np.testing.assert_array_equal(d.gain, paper_design.cells[0].gain)
 
 
 def test_every_paper_cell_is_verified(paper_design):

@@ -217,7 +217,8 @@ def test_direct_data_resolve_matches_cvxpy_solve():
     # deterministic solver: the two routes differ only in how the primal
     # vector is unpacked, so they agree to rounding.
     # The problem's value is the scaled objective with its tie-break; the
-    # bound is sqrt(trace W).
+    # bound is sqrt(trace W).  Y is not compared: the direct route's is
+    # stepped by lmi.minimum_variance_gain (P, the certificate, is not).
     assert math.sqrt(np.trace(prob.W.value)) == pytest.approx(direct.objective, rel=1e-12)
     np.testing.assert_allclose(np.kron(prob.p.value, np.eye(3)), direct.P, rtol=1e-12, atol=0)
 
