@@ -26,6 +26,7 @@ from design.synthesis.lmi import (
     LMISolution,
     chain_matrices,
     isotropic_output_bound,
+    kalman_bucy_load_variance,
     lmi_digest,
 )
 
@@ -101,7 +102,13 @@ def _solve_group(members: list[LMIData], formulation: str) -> list[LMISolution]:
             aux.append(W)
         ys.append(Y)
         epss.append(eps)
-    problem = cp.Problem(cp.Minimize(cp.sum(cp.hstack(objs))), cons)
+    total = cp.sum(cp.hstack(objs))
+    if formulation == "mean_square":
+        # One factor for the whole sum, so its optimum is the same: of order 1,
+        # for Clarabel judges its gap against max(1, |objective|) (see
+        # design.synthesis.lmi.kalman_bucy_load_variance).
+        total = total / sum(kalman_bucy_load_variance(data) for data in members)
+    problem = cp.Problem(cp.Minimize(total), cons)
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", UserWarning)

@@ -165,6 +165,24 @@ def test_the_mean_square_bound_is_in_proportion_to_its_output_units(paper_design
         assert max(bounds) - min(bounds) <= 2e-3 * bounds[1]
 
 
+def test_a_common_lyapunov_group_bound_is_in_proportion_to_its_output_units(paper_design):
+    """The same for ``lyapunov: common``: four cells sharing one P.  Before the
+    sum was scaled its optimum moved by 19 % between half and twice the unit
+    (measured); now 3e-4."""
+    from dataclasses import replace
+
+    from design.synthesis.groups import _solve_group
+    from design.synthesis.lmi import lmi_digest
+
+    members = list({lmi_digest(d.lmi, "mean_square"): d.lmi for d in paper_design.cells}.values())[:4]
+    totals = []
+    for factor in (0.5, 1.0, 2.0):
+        sols = _solve_group([replace(m, output=m.output * factor) for m in members], "mean_square")
+        assert all(s.status in ("optimal", "optimal_inaccurate") for s in sols)
+        totals.append(sum((s.objective / factor) ** 2 for s in sols))
+    assert max(totals) - min(totals) <= 1e-3 * totals[1]
+
+
 def _lmi_largest_eigenvalues(data, P, Y, eps):
     """Pole disk, robust decay and mean-square LMI, written out from design.synthesis.lmi's docstring."""
     n = data.n
