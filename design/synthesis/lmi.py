@@ -71,6 +71,8 @@ from typing import Any
 import cvxpy as cp
 import numpy as np
 
+from design.synthesis.lmi_blocks import largest_eigenvalues, lmi_blocks
+
 __all__ = [
     "GenericSolution",
     "LMIData",
@@ -182,6 +184,12 @@ class LMISolution:
     """How far :func:`minimum_variance_gain` moved ``Y`` (0: as solved, 1: all the way)."""
     Y_solved: np.ndarray | None = None
     """``Y`` as the solver returned it, before that step (None: not stepped)."""
+
+    def as_solved(self) -> LMISolution:
+        """This solution with ``Y`` as the solver returned it (itself if not stepped)."""
+        if self.Y_solved is None:
+            return self
+        return replace(self, Y=self.Y_solved, gain_step=0.0, Y_solved=None)
 
 
 def _sym(M: cp.Expression) -> cp.Expression:
@@ -510,7 +518,7 @@ class ObserverLMI:
             values = [x[columns[v.id] : columns[v.id] + v.size] for v in self._vars]
         return status, int(raw.iterations), float(raw.solve_time), values
 
-    def _rescaled(self, data: LMIData, first: tuple[Any, ...]) -> tuple[Any, ...]:
+    def _rescaled(self, data: LMIData, first: tuple[Any, ...], scale: float) -> tuple[Any, ...]:
         """Solve again, scaled by the bound found, when the estimate of its order was off.
 
         :func:`kalman_bucy_load_variance` tracks the optimum while the decay
@@ -522,7 +530,6 @@ class ObserverLMI:
         """
         status, iterations, solve_time, values = first
         trace_w = float(np.trace((self._w_basis @ values[3]).reshape(self.k, self.k, order="F")))
-        scale = 1.0 / kalman_bucy_load_variance(data)
         if status == "optimal" and 0.1 <= trace_w * scale <= 10.0:
             return first
         if not (math.isfinite(trace_w) and trace_w > 0.0):
@@ -540,10 +547,10 @@ class ObserverLMI:
             with warnings.catch_warnings():
                 # "optimal_inaccurate" is a status here, judged by the verification.
                 warnings.simplefilter("ignore", UserWarning)
-                status, iterations, solve_time, values = self._solve_via_data(data)
-                if self.formulation == "mean_square" and values is not None:
-                    status, iterations, solve_time, values = self._rescaled(
-                        data, (status, iterations, solve_time, values))
+                scale = None if self.formulation == "hinf" else 1.0 / kalman_bucy_load_variance(data)
+                first = self._solve_via_data(data, scale)
+                status, iterations, solve_time, values = (
+                    self._rescaled(data, first, scale) if scale is not None and first[3] is not None else first)
         except (cp.error.SolverError, ValueError, KeyError):
             status, iterations, solve_time, values = "solver_error", None, 0.0, None
         ok = status in ("optimal", "optimal_inaccurate") and values is not None
@@ -610,30 +617,6 @@ def kalman_bucy_load_variance(data: LMIData) -> float:
     return value if math.isfinite(value) and value > 0.0 else 1.0
 
 
-def _lmi_blocks(data: LMIData, P: np.ndarray, Y: np.ndarray, eps: float) -> list[np.ndarray]:
-    """The cell's LMIs that involve ``Y``, as stacks of equal-size matrices (numpy).
-
-    Pole disk, robust decay, then the mean-square LMI at every distinct
-    ``B_w`` vertex; each must be negative definite (margin aside).
-    """
-    n = data.n
-    A, _, C, E = chain_matrices(n)
-    PA = P @ A - Y @ C
-    decay = PA + PA.T + 2 * data.alpha * P
-    YD = Y * np.asarray(data.measurement, dtype=float)[None, :]
-    stacks = []
-    if data.pole_disk:
-        stacks.append(np.block([[-P, P + PA], [P.T + PA.T, -P]])[None])
-        PE = P @ E
-        stacks.append(np.block([[decay + data.rate**2 * eps * (E @ E.T), PE], [PE.T, -eps * np.eye(n)]])[None])
-    stacks.append(np.array([np.block([
-        [decay, P[:, n : 2 * n] @ Bv, -YD],
-        [(P[:, n : 2 * n] @ Bv).T, -np.eye(n), np.zeros((n, 2 * n))],
-        [-YD.T, np.zeros((2 * n, n)), -np.eye(2 * n)],
-    ]) for Bv in data.unique_inputs]))
-    return stacks
-
-
 def minimum_variance_gain(data: LMIData, sol: LMISolution, steps: int = 20) -> LMISolution:
     """Among the gains that ``sol.P`` certifies, move toward the one of least Riccati residual.
 
@@ -673,18 +656,15 @@ def minimum_variance_gain(data: LMIData, sol: LMISolution, steps: int = 20) -> L
     P, Y0, eps = sol.P, sol.Y, sol.eps
     _, _, C, _ = chain_matrices(n)
     step = (1.0 - data.margin) * C.T / (d * d)[None, :] - Y0
+    posed = slice(0, 3) if data.pole_disk else slice(2, 3)  # without the disk, mean-square only
     # Affine in theta: M(theta) = M(0) + theta (M(1) - M(0)).
-    start = _lmi_blocks(data, P, Y0, eps)
-    slope = [m1 - m0 for m0, m1 in zip(start, _lmi_blocks(data, P, Y0 + step, eps), strict=True)]
-    limits = [np.maximum(np.linalg.eigvalsh(0.5 * (m + m.transpose(0, 2, 1)))[:, -1], -data.margin)
-              for m in start]
+    start = lmi_blocks(data, P, Y0, eps)[posed]
+    slope = [m1 - m0 for m0, m1 in zip(start, lmi_blocks(data, P, Y0 + step, eps)[posed], strict=True)]
+    limits = [np.maximum(largest_eigenvalues(m), -data.margin) for m in start]
 
     def holds(theta: float) -> bool:
-        for m0, dm, limit in zip(start, slope, limits, strict=True):
-            m = m0 + theta * dm
-            if np.any(np.linalg.eigvalsh(0.5 * (m + m.transpose(0, 2, 1)))[:, -1] > limit):
-                return False
-        return True
+        return all(np.all(largest_eigenvalues(m0 + theta * dm) <= limit)
+                   for m0, dm, limit in zip(start, slope, limits, strict=True))
 
     lo = 1.0 if holds(1.0) else 0.0
     if lo == 0.0:

@@ -404,7 +404,7 @@ def finish_cell(spec: DesignSpec, lpv: LPVData, d: CellDesign) -> None:
     if not d.verification["passed"] and sol.Y_solved is not None:
         # The least-residual step judged the LMIs only; the discrete checks
         # may still reject its gain: verify the solver's own instead.
-        d.solution = replace(sol, Y=sol.Y_solved, gain_step=0.0, Y_solved=None)
+        d.solution = sol.as_solved()
         finish_cell(spec, lpv, d)
         return
     d.status = "verified" if d.verification["passed"] else "failed_verification"

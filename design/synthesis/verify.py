@@ -30,6 +30,9 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from scipy.linalg import solve_discrete_lyapunov
 
+from design.synthesis.lmi_blocks import chain as _chain
+from design.synthesis.lmi_blocks import largest_eigenvalues, lmi_blocks
+
 if TYPE_CHECKING:  # annotations only: this module imports no solver or CAS
     from design.synthesis.cells import CellDesign
     from design.synthesis.lpv import LPVData
@@ -53,16 +56,6 @@ def p_norm(M: np.ndarray, P: np.ndarray) -> float:
     return float(np.linalg.norm(root @ M @ inv_root, 2))
 
 
-def _chain(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    A = np.zeros((3 * n, 3 * n))
-    A[:n, n : 2 * n] = np.eye(n)
-    A[n : 2 * n, 2 * n :] = -np.eye(n)
-    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
-    E = np.zeros((3 * n, n))
-    E[2 * n :] = np.eye(n)
-    return A, C, E
-
-
 def _scaled_gain(d: CellDesign) -> np.ndarray:
     n = d.lmi.n
     w0, kappa = d.scaling["time_scale_rad_s"], d.scaling["state_scale"]
@@ -77,32 +70,25 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
     P, eps = d.solution.P, d.solution.eps
     n, k = data.n, data.k
     nx = 3 * n
-    A, C, E = _chain(n)
     Y = P @ _scaled_gain(d)
-    PA = P @ A - Y @ C
-    decay = PA + PA.T + 2 * data.alpha * P
-    D = np.diag(data.measurement)
-    out: dict[str, float] = {}
-    disk = np.block([[-P, P + PA], [P.T + PA.T, -P]])
-    out["pole_disk"] = float(np.linalg.eigvalsh(0.5 * (disk + disk.T)).max())
-    robust = np.block([[decay + data.rate**2 * eps * (E @ E.T), P @ E],
-                       [(P @ E).T, -eps * np.eye(n)]])
-    out["robust_decay"] = float(np.linalg.eigvalsh(0.5 * (robust + robust.T)).max())
-    perf = -math.inf
-    g = d.solution.objective
-    vertices = list(range(len(data.noise_input)))
+    disk, robust, mean_square = lmi_blocks(data, P, Y, eps)
+    out: dict[str, float] = {"pole_disk": float(largest_eigenvalues(disk)[0]),
+                             "robust_decay": float(largest_eigenvalues(robust)[0])}
     if formulation == "mean_square":
         # Its performance LMI involves B_w alone: each distinct vertex once.
-        first: dict[bytes, int] = {}
-        for v, Bv in enumerate(data.noise_input):
-            first.setdefault((Bv + 0.0).tobytes(), v)
-        vertices = list(first.values())
-    for v in vertices:
-        Bw = np.zeros((nx, n))
-        Bw[n : 2 * n] = data.noise_input[v]
-        Cz = np.hstack([np.zeros((k, 2 * n)), data.output[v]])
-        PB = P @ Bw
-        if formulation == "hinf":
+        out["performance"] = float(largest_eigenvalues(mean_square).max())
+    else:
+        A, C, _ = _chain(n)
+        PA = P @ A - Y @ C
+        decay = PA + PA.T + 2 * data.alpha * P
+        D = np.diag(data.measurement)
+        g = d.solution.objective
+        perf = -math.inf
+        for v in range(len(data.noise_input)):
+            Bw = np.zeros((nx, n))
+            Bw[n : 2 * n] = data.noise_input[v]
+            Cz = np.hstack([np.zeros((k, 2 * n)), data.output[v]])
+            PB = P @ Bw
             M = np.block(
                 [
                     [decay, PB, -Y @ D, Cz.T],
@@ -111,16 +97,8 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
                     [Cz, np.zeros((k, n)), np.zeros((k, 2 * n)), -g * np.eye(k)],
                 ]
             )
-        else:
-            M = np.block(
-                [
-                    [decay, PB, -Y @ D],
-                    [PB.T, -np.eye(n), np.zeros((n, 2 * n))],
-                    [(-Y @ D).T, np.zeros((2 * n, n)), -np.eye(2 * n)],
-                ]
-            )
-        perf = max(perf, float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()))
-    out["performance"] = perf
+            perf = max(perf, float(np.linalg.eigvalsh(0.5 * (M + M.T)).max()))
+        out["performance"] = perf
     out["P_min_eig"] = float(np.linalg.eigvalsh(P).min())
     if formulation == "mean_square":
         # E|e_tau|^2 <= max_v trace(C_z,v P^-1 C_z,v^T): the bound P itself certifies.
@@ -131,7 +109,7 @@ def rebuild_lmis(d: CellDesign, formulation: str) -> dict[str, float]:
         )
         out["certified_objective"] = math.sqrt(max(bound, 0.0))
     else:
-        out["certified_objective"] = float(g)
+        out["certified_objective"] = float(d.solution.objective)
     return out
 
 

@@ -44,7 +44,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -348,15 +348,15 @@ def synthesize_workspace(spec: DesignSpec, *,
         d.diagnosis = diagnose_infeasible(spec, d)
     else:
         n = spec.n_joints
-        d.gain = unscale_gain(sol.Y, sol.P, n, d.scaling)
-        d.discrete = discretise_chain(n, d.gain, spec.controller.sample_time_s)
-        d.verification = verify_workspace_cell(d, ws, formulation=formulation, seed=1)
-        if not d.verification["passed"] and sol.Y_solved is not None:
-            # The least-residual step judged the LMIs only: verify the solver's own gain.
-            sol = d.solution = replace(sol, Y=sol.Y_solved, gain_step=0.0, Y_solved=None)
-            d.gain = unscale_gain(sol.Y, sol.P, n, d.scaling)
+        # The least-residual step judged the LMIs only: a stepped gain the
+        # checks reject gives way to the solver's own.
+        for candidate in (sol, sol.as_solved()):
+            d.solution = candidate
+            d.gain = unscale_gain(candidate.Y, candidate.P, n, d.scaling)
             d.discrete = discretise_chain(n, d.gain, spec.controller.sample_time_s)
             d.verification = verify_workspace_cell(d, ws, formulation=formulation, seed=1)
+            if d.verification["passed"] or candidate.Y_solved is None:
+                break
         certified = d.verification.get("certified_objective")
         d.objective = None if certified is None else certified * d.scaling["output_scale_Nm"]
         d.status = "verified" if d.verification["passed"] else "failed_verification"

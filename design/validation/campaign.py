@@ -267,7 +267,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         rec: dict[str, Any] = {}
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
-            rec["healthy_peaks"] = healthy_peaks(result, log, persistence)
+            rec["healthy_peaks"] = healthy_peaks(result, log, persistence, r_p)
             # Noise and bias of the estimate where nothing happens but the motion.
             accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
                                          noise_window_s=_NOISE_WINDOW_S)
@@ -297,7 +297,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
     }
 
 
-def healthy_peaks(result: SimResult, log: Any, persistence: int) -> dict[str, list[Any]]:
+def healthy_peaks(result: SimResult, log: Any, persistence: int, r_p: np.ndarray) -> dict[str, list[Any]]:
     """Where a healthy run's sustained ``|estimate|`` peaks, per joint.
 
     The estimate is sustained over the detector's persistence window as the
@@ -307,14 +307,12 @@ def healthy_peaks(result: SimResult, log: Any, persistence: int) -> dict[str, li
     *transient* otherwise.  The excess is the steady peak over the run's own
     nominal load: what a threshold that knew the payload would still have to
     clear.  A class without samples gives ``None``.
-    ``ratio_peak_in_transient`` says whether the sample where the sustained
-    ``|estimate| / threshold`` peaks over the whole run (the run's
+    ``ratio_peak_in_transient`` says whether the sample where ``r_p``, the
+    sustained ``|estimate| / threshold``, peaks over the whole run (the run's
     ``fa_peak``) is a transient one.
     """
     est = np.where(log.observable, np.abs(log.estimate), 0.0)
     held = _sustained(est, persistence, log.observable)
-    ratio = _sustained(np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0), persistence,
-                       log.observable)
     settled = result.t >= _SETTLE_S
     steady = np.all(result.signals["qdd_d"] == 0.0, axis=1)
     nominal = np.asarray(result.scenario.nominal_load_Nm, dtype=float)
@@ -333,7 +331,7 @@ def healthy_peaks(result: SimResult, log: Any, persistence: int) -> dict[str, li
         out["transient_peak_Nm"].append(moving)
         out["peak_in_transient"].append(bool(moving is not None and (calm is None or moving > calm)))
         out["steady_excess_over_load_Nm"].append(None if calm is None else calm - float(nominal[j]))
-        out["ratio_peak_in_transient"].append(bool(not steady[int(np.argmax(ratio[:, j]))]))
+        out["ratio_peak_in_transient"].append(bool(not steady[int(np.argmax(r_p[:, j]))]))
     return out
 
 
@@ -756,7 +754,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
     }
     for name in names:
         peaks = np.array([r["observers"][name]["fa_peak"] for r in healthy]).reshape(-1, n)
-        fa_joint = (peaks[:, :, None] > grid[None, None, :]).mean(axis=0) if len(healthy) else np.zeros((n, grid.size))
+        fa_joint = _false_alarm_rates(peaks, grid) if len(healthy) else np.zeros((n, grid.size))
         fa_any = (peaks.max(axis=1)[:, None] > grid[None, :]).mean(axis=0) if len(healthy) else np.zeros(grid.size)
         kinds = np.array([r["fault"]["kind"] for r in faulty])
         mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
@@ -782,7 +780,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
         }
         # Threshold design: per joint the smallest scale whose false-alarm
         # rate on the healthy runs is at or below the target.
-        chosen = _chosen_scales(peaks, grid, camp.false_alarm_target) if len(healthy) else [None] * n
+        chosen = _chosen_scales(fa_joint, grid, camp.false_alarm_target) if len(healthy) else [None] * n
         design = _performance_at(spec, faulty, name, grid, chosen, delays, isolated, kinds, mags)
         design["out_of_sample"] = _out_of_sample_false_alarms(peaks, grid, camp.false_alarm_target)
         off = [r["observers"][name]["uncertified_fraction"] for r in runs
@@ -808,11 +806,15 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
     return out
 
 
-def _chosen_scales(peaks: np.ndarray, grid: np.ndarray, target: float) -> list[float | None]:
-    """Per joint, the smallest scale whose false-alarm rate on ``peaks`` (runs x joints) meets ``target``."""
-    rate = (peaks[:, :, None] > grid[None, None, :]).mean(axis=0)
+def _false_alarm_rates(peaks: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """Per joint and scale, the share of runs whose peak (runs x joints) exceeds the scale."""
+    return (peaks[:, :, None] > grid[None, None, :]).mean(axis=0)
+
+
+def _chosen_scales(rate: np.ndarray, grid: np.ndarray, target: float) -> list[float | None]:
+    """Per joint, the smallest scale whose false-alarm ``rate`` (joints x scales) meets ``target``."""
     return [float(grid[ok[0]]) if (ok := np.flatnonzero(rate[j] <= target)).size else None
-            for j in range(peaks.shape[1])]
+            for j in range(rate.shape[0])]
 
 
 def _out_of_sample_false_alarms(peaks: np.ndarray, grid: np.ndarray, target: float) -> dict[str, Any] | None:
@@ -831,7 +833,7 @@ def _out_of_sample_false_alarms(peaks: np.ndarray, grid: np.ndarray, target: flo
     scales_by_fold = []
     for fold in (0, 1):
         test = np.arange(peaks.shape[0]) % 2 == fold
-        chosen = _chosen_scales(peaks[~test], grid, target)
+        chosen = _chosen_scales(_false_alarm_rates(peaks[~test], grid), grid, target)
         scales_by_fold.append(chosen)
         # No scale met the target on the other half: every run of this half counts as alarmed.
         limit = np.array([np.inf if c is None else c for c in chosen])

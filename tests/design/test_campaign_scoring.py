@@ -20,6 +20,7 @@ from design.validation.campaign import (
     _faulty_run_scores,
     _healthy_peak_levels,
     _out_of_sample_false_alarms,
+    _sustained,
     healthy_peaks,
     scales,
 )
@@ -268,7 +269,11 @@ def test_healthy_peaks_sit_where_the_construction_puts_them():
     log = SimpleNamespace(estimate=est, observable=observable, limit=np.tile([30.0, 15.0], (N, 1)))
     result = SimpleNamespace(t=t, signals={"qdd_d": qdd_d},
                              scenario=SimpleNamespace(nominal_load_Nm=np.array([12.0, 4.0])))
-    peaks = healthy_peaks(result, log, persistence=3)
+    def ratio_peak(log):  # what simulate_run hands over: the sustained ratio it scores
+        ratio = np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0)
+        return _sustained(ratio, 3, log.observable)
+
+    peaks = healthy_peaks(result, log, 3, ratio_peak(log))
     assert peaks["peak_Nm"] == [25.0, 7.0]
     assert peaks["transient_peak_Nm"] == [25.0, 5.0]
     assert peaks["steady_peak_Nm"] == [21.0, 7.0]
@@ -279,7 +284,7 @@ def test_healthy_peaks_sit_where_the_construction_puts_them():
     assert peaks["ratio_peak_in_transient"] == [False, False]
     # Accelerating throughout: no steady sample, nothing to report for it.
     result.signals["qdd_d"] = np.full((N, 2), 0.5)
-    always = healthy_peaks(result, log, persistence=3)
+    always = healthy_peaks(result, log, 3, ratio_peak(log))
     assert always["steady_peak_Nm"] == [None, None] and always["steady_excess_over_load_Nm"] == [None, None]
     assert always["peak_in_transient"] == [True, True] and always["transient_peak_Nm"] == [25.0, 7.0]
     assert always["ratio_peak_in_transient"] == [True, True]
