@@ -710,10 +710,11 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
     gains = json.loads(json.dumps(gains_record(result)))
     compiled, run = _timed_compiled_loop(spec, gains, "pd", "overload-each-joint", 3 if quick else 7)
     duration = spec.simulation.duration_s
-    rows.append(row(g, "Panda closed loop, compiled (plant+PD+DOB+PI), real-time factor", "x",
+    rows.append(row(g, "Panda closed loop, compiled (plant+PD+DOB+PI+momentum+Kalman), real-time factor", "x",
                     [duration / w for w in compiled], target=100, sense="min",
                     note=f"{duration:g} s overload-each-joint run, one core; wall "
-                         f"{statistics.median(compiled) * 1e3:.0f} ms"))
+                         f"{statistics.median(compiled) * 1e3:.0f} ms; 2 plant steps per sample, 2 "
+                         "rigid-body evaluations each (no contact force acts: no contact Jacobians)"))
 
     # PI step on the run's own states: the samples a controller would hand over.
     assert run is not None
@@ -748,21 +749,36 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
                     note=f"{statistics.median(times['numpy']) / statistics.median(times['c']):.1f}x "
                          "the compiled step"))
     driver = (HERE / "observer_step.c").read_text()
-    bench_lib = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
-                                                "lw_bench_panda_step")))
-    fn = bench_lib.lw_bench_steps
-    fn.restype = ctypes.c_int
     fields = {"q": run.q, "qdot": run.qd, "u": U, "inertia": H.reshape(steps, n * n)}
     arrays = [np.ascontiguousarray(fields.get(f, np.zeros((steps, n)))) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
-    ns = np.zeros(reps)
-    checksum = np.zeros(reps)
     ptr = ctypes.POINTER(ctypes.c_double)
-    fn(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(reps),
-       *[a.ctypes.data_as(ptr) for a in arrays], ns.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
-    rows.append(row(g, "Panda PI step in a C loop", "ns", list(ns), target=150.0,
-                    note=f"{steps} samples of the run per repeat; 7 joints (H^-1 by LU, one gain "
-                         "packed to its non-zero entries)"))
+    # The portable build (-O2 -std=c99, as every library here) and the same
+    # code for this machine's instruction set, interleaved repeat by repeat.
+    builds = {flags: ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
+                                                     "lw_bench_panda_step", flags)))
+              for flags in ((), ("-O3", "-march=native"))}
+    ns = {flags: [] for flags in builds}
+    checksums = {}
+    for _ in range(reps):
+        for flags, bench_lib in builds.items():
+            out, checksum = np.zeros(1), np.zeros(1)
+            bench_lib.lw_bench_steps.restype = ctypes.c_int
+            bench_lib.lw_bench_steps(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(1),
+                                     *[a.ctypes.data_as(ptr) for a in arrays], out.ctypes.data_as(ptr),
+                                     checksum.ctypes.data_as(ptr))
+            ns[flags].append(float(out[0]))
+            checksums[flags] = float(checksum[0])
+    ref_sum = checksums[()]
+    rows.append(row(g, "Panda PI step in a C loop", "ns", ns[()], target=150.0,
+                    note=f"{steps} samples of the run per repeat; 7 joints (sample checks, H^-1 by "
+                         "LDL^T, one gain packed to its non-zero entries); -O2 -std=c99"))
+    native_flags = ("-O3", "-march=native")
+    rows.append(row(g, "Panda PI step in a C loop, -O3 -march=native", "ns", ns[native_flags],
+                    note=f"the same code for this machine's instruction set, interleaved with the "
+                         f"portable build: {statistics.median(ns[()]) / statistics.median(ns[native_flags]):.2f}x;"
+                         f" checksums differ by {abs(checksums[native_flags] - ref_sum) / max(1.0, abs(ref_sum)):.1e}"
+                         " (relative)"))
     return rows
 
 

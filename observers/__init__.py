@@ -13,7 +13,15 @@ the generalized-momentum observer (:class:`MomentumObserver`) that robot
 vendors ship, as the baseline beside them.
 """
 
-from observers.core import SAMPLE_LIMIT, ControllerSample, LoadGain, LowVelocityBand, SampleFault
+from observers.core import (
+    INERTIA_FLOOR,
+    SAMPLE_LIMIT,
+    SYMMETRY_TOLERANCE,
+    ControllerSample,
+    LoadGain,
+    LowVelocityBand,
+    SampleFault,
+)
 from observers.detector import (
     ConstantThreshold,
     EnvelopeThreshold,
@@ -28,7 +36,9 @@ from observers.monitor import LoadEstimator, LoadMonitor, monitors_from_gains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = [
+    "INERTIA_FLOOR",
     "SAMPLE_LIMIT",
+    "SYMMETRY_TOLERANCE",
     "ArtifactError",
     "ConstantThreshold",
     "ControllerSample",

@@ -46,6 +46,7 @@ __all__ = [
     "PIVOT_RATIO",
     "SAMPLE_FIELDS",
     "SAMPLE_LIMIT",
+    "SYMMETRY_TOLERANCE",
     "ControllerSample",
     "LoadGain",
     "LowVelocityBand",
@@ -187,7 +188,7 @@ class SampleFault(enum.IntEnum):
     NONE = 0
     NON_FINITE = 1  # a NaN or an infinity in some field
     OUT_OF_RANGE = 2  # a magnitude above SAMPLE_LIMIT
-    INERTIA = 3  # H(q) not positive definite (or too close to singular)
+    INERTIA = 3  # H(q) not symmetric positive definite (or too close to singular)
     NUMERIC = 4  # the estimator's arithmetic overflowed: it restarted, as after reset()
 
 
@@ -196,7 +197,11 @@ class SampleFault(enum.IntEnum):
 # real joint, and far enough below the float range that nothing derived from
 # accepted values can overflow.
 SAMPLE_LIMIT = 1e6
-# Every pivot of H(q)'s elimination (no row exchanges) must exceed this
+# H(q) must be symmetric: |H_ij - H_ji| at most this fraction of |H_ii| + |H_jj|
+# (rounding in a controller's H = J^T M J stays far below it; a triangle left
+# unfilled, or the wrong matrix, does not).
+SYMMETRY_TOLERANCE = 1e-9
+# Every pivot of H(q)'s LDL^T factorisation must exceed this
 # fraction of its diagonal entry: a mass matrix is positive definite, and one
 # this close to singular turns F_L^-1 H tau_PID and H^-1 F_L tau into noise.
 PIVOT_RATIO = 1e-9
@@ -322,36 +327,49 @@ def values_fault(values: list[float]) -> int:
 
 
 def inertia_fault(H: list[float]) -> int:
-    """``SampleFault.INERTIA`` unless ``H`` is safely positive definite, else ``NONE``.
+    """``SampleFault.INERTIA`` unless ``H`` is a safely positive definite mass matrix, else ``NONE``.
 
-    ``H`` is given by its row-major values (a flat list of ``n * n``).
-    Gaussian elimination without row exchanges (Sylvester's criterion for a
-    symmetric ``H``): every pivot must exceed :data:`PIVOT_RATIO` times its
-    diagonal entry's magnitude and :data:`INERTIA_FLOOR`.  ``H`` must be
-    finite (check :func:`values_fault` first).  Each multiplier is taken
-    with the pivot's reciprocal, as observer.c's ``lw_inertia_fault`` does
-    (it reuses the elimination for its solve): the same operations in the
-    same order.
+    ``H`` is given by its row-major values (a flat list of ``n * n``).  It
+    must be symmetric: each pair ``H_ij``, ``H_ji`` within
+    :data:`SYMMETRY_TOLERANCE` of ``|H_ii| + |H_jj|`` (a bound on ``2 |H_ij|``
+    for a positive definite matrix).  Then its LDL^T factorisation from the
+    lower triangle (Sylvester's criterion): every pivot ``D_i`` must exceed
+    :data:`PIVOT_RATIO` times ``|H_ii|`` and :data:`INERTIA_FLOOR`.  ``H``
+    must be finite (check :func:`values_fault` first).  The operations and
+    their order are observer.c's ``lw_inertia_fault`` (which reuses the
+    factorisation for its solve): ``W_ij = L_ij D_j`` accumulated left to
+    right, ``L_ij = W_ij (1 / D_j)``, ``D_i = H_ii - sum_m W_im L_im``.
     """
-    if len(H) == 4:  # two joints
+    if len(H) == 4:  # two joints: the same operations, unrolled
         a, b, c, d = H
+        if not abs(c - b) <= SYMMETRY_TOLERANCE * (abs(d) + abs(a)):
+            return _INERTIA
         if not (a > PIVOT_RATIO * abs(a) and a >= INERTIA_FLOOR):
             return _INERTIA
-        pivot = d - (c * (1.0 / a)) * b
+        pivot = d - c * (c * (1.0 / a))
         return _NONE if pivot > PIVOT_RATIO * abs(d) and pivot >= INERTIA_FLOOR else _INERTIA
     n = math.isqrt(len(H))
-    M = [H[start : start + n] for start in range(0, n * n, n)]  # rows (copies)
-    for k in range(n):
-        pivot = M[k][k]
-        if not (pivot > PIVOT_RATIO * abs(H[k * n + k]) and pivot >= INERTIA_FLOOR):
+    for i in range(1, n):
+        h_ii = abs(H[i * n + i])
+        for j in range(i):
+            if not abs(H[i * n + j] - H[j * n + i]) <= SYMMETRY_TOLERANCE * (h_ii + abs(H[j * n + j])):
+                return _INERTIA
+    L = [0.0] * (n * n)  # L_ij below the diagonal, 1 / D_i on it
+    for i in range(n):
+        row = i * n
+        w = [0.0] * i
+        for j in range(i):
+            acc = H[row + j]
+            for m in range(j):
+                acc = acc - w[m] * L[j * n + m]
+            w[j] = acc
+            L[row + j] = acc * L[j * n + j]
+        pivot = H[row + i]
+        for m in range(i):
+            pivot = pivot - w[m] * L[row + m]
+        if not (pivot > PIVOT_RATIO * abs(H[row + i]) and pivot >= INERTIA_FLOOR):
             return _INERTIA
-        inv_pivot = 1.0 / pivot
-        row_k = M[k]
-        for i in range(k + 1, n):
-            row_i = M[i]
-            f = row_i[k] * inv_pivot
-            for j in range(k + 1, n):
-                row_i[j] = row_i[j] - f * row_k[j]
+        L[row + i] = 1.0 / pivot
     return _NONE
 
 

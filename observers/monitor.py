@@ -71,7 +71,8 @@ class LoadMonitor:
     part reads (the estimator's and the threshold's ``FIELDS``; all of them
     for parts of other types): a NaN or an infinity, a magnitude above
     :data:`~observers.core.SAMPLE_LIMIT` or an inertia matrix that is not
-    positive definite rejects it.  A rejected
+    symmetric positive definite (:func:`~observers.core.inertia_fault`)
+    rejects it.  A rejected
     sample moves nothing -- estimate, band, threshold and detector keep their
     state, the alarms are held -- and the detector reports every joint
     ``INVALID`` for it; the next good sample continues as if it never came.

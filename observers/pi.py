@@ -227,6 +227,9 @@ class PIObserver:
         self._floor = self.schedule_floor.tolist()
         # The step's buffers: [dq; v_hat; xi_tau; u; y - C xi] and xi+.
         self._z = np.zeros(6 * n)
+        # Entries above the diagonal: the solve reads H's lower triangle, the
+        # one the sample check factorised (observer.c reuses that LDL^T).
+        self._upper = np.triu_indices(n, 1)
         self._pack_z = struct.Struct(f"={6 * n}d").pack_into  # native float64, as _z
         self._out = np.zeros(3 * n)
         self._was_observable = [False] * n
@@ -446,14 +449,18 @@ class PIObserver:
         self.has_gain = True
         self.gain_certified = cell.certified
         self.cell = cell.index
-        # xi_tau = M tau~ = H^-1 (F~ tau~): Cramer's rule on two joints, else LAPACK.
+        # xi_tau = M tau~ = H^-1 (F~ tau~): Cramer's rule on two joints, else
+        # LAPACK on the symmetric matrix of H's lower triangle (the check
+        # allows the triangles to differ by SYMMETRY_TOLERANCE).
         if n == 2:
             a, b, c, d = H
             det = a * d - b * c
             inv_det = 1.0 / det if det else divide(1.0, det)
             xi = [(d * rhs[0] - b * rhs[1]) * inv_det, (a * rhs[1] - c * rhs[0]) * inv_det]
         else:
-            xi = np.linalg.solve(np.array(H).reshape(n, n), np.array(rhs)).tolist()
+            Hm = np.array(H).reshape(n, n)
+            Hm[self._upper] = Hm.T[self._upper]
+            xi = np.linalg.solve(Hm, np.array(rhs)).tolist()
         # z = [dq; v_hat; xi_tau; u; y - C xi], with dq = q_hat - q =
         # (q_ref - q) + dq_pred: the measured step is exact.
         v_hat = self.v_hat.tolist()

@@ -81,7 +81,8 @@ def build_compiled_loop(spec: DesignSpec, gains: dict[str, Any]) -> CompiledLoop
     substeps = int(round(ts / spec.simulation.plant_step_s))
     truth = true_parameters(spec)
     tag = f"loadwatch_{spec.sha256[:12]}"
-    functions = [ArmModel.parametric(truth).plant_sample_fun(ts, substeps),
+    plant = ArmModel.parametric(truth)
+    functions = [plant.plant_sample_fun(ts, substeps), plant.plant_sample_fun(ts, substeps, contact=False),
                  ArmModel(model_parameters(spec)).controller_terms_fun()]
     sources = {f"{tag}.c": casadi_source(functions, tag), "closed_loop.c": closed_loop_source(spec.force_entries),
                **observer_sources(gains, table)}

@@ -22,7 +22,7 @@ import numpy as np
 from design.errors import UsageError
 from design.records import SAFE_NAME_TEXT, atomic_write_bytes, check_gains_pair, is_safe_name
 from observers import LowVelocityBand
-from observers.core import INERTIA_FLOOR, PIVOT_RATIO, SAMPLE_LIMIT
+from observers.core import INERTIA_FLOOR, PIVOT_RATIO, SAMPLE_LIMIT, SYMMETRY_TOLERANCE
 from observers.gains import VerifiedGains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
@@ -182,6 +182,7 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "floor_level": _list(floor_level),
         # The runtime's sample checks, so that C rejects exactly what numpy does.
         "sample_limit": _c(SAMPLE_LIMIT),
+        "symmetry_tolerance": _c(SYMMETRY_TOLERANCE),
         "pivot_ratio": _c(PIVOT_RATIO),
         "inertia_floor": _c(INERTIA_FLOOR),
     }
@@ -225,9 +226,16 @@ def _gain_table(cells: list[dict[str, Any]], n: int, workspace: bool, speed_axes
     cols = [list(np.flatnonzero(row)) + [0] * (nnz - int(c)) for row, c in zip(used, counts_nz, strict=True)]
     if not steps:
         steps, indices, certified = [np.zeros((3 * n, 6 * n))], [-1], [0]
-    # Padding entries (past a row's count) multiply z[0] by an exact zero.
+    # Padding entries (past a row's count) are zeros the product never reads.
     packed = [[[G[r, c] if k < counts_nz[r] else 0.0 for k, c in enumerate(cols[r])]
                for r in range(3 * n)] for G in steps]
+    # The product row by row with its columns as constants, summed left to
+    # right from 0.0 as the loop over the packed entries would (so the same
+    # double): straight-line code, no index table.
+    product = []
+    for r in range(3 * n):
+        terms = "".join(f" + g[{r}][{k}] * z[{int(c)}]" for k, c in enumerate(cols[r][: counts_nz[r]]))
+        product.append(f"out[{r}] = 0.0{terms};")
     return {
         "count": len(steps),
         "lookup_size": int(lookup.size),
@@ -237,7 +245,7 @@ def _gain_table(cells: list[dict[str, Any]], n: int, workspace: bool, speed_axes
         "certified": ", ".join(str(c) for c in certified),
         "step_text": ",\n".join("  {" + ",\n   ".join("{" + _list(row) + "}" for row in G) + "}"
                                 for G in packed),
-        "step_cols": ",\n".join("  {" + ", ".join(str(int(c)) for c in row) + "}" for row in cols),
+        "product": product,
         "nnz": nnz,
     }
 

@@ -184,6 +184,44 @@ def model_parameters(spec: DesignSpec, mismatch: MismatchSpec | None = None) -> 
     )
 
 
+def spd_solve(H: ca.SX, b: ca.SX) -> ca.SX:
+    """``H^-1 b`` for a symmetric positive definite ``H``, by ``L D L^T`` of its lower triangle.
+
+    The factorisation without square roots (Golub and Van Loan, *Matrix
+    Computations*, 4th ed., sec. 4.1.2), then ``L y = b``, ``D z = y``,
+    ``L^T x = z``: on a 7 x 7 mass matrix about a third of the operations of
+    CasADi's general ``solve`` (266 against 917), where no pivoting is needed.
+    """
+    n = H.shape[0]
+    L = [[None] * n for _ in range(n)]
+    D = [None] * n
+    for i in range(n):
+        w = []  # W_ij = L_ij D_j
+        for j in range(i):
+            acc = H[i, j]
+            for m in range(j):
+                acc = acc - w[m] * L[j][m]
+            w.append(acc)
+            L[i][j] = acc / D[j]
+        pivot = H[i, i]
+        for m in range(i):
+            pivot = pivot - w[m] * L[i][m]
+        D[i] = pivot
+    y = []
+    for i in range(n):
+        acc = b[i]
+        for m in range(i):
+            acc = acc - L[i][m] * y[m]
+        y.append(acc)
+    x = [None] * n
+    for i in reversed(range(n)):
+        acc = y[i] / D[i]
+        for j in range(i + 1, n):
+            acc = acc - L[j][i] * x[j]
+        x[i] = acc
+    return ca.vertcat(*x)
+
+
 def _phi1(x: ca.SX) -> ca.SX:
     """(1 - exp(-x)) / x for x >= 0, finite and accurate down to x = 0."""
     safe = ca.fmax(x, 1e-8)
@@ -418,15 +456,19 @@ class ArmModel:
         return ca.Function(
             "controller_terms",
             [self.q, self.qd],
-            [self.H, self.c, self.g, self.static_friction(self.qd), self.load_gain(self.qd),
-             self.c_transposed],
+            ca.cse([self.H, self.c, self.g, self.static_friction(self.qd), self.load_gain(self.qd),
+                    self.c_transposed]),
             ["q", "qd"],
             ["H", "c", "g", "tau_FSS", "F_L", "c_T"],
         )
 
     # ------------------------------------------------------------- integrator
-    def plant_substep_fun(self, h: float) -> ca.Function:
+    def plant_substep_fun(self, h: float, *, contact: bool = True) -> ca.Function:
         """One plant step of length ``h`` with the torque held (second order).
+
+        ``contact=False`` drops the contact forces' ``J^T f`` (the input ``f``
+        stays, unread): the same step where ``f = 0``, without evaluating the
+        contact Jacobians.
 
         Explicit midpoint for the rigid body, and for the stiff bristle state
         the exact solution of eq 4 at the frozen midpoint velocity ``v_m``:
@@ -448,13 +490,15 @@ class ArmModel:
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
 
         def rigid(qq: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
+            """H, h and the applied torque tau + J^T f at (qq, vv)."""
             H_ = ca.substitute(self.H, self.q, qq)
             h_ = ca.substitute(ca.substitute(self.h, self.q, qq), self.qd, vv)
-            return H_, h_, ca.substitute(self.J, self.q, qq)
+            applied = tau + ca.substitute(self.J, self.q, qq).T @ f if contact else tau
+            return H_, h_, applied
 
-        H0, h0, J0 = rigid(q, v)
+        H0, h0, applied0 = rigid(q, v)
         _, F0 = self.lugre(v, z, tl)
-        a0 = ca.solve(H0, tau + J0.T @ f - h0 - F0)
+        a0 = spd_solve(H0, applied0 - h0 - F0)
         q_m = q + 0.5 * h * v
         v_m = v + 0.5 * h * a0
         g_level = self.stribeck_level(v_m, tl)
@@ -464,23 +508,28 @@ class ArmModel:
         z_next = z_ss + (z - z_ss) * ca.exp(-lam_h)
         z_bar = z_ss + (z - z_ss) * _phi1(lam_h)
         friction = sigma0 * z_bar + _const(p.sigma1) * (z_next - z) / h + _const(p.Fv) * v_m
-        H_m, h_m, J_m = rigid(q_m, v_m)
-        a_m = ca.solve(H_m, tau + J_m.T @ f - h_m - friction)
-        x_next = ca.vertcat(q + h * v_m, v + h * a_m, z_next)
+        H_m, h_m, applied_m = rigid(q_m, v_m)
+        a_m = spd_solve(H_m, applied_m - h_m - friction)
+        # Merged common subexpressions (the two rigid-body evaluations share
+        # kinematics): fewer operations, the same values.
+        x_next = ca.cse(ca.vertcat(q + h * v_m, v + h * a_m, z_next))
         return ca.Function(
             "plant_substep", [x, tau, tl, f, *self._extra], [x_next],
             ["x", "tau", "tau_L", "f", *self._extra_names], ["x_next"],
         )
 
-    def plant_sample_fun(self, sample_time: float, substeps: int) -> ca.Function:
+    def plant_sample_fun(self, sample_time: float, substeps: int, *, contact: bool = True
+                         ) -> ca.Function:
         """``substeps`` plant steps over one controller sample (ZOH inputs).
 
         Returns ``(x_next, tau_F)``, ``tau_F`` being the friction torque at the
         start of the sample (for logging).  A parametric model takes its
-        parameter vector ``p`` as a fifth input.
+        parameter vector ``p`` as a fifth input.  ``contact=False`` gives
+        ``plant_sample_free``, the sample without contact forces (see
+        :meth:`plant_substep_fun`).
         """
         n = self.n
-        step = self.plant_substep_fun(sample_time / substeps)
+        step = self.plant_substep_fun(sample_time / substeps, contact=contact)
         x = ca.MX.sym("x", 3 * n)
         tau, tl = ca.MX.sym("tau", n), ca.MX.sym("tau_L", n)
         f = ca.MX.sym("f", self.force_dim)
@@ -492,7 +541,7 @@ class ArmModel:
         )
         _, tau_F = self.lugre_fun()(x[n : 2 * n], x[2 * n :], tl, *extra)
         return ca.Function(
-            "plant_sample",
+            "plant_sample" if contact else "plant_sample_free",
             [x, tau, tl, f, *extra],
             [x_next, tau_F],
             ["x", "tau", "tau_L", "f", *self._extra_names],

@@ -98,12 +98,14 @@ def casadi_source(functions: Sequence[ca.Function], tag: str) -> str:
         return (Path(tmp) / f"{tag}.c").read_text()
 
 
-def compile_library(sources: dict[str, str], tag: str) -> Path:
+def compile_library(sources: dict[str, str], tag: str, extra_flags: Sequence[str] = ()) -> Path:
     """Build (or reuse) a shared library from C sources ``{file name: text}``.
 
     Every ``.c`` file is compiled; headers are written beside them.  The
     library is cached by the hash of the sources, compiler and flags, and
     appears atomically (concurrent builders never see a partial file).
+    ``extra_flags`` follow the portable defaults (``-O2 -std=c99``), e.g. to
+    measure what ``-O3 -march=native`` buys on this machine.
 
     Raises
     ------
@@ -114,8 +116,9 @@ def compile_library(sources: dict[str, str], tag: str) -> Path:
         If a working compiler rejects these sources.
     """
     cc = _compiler()
+    flags = (*_CFLAGS, *extra_flags)
     key = hashlib.sha256(
-        "\0".join([*(f"{k}\0{v}" for k, v in sorted(sources.items())), cc, " ".join(_CFLAGS),
+        "\0".join([*(f"{k}\0{v}" for k, v in sorted(sources.items())), cc, " ".join(flags),
                    ca.__version__, sys.platform]).encode()
     ).hexdigest()[:20]
     target = cache_dir() / f"{tag}-{key}.so"
@@ -129,7 +132,7 @@ def compile_library(sources: dict[str, str], tag: str) -> Path:
         c_files = [str(Path(tmp) / name) for name in sorted(sources) if name.endswith(".c")]
         try:
             proc = subprocess.run(
-                [cc, *_CFLAGS, "-o", str(partial), *c_files, "-lm"],
+                [cc, *flags, "-o", str(partial), *c_files, "-lm"],
                 capture_output=True, text=True, check=False,
             )
         except OSError as exc:

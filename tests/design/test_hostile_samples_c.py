@@ -191,3 +191,61 @@ def test_native_monitor_binds_only_a_sample_of_its_size_and_follows_rebinding():
         scale = max(1.0, float(np.abs(reference.estimator.estimate).max()))
         assert np.abs(native.estimator.estimate - reference.estimator.estimate).max() <= 1e-11 * scale
     assert reference.estimator.estimate.any()
+
+
+@needs_cc
+def test_compiled_inertia_check_gives_numpy_verdicts_on_known_pivots():
+    """The matrices of known LDL^T pivots and of measured asymmetry from the
+    numpy test, one sample each, in the compiled monitors (2 and 3 joints;
+    the Panda's 7 in tests/design/test_workspace.py):
+    every verdict is numpy's.  While only well-conditioned matrices have been
+    accepted (the clean one, one within the symmetry tolerance, between
+    rejected ones), the estimates are numpy's too: the factorisation reused
+    for the solve.  (A pivot at the floor makes H^-1 a million times larger
+    and the two solves part at that rounding: verdicts only, after it.)"""
+    from test_hostile_samples import ldlt_matrix
+
+    from observers.core import INERTIA_FLOOR, SYMMETRY_TOLERANCE
+
+    for n in (2, 3):
+        gains = _gains(n, False)
+        lib = compile_library(observer_sources(gains), f"lw_hostile_pivots_{n}")
+        data = _stream(gains, 400, seed=31)
+        base = np.linspace(0.5, 2.0, n)
+        H = ldlt_matrix(base, seed=n)
+        width = abs(H[0, 0]) + abs(H[1, 1])
+        well, floor = [(H, SampleFault.NONE)], []
+        for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
+            M = H.copy()
+            M[1, 0] += offset * SYMMETRY_TOLERANCE * width
+            well.append((M, expected))
+        well += [(np.triu(H), SampleFault.INERTIA), (np.tril(H), SampleFault.INERTIA)]
+        for joint in range(n):
+            for factor, expected in ((0.999, SampleFault.INERTIA), (1.001, SampleFault.NONE)):
+                pivots = base.copy()
+                pivots[joint] = factor * INERTIA_FLOOR
+                floor.append((ldlt_matrix(pivots, seed=n), expected))
+        schedule = [(data["inertia"][k], SampleFault.NONE, True) for k in range(100)]
+        schedule += [(M, e, True) for _ in range(20) for M, e in well]
+        schedule += [(M, e, False) for M, e in floor]
+        numpy_monitors = monitors_from_gains(gains)
+        native = [NativeMonitor(str(lib), kind, n) for kind in ("dob", "pi", "momentum", "kalman")]
+        s_py, s_c = ControllerSample(n), ControllerSample(n)
+        for k, (matrix, expected, compare) in enumerate(schedule):
+            for f in FIELDS:
+                getattr(s_py, f)[...] = data[f][k]
+                getattr(s_c, f)[...] = data[f][k]
+            s_py.inertia[...] = matrix
+            s_c.inertia[...] = matrix
+            for mon_py, mon_c in zip(numpy_monitors, native, strict=True):
+                mon_py.step(s_py)
+                mon_c.step(s_c)
+                assert int(mon_py.sample_fault) == int(mon_c.sample_fault) == int(expected), (
+                    n, k, mon_py.name)
+                if compare:
+                    scale = max(1.0, float(np.abs(mon_py.estimator.estimate).max()))
+                    assert np.abs(mon_c.estimator.estimate
+                                  - mon_py.estimator.estimate).max() <= 1e-11 * scale, (n, k)
+        rejected = sum(1 for _, e, _ in schedule if e == SampleFault.INERTIA)
+        assert numpy_monitors[1].rejected_samples == rejected == 60 + n
+        assert np.abs(numpy_monitors[1].estimator.estimate).max() > 0.0

@@ -597,6 +597,49 @@ def test_compiled_functions_match_symbolic_evaluation(cache_env, spec_v):
             np.testing.assert_allclose(J, J_ref, rtol=1e-12, atol=1e-12 * np.abs(J_ref).max())
 
 
+def test_the_contact_free_plant_sample_is_the_plant_sample_at_zero_force(spec_h, spec_v):
+    """``plant_sample_free`` (no contact Jacobians, for the compiled loop's
+    samples without a contact force) gives the plant sample's state and
+    friction at f = 0 to the last bits, and ignores f where the other does not."""
+    rng = np.random.default_rng(15)
+    for spec in (spec_h, spec_v):
+        model = ArmModel(true_parameters(spec))
+        full = model.plant_sample_fun(1e-3, 10)
+        free = model.plant_sample_fun(1e-3, 10, contact=False)
+        assert free.name() == "plant_sample_free"
+        for _ in range(10):
+            x, tau, tl, f = _random_plant_input(rng, model.p)
+            x_full, tf_full = ev(full, x, tau, tl, np.zeros(2))
+            x_free, tf_free = ev(free, x, tau, tl, np.zeros(2))
+            _assert_blocks_close(x_free, x_full, 2, 1e-15)
+            np.testing.assert_array_equal(tf_free, tf_full)
+            x_pushed, _ = ev(full, x, tau, tl, f)
+            x_free_pushed, _ = ev(free, x, tau, tl, f)
+            np.testing.assert_array_equal(x_free_pushed, x_free)
+            assert np.abs(x_pushed[2:4] - x_full[2:4]).max() > 1e-6  # the force moves the full plant
+
+
+def test_the_spd_solve_is_a_linear_solve():
+    """The plant's L D L^T solve against numpy's LU (LAPACK) on seeded random
+    symmetric positive definite matrices of 1 to 7 joints, condition numbers
+    up to 4e4: 1e-12 relative to the solution."""
+    from design.model.arm import spd_solve
+
+    rng = np.random.default_rng(16)
+    for n in range(1, 8):
+        A = ca.SX.sym("A", n, n)
+        b = ca.SX.sym("b", n)
+        fn = ca.Function("solve", [A, b], [spd_solve(A, b)])
+        for _ in range(20):
+            Q, _ = np.linalg.qr(rng.standard_normal((n, n)))
+            H = Q @ np.diag(np.logspace(-2, 2, n) * rng.uniform(0.5, 2.0, n)) @ Q.T
+            H = 0.5 * (H + H.T)
+            rhs = rng.standard_normal(n)
+            ref = np.linalg.solve(H, rhs)
+            got = np.array(fn(H, rhs)).ravel()
+            assert np.abs(got - ref).max() <= 1e-12 * max(1.0, np.abs(ref).max()), (n, H)
+
+
 def test_plant_sample_equals_successive_substeps(spec_h, spec_v):
     ts, k = 1e-3, 10
     rng = np.random.default_rng(14)

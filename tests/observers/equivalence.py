@@ -478,15 +478,19 @@ def corrupt(data: dict[str, np.ndarray], rng: np.random.Generator, k: int
 
     A NaN or an infinity in any field, a magnitude above the runtime's limit
     (just above it, or 1e300), an inertia matrix that is zero, negative,
-    singular, indefinite or below the inertia floor, or several at once.
+    singular, indefinite, below the inertia floor, or not symmetric (its upper
+    triangle alone, as a mass-matrix routine that fills one triangle leaves
+    it, or one entry off by 1e-6 of the diagonal), or several at once.
     :func:`expected_fault` says what a monitor reading given fields must
     report."""
     n = data["q"].shape[1]
     kind = rng.choice(["nan", "inf", "huge", "inertia", "many"])
     if kind == "inertia":
         H = data["inertia"][k]
+        skewed = H.copy()
+        skewed[0, 1] += 1e-6 * (abs(H[0, 0]) + abs(H[1, 1]))
         H[...] = [np.zeros((n, n)), -np.eye(n), np.ones((n, n)), 1e-7 * H,
-                  np.diag([1.0] + [-1.0] * (n - 1))][int(rng.integers(5))]
+                  np.diag([1.0] + [-1.0] * (n - 1)), np.triu(H), skewed][int(rng.integers(7))]
         return [("inertia", "inertia")]
     if kind == "many":
         data["inertia"][k][...] = 0.0

@@ -156,3 +156,42 @@ def test_a_monitor_checks_the_fields_its_parts_read():
     momentum.step(s)
     assert dob.sample_fault == SampleFault.NONE and pi.sample_fault == SampleFault.NONE
     assert momentum.sample_fault == SampleFault.OUT_OF_RANGE
+
+
+def ldlt_matrix(pivots, seed):
+    """``L D L^T`` with a seeded random unit lower ``L``: its LDL^T pivots are ``pivots``."""
+    n = len(pivots)
+    rng = np.random.default_rng(seed)
+    L = np.eye(n) + np.tril(rng.uniform(-0.5, 0.5, (n, n)), -1)
+    H = L @ np.diag(pivots) @ L.T
+    return 0.5 * (H + H.T)  # the same matrix, its rounding made symmetric
+
+
+@pytest.mark.parametrize("n", [2, 3, 7])
+def test_the_inertia_check_reads_the_ldlt_pivots_of_a_symmetric_matrix(n):
+    """H = L D L^T built with known pivots D: a pivot 0.1 % above the inertia
+    floor passes, 0.1 % below is rejected, whichever
+    joint it is; numpy's Cholesky factor gives the same pivots (an independent
+    route, to 1e-12).  Asymmetry is rejected beyond SYMMETRY_TOLERANCE of
+    |H_ii| + |H_jj| and accepted within it; an upper triangle alone, which
+    the old elimination accepted (its pivots are the diagonal), is rejected."""
+    from observers.core import INERTIA_FLOOR, SYMMETRY_TOLERANCE, inertia_fault
+
+    base = np.linspace(0.5, 2.0, n)
+    H = ldlt_matrix(base, seed=n)
+    chol = np.linalg.cholesky(H)
+    assert np.allclose(np.diag(chol) ** 2, base, rtol=1e-12, atol=0)
+    assert inertia_fault(H.ravel().tolist()) == SampleFault.NONE
+    for joint in range(n):
+        for factor, expected in ((1.001, SampleFault.NONE), (0.999, SampleFault.INERTIA)):
+            pivots = base.copy()
+            pivots[joint] = factor * INERTIA_FLOOR
+            M = ldlt_matrix(pivots, seed=n)
+            assert inertia_fault(M.ravel().tolist()) == expected, (joint, factor)
+    width = abs(H[0, 0]) + abs(H[1, 1])
+    for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
+        M = H.copy()
+        M[1, 0] += offset * SYMMETRY_TOLERANCE * width
+        assert inertia_fault(M.ravel().tolist()) == expected, offset
+    assert inertia_fault(np.triu(H).ravel().tolist()) == SampleFault.INERTIA
+    assert inertia_fault(np.tril(H).ravel().tolist()) == SampleFault.INERTIA
