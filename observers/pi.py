@@ -152,7 +152,7 @@ class PIObserver:
         rests on a certified gain for the state.
     valid:
         The last sample was used.  A sample with a non-finite or absurd value
-        or an inertia matrix that is not positive definite is rejected
+        or an inertia matrix that is not symmetric positive definite is rejected
         (nothing moves); :attr:`sample_fault` says why, and
         ``rejected_samples`` counts them.
     cell:
@@ -227,8 +227,9 @@ class PIObserver:
         self._floor = self.schedule_floor.tolist()
         # The step's buffers: [dq; v_hat; xi_tau; u; y - C xi] and xi+.
         self._z = np.zeros(6 * n)
-        # Entries above the diagonal: the solve reads H's lower triangle, the
-        # one the sample check factorised (observer.c reuses that LDL^T).
+        # Entries above the diagonal: beyond two joints the solve reads H's
+        # lower triangle, the one the sample check factorised (observer.c
+        # reuses that LDL^T; on two joints both use Cramer's rule on H).
         self._upper = np.triu_indices(n, 1)
         self._pack_z = struct.Struct(f"={6 * n}d").pack_into  # native float64, as _z
         self._out = np.zeros(3 * n)
@@ -379,7 +380,7 @@ class PIObserver:
 
     def update(self, q: list[float], qdot: list[float], u: list[float],
                H: list[float]) -> tuple[list[float], list[float], list[bool]] | None:
-        """One step on a sample already checked (finite, in range, ``H`` positive definite).
+        """One step on a sample already checked (finite, in range, ``H`` symmetric positive definite).
 
         ``H`` is the inertia matrix by its row-major values (a flat list).
 

@@ -35,7 +35,9 @@ __all__ = [
     "numeric_functions",
 ]
 
-_CFLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+# No floating-point contraction: the exported observers reach numpy's
+# verdicts only if every product is rounded on its own.
+_CFLAGS = ("-O2", "-ffp-contract=off", "-fPIC", "-shared", "-std=c99")
 
 
 def cache_dir() -> Path:
@@ -115,6 +117,8 @@ def compile_library(sources: dict[str, str], tag: str, extra_flags: Sequence[str
     GeneratedCodeError
         If a working compiler rejects these sources.
     """
+    if isinstance(extra_flags, str):
+        raise TypeError(f"extra_flags: got the string {extra_flags!r}; expected a sequence of flags")
     cc = _compiler()
     flags = (*_CFLAGS, *extra_flags)
     key = hashlib.sha256(

@@ -2,7 +2,7 @@
 
 observer.c checks every sample as :mod:`observers.core` does (non-finite
 values, magnitudes above ``SAMPLE_LIMIT``, inertia matrices that are not
-positive definite) and rejects it the same way: nothing moves, alarms are
+symmetric positive definite) and rejects it the same way: nothing moves, alarms are
 held, every status reads ``LW_INVALID``.  The numpy monitors built from the
 same gains file (:func:`observers.monitors_from_gains`) are the reference,
 sample by sample.
@@ -197,11 +197,11 @@ def test_native_monitor_binds_only_a_sample_of_its_size_and_follows_rebinding():
 def test_compiled_inertia_check_gives_numpy_verdicts_on_known_pivots():
     """The matrices of known LDL^T pivots and of measured asymmetry from the
     numpy test, one sample each, in the compiled monitors (2 and 3 joints;
-    the Panda's 7 in tests/design/test_workspace.py):
-    every verdict is numpy's.  While only well-conditioned matrices have been
-    accepted (the clean one, one within the symmetry tolerance, between
-    rejected ones), the estimates are numpy's too: the factorisation reused
-    for the solve.  (A pivot at the floor makes H^-1 a million times larger
+    the Panda's 7 in tests/design/test_workspace.py): every verdict is
+    numpy's.  While only well-conditioned matrices have been accepted (the
+    clean one, one within the symmetry tolerance, between rejected ones), the
+    estimates are numpy's too: on three joints the factorisation is reused
+    for the solve (two use Cramer's rule in both).  (A pivot at the floor makes H^-1 a million times larger
     and the two solves part at that rounding: verdicts only, after it.)"""
     from test_hostile_samples import ldlt_matrix
 

@@ -600,7 +600,7 @@ def test_compiled_functions_match_symbolic_evaluation(cache_env, spec_v):
 def test_the_contact_free_plant_sample_is_the_plant_sample_at_zero_force(spec_h, spec_v):
     """``plant_sample_free`` (no contact Jacobians, for the compiled loop's
     samples without a contact force) gives the plant sample's state and
-    friction at f = 0 to the last bits, and ignores f where the other does not."""
+    friction at f = 0 bit for bit, and ignores f where the other does not."""
     rng = np.random.default_rng(15)
     for spec in (spec_h, spec_v):
         model = ArmModel(true_parameters(spec))
@@ -611,7 +611,7 @@ def test_the_contact_free_plant_sample_is_the_plant_sample_at_zero_force(spec_h,
             x, tau, tl, f = _random_plant_input(rng, model.p)
             x_full, tf_full = ev(full, x, tau, tl, np.zeros(2))
             x_free, tf_free = ev(free, x, tau, tl, np.zeros(2))
-            _assert_blocks_close(x_free, x_full, 2, 1e-15)
+            np.testing.assert_array_equal(x_free, x_full)
             np.testing.assert_array_equal(tf_free, tf_full)
             x_pushed, _ = ev(full, x, tau, tl, f)
             x_free_pushed, _ = ev(free, x, tau, tl, f)

@@ -2,7 +2,7 @@
 
 Every monitor checks each controller sample whole: a NaN or an infinity in
 any field, a magnitude above ``SAMPLE_LIMIT`` or an inertia matrix that is
-not positive definite rejects it (:class:`observers.SampleFault`), with the
+not symmetric positive definite rejects it (:class:`observers.SampleFault`), with the
 alarms held and every joint ``INVALID``; the next good sample continues from
 the last good state.  The same checks in observer.c are held to these
 numbers in ``tests/design/test_hostile_samples_c.py``.
