@@ -753,27 +753,29 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
     arrays = [np.ascontiguousarray(fields.get(f, np.zeros((steps, n)))) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
     ptr = ctypes.POINTER(ctypes.c_double)
-    # The portable build (-O2 -std=c99, as every library here) and the same
-    # code for this machine's instruction set, interleaved repeat by repeat.
-    builds = {flags: ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
-                                                     "lw_bench_panda_step", flags)))
-              for flags in ((), ("-O3", "-march=native"))}
-    ns = {flags: [] for flags in builds}
+    # The portable build (every library's flags) and the same code for this
+    # machine's instruction set, interleaved repeat by repeat.
+    native_flags = ("-O3", "-march=native")
+    steppers = {}
+    for flags in ((), native_flags):
+        fn = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
+                                             "lw_bench_panda_step", flags))).lw_bench_steps
+        fn.restype = ctypes.c_int
+        steppers[flags] = fn
+    pointers = [a.ctypes.data_as(ptr) for a in arrays]
+    ns = {flags: [] for flags in steppers}
     checksums = {}
     for _ in range(reps):
-        for flags, bench_lib in builds.items():
+        for flags, fn in steppers.items():
             out, checksum = np.zeros(1), np.zeros(1)
-            bench_lib.lw_bench_steps.restype = ctypes.c_int
-            bench_lib.lw_bench_steps(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(1),
-                                     *[a.ctypes.data_as(ptr) for a in arrays], out.ctypes.data_as(ptr),
-                                     checksum.ctypes.data_as(ptr))
+            fn(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(1), *pointers,
+               out.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
             ns[flags].append(float(out[0]))
             checksums[flags] = float(checksum[0])
     ref_sum = checksums[()]
     rows.append(row(g, "Panda PI step in a C loop", "ns", ns[()], target=150.0,
                     note=f"{steps} samples of the run per repeat; 7 joints (sample checks, H^-1 by "
-                         "LDL^T, one gain packed to its non-zero entries); -O2 -std=c99"))
-    native_flags = ("-O3", "-march=native")
+                         "LDL^T, one gain packed to its non-zero entries); -O2 -ffp-contract=off -std=c99"))
     rows.append(row(g, "Panda PI step in a C loop, -O3 -march=native", "ns", ns[native_flags],
                     note=f"the same code for this machine's instruction set, interleaved with the "
                          f"portable build: {statistics.median(ns[()]) / statistics.median(ns[native_flags]):.2f}x;"

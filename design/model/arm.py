@@ -189,8 +189,9 @@ def spd_solve(H: ca.SX, b: ca.SX) -> ca.SX:
 
     The factorisation without square roots (Golub and Van Loan, *Matrix
     Computations*, 4th ed., sec. 4.1.2), then ``L y = b``, ``D z = y``,
-    ``L^T x = z``: on a 7 x 7 mass matrix about a third of the operations of
-    CasADi's general ``solve`` (266 against 917), where no pivoting is needed.
+    ``L^T x = z``: on a symbolic 7 x 7 matrix about a third of the operations
+    of CasADi's general ``solve`` (266 against 917); a mass matrix needs no
+    pivoting.
     """
     n = H.shape[0]
     L = [[None] * n for _ in range(n)]

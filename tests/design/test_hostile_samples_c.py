@@ -201,30 +201,16 @@ def test_compiled_inertia_check_gives_numpy_verdicts_on_known_pivots():
     numpy's.  While only well-conditioned matrices have been accepted (the
     clean one, one within the symmetry tolerance, between rejected ones), the
     estimates are numpy's too: on three joints the factorisation is reused
-    for the solve (two use Cramer's rule in both).  (A pivot at the floor makes H^-1 a million times larger
-    and the two solves part at that rounding: verdicts only, after it.)"""
-    from test_hostile_samples import ldlt_matrix
-
-    from observers.core import INERTIA_FLOOR, SYMMETRY_TOLERANCE
+    for the solve (two use Cramer's rule in both).  (A pivot at the floor
+    makes H^-1 a million times larger and the two solves part at that
+    rounding: verdicts only, after it.)"""
+    from test_hostile_samples import inertia_cases
 
     for n in (2, 3):
         gains = _gains(n, False)
         lib = compile_library(observer_sources(gains), f"lw_hostile_pivots_{n}")
         data = _stream(gains, 400, seed=31)
-        base = np.linspace(0.5, 2.0, n)
-        H = ldlt_matrix(base, seed=n)
-        width = abs(H[0, 0]) + abs(H[1, 1])
-        well, floor = [(H, SampleFault.NONE)], []
-        for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
-            M = H.copy()
-            M[1, 0] += offset * SYMMETRY_TOLERANCE * width
-            well.append((M, expected))
-        well += [(np.triu(H), SampleFault.INERTIA), (np.tril(H), SampleFault.INERTIA)]
-        for joint in range(n):
-            for factor, expected in ((0.999, SampleFault.INERTIA), (1.001, SampleFault.NONE)):
-                pivots = base.copy()
-                pivots[joint] = factor * INERTIA_FLOOR
-                floor.append((ldlt_matrix(pivots, seed=n), expected))
+        well, floor = inertia_cases(n, seed=n)
         schedule = [(data["inertia"][k], SampleFault.NONE, True) for k in range(100)]
         schedule += [(M, e, True) for _ in range(20) for M, e in well]
         schedule += [(M, e, False) for M, e in floor]
@@ -247,5 +233,5 @@ def test_compiled_inertia_check_gives_numpy_verdicts_on_known_pivots():
                     assert np.abs(mon_c.estimator.estimate
                                   - mon_py.estimator.estimate).max() <= 1e-11 * scale, (n, k)
         rejected = sum(1 for _, e, _ in schedule if e == SampleFault.INERTIA)
-        assert numpy_monitors[1].rejected_samples == rejected == 60 + n
+        assert numpy_monitors[1].rejected_samples == rejected == 3 * 20 + n  # 3 of `well`, 20 rounds
         assert np.abs(numpy_monitors[1].estimator.estimate).max() > 0.0

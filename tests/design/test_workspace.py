@@ -194,24 +194,10 @@ def test_the_c_observer_runs_the_workspace_gain_like_numpy(panda, tmp_path):
     assert np.abs(numpy_pi.estimator.estimate).max() > 0  # the stream moved the estimates
     # The sample check on 7 joints: matrices of known LDL^T pivots and of
     # measured asymmetry (tests/observers/test_hostile_samples.py) get numpy's verdicts.
-    from test_hostile_samples import ldlt_matrix
+    from test_hostile_samples import inertia_cases
 
-    from observers import INERTIA_FLOOR, SYMMETRY_TOLERANCE, SampleFault
-
-    base = np.linspace(0.5, 2.0, n)
-    M0 = ldlt_matrix(base, seed=n)
-    width = abs(M0[3, 3]) + abs(M0[1, 1])  # the tolerance of the pair (4, 2)
-    cases = [(M0, SampleFault.NONE), (np.triu(M0), SampleFault.INERTIA),
-             (np.tril(M0), SampleFault.INERTIA)]
-    for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
-        M = M0.copy()
-        M[3, 1] += offset * SYMMETRY_TOLERANCE * width
-        cases.append((M, expected))
-    for joint in range(n):
-        for factor, expected in ((0.999, SampleFault.INERTIA), (1.001, SampleFault.NONE)):
-            pivots = base.copy()
-            pivots[joint] = factor * INERTIA_FLOOR
-            cases.append((ldlt_matrix(pivots, seed=n), expected))
+    well, floor = inertia_cases(n, seed=n)
+    cases = well + floor
     for M, expected in cases:
         sample.inertia = M
         numpy_pi.step(sample)

@@ -167,31 +167,52 @@ def ldlt_matrix(pivots, seed):
     return 0.5 * (H + H.T)  # the same matrix, its rounding made symmetric
 
 
+def inertia_cases(n, seed):
+    """Matrices whose inertia verdict is known by construction, as ``(H, SampleFault)``.
+
+    ``well``: the clean ``L D L^T`` (pivots 0.5..2), one entry off its mirror
+    by 0.5 and by 2 times ``SYMMETRY_TOLERANCE (|H_ii| + |H_jj|)`` (pair (2, 1),
+    0-based: the tolerance is the check's rule), and each triangle alone.
+    ``floor``: for each joint, its pivot 0.1 % below and above
+    ``INERTIA_FLOOR`` (the others kept): ill-conditioned but decided.
+    """
+    from observers.core import INERTIA_FLOOR, SYMMETRY_TOLERANCE
+
+    base = np.linspace(0.5, 2.0, n)
+    H = ldlt_matrix(base, seed)
+    i, j = (n - 1, 1) if n > 2 else (1, 0)
+    width = abs(H[i, i]) + abs(H[j, j])
+    well = [(H, SampleFault.NONE)]
+    for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
+        M = H.copy()
+        M[i, j] += offset * SYMMETRY_TOLERANCE * width
+        well.append((M, expected))
+    well += [(np.triu(H), SampleFault.INERTIA), (np.tril(H), SampleFault.INERTIA)]
+    floor = []
+    for joint in range(n):
+        for factor, expected in ((0.999, SampleFault.INERTIA), (1.001, SampleFault.NONE)):
+            pivots = base.copy()
+            pivots[joint] = factor * INERTIA_FLOOR
+            floor.append((ldlt_matrix(pivots, seed), expected))
+    return well, floor
+
+
 @pytest.mark.parametrize("n", [2, 3, 7])
 def test_the_inertia_check_reads_the_ldlt_pivots_of_a_symmetric_matrix(n):
     """H = L D L^T built with known pivots D: a pivot 0.1 % above the inertia
-    floor passes, 0.1 % below is rejected, whichever
-    joint it is; numpy's Cholesky factor gives the same pivots (an independent
-    route, to 1e-12).  Asymmetry is rejected beyond SYMMETRY_TOLERANCE of
-    |H_ii| + |H_jj| and accepted within it; an upper triangle alone, which
-    the old elimination accepted (its pivots are the diagonal), is rejected."""
-    from observers.core import INERTIA_FLOOR, SYMMETRY_TOLERANCE, inertia_fault
+    floor passes, 0.1 % below is rejected, whichever joint it is; numpy's
+    Cholesky factor gives the built pivots back (the construction checked by
+    a second route, to 1e-12).  Asymmetry is rejected beyond
+    SYMMETRY_TOLERANCE of |H_ii| + |H_jj| and accepted within it; an upper
+    triangle alone, which the old elimination accepted (its pivots are the
+    diagonal), is rejected, and so is the lower one."""
+    from observers.core import inertia_fault
 
-    base = np.linspace(0.5, 2.0, n)
-    H = ldlt_matrix(base, seed=n)
+    well, floor = inertia_cases(n, seed=n)
+    H = well[0][0]
     chol = np.linalg.cholesky(H)
-    assert np.allclose(np.diag(chol) ** 2, base, rtol=1e-12, atol=0)
-    assert inertia_fault(H.ravel().tolist()) == SampleFault.NONE
-    for joint in range(n):
-        for factor, expected in ((1.001, SampleFault.NONE), (0.999, SampleFault.INERTIA)):
-            pivots = base.copy()
-            pivots[joint] = factor * INERTIA_FLOOR
-            M = ldlt_matrix(pivots, seed=n)
-            assert inertia_fault(M.ravel().tolist()) == expected, (joint, factor)
-    width = abs(H[0, 0]) + abs(H[1, 1])
-    for offset, expected in ((0.5, SampleFault.NONE), (2.0, SampleFault.INERTIA)):
-        M = H.copy()
-        M[1, 0] += offset * SYMMETRY_TOLERANCE * width
-        assert inertia_fault(M.ravel().tolist()) == expected, offset
-    assert inertia_fault(np.triu(H).ravel().tolist()) == SampleFault.INERTIA
-    assert inertia_fault(np.tril(H).ravel().tolist()) == SampleFault.INERTIA
+    assert np.allclose(np.diag(chol) ** 2, np.linspace(0.5, 2.0, n), rtol=1e-12, atol=0)
+    for k, (M, expected) in enumerate(well + floor):
+        assert inertia_fault(M.ravel().tolist()) == expected, k
+    assert [e for _, e in well].count(SampleFault.INERTIA) == 3
+    assert [e for _, e in floor].count(SampleFault.INERTIA) == n
