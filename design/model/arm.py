@@ -41,6 +41,7 @@ from dataclasses import dataclass, replace
 import casadi as ca
 import numpy as np
 
+from design.model.recursion import forward_dynamics, kinetic_energy
 from design.model.urdf import UrdfBody, urdf_body, urdf_terms
 from design.spec import DesignSpec, MismatchSpec, UrdfRobotSpec
 
@@ -116,6 +117,11 @@ def with_parameter_vector(params: ArmParameters, vector: object) -> ArmParameter
         out[name] = vector[start : start + size]  # type: ignore[index]
         start += size
     return replace(params, **out)
+
+
+def _scale(x: object) -> ca.SX | float:
+    """A plant scale factor: the symbol of a parametric model, else the number."""
+    return x[0] if isinstance(x, (ca.SX, ca.MX)) else float(np.ravel(x)[0])
 
 
 def _const(x: object) -> ca.SX | ca.DM:
@@ -240,6 +246,7 @@ class ArmModel:
 
     def __init__(self, params: ArmParameters, parameter_input: ca.SX | None = None) -> None:
         self.p = params
+        self.parameter_input = parameter_input
         # Symbols the parameters depend on (a parametric plant): appended as a
         # last input to the functions that need them.
         self._extra = [] if parameter_input is None else [parameter_input]
@@ -251,7 +258,11 @@ class ArmModel:
         self._build_rigid_body()
         # C(q, q')^T q' = dT/dq with T = q'^T H q' / 2 (H' = C + C^T): the term
         # the momentum observer's balance p' = tau + C^T q' - g + tau_ext needs.
-        self.c_transposed = ca.gradient(0.5 * ca.dot(self.qd, self.H @ self.qd), self.q)
+        # A URDF robot's T comes from the bodies' velocities (O(n), a third of
+        # the operations of differentiating the mass matrix on the Panda).
+        energy = (kinetic_energy(params.body, self.q, self.qd, *self._scales) if params.body is not None
+                  else 0.5 * ca.dot(self.qd, self.H @ self.qd))
+        self.c_transposed = ca.gradient(energy, self.q)
 
     # ----------------------------------------------------------- rigid body
     def _build_rigid_body(self) -> None:
@@ -286,22 +297,43 @@ class ArmModel:
         """Eq 1's terms from the URDF, scaled by the mass and inertia factors (:mod:`design.model.urdf`)."""
         p = self.p
         assert p.body is not None and p.mass_scale is not None and p.inertia_scale is not None
-        terms = urdf_terms(p.body, self.q, self.qd)
+        a, b = _scale(p.mass_scale), _scale(p.inertia_scale)
+        self._scales = (a, b)
+        terms = urdf_terms(p.body, self.q, self.qd, a, b)
         # 3 entries per contact site (the tool frame's origin first).
         self.force_dim = int(terms.contact_positions.shape[0])
-        a, b = _const(p.mass_scale)[0], _const(p.inertia_scale)[0]
-        self.H = a * terms.H_mass + b * terms.H_inertia
+        self.H = terms.H
         if any(p.body.armature_kg_m2):
             # Rotor inertia reflected through the gear: a constant diagonal term
             # (no Coriolis part, the rotor spins about the joint axis).
             self.H = self.H + ca.diag(ca.DM(list(p.body.armature_kg_m2)))
-        self.g = a * terms.g_mass
-        self.h = a * terms.h_mass + b * terms.h_inertia
+        self.g = terms.g
+        self.h = terms.h
         self.c = self.h - self.g
         self.end_effector = terms.tool_position
         # Stacked over the contact sites: J^T f = sum over sites of J_c^T f_c.
         self.J = ca.jacobian(terms.contact_positions, self.q)
         self._C = None
+
+    def accelerations(self, q: ca.SX, qd: ca.SX, torque: ca.SX) -> ca.SX:
+        """``q'' = H(q)^-1 (torque - h(q, q'))`` of eq 1 at the given state.
+
+        A URDF robot's by the articulated-body algorithm
+        (:func:`design.model.recursion.forward_dynamics`, no mass matrix
+        formed), a planar arm's by :func:`spd_solve` of its closed-form ``H``.
+        """
+        if self.p.body is not None:
+            return forward_dynamics(self.p.body, q, qd, torque, *self._scales)
+        H = ca.substitute(self.H, self.q, q)
+        h = ca.substitute(ca.substitute(self.h, self.q, q), self.qd, qd)
+        return spd_solve(H, torque - h)
+
+    def accelerations_fun(self) -> ca.Function:
+        """``(q, q', torque[, p]) -> q''`` of :meth:`accelerations` (``p``: a parametric model's vector)."""
+        torque = ca.SX.sym("torque", self.n)
+        return ca.Function("accelerations", [self.q, self.qd, torque, *self._extra],
+                           [self.accelerations(self.q, self.qd, torque)],
+                           ["q", "qd", "torque", *self._extra_names], ["qdd"])
 
     def _christoffel(self) -> ca.SX:
         """``C(q, q')`` from the Christoffel symbols of the first kind (Spong et al. 2006, sec. 7.3).
@@ -490,16 +522,12 @@ class ArmModel:
         f = ca.SX.sym("f", self.force_dim)
         q, v, z = x[:n], x[n : 2 * n], x[2 * n :]
 
-        def rigid(qq: ca.SX, vv: ca.SX) -> tuple[ca.SX, ca.SX, ca.SX]:
-            """H, h and the applied torque tau + J^T f at (qq, vv)."""
-            H_ = ca.substitute(self.H, self.q, qq)
-            h_ = ca.substitute(ca.substitute(self.h, self.q, qq), self.qd, vv)
-            applied = tau + ca.substitute(self.J, self.q, qq).T @ f if contact else tau
-            return H_, h_, applied
+        def applied(qq: ca.SX) -> ca.SX:
+            """The applied torque tau + J^T f at qq."""
+            return tau + ca.substitute(self.J, self.q, qq).T @ f if contact else tau
 
-        H0, h0, applied0 = rigid(q, v)
         _, F0 = self.lugre(v, z, tl)
-        a0 = spd_solve(H0, applied0 - h0 - F0)
+        a0 = self.accelerations(q, v, applied(q) - F0)
         q_m = q + 0.5 * h * v
         v_m = v + 0.5 * h * a0
         g_level = self.stribeck_level(v_m, tl)
@@ -509,8 +537,7 @@ class ArmModel:
         z_next = z_ss + (z - z_ss) * ca.exp(-lam_h)
         z_bar = z_ss + (z - z_ss) * _phi1(lam_h)
         friction = sigma0 * z_bar + _const(p.sigma1) * (z_next - z) / h + _const(p.Fv) * v_m
-        H_m, h_m, applied_m = rigid(q_m, v_m)
-        a_m = spd_solve(H_m, applied_m - h_m - friction)
+        a_m = self.accelerations(q_m, v_m, applied(q_m) - friction)
         # Merged common subexpressions (the two rigid-body evaluations share
         # kinematics): fewer operations, the same values.
         x_next = ca.cse(ca.vertcat(q + h * v_m, v + h * a_m, z_next))

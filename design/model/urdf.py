@@ -18,7 +18,9 @@ Eq 1 is linear in both, so the model is assembled exactly as
     \\qquad g = a g_m(q),
 
 from two descriptions of the same kinematics: one with the rotational
-inertias zeroed and one with the masses zeroed.  The end-effector point
+inertias zeroed and one with the masses zeroed, where the factors are
+symbols (a parametric plant); numeric factors are written into the one
+description the library reads, as ``a m`` and ``b I``.  The end-effector point
 Jacobian is the derivative of the tool frame's position (CasADi's AD of the
 library's forward kinematics; the library's own Jacobian fails for exactly
 two actuated joints in 0.5.0).
@@ -42,7 +44,7 @@ import numpy as np
 if TYPE_CHECKING:
     from design.spec import UrdfRobotSpec
 
-__all__ = ["UrdfBody", "UrdfTerms", "joint_position_limits", "urdf_body", "urdf_terms"]
+__all__ = ["UrdfBody", "UrdfTerms", "inertia_variant", "scaled_inertias", "joint_position_limits", "urdf_body", "urdf_terms"]
 
 
 @dataclass(frozen=True)
@@ -92,58 +94,70 @@ def joint_position_limits(body: UrdfBody) -> tuple[np.ndarray, np.ndarray]:
     return lo, hi
 
 
-def _variant(text: str, *, keep_mass: bool, keep_inertia: bool) -> str:
+def inertia_variant(text: str, *, keep_mass: bool, keep_inertia: bool) -> str:
     """The same URDF with the masses or the rotational inertias set to zero."""
+    return scaled_inertias(text, 1.0 if keep_mass else 0.0, 1.0 if keep_inertia else 0.0)
+
+
+def scaled_inertias(text: str, mass_scale: float, inertia_scale: float) -> str:
+    """The same URDF with every link mass times ``mass_scale`` (centres of mass kept) and every
+    rotational inertia about the centre of mass times ``inertia_scale``."""
     root = ET.fromstring(text)
     for inertial in root.iter("inertial"):
-        if not keep_mass:
-            inertial.find("mass").set("value", "0")  # type: ignore[union-attr]
-        if not keep_inertia:
-            tensor = inertial.find("inertia")
-            for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
-                tensor.set(key, "0")  # type: ignore[union-attr]
+        mass = inertial.find("mass")
+        mass.set("value", repr(mass_scale * float(mass.get("value", "0"))))  # type: ignore[union-attr]
+        tensor = inertial.find("inertia")
+        for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+            tensor.set(key, repr(inertia_scale * float(tensor.get(key, "0"))))  # type: ignore[union-attr]
     return ET.tostring(root, encoding="unicode")
 
 
 @dataclass(frozen=True)
 class UrdfTerms:
-    """Eq 1's terms as SX in ``(q, q')``, each split into its mass and inertia parts."""
+    """Eq 1's terms as SX in ``(q, q')``, at the plant's mass and inertia scales."""
 
-    H_mass: ca.SX
-    H_inertia: ca.SX
-    h_mass: ca.SX  # C q' + g of the masses
-    h_inertia: ca.SX  # C q' of the rotational inertias (they carry no weight)
-    g_mass: ca.SX
+    H: ca.SX
+    h: ca.SX  # C q' + g
+    g: ca.SX
     tool_position: ca.SX  # (3,) in the base frame
     contact_positions: ca.SX  # (3 x sites,) each contact site's point in the base frame
 
 
-def urdf_terms(body: UrdfBody, q: ca.SX, qd: ca.SX) -> UrdfTerms:
+def urdf_terms(body: UrdfBody, q: ca.SX, qd: ca.SX, mass_scale: object = 1.0,
+               inertia_scale: object = 1.0) -> UrdfTerms:
     """Mass matrix, bias and gravity torques and the tool position, from adam.
 
     The library works with a floating base; the fixed base is its identity
     pose at rest, and the joint block of its quantities is the fixed-base arm's.
+    Numeric scales are written into the URDF the library reads (one
+    evaluation); symbolic ones (a parametric plant) combine the two
+    descriptions of :func:`inertia_variant`, as the module docstring says.
+    The armature is not included.
     """
     from adam.casadi import KinDynComputations
 
-    n = body.n
     gravity = np.array([*body.gravity_m_s2, 0.0, 0.0, 0.0])
     base = ca.SX.eye(4)
     still = ca.SX.zeros(6)
-    parts = {}
-    for label, keep_mass, keep_inertia in (("mass", True, False), ("inertia", False, True)):
-        kd = KinDynComputations(_variant(body.text, keep_mass=keep_mass, keep_inertia=keep_inertia),
-                                list(body.joints), gravity=gravity)
-        M = kd.mass_matrix_fun()(base, q)[6:, 6:]
-        h = kd.bias_force_fun()(base, q, still, qd)[6:]
-        parts[label] = (M, h, kd)
-    kd_mass = parts["mass"][2]
-    g = kd_mass.gravity_term_fun()(base, q)[6:]
-    tool = kd_mass.forward_kinematics_fun(body.tool_frame)(base, q)[:3, 3]
+
+    def terms(text: str) -> tuple[ca.SX, ca.SX, ca.SX, KinDynComputations]:
+        kd = KinDynComputations(text, list(body.joints), gravity=gravity)
+        return (kd.mass_matrix_fun()(base, q)[6:, 6:], kd.bias_force_fun()(base, q, still, qd)[6:],
+                kd.gravity_term_fun()(base, q)[6:], kd)
+
+    symbolic = any(isinstance(s, (ca.SX, ca.MX)) for s in (mass_scale, inertia_scale))
+    if symbolic:
+        H_m, h_m, g_m, kd = terms(inertia_variant(body.text, keep_mass=True, keep_inertia=False))
+        H_i, h_i, _, _ = terms(inertia_variant(body.text, keep_mass=False, keep_inertia=True))
+        # The rotational inertias carry no weight: g is the masses' alone.
+        H, h, g = (mass_scale * H_m + inertia_scale * H_i, mass_scale * h_m + inertia_scale * h_i,
+                   mass_scale * g_m)
+    else:
+        H, h, g, kd = terms(scaled_inertias(body.text, float(mass_scale), float(inertia_scale)))
+    tool = kd.forward_kinematics_fun(body.tool_frame)(base, q)[:3, 3]
     points = []
     for link, point in body.contact_sites or ((body.tool_frame, (0.0, 0.0, 0.0)),):
-        T = kd_mass.forward_kinematics_fun(link)(base, q)
+        T = kd.forward_kinematics_fun(link)(base, q)
         points.append(T[:3, :3] @ ca.DM(list(point)) + T[:3, 3])
-    assert parts["mass"][0].shape == (n, n)
-    return UrdfTerms(parts["mass"][0], parts["inertia"][0], parts["mass"][1], parts["inertia"][1],
-                     g, tool, ca.vertcat(*points))
+    assert H.shape == (body.n, body.n)
+    return UrdfTerms(H, h, g, tool, ca.vertcat(*points))

@@ -11,6 +11,7 @@ from __future__ import annotations
 import copy
 import dataclasses
 import json
+import xml.etree.ElementTree as ET
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -154,6 +155,66 @@ def test_urdf_terms_match_pinocchio_at_100_random_states(robot):
 
 
 @needs_robots
+@pytest.mark.parametrize("robot", [PANDA, UR5], ids=["panda", "ur5"])
+def test_plant_accelerations_match_pinocchio_aba_at_100_random_states(robot):
+    """The plant's articulated-body recursion (design.model.recursion) against Pinocchio's ABA.
+
+    Pinocchio's model is reduced to the actuated joints (fingers locked where
+    the spec locks them), its link masses and rotational inertias scaled as
+    the parametric plant scales them, with the spec's armature; the plant is
+    the parametric model, its scales set through the parameter vector.
+    """
+    pin = pytest.importorskip("pinocchio")
+    from design.spec.urdf import example_robot_path
+
+    n = len(robot["joints"])
+    # The scales written into the URDF, link by link, before Pinocchio merges
+    # the fixed links: a merged body's parallel-axis terms belong to the masses.
+    root = ET.parse(example_robot_path(robot["urdf"].split(":", 1)[1])).getroot()
+    for inertial in root.iter("inertial"):
+        mass = inertial.find("mass")
+        mass.set("value", repr(0.9 * float(mass.get("value"))))
+        tensor = inertial.find("inertia")
+        for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
+            tensor.set(key, repr(1.3 * float(tensor.get(key, "0"))))
+    pmodel = pin.buildModelFromXML(ET.tostring(root, encoding="unicode"))
+    pmodel.gravity.linear = np.array(robot["gravity_m_s2"])
+    armature = [0.1 + 0.05 * i for i in range(n)]
+    spec = _spec_with_robot({**robot, "armature_kg_m2": armature}, n)
+    truth = true_parameters(spec)
+    names = plant_parameter_names(truth)
+    vector = parameter_vector(truth)
+    vector[names.index("mass_scale")], vector[names.index("inertia_scale")] = 0.9, 1.3
+    plant = ArmModel.parametric(truth)
+    accelerations = plant.accelerations_fun()
+    # The mass matrix at the same scales, written into the URDF (numeric
+    # scales) and combined from the two descriptions (symbolic ones).
+    scaled = ArmModel(with_parameter_vector(truth, vector))
+    inertia_numeric = ca.Function("H", [scaled.q], [scaled.H])
+    inertia_symbolic = ca.Function("H", [plant.q, plant.parameter_input], [plant.H])
+    locked = [pmodel.getJointId(lk["joint"]) for lk in robot.get("locked_joints", [])]
+    reference = pin.neutral(pmodel)
+    for lk, jid in zip(robot.get("locked_joints", []), locked, strict=True):
+        reference[pmodel.joints[jid].idx_q] = lk["position"]
+    reduced = pin.buildReducedModel(pmodel, locked, reference) if locked else pmodel
+    reduced.armature = np.array(armature)
+    data = reduced.createData()
+    assert [reduced.names[k] for k in range(1, n + 1)] == robot["joints"]
+    rng = np.random.default_rng(20261224)
+    worst = 0.0
+    for _ in range(100):
+        q, qd, t = rng.uniform(-np.pi, np.pi, n), rng.uniform(-2.0, 2.0, n), rng.uniform(-50.0, 50.0, n)
+        ref = pin.aba(reduced, data, q, qd, t)
+        got = np.array(accelerations(q, qd, t, vector)).ravel()
+        H_ref = pin.crba(reduced, data, q)
+        H_ref = np.triu(H_ref) + np.triu(H_ref, 1).T
+        worst = max(worst, float(np.abs(got - ref).max() / max(1.0, np.abs(ref).max())),
+                    *(float(np.abs(np.array(H) - H_ref).max() / np.abs(H_ref).max())
+                      for H in (inertia_numeric(q), inertia_symbolic(q, vector))))
+    assert worst <= 1e-12, worst
+
+
+@needs_robots
 def test_coriolis_matrix_from_christoffel_symbols_of_the_urdf_mass_matrix():
     """Second route: ``C(q, q') q'`` from H's Christoffel symbols equals RNEA's bias less gravity."""
     model = ArmModel(true_parameters(_spec_with_robot(UR5, 6)))
@@ -181,6 +242,18 @@ def _planar_urdf_spec(example: str, tmp_path: Path):
             if f["kind"] == "collision":
                 f["force_N"] = [*f["force_N"], 0.0]
     return spec, spec_from_mapping(m, spec_dir=tmp_path)
+
+
+def test_the_recursion_refuses_an_actuated_joint_that_is_not_revolute():
+    """A body handed over without the spec's checks: the joint is named, nothing is built."""
+    from design.model.recursion import moving_bodies
+    from design.model.urdf import UrdfBody
+
+    link = {"length_m": 0.5, "com_m": 0.25, "mass_kg": 1.0, "inertia_kg_m2": 0.02}
+    text = planar_urdf([link, link]).replace(
+        '<joint name="joint2" type="revolute">', '<joint name="joint2" type="prismatic">')
+    with pytest.raises(ValueError, match="joint 'joint2': type 'prismatic'.*expected revolute"):
+        moving_bodies(UrdfBody(text, ("joint1", "joint2"), (0.0, -9.81, 0.0), "tool"))
 
 
 @pytest.mark.parametrize("example", ["paper-2dof", "paper-2dof-vertical-mass"])
