@@ -50,7 +50,8 @@ __all__ = [
     "verify_gains",
 ]
 
-GAINS_SCHEMA_VERSION = 4  # 3: a workspace design's position box, the momentum observer; 4: the Kalman table
+GAINS_SCHEMA_VERSION = 5  # 3: a workspace design's position box, the momentum observer; 4: the Kalman
+# table; 5: cells of the empty pattern (every joint in the band)
 MAX_JOINTS = 12
 MAX_BREAKPOINTS = 257  # per axis: 256 intervals
 MAX_CELLS = 32767  # observer.c indexes cells with a short
@@ -226,11 +227,12 @@ class _Reader:
 
 
 def cell_keys(n: int, config_counts: list[int], speed_counts: list[int]) -> int:
-    """Number of cells of a partition: per non-empty set of observable joints,
-    every configuration cell times (2 signs x intervals) per observable joint."""
+    """Number of cells of a partition: per set of observable joints (the empty one
+    too: every joint in the band), every configuration cell times (2 signs x
+    intervals) per observable joint."""
     config = math.prod(config_counts)
     total = 0
-    for pattern in range(1, 1 << n):
+    for pattern in range(1 << n):
         total += config * math.prod(2 * speed_counts[j] for j in range(n) if pattern >> j & 1)
     return total
 
@@ -492,10 +494,11 @@ def _cell_key(r: _Reader, rec: Any, path: str, n: int, config_counts: list[int],
     if not isinstance(rec, dict):
         raise r.fail(path, type(rec).__name__, "an object")
     obs = r.get(rec, path, "observable")
-    if (not isinstance(obs, list) or not obs or len(obs) > n
+    if (not isinstance(obs, list) or len(obs) > n
             or not all(isinstance(j, int) and not isinstance(j, bool) and 1 <= j <= n for j in obs)
             or obs != sorted(set(obs))):
-        raise r.fail(f"{path}.observable", obs, f"increasing joint numbers in 1..{n}")
+        raise r.fail(f"{path}.observable", obs, f"increasing joint numbers in 1..{n} (none: every "
+                     "joint in the band)")
     config = r.get(rec, path, "config_index")
     if not isinstance(config, list) or len(config) != len(config_counts):
         raise r.fail(f"{path}.config_index", config,

@@ -4,7 +4,9 @@ The observer estimates ``x = (q, q', tau~)`` from ``y = (q, q')`` and the
 controller's commanded acceleration ``u = q''_d + tau_PID``.  ``tau~`` holds
 the loads of the observable joints and, for joints in the low-velocity band
 (whose loads are held), a torque disturbance that absorbs their unknown
-presliding friction.  Its gains come from ``gains.json`` (written by
+presliding friction; with every joint in the band, only those disturbances
+(the cells of the empty pattern), so that they are current when a joint
+leaves the band.  Its gains come from ``gains.json`` (written by
 ``loadwatch synthesize``): one certified gain per cell of the scheduling space.
 
 The corrections act in torque coordinates: with the scheduled coupling
@@ -156,7 +158,10 @@ class PIObserver:
         (nothing moves); :attr:`sample_fault` says why, and
         ``rejected_samples`` counts them.
     cell:
-        Index of the current cell (-1 when no joint is observable).
+        Index of the current cell (-1 where there is no gain).  With every
+        joint in the band the cell of the empty pattern estimates the
+        band joints' disturbances alone, so they are current when a joint
+        leaves the band.
 
     Raises
     ------
@@ -400,7 +405,6 @@ class PIObserver:
         # Per joint: the scheduled gain F~ (1 for band joints) and F~ tau~.
         f = [1.0] * n
         rhs = [0.0] * n
-        any_observable = True in observable
         for j, floor in enumerate(self._floor):
             if observable[j] or was_observable[j]:
                 # F_L at max(|q'|, 5 qs): the scheduled gain of the torque
@@ -424,17 +428,6 @@ class PIObserver:
         if not self._started:
             self._sync(q, qdot)
             self._started = True
-        if not any_observable:
-            # Nothing to estimate: keep the motion states on the measurements,
-            # and start them afresh on the next sample's own measurement.
-            self.disturbance[:] = disturbance
-            self._sync(q, qdot)
-            self._started = False
-            self.cell = -1
-            self.in_range = True
-            self.has_gain = True
-            self.gain_certified = True
-            return estimate, gain, observable
         cell = self._find_cell(q, qdot, observable)
         if cell is None:
             # No certified gain here: hold the loads, keep the motion states on

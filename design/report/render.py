@@ -347,7 +347,7 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
                 who = {"pi": "the PI observer", "kalman": "the Kalman filter (a baseline)"}.get(
                     observer, observer)
                 flags.append(f"{who} ran without a certified gain in {len(off)} run(s), at most "
-                             f"{100 * worst[2]:.2g} % of the samples ({worst[0]} / {worst[1]}): its "
+                             f"{100 * worst[2]:.3g} % of the samples ({worst[0]} / {worst[1]}): its "
                              "estimates there carry no certificate.")
         masked = sum(e["status"] == "masked" for r in sim["runs"] if not r["baseline"]
                      for e in r["events"])

@@ -114,7 +114,9 @@ def cell_lmi_data(spec: DesignSpec, poly: CellPolytope) -> tuple[LMIData, dict[s
         density = math.sqrt(ts * w0)
         meas = meas * density
         noise_scale *= density
-    output = poly.output_map[:, obs, :] * (kappa * w0**2)
+    # The loads' estimation error is the objective; where every joint is in
+    # the band, the disturbances' (the output map is then H).
+    output = poly.output_map[:, obs or list(range(n)), :] * (kappa * w0**2)
     z0 = float(np.abs(output).max())
     data = LMIData(
         noise_input=poly.noise_input * noise_scale,

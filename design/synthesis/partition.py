@@ -5,7 +5,9 @@ The PI observer's gains are scheduled over boxes of the scheduling variables
 ``H(q)`` depends on, and of the speed magnitudes (with their signs) that
 ``F_L(q')`` depends on.  Speeds below the low-velocity band's enter speed are
 excluded; a cell may leave some joints in the band (a *pattern* of observable
-joints), so each pattern has its own cells.
+joints), so each pattern has its own cells.  The empty pattern (every joint in
+the band) has one cell per configuration box: there the observer estimates
+only the band joints' disturbances.
 """
 
 from __future__ import annotations
@@ -28,7 +30,8 @@ class Cell:
         Position in :attr:`Partition.cells`.
     observable:
         0-based joints whose loads this cell estimates; the others are in the
-        band and held.
+        band, their loads held and their disturbances estimated (none: every
+        joint in the band).
     config:
         Per configuration joint (2..n): ``(lo, hi)`` of the wrapped angle, rad.
     config_index:
@@ -49,7 +52,7 @@ class Cell:
     def key(self) -> str:
         """Readable identifier, e.g. ``J12 q2[0] v1+[1] v2-[0]``."""
         joints = "".join(str(j + 1) for j in self.observable)
-        parts = [f"J{joints}"]
+        parts = [f"J{joints or '-'}"]  # J-: every joint in the band
         parts += [f"q{j + 2}[{i}]" for j, i in enumerate(self.config_index)]
         for j, (s, _, _), i in zip(self.observable, self.speed, self.speed_index, strict=True):
             parts.append(f"v{j + 1}{'+' if s > 0 else '-'}[{i}]")
@@ -83,7 +86,10 @@ def build_partition(spec: DesignSpec) -> Partition:
         itertools.product(*[range(len(bp) - 1) for bp in config_bp])
     ) or [()]
     cells: list[Cell] = []
-    for k in range(n, 0, -1):
+    # Down to the empty pattern: with every joint in the band the observer
+    # still estimates the band joints' disturbances, so that they are current
+    # when a joint leaves the band.
+    for k in range(n, -1, -1):
         for observable in itertools.combinations(range(n), k):
             speed_choices = [
                 [(s, i) for s in (1, -1) for i in range(len(speed_bp[j]) - 1)] for j in observable

@@ -154,8 +154,9 @@ def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
         assert np.array_equal(got.alarm, ref.alarm)
         assert np.array_equal(got.observable, ref.observable)
         assert np.array_equal(got.incident, ref.incident)
-        # The run exercises what is being compared: alarms rise and the band holds.
-        assert ref.alarm.any() and (~ref.observable).any()
+        # The run exercises what is being compared: alarms rise, the band
+        # holds, and at times every joint is in it (the empty pattern's cells).
+        assert ref.alarm.any() and (~ref.observable).any() and (~ref.observable.any(axis=1)).any()
 
 
 @needs_cc

@@ -133,7 +133,7 @@ def test_polytopes_contain_every_state_of_their_cell():
 def test_cells_start_where_the_band_ends():
     spec = load_spec(example="paper-2dof")
     part = build_partition(spec)
-    assert len(part.cells) == 192  # 8 q2 cells x (16 + 4 + 4) speed cells
+    assert len(part.cells) == 200  # 8 q2 cells x (16 + 4 + 4 + 1) speed cells (1: all in the band)
     lows = {lo for c in part.cells for _, lo, _ in c.speed}
     assert min(lows) == spec.observers.band.enter_rad_s[0]
 
@@ -265,9 +265,10 @@ def test_a_stepped_gain_that_fails_verification_falls_back_to_the_solvers(paper_
 
 def test_every_paper_cell_is_verified(paper_design):
     assert paper_design.feasible
-    assert len(paper_design.cells) == 192
-    # Symmetries: mirror in q2 and velocity signs leave 48 distinct problems.
-    assert paper_design.unique_problems == 48
+    assert len(paper_design.cells) == 200
+    # Symmetries: mirror in q2 and velocity signs leave 48 distinct problems,
+    # and 4 of the empty pattern (its 8 q2 cells, by the mirror).
+    assert paper_design.unique_problems == 52
     for d in paper_design.cells:
         v = d.verification
         assert v["spectral_radius"] < 1.0

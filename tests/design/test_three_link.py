@@ -6,7 +6,7 @@ References here: Spong's closed-form planar inertia for the cosine terms, a
 dense grid for the norm bound, the adjugate polytope of the two-link arm as
 a second route to the same bound, cvxpy's own ``Problem.solve`` for the
 direct-data re-solve, and the numpy runtime for the C export.  A reduced
-partition (104 cells) keeps the synthesis to a few seconds.
+partition (108 cells) keeps the synthesis to a few seconds.
 """
 
 from __future__ import annotations
@@ -226,7 +226,7 @@ def test_direct_data_resolve_matches_cvxpy_solve():
 # ------------------------------------------------------------ synthesis and export
 def test_reduced_three_link_synthesis_verifies_every_cell(reduced_design):
     res = reduced_design
-    assert len(res.cells) == 104
+    assert len(res.cells) == 108  # 4 configuration boxes x (8 + 12 + 6 + 1) speed cells, 1: all in the band
     assert res.feasible, [d.diagnosis for d in res.cells if not d.exported][:3]
     for d in res.cells:
         v = d.verification
@@ -239,7 +239,7 @@ def test_reduced_three_link_synthesis_verifies_every_cell(reduced_design):
             block = L[3 * a : 3 * a + 3, 3 * b : 3 * b + 3]
             np.testing.assert_allclose(block, block[0, 0] * np.eye(3), atol=1e-9 * np.abs(L).max())
     record = gains_record(res)
-    assert record["n_joints"] == 3 and len(record["cells"]) == 104
+    assert record["n_joints"] == 3 and len(record["cells"]) == 108
 
 
 def test_pipelined_pool_reproduces_the_serial_synthesis(reduced_design):

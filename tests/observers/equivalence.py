@@ -125,7 +125,7 @@ def synthetic_gains(
     index = 0
     codes = [(s, i) for s in (1, -1) for i in range(len(speed_breakpoints) - 1)]
     n_config = len(config_breakpoints) - 1
-    for pattern in range(1, 1 << n):
+    for pattern in [*range(1, 1 << n), 0]:  # 0: every joint in the band
         obs = [j for j in range(n) if pattern >> j & 1]
         configs = itertools.product(range(n_config), repeat=n - 1)
         speeds = list(itertools.product(range(len(codes)), repeat=len(obs)))

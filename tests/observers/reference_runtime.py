@@ -679,7 +679,7 @@ class PIObserver:
     valid:
         The inputs were finite (else nothing was updated).
     cell:
-        Index of the current cell (-1 when no joint is observable).
+        Index of the current cell (-1 where there is no gain).
 
     Raises
     ------
@@ -825,15 +825,9 @@ class PIObserver:
         if not self._started:
             self._sync(q, qdot)
             self._started = True
+        # With every joint in the band (obs empty) the empty pattern's cell
+        # estimates the disturbances alone.
         obs = tuple(int(j) for j in np.flatnonzero(observable))
-        if not obs:
-            # Nothing to estimate: keep the motion states on the measurements.
-            self._sync(q, qdot)
-            self._started = False  # the band hand-over fix of the scoring issue, carried over
-            self.cell = -1
-            self.in_range = True
-            self.has_gain = True
-            return self.estimate
         in_range = True
         config = []
         for a, axis in enumerate(self._config_axes):

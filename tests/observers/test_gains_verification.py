@@ -146,7 +146,9 @@ TAMPERED = {
     "missing observable": (_delete(["cells", 2, "observable"]), "observable"),
     "config_index 100": (_set(["cells", 2, "config_index"], [100]), "config_index[0]"),
     "float config_index": (_set(["cells", 2, "config_index"], [0.0]), "config_index[0]"),
-    "joints out of order": (lambda g: g["cells"][-1]["observable"].reverse(), "observable"),
+    "joints out of order": (lambda g: next(c for c in reversed(g["cells"])
+                                           if len(c["observable"]) > 1)["observable"].reverse(),
+                            "observable"),
     "missing detector": (_delete(["detector"]), "detector"),
     "missing spec_sha256": (_delete(["spec_sha256"]), "spec_sha256"),
     "missing uncertified": (_delete(["uncertified"]), "uncertified"),
@@ -264,7 +266,7 @@ def _cell_count(gains):
     config = [len(a["breakpoints_rad"]) - 1 for a in gains["partition"]["configuration"]]
     speed = [len(a["breakpoints_rad_s"]) - 1 for a in gains["partition"]["speed"]]
     keys = set()
-    for pattern in range(1, 1 << n):
+    for pattern in [*range(1, 1 << n), 0]:  # 0: every joint in the band
         obs = [j for j in range(n) if pattern >> j & 1]
         for c in itertools.product(*[range(m) for m in config]):
             for s in itertools.product(*[[(sg, i) for sg in (1, -1) for i in range(speed[j])]

@@ -300,46 +300,51 @@ def _pi_stream(n: int, samples: int, seed: int) -> dict[str, np.ndarray]:
     data = eq.random_stream(n, samples, seed, [30.0] * n, F_CL=lg["F_CL"], F_SCL=lg["F_SCL"],
                             qs=lg["qs_rad_s"])
     data["qdot"][:300] = 0.4  # observable, inside the partition
-    data["qdot"][300:360] = 0.01  # every joint in the band: nothing to estimate
+    data["qdot"][300:360] = 0.01  # every joint in the band: no load to estimate
     data["qdot"][360:] = 0.01
     data["qdot"][360:, 1] = 0.3
     data["q"][300:] = data["q"][300] + 1e-3 * np.cumsum(data["qdot"][300:], axis=0)
     return gains, data
 
 
-def _pi_estimates(gains: dict, data: dict[str, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+def _pi_estimates(gains: dict, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     from observers import PIObserver
 
     pi = PIObserver(gains, sample_time_s=gains["sample_time_s"])
     n = gains["n_joints"]
-    estimates, observable = [], []
+    out: dict[str, list] = {"estimate": [], "observable": [], "disturbance": [], "cell": []}
     for k in range(data["q"].shape[0]):
         s = ControllerSample(n)
         s.q, s.qdot, s.u, s.inertia = data["q"][k], data["qdot"][k], data["u"][k], data["inertia"][k]
-        estimates.append(pi.step(s).copy())
-        observable.append(pi.observable.copy())
-    return np.array(estimates), np.array(observable)
+        out["estimate"].append(pi.step(s).copy())
+        out["observable"].append(pi.observable.copy())
+        out["disturbance"].append(pi.disturbance.copy())
+        out["cell"].append(pi.cell)
+    return {k: np.array(v) for k, v in out.items()}
 
 
-def test_pi_motion_states_restart_on_the_first_measurement_after_a_stretch_with_nothing_to_estimate():
-    """After samples where no joint is observable, the position the observer last saw is forgotten.
+def test_pi_estimates_the_disturbances_while_every_joint_is_in_the_band():
+    """With no load observable the empty pattern's cell runs: loads held, disturbances estimated.
 
-    Before the fix the first observable sample compared its position with the
-    one of the sample before, unmoved (a prediction without the ``q' T_s``
-    step), and the observer's position-to-load gain turned that stale
-    difference into a load transient.  Moving the last unobservable sample's
-    measured position by 1e-4 rad (0.3 rad/s for a third of a sample) must
-    leave every later estimate exactly as it was.
+    The cell is the one of the empty pattern at the sample's configuration
+    (read from the gains file); the held loads do not move by a bit; the
+    disturbances move; the joint that leaves the band starts from its held
+    load.  (The synthetic gains are stable, not designed: what the estimates
+    are worth is measured on planar-3dof, tests/design/test_three_link.py.)
     """
     gains, data = _pi_stream(2, 600, seed=5)
-    base, observable = _pi_estimates(gains, data)
-    gap = np.flatnonzero(~observable.any(axis=1))
-    assert gap.size > 10 and gap[-1] + 1 < 600 and observable[gap[-1] + 1:].any()
-    moved = {k: v.copy() for k, v in data.items()}
-    moved["q"][gap[-1]] += 1e-4
-    other, _ = _pi_estimates(gains, moved)
-    np.testing.assert_array_equal(other[gap[-1] + 1:], base[gap[-1] + 1:])
-    # The estimate of the joint leaving the band starts from its held value.
+    run = _pi_estimates(gains, data)
+    gap = np.flatnonzero(~run["observable"].any(axis=1))
+    gap = gap[gap >= 300]  # the stretch in the band (the joints also start in it)
+    assert gap.size > 10 and gap[-1] + 1 < 600 and run["observable"][gap[-1] + 1:].any()
+    bp = gains["partition"]["configuration"][0]["breakpoints_rad"]
+    empty = {tuple(c["config_index"]): c["index"] for c in gains["cells"] if not c["observable"]}
+    for k in gap:
+        wrapped = (data["q"][k, 1] + np.pi) % (2 * np.pi) - np.pi
+        assert run["cell"][k] == empty[(int(np.searchsorted(bp, wrapped)) - 1,)]
+    np.testing.assert_array_equal(run["estimate"][gap], np.repeat(run["estimate"][gap[:1]], gap.size, 0))
+    assert np.ptp(run["disturbance"][gap], axis=0).min() > 0.0
     k = gap[-1] + 1
-    assert observable[k, 1]
+    assert run["observable"][k, 1]
+    base = run["estimate"]
     assert abs(base[k, 1] - base[k - 1, 1]) < 0.05 * max(1.0, abs(base[k - 1, 1]))

@@ -56,15 +56,17 @@ observers:
     exit_dwell_s: 0.02
 
 detector:
-  # 1.5 x nominal, as in paper-2dof.  Measured with this rule: the DOB raises
-  # no false alarm; the PI observer raises one on joint 2 in four of the
-  # eight validation runs, at 13.4-13.5 s, just after joint 2 leaves the band
-  # (it reverses at 13.25 s) while joints 1 and 3 come to rest.  With all
-  # three joints in the band the band joints' disturbance states are held;
-  # when joint 2 resumes they are off by the change of the resting joints'
-  # friction, and the output map diag(1/F~) H carries their error into joint
-  # 2's load estimate for ~30 ms (peaks of 17-18 Nm against 15).  The example
-  # keeps the rule and shows the limitation instead of tuning it away.
+  # 1.5 x nominal, as in paper-2dof.  At 13.25 s joint 2 reverses while
+  # joints 1 and 3 come to rest: for a while every joint is in the band.
+  # The PI observer then runs the gain of the empty pattern, which estimates
+  # the band joints' disturbances (their presliding friction) alone, so they
+  # are current when joint 2 leaves the band.  Measured on the validation
+  # runs: joint 2's estimate peaks at 0.79-0.80 of its threshold there
+  # (DOB 0.81-0.83).  When those disturbances were held instead, it peaked at
+  # 1.00-1.07 and raised false alarms in two of the eight runs.  The
+  # remaining failed check is the incipient ramp's: every observer alarms
+  # when joint 3's true load is at 0.89-0.90 of its threshold, which the
+  # scoring counts as a false alarm.
   threshold: {kind: constant, tau_Lmax_Nm: [30.0, 15.0, 7.5]}
   release_ratio: 0.9
   persistence_s: 0.003
