@@ -166,8 +166,8 @@ class MonitorLog:
     alarm: np.ndarray
     observable: np.ndarray
     incident: np.ndarray
-    #: Per sample: the estimator ran on a certified gain, or estimated
-    #: nothing (no joint observable).  ``None`` for a monitor without cells.
+    #: Per sample: the estimator ran on a certified gain (with every joint
+    #: in the band, the empty pattern's).  ``None`` for a monitor without cells.
     certified: np.ndarray | None = None
     #: Per sample: the monitor dropped it (a hostile sample); kept by a replay.
     rejected: np.ndarray | None = None

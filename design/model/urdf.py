@@ -102,13 +102,14 @@ def inertia_variant(text: str, *, keep_mass: bool, keep_inertia: bool) -> str:
 def scaled_inertias(text: str, mass_scale: float, inertia_scale: float) -> str:
     """The same URDF with every link mass times ``mass_scale`` (centres of mass kept) and every
     rotational inertia about the centre of mass times ``inertia_scale``."""
+    a, b = float(mass_scale), float(inertia_scale)  # repr of a numpy scalar is not a number
     root = ET.fromstring(text)
     for inertial in root.iter("inertial"):
         mass = inertial.find("mass")
-        mass.set("value", repr(mass_scale * float(mass.get("value", "0"))))  # type: ignore[union-attr]
+        mass.set("value", repr(a * float(mass.get("value", "0"))))  # type: ignore[union-attr]
         tensor = inertial.find("inertia")
         for key in ("ixx", "ixy", "ixz", "iyy", "iyz", "izz"):
-            tensor.set(key, repr(inertia_scale * float(tensor.get(key, "0"))))  # type: ignore[union-attr]
+            tensor.set(key, repr(b * float(tensor.get(key, "0"))))  # type: ignore[union-attr]
     return ET.tostring(root, encoding="unicode")
 
 

@@ -154,19 +154,26 @@ def partition_map(design: dict[str, Any]) -> bytes | None:
 
 
 def poles_figure(design: dict[str, Any]) -> bytes | None:
-    """Continuous error poles of every verified cell, coloured by objective."""
-    pts, col = [], []
+    """Continuous error poles of every verified cell, coloured by its load-error bound; the
+    empty pattern's cells (their bound is the disturbances') in grey."""
+    pts, col, band = [], [], []
     for c in design["cells"]:
         if c["status"] == "verified" and "poles_continuous_rad_s" in c:
             for re_, im_ in c["poles_continuous_rad_s"]:
-                pts.append((re_, im_))
-                col.append(c["objective_Nm"])
-    if not pts:
+                if c["observable"]:
+                    pts.append((re_, im_))
+                    col.append(c["objective_Nm"])
+                else:
+                    band.append((re_, im_))
+    if not pts and not band:
         return None
-    p = np.array(pts)
     opt = design["options"]
     r, alpha = opt["pole_disk_radius_rad_s"], opt["decay_rate_rad_s"]
     fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    if band:
+        b = np.array(band)
+        ax.scatter(b[:, 0], b[:, 1], color="0.6", s=10, marker="x", label="every joint in the band")
+    p = np.array(pts) if pts else np.zeros((0, 2))
     sc = ax.scatter(p[:, 0], p[:, 1], c=col, s=10, cmap="viridis")
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(-r + r * np.cos(th), r * np.sin(th), color="0.5", lw=0.8, label=f"disk |s + {r:g}| < {r:g}")
@@ -175,7 +182,8 @@ def poles_figure(design: dict[str, Any]) -> bytes | None:
     ax.set_ylabel("Im (rad/s)")
     ax.set_aspect("equal", adjustable="datalim")
     ax.legend(fontsize=7, loc="upper left")
-    fig.colorbar(sc, ax=ax, label="objective (Nm)")
+    if pts:
+        fig.colorbar(sc, ax=ax, label="load-error bound (Nm)")
     ax.set_title("Error-dynamics poles per cell (torque coordinates)", fontsize=10)
     fig.tight_layout()
     return _fig_bytes(fig)
@@ -453,6 +461,11 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
     return rows
 
 
+#: The report lists each run's first false alarms; a badly tuned spec can
+#: raise hundreds per run, and sim.json keeps every one.
+FALSE_ALARM_ROWS_PER_RUN = 10
+
+
 def render_report(run_dir: Path, *, command: str = "") -> Report:
     """Render the report of ``run_dir`` from its records (nothing is written)."""
     run_dir = Path(run_dir)
@@ -539,6 +552,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "figure_list": figures,
         "num": num,
         "ms": ms,
+        "fa_rows_per_run": FALSE_ALARM_ROWS_PER_RUN,
         "footer": {
             "version": __version__,
             "command": command,

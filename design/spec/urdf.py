@@ -276,7 +276,8 @@ def reduce_urdf(text: str, joints: Sequence[str], locked: Mapping[str, float],
     Returns
     -------
     reduced, problems:
-        ``reduced`` is ``None`` when there are problems.  Paths name the
+        ``reduced`` is ``None`` when there are problems.  In the reduced
+        document each movable joint's axis is a unit vector.  Paths name the
         robot section's field (``joints[2]``, ``locked_joints.NAME``,
         ``tool_frame``) or ``urdf: link NAME`` / ``urdf: joint NAME``.
     """
@@ -386,7 +387,11 @@ def reduce_urdf(text: str, joints: Sequence[str], locked: Mapping[str, float],
         ET.SubElement(el, "origin", {"xyz": " ".join(repr(float(v)) for v in xyz),
                                      "rpy": " ".join(repr(float(v)) for v in rpy)})
         if kind != "fixed":
-            ET.SubElement(el, "axis", {"xyz": " ".join(repr(float(v)) for v in j.axis)})
+            # The axis is a direction (URDF: "should be normalized"); written as a
+            # unit vector, as Pinocchio and urdfdom read it, so that every
+            # library the reduced document reaches turns the joint alike.
+            unit = j.axis / np.linalg.norm(j.axis)
+            ET.SubElement(el, "axis", {"xyz": " ".join(repr(float(v)) for v in unit)})
             limit = j.element.find("limit")
             attrs = {k: limit.get(k) for k in ("lower", "upper", "effort", "velocity")
                      if limit is not None and limit.get(k) is not None}

@@ -300,7 +300,9 @@ def design_record(result: SynthesisResult, command: str = "") -> dict[str, Any]:
     statuses: dict[str, int] = {}
     for d in result.cells:
         statuses[d.status] = statuses.get(d.status, 0) + 1
-    objectives = [d.objective for d in result.cells if d.exported and d.objective is not None]
+    # Load-error bounds: the empty pattern's cells bound the disturbances' error.
+    objectives = [d.objective for d in result.cells
+                  if d.exported and d.objective is not None and d.cell.observable]
     return {
         "schema_version": DESIGN_SCHEMA_VERSION,
         "kind": "loadwatch.design",
@@ -394,8 +396,10 @@ def _frequency_responses(result: SynthesisResult) -> dict[str, Any] | None:
     """
     spec = result.spec
     n, ts = spec.n_joints, spec.controller.sample_time_s
-    # Cells that share a solved problem share its gain: each gain once.
-    verified = [d for d in result.cells if d.status == "verified" and d.shared_with is None]
+    # Cells that share a solved problem share its gain: each gain once; the
+    # empty pattern's cells estimate no load.
+    verified = [d for d in result.cells
+                if d.status == "verified" and d.shared_with is None and d.cell.observable]
     if not verified:
         return None
     w = np.logspace(-1, math.log10(math.pi / ts), 160, endpoint=False)

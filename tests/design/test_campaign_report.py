@@ -130,6 +130,29 @@ def test_a_baseline_is_shown_but_does_not_decide_the_verdict(small_run, tmp_path
         assert ("(baseline, not in the verdict)" in row) == (name == "momentum")
 
 
+def test_the_report_lists_each_runs_first_false_alarms_and_counts_the_rest(small_run, tmp_path):
+    """A run with 25 false alarms: its first 10 listed, "15 more (sim.json)" after them."""
+    from design.report.render import FALSE_ALARM_ROWS_PER_RUN
+
+    _, _, out = small_run
+    work = tmp_path / "many"
+    shutil.copytree(out, work)
+    rec = json.loads((work / "sim.json").read_text())
+    run = rec["runs"][0]
+    run["false_alarm_list"] = [{"joint": 1, "t_s": 1.0 + 0.5 * k, "during": "no_fault",
+                                "true_load_rel": 0.0, "true_load_to_threshold": 0.5}
+                               for k in range(25)]
+    (work / "sim.json").write_text(json.dumps(rec))
+    report = render_report(work)
+    who = f"| {run['scenario']} | {run['controller']} | {run['observer']} |"
+    rows = [line for line in report.markdown.splitlines()
+            if line.startswith(who) and "| no_fault |" in line]
+    assert len(rows) == FALSE_ALARM_ROWS_PER_RUN == 10
+    assert [line.split("|")[5].strip() for line in rows] == [f"{1.0 + 0.5 * k:g} s" for k in range(10)]
+    assert f"{who} … | 15 more (sim.json) | | |" in report.markdown
+    assert "15 more (sim.json)" in report.html
+
+
 def test_report_command_rerenders_from_records(small_run):
     _, _, out = small_run
     before = (out / "report.md").read_text()

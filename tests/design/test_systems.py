@@ -58,9 +58,12 @@ def test_python_control_gives_every_exported_cells_poles(cli_runs):
             assert abs(z - left.pop(k)) <= 1e-6
         assert sys.isdtime(strict=True) and sys.dt == ts
     # The record's bandwidth range, recomputed from the exported step matrices
-    # (each distinct gain once); design.json keeps 8 significant digits.
+    # (each distinct gain once, the cells that estimate loads: not the empty
+    # pattern's); design.json keeps 8 significant digits.
     fr = record["frequency_responses"]
-    gains_by_matrix = {json.dumps(c["step_matrix"]): c["step_matrix"] for c in gains["cells"]}
+    gains_by_matrix = {json.dumps(c["step_matrix"]): c["step_matrix"] for c in gains["cells"]
+                       if c["observable"]}
+    assert len(gains_by_matrix) < len({json.dumps(c["step_matrix"]) for c in gains["cells"]})
     widths = [bandwidth_rad_s(load_to_estimate(cell_error_system(G, n, ts, np.eye(n), np.ones(n))))
               for G in gains_by_matrix.values()]
     assert fr["bandwidth_rad_s_range"] == pytest.approx([min(widths), max(widths)], rel=1e-7)

@@ -244,6 +244,28 @@ def _planar_urdf_spec(example: str, tmp_path: Path):
     return spec, spec_from_mapping(m, spec_dir=tmp_path)
 
 
+def test_an_axis_that_is_not_a_unit_vector_turns_the_joint_as_its_direction(tmp_path):
+    """``axis xyz="0 0 2"`` is the direction z (URDF: "should be normalized"), as Pinocchio
+    reads it: the reduced document carries the unit axis, so the controller's model (adam)
+    and the plant's recursion agree with the arm whose axes are written as units."""
+    spec, unit = _planar_urdf_spec("paper-2dof-vertical-mass", tmp_path)
+    m = unit.to_mapping()
+    text = (tmp_path / "arm.urdf").read_text()
+    (tmp_path / "arm2.urdf").write_text(text.replace('<axis xyz="0 0 1"/>', '<axis xyz="0 0 2"/>'))
+    assert (tmp_path / "arm2.urdf").read_text().count('<axis xyz="0 0 2"/>') == 2
+    m["robot"] = {**m["robot"], "urdf": "arm2.urdf"}
+    m["robot"].pop("document", None)
+    scaled = spec_from_mapping(m, spec_dir=tmp_path)
+    a, b = ArmModel(true_parameters(unit)), ArmModel(true_parameters(scaled))
+    fa, fb = (ca.Function("f", [x.q, x.qd], [x.H, x.h, x.accelerations(x.q, x.qd, ca.DM([4.0, -2.0]))])
+              for x in (a, b))
+    rng = np.random.default_rng(11)
+    for _ in range(20):
+        q, qd = rng.uniform(-np.pi, np.pi, 2), rng.uniform(-2.0, 2.0, 2)
+        for x, y in zip(fa(q, qd), fb(q, qd), strict=True):
+            np.testing.assert_allclose(np.array(y), np.array(x), rtol=0, atol=1e-12)
+
+
 def test_the_recursion_refuses_an_actuated_joint_that_is_not_revolute():
     """A body handed over without the spec's checks: the joint is named, nothing is built."""
     from design.model.recursion import moving_bodies
