@@ -258,8 +258,8 @@ class ArmModel:
         self._build_rigid_body()
         # C(q, q')^T q' = dT/dq with T = q'^T H q' / 2 (H' = C + C^T): the term
         # the momentum observer's balance p' = tau + C^T q' - g + tau_ext needs.
-        # A URDF robot's T comes from the bodies' velocities (O(n), a third of
-        # the operations of differentiating the mass matrix on the Panda).
+        # A URDF robot's T comes from the bodies' velocities (O(n): on the
+        # Panda about a quarter of the operations of differentiating q'^T H q').
         energy = (kinetic_energy(params.body, self.q, self.qd, *self._scales) if params.body is not None
                   else 0.5 * ca.dot(self.qd, self.H @ self.qd))
         self.c_transposed = ca.gradient(energy, self.q)

@@ -3,7 +3,7 @@
 The plant integrator needs only the accelerations of eq 1, and the momentum
 observer only ``C(q, q')^T q'``.  Both are cheaper from recursions over the
 bodies than from the mass matrix: the articulated-body algorithm gives
-``q''`` without forming or factorising ``H`` (Featherstone 2008, table 7.1),
+``q''`` without forming or factorising ``H`` (Featherstone 2008, ch. 7),
 and ``C^T q'`` is the gradient of the kinetic energy, a sum over the bodies
 of the recursion's spatial velocities.  adam-robotics provides the tree, the
 joint transforms and the spatial inertias (the same numbers its CRBA and
@@ -20,8 +20,8 @@ factors.
 References
 ----------
 .. [1] R. Featherstone, *Rigid Body Dynamics Algorithms*, Springer 2008,
-   sec. 2.9-2.13 (spatial algebra), sec. 7.3 (articulated-body algorithm),
-   sec. 9.4 (armature).
+   ch. 2 (spatial algebra), ch. 4 (joint and tree transforms), ch. 5 (gravity
+   as a base acceleration), ch. 7 (articulated-body algorithm).
 """
 
 from __future__ import annotations
@@ -97,7 +97,7 @@ def moving_bodies(body: UrdfBody) -> tuple[MovingBody, ...]:
         if joint.type == "fixed":
             owner.append(up_owner)
             to_node.append(up)
-            if up_owner >= 0:  # carried: its inertia joins the owner's (Featherstone eq 2.66)
+            if up_owner >= 0:  # carried: its inertia joins the owner's, X^T I X
                 parts[up_owner][0] += up.T @ mass_part @ up
                 parts[up_owner][1] += up.T @ inertia_part @ up
             continue
@@ -128,7 +128,7 @@ def _rounding_zeroed(matrix: np.ndarray, scale: float | None = None) -> np.ndarr
 
 
 def _joint_transform(body: MovingBody, q: ca.SX) -> ca.SX:
-    """``X(q) = X_J(q) X_tree``, parent body frame -> body frame (Featherstone eq 4.3).
+    """``X(q) = X_J(q) X_tree``, parent body frame -> body frame (Featherstone ch. 4).
 
     The joint's rotation is ``R = cos q P + a a^T + sin q K`` with ``P = 1 - a a^T``
     and ``K`` the cross-product matrix of the axis ``a``; the motion transform
@@ -158,7 +158,7 @@ def _subspace(body: MovingBody) -> ca.DM:
 
 def _velocities(bodies: tuple[MovingBody, ...], q: ca.SX, qd: ca.SX
                 ) -> tuple[list[ca.SX], list[ca.SX]]:
-    """Each body's joint transform and spatial velocity (Featherstone eq 7.1)."""
+    """Each body's joint transform and spatial velocity (the articulated-body algorithm's first pass)."""
     X, v = [], []
     for b in bodies:
         Xb = _joint_transform(b, q[b.joint])
@@ -178,8 +178,8 @@ def forward_dynamics(body: UrdfBody, q: ca.SX, qd: ca.SX, tau: ca.SX,
 
     ``tau`` is every joint torque (actuators, friction, ``J^T f`` of contact
     forces); the armature of ``body`` adds to each joint's articulated inertia
-    (Featherstone sec. 9.4), as it adds to ``H``'s diagonal.  Gravity enters as
-    an acceleration of the base (Featherstone sec. 5.3).
+    ``S^T I^A S``, as it adds to ``H``'s diagonal (Pinocchio's ABA does the
+    same).  Gravity enters as an acceleration of the base.
     """
     bodies = moving_bodies(body)
     X, v = _velocities(bodies, q, qd)

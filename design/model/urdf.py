@@ -44,7 +44,8 @@ import numpy as np
 if TYPE_CHECKING:
     from design.spec import UrdfRobotSpec
 
-__all__ = ["UrdfBody", "UrdfTerms", "inertia_variant", "scaled_inertias", "joint_position_limits", "urdf_body", "urdf_terms"]
+__all__ = ["UrdfBody", "UrdfTerms", "inertia_variant", "joint_position_limits", "scaled_inertias", "urdf_body",
+           "urdf_terms"]
 
 
 @dataclass(frozen=True)
