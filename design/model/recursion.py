@@ -48,6 +48,11 @@ class MovingBody:
     mass_part: np.ndarray  # 6 x 6 spatial inertia of the masses (rotational inertias zeroed)
     inertia_part: np.ndarray  # 6 x 6 spatial inertia of the rotational inertias about the CoMs
 
+    @property
+    def subspace(self) -> ca.DM:
+        """The joint's motion subspace ``S`` (a revolute joint: its axis, angular part)."""
+        return ca.DM([0.0, 0.0, 0.0, *self.axis])
+
 
 def _numeric(x: object) -> np.ndarray:
     """A constant of adam's CasADi backend as a numpy array."""
@@ -79,21 +84,19 @@ def moving_bodies(body: UrdfBody) -> tuple[MovingBody, ...]:
     # base) and the constant motion transform from the owner's frame to it.
     owner: list[int] = []
     to_node: list[np.ndarray] = []
-    parts: list[list[np.ndarray]] = []
-    found: list[MovingBody | None] = []
+    joints: list[tuple[int, int, np.ndarray, np.ndarray]] = []  # parent body, joint, tree, axis
+    parts: list[list[np.ndarray]] = []  # per body: [masses, rotational inertias], merged
     for k, node in enumerate(masses):
         link, joint, parent_link = node.get_elements()
         parent = -1 if parent_link is None else index[parent_link.name]
-        inertia_link = rotations[k].get_elements()[0]
         mass_part = _numeric(link.spatial_inertia())
-        inertia_part = _numeric(inertia_link.spatial_inertia())
+        inertia_part = _numeric(rotations[k].get_elements()[0].spatial_inertia())
         if joint is None or parent < 0:
             owner.append(-1)
             to_node.append(np.eye(6))
             continue
-        X = _numeric(joint.spatial_transform(zero))
         up_owner = owner[parent]
-        up = X @ to_node[parent]  # parent's owner frame -> this joint's frame
+        up = _numeric(joint.spatial_transform(zero)) @ to_node[parent]  # owner frame -> this joint's
         if joint.type == "fixed":
             owner.append(up_owner)
             to_node.append(up)
@@ -104,15 +107,14 @@ def moving_bodies(body: UrdfBody) -> tuple[MovingBody, ...]:
         if joint.type not in ("revolute", "continuous") or joint.idx is None:
             raise ValueError(f"joint {joint.name!r}: type {joint.type!r} among the actuated joints "
                              f"(expected revolute)")
-        owner.append(len(found))
+        owner.append(len(joints))
         to_node.append(np.eye(6))
         axis = _numeric(joint.axis).ravel()
-        parts.append([mass_part.copy(), inertia_part.copy()])
-        found.append(MovingBody(up_owner, int(joint.idx), up, axis / np.linalg.norm(axis),
-                                mass_part, inertia_part))
-    return tuple(MovingBody(b.parent, b.joint, _rounding_zeroed(b.tree, 1.0),  # type: ignore[union-attr]
-                            b.axis, _rounding_zeroed(parts[k][0]), _rounding_zeroed(parts[k][1]))
-                 for k, b in enumerate(found))
+        joints.append((up_owner, int(joint.idx), up, axis / np.linalg.norm(axis)))
+        parts.append([mass_part, inertia_part])
+    return tuple(MovingBody(parent, j, _rounding_zeroed(tree, 1.0), axis,
+                            _rounding_zeroed(masses_k), _rounding_zeroed(rotations_k))
+                 for (parent, j, tree, axis), (masses_k, rotations_k) in zip(joints, parts, strict=True))
 
 
 def _rounding_zeroed(matrix: np.ndarray, scale: float | None = None) -> np.ndarray:
@@ -152,20 +154,16 @@ def _motion_cross(v: ca.SX) -> ca.SX:
     return ca.vertcat(ca.horzcat(ca.skew(w), ca.skew(u)), ca.horzcat(ca.SX.zeros(3, 3), ca.skew(w)))
 
 
-def _subspace(body: MovingBody) -> ca.DM:
-    return ca.DM([0.0, 0.0, 0.0, *body.axis])
-
-
 def _velocities(bodies: tuple[MovingBody, ...], q: ca.SX, qd: ca.SX
-                ) -> tuple[list[ca.SX], list[ca.SX]]:
-    """Each body's joint transform and spatial velocity (the articulated-body algorithm's first pass)."""
-    X, v = [], []
+                ) -> tuple[list[ca.SX], list[ca.SX], list[ca.SX]]:
+    """Each body's joint transform, joint velocity ``S q'_j`` and spatial velocity
+    (the articulated-body algorithm's first pass)."""
+    X, vJ, v = [], [], []
     for b in bodies:
-        Xb = _joint_transform(b, q[b.joint])
-        vJ = _subspace(b) * qd[b.joint]
-        X.append(Xb)
-        v.append(vJ if b.parent < 0 else Xb @ v[b.parent] + vJ)
-    return X, v
+        X.append(_joint_transform(b, q[b.joint]))
+        vJ.append(b.subspace * qd[b.joint])
+        v.append(vJ[-1] if b.parent < 0 else X[-1] @ v[b.parent] + vJ[-1])
+    return X, vJ, v
 
 
 def _inertias(bodies: tuple[MovingBody, ...], mass_scale: object, inertia_scale: object) -> list[ca.SX]:
@@ -182,17 +180,17 @@ def forward_dynamics(body: UrdfBody, q: ca.SX, qd: ca.SX, tau: ca.SX,
     same).  Gravity enters as an acceleration of the base.
     """
     bodies = moving_bodies(body)
-    X, v = _velocities(bodies, q, qd)
+    X, vJ, v = _velocities(bodies, q, qd)
     inertia = _inertias(bodies, mass_scale, inertia_scale)
     armature = body.armature_kg_m2 or (0.0,) * body.n
     m = len(bodies)
-    c = [_motion_cross(v[k]) @ (_subspace(b) * qd[b.joint]) for k, b in enumerate(bodies)]
+    c = [_motion_cross(v[k]) @ vJ[k] for k in range(m)]
     IA = list(inertia)
     pA = [-_motion_cross(v[k]).T @ (inertia[k] @ v[k]) for k in range(m)]
     U, d, u = [None] * m, [None] * m, [None] * m
     for k in reversed(range(m)):
         b = bodies[k]
-        S = _subspace(b)
+        S = b.subspace
         U[k] = IA[k] @ S
         d[k] = ca.dot(S, U[k]) + armature[b.joint]
         u[k] = tau[b.joint] - ca.dot(S, pA[k])
@@ -207,7 +205,7 @@ def forward_dynamics(body: UrdfBody, q: ca.SX, qd: ca.SX, tau: ca.SX,
     for k, b in enumerate(bodies):
         a = X[k] @ (base if b.parent < 0 else acc[b.parent]) + c[k]
         qdd[b.joint] = (u[k] - ca.dot(U[k], a)) / d[k]
-        acc[k] = a + _subspace(b) * qdd[b.joint]
+        acc[k] = a + b.subspace * qdd[b.joint]
     return ca.vertcat(*qdd)
 
 
@@ -219,7 +217,7 @@ def kinetic_energy(body: UrdfBody, q: ca.SX, qd: ca.SX,
     the momentum observer's balance.
     """
     bodies = moving_bodies(body)
-    _, v = _velocities(bodies, q, qd)
+    _, _, v = _velocities(bodies, q, qd)
     inertia = _inertias(bodies, mass_scale, inertia_scale)
     armature = body.armature_kg_m2 or (0.0,) * body.n
     energy = sum(0.5 * ca.dot(v[k], inertia[k] @ v[k]) for k in range(len(bodies)))

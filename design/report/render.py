@@ -466,6 +466,18 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
 FALSE_ALARM_ROWS_PER_RUN = 10
 
 
+def _false_alarm_rows(sim: dict[str, Any] | None) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
+    """``(run, alarm)`` for each run's first :data:`FALSE_ALARM_ROWS_PER_RUN` false alarms,
+    then ``(run, None)`` where the run has more (the report counts them)."""
+    rows: list[tuple[dict[str, Any], dict[str, Any] | None]] = []
+    for run in (sim or {}).get("runs", []):
+        alarms = run["false_alarm_list"]
+        rows += [(run, a) for a in alarms[:FALSE_ALARM_ROWS_PER_RUN]]
+        if len(alarms) > FALSE_ALARM_ROWS_PER_RUN:
+            rows.append((run, None))
+    return rows
+
+
 def render_report(run_dir: Path, *, command: str = "") -> Report:
     """Render the report of ``run_dir`` from its records (nothing is written)."""
     run_dir = Path(run_dir)
@@ -553,6 +565,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "num": num,
         "ms": ms,
         "fa_rows_per_run": FALSE_ALARM_ROWS_PER_RUN,
+        "false_alarm_rows": _false_alarm_rows(sim),
         "footer": {
             "version": __version__,
             "command": command,
