@@ -103,6 +103,14 @@ def _parser() -> argparse.ArgumentParser:
     _add_campaign_arguments(v)
     v.add_argument("--quiet", action="store_true", help="no progress bar")
 
+    ln = sub.add_parser("learn", help="learn threshold scales from healthy training runs into "
+                                      "DIR/gains.json (the spec's campaign.learned_thresholds)")
+    _add_spec_arguments(ln, optional=True)
+    ln.add_argument("--out", metavar="DIR", help="the synthesis's directory (default "
+                                                 "./loadwatch-out/<spec name>)")
+    _add_campaign_arguments(ln)
+    ln.add_argument("--quiet", action="store_true", help="no progress bar")
+
     r = sub.add_parser("run", help="check, synthesize, validate, campaign and report, in that order")
     _add_spec_arguments(r, optional=True)
     r.add_argument("--out", metavar="DIR", help="output directory (default ./loadwatch-out/<spec name>)")
@@ -334,6 +342,29 @@ def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return EXIT_OK if outcome.passed else EXIT_FAILED
 
 
+def _cmd_learn(args: argparse.Namespace) -> int:
+    from design.pipeline import find_gains, learn_thresholds
+
+    spec = _load(args)
+    out = _out_dir(args, spec)
+    _check_workers(args)
+    if spec.campaign is None or spec.campaign.learned_thresholds is None:
+        raise UsageError(f"{spec.name}: the spec has no campaign.learned_thresholds section")
+    gains = find_gains(out, None)
+    if gains is None:
+        raise UsageError(f"{out}: no gains.json; run loadwatch synthesize first")
+    _, _, fits = learn_thresholds(spec, out, gains=gains, workers=args.workers or 0,
+                                  dask_scheduler=args.dask_scheduler, resume=args.resume,
+                                  show_progress=not args.quiet)
+    for name, joints in sorted(fits.items()):
+        text = "; ".join(f"joint {j + 1}: {f['scale_min']:.3g}-{f['scale_max']:.3g} "
+                         f"(constant {f['pooled_scale']:.3g})" for j, f in enumerate(joints)
+                         if f["scale_min"] is not None)
+        print(f"  {name}: scales {text}")
+    print(f"learned thresholds in {out / 'gains.json'}")
+    return EXIT_OK
+
+
 def _cmd_run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from design.pipeline import run_all
 
@@ -508,6 +539,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_validate(args, argv)
         if args.command == "run":
             return _cmd_run(args, argv)
+        if args.command == "learn":
+            return _cmd_learn(args)
         if args.command == "report":
             return _cmd_report(args, argv)
         if args.command == "replay":

@@ -8,6 +8,7 @@ together as ``loadwatch run`` does, with progress on stderr.  The command line
 
 from __future__ import annotations
 
+import hashlib
 import io
 import sys
 from collections.abc import Callable
@@ -26,18 +27,25 @@ from design.identification import (
     fragment_text,
     identify_logs,
 )
-from design.records import atomic_write_bytes, atomic_write_json, check_gains_pair, read_record
+from design.records import (
+    atomic_write_bytes,
+    atomic_write_json,
+    check_gains_pair,
+    json_bytes,
+    read_record,
+)
 from design.report.figures import friction_fit_figure
 from design.report.render import write_report
 from design.spec import DesignSpec
 from design.synthesis.cells import SynthesisResult
 from design.synthesis.export import design_record, write_design
 from design.synthesis.solve import synthesize
-from design.validation.campaign import CampaignOutcome, run_campaign
+from design.validation.campaign import CampaignOutcome, run_campaign, run_training
+from design.validation.learning import MIN_VISITS, learn_scales, same_scales
 from design.validation.recording import simulate_to_log
 from design.validation.replay import ReplayOutcome, replay_log
 from design.validation.validate import ValidationOutcome, validate
-from observers import load_gains
+from observers import load_gains, verify_gains
 
 __all__ = [
     "IdentifyOutcome",
@@ -48,6 +56,7 @@ __all__ = [
     "campaign_stage",
     "find_gains",
     "identify_friction",
+    "learn_thresholds",
     "replay_stage",
     "run_all",
     "simulate_to_log",
@@ -131,13 +140,83 @@ def campaign_stage(
     resume: bool = False,
     show_progress: bool = True,
 ) -> CampaignOutcome:
-    """Run the spec's Monte Carlo campaign with a progress bar (see :mod:`design.validation.campaign`)."""
+    """Run the spec's Monte Carlo campaign with a progress bar (see :mod:`design.validation.campaign`).
+
+    With learned scales in ``gains`` whose fits ``out_dir/design.json`` holds,
+    the constant scales the same fit sets are scored beside them.
+    """
     assert spec.campaign is not None
     with _bar("campaign", "run", show_progress) as bar:
         return run_campaign(
             spec, out_dir, gains=gains, workers=workers, dask_scheduler=dask_scheduler,
-            resume=resume, progress=_follow(bar),
+            resume=resume, progress=_follow(bar), constant_scales=_constant_scales(out_dir, gains),
         )
+
+
+def _constant_scales(out_dir: Path, gains: dict[str, Any] | None) -> dict[str, list[float]] | None:
+    """Per monitor and joint, the constant scale of the learning's fit (None: no such fit here).
+
+    Read from ``design.json`` when it records the fit of the gains' own learned
+    scales (same training facts and scales), else nothing is compared.
+    """
+    learned = (gains or {}).get("learned_thresholds")
+    path = Path(out_dir) / "design.json"
+    if not learned or not path.is_file():
+        return None
+    fit = read_record(path, "loadwatch.design").get("learned_thresholds")
+    if not fit or fit.get("training") != learned["training"] or not same_scales(
+            fit.get("scales"), learned["scales"]):
+        return None
+    return {name: [j["pooled_scale"] for j in joints] for name, joints in fit["fits"].items()}
+
+
+def learn_thresholds(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any],
+    workers: int = 0,
+    dask_scheduler: str | None = None,
+    resume: bool = False,
+    show_progress: bool = True,
+) -> tuple[dict[str, Any], list[Path], dict[str, Any]]:
+    """Learn the threshold scales of ``campaign.learned_thresholds`` and put them in the gains.
+
+    Runs the healthy training runs (:func:`design.validation.campaign.run_training`,
+    resumable, in ``out_dir``), fits the scales
+    (:func:`design.validation.learning.learn_scales`) and rewrites
+    ``gains.json`` with them, then ``design.json`` with the new file's hash
+    and the fits (``learned_thresholds``), each atomically, gains first (as
+    synthesis writes the pair).  Returns the new gains, the files written and
+    the fits (per monitor and joint, :func:`~design.validation.learning.learn_scales`).
+    """
+    camp = spec.campaign
+    if camp is None or camp.learned_thresholds is None:
+        raise UsageError(f"{spec.name}: learned thresholds need campaign.learned_thresholds")
+    learned = camp.learned_thresholds
+    base = {**gains, "learned_thresholds": None}  # the training runs measure the spec's rule
+    with _bar("training runs", "run", show_progress) as bar:
+        runs = run_training(spec, out_dir, gains=base, workers=workers,
+                            dask_scheduler=dask_scheduler, resume=resume, progress=_follow(bar))
+    fitted = learn_scales(runs, verify_gains(base), false_alarm_target=camp.false_alarm_target,
+                          confidence=learned.confidence, seed=learned.seed)
+    training = {"runs": learned.training_runs, "seed": learned.seed,
+                "false_alarm_target": camp.false_alarm_target, "confidence": learned.confidence}
+    new_gains = {**gains, "learned_thresholds": {"training": training, "scales": fitted["scales"]}}
+    verify_gains(new_gains)  # what the runtime will read
+    out_dir = Path(out_dir)
+    gains_bytes = json_bytes(new_gains, digits=None)
+    design_path = out_dir / "design.json"
+    files = [out_dir / "gains.json"]
+    atomic_write_bytes(out_dir / "gains.json", gains_bytes)
+    if design_path.is_file():
+        record = read_record(design_path, "loadwatch.design")
+        record["gains_sha256"] = hashlib.sha256(gains_bytes).hexdigest()
+        record["learned_thresholds"] = {"training": training, "fits": fitted["fits"],
+                                        "scales": fitted["scales"], "min_visits": MIN_VISITS}
+        atomic_write_bytes(design_path, json_bytes(record, digits=8))
+        files.append(design_path)
+    return new_gains, files, fitted["fits"]
 
 
 def replay_stage(
@@ -256,7 +335,11 @@ def run_all(
     show_progress: bool = True,
     command: str = "",
 ) -> RunOutcome:
-    """Check, synthesize, validate, campaign, report -- in that order.
+    """Check, synthesize, learn thresholds, validate, campaign, report -- in that order.
+
+    Thresholds are learned only when the campaign asks for it
+    (``campaign.learned_thresholds``); validation and campaign then run the
+    learned gains.
 
     A stage that fails does not stop the next ones that can still run: a
     design with infeasible cells is validated with the gains it has (the
@@ -278,6 +361,12 @@ def run_all(
         gains = find_gains(out_dir, None)
         if gains is not None and not gains["cells"]:
             gains = None
+        if gains is not None and spec.campaign is not None and spec.campaign.learned_thresholds:
+            gains, learned_files, _ = learn_thresholds(spec, out_dir, gains=gains, workers=workers or 0,
+                                                    dask_scheduler=dask_scheduler, resume=resume,
+                                                    show_progress=show_progress)
+            files += learned_files
+            stages["learn"] = f"{spec.campaign.learned_thresholds.training_runs} training runs"
     else:
         stages["synthesize"] = "skipped (no scheduling/lmi sections)"
     val = validate(spec, out_dir, gains=gains, show_progress=show_progress, command=command)

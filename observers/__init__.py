@@ -5,7 +5,8 @@ to the computer that runs the robot's control loop.  It holds the
 disturbance observer of eq 14 (:class:`DisturbanceObserver`), the overload
 decision of eq 10 with isolation and collision classification
 (:class:`OverloadDetector` with :class:`ConstantThreshold` or the
-state-dependent :class:`EnvelopeThreshold`), and the low-velocity band where
+state-dependent :class:`EnvelopeThreshold`, either scaled per threshold cell
+by learned factors, :class:`CellScaledThreshold`), and the low-velocity band where
 the load cannot be observed (:class:`LowVelocityBand`), and the
 gain-scheduled PI observer of eq 11 (:class:`PIObserver`), which runs the
 certified gains of a ``gains.json`` written by ``loadwatch synthesize``, and
@@ -23,11 +24,13 @@ from observers.core import (
     SampleFault,
 )
 from observers.detector import (
+    CellScaledThreshold,
     ConstantThreshold,
     EnvelopeThreshold,
     Incident,
     JointStatus,
     OverloadDetector,
+    ThresholdCells,
 )
 from observers.dob import DisturbanceObserver
 from observers.gains import VerifiedGains, verify_gains
@@ -40,6 +43,7 @@ __all__ = [
     "SAMPLE_LIMIT",
     "SYMMETRY_TOLERANCE",
     "ArtifactError",
+    "CellScaledThreshold",
     "ConstantThreshold",
     "ControllerSample",
     "DisturbanceObserver",
@@ -54,6 +58,7 @@ __all__ = [
     "OverloadDetector",
     "PIObserver",
     "SampleFault",
+    "ThresholdCells",
     "VerifiedGains",
     "load_gains",
     "monitors_from_gains",

@@ -3,7 +3,8 @@
 Eq 10 raises ``f_OL,i = 1`` when ``|tauhat_L,i| > tau_Lmax,i(q, q', tau)``.
 The threshold may be constant (:class:`ConstantThreshold`) or depend on the
 state (:class:`EnvelopeThreshold`, which bounds the load bias that the model
-error leaves in the estimate).  :class:`OverloadDetector` adds what a robot
+error leaves in the estimate); either may be scaled per threshold cell by
+factors learned from healthy runs (:class:`CellScaledThreshold`).  :class:`OverloadDetector` adds what a robot
 needs around the comparison: persistence before an alarm, hysteresis before
 it clears, a held decision while the joint cannot be observed, and a
 classification of each incident as a single-joint overload or a collision.
@@ -13,11 +14,13 @@ from __future__ import annotations
 
 import enum
 import math
+from bisect import bisect_right
 from typing import Any
 
 import numpy as np
 
 from observers.core import (
+    SAMPLE_FIELDS,
     BoolArray,
     ControllerSample,
     FloatArray,
@@ -32,11 +35,13 @@ from observers.core import (
 )
 
 __all__ = [
+    "CellScaledThreshold",
     "ConstantThreshold",
     "EnvelopeThreshold",
     "Incident",
     "JointStatus",
     "OverloadDetector",
+    "ThresholdCells",
 ]
 
 
@@ -224,6 +229,160 @@ class EnvelopeThreshold:
                 b = bias[i]  # held
             limits[i] = value_out[i] = floor + b
         return value_out, limits
+
+
+class ThresholdCells:
+    """The threshold cell of each joint: where a learned scale applies.
+
+    Joint ``j``'s cell is the scheduling partition's configuration cell (the
+    wrapped angles of joints 2..n), the sign of ``q'_j`` and the interval of
+    ``|q'_j|`` on joint ``j``'s speed axis -- the cell of eq 11's schedule
+    seen from joint ``j`` alone, without hysteresis and clipped to the
+    partition (below its first speed, the first interval; above its top, the
+    last).  Its index is ``(config * 2 + sign) * m_j + interval`` with
+    ``sign`` 0 for ``q'_j > 0`` and 1 otherwise, ``config`` the
+    configuration intervals in mixed radix (joint 2 most significant) and
+    ``m_j`` joint ``j``'s number of speed intervals.
+
+    Parameters
+    ----------
+    config_breakpoints:
+        Per axis (joints 2..n; none for a workspace design), increasing angles
+        in [-pi, pi] (rad).
+    speed_breakpoints:
+        Per joint, increasing speeds (rad/s).
+    """
+
+    def __init__(self, config_breakpoints: Any, speed_breakpoints: Any) -> None:
+        self.config_bp = [[float(v) for v in bp] for bp in config_breakpoints]
+        self.speed_bp = [[float(v) for v in bp] for bp in speed_breakpoints]
+        self.n = len(self.speed_bp)
+        self.config_counts = [len(bp) - 1 for bp in self.config_bp]
+        self.speed_counts = [len(bp) - 1 for bp in self.speed_bp]
+        if min(self.config_counts + self.speed_counts, default=1) < 1:
+            raise ValueError("ThresholdCells: every axis needs two breakpoints or more")
+        self.config_cells = math.prod(self.config_counts)
+
+    def count(self, joint: int) -> int:
+        """Number of threshold cells of ``joint`` (0-based)."""
+        return self.config_cells * 2 * self.speed_counts[joint]
+
+    def locate(self, q: list[float], qdot: list[float]) -> list[int]:
+        """Per joint, the cell index of a sample (Python floats in, ints out)."""
+        config = 0
+        for a, bp in enumerate(self.config_bp):
+            # The angle wrapped to [-pi, pi) (Python's % takes the divisor's sign).
+            value = (q[a + 1] + math.pi) % _TWO_PI - math.pi
+            i = min(max(bisect_right(bp, value) - 1, 0), self.config_counts[a] - 1)
+            config = config * self.config_counts[a] + i
+        cells = []
+        for j, bp in enumerate(self.speed_bp):
+            v = qdot[j]
+            m = self.speed_counts[j]
+            i = min(max(bisect_right(bp, abs(v)) - 1, 0), m - 1)
+            cells.append((config * 2 + (0 if v > 0 else 1)) * m + i)
+        return cells
+
+    def locate_all(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
+        """:meth:`locate` on ``(samples, n)`` arrays: ``(samples, n)`` cell indices."""
+        q = np.asarray(q, dtype=float)
+        qdot = np.asarray(qdot, dtype=float)
+        config = np.zeros(q.shape[0], dtype=np.int64)
+        for a, bp in enumerate(self.config_bp):
+            value = np.mod(q[:, a + 1] + math.pi, _TWO_PI) - math.pi
+            i = np.clip(np.searchsorted(bp, value, side="right") - 1, 0, self.config_counts[a] - 1)
+            config = config * self.config_counts[a] + i
+        out = np.empty(qdot.shape, dtype=np.int64)
+        for j, bp in enumerate(self.speed_bp):
+            m = self.speed_counts[j]
+            i = np.clip(np.searchsorted(bp, np.abs(qdot[:, j]), side="right") - 1, 0, m - 1)
+            out[:, j] = (config * 2 + np.where(qdot[:, j] > 0, 0, 1)) * m + i
+        return out
+
+
+class CellScaledThreshold:
+    """A threshold rule scaled per joint and threshold cell: learned ``tau_Lmax,i(q, q', tau)``.
+
+    ``tau_Lmax,i = s_i[c_i(q, q')] * rule_i`` with ``rule`` a
+    :class:`ConstantThreshold` or an :class:`EnvelopeThreshold` (eq 10) and
+    ``c_i`` the joint's cell (:class:`ThresholdCells`).  The scales are learned
+    from healthy Monte Carlo runs (``design.validation.learning``) and shipped
+    in the gains file; this class only applies them.
+
+    Parameters
+    ----------
+    rule:
+        The threshold rule the scales multiply.
+    scales:
+        Per joint, one positive finite scale per threshold cell.
+    cells:
+        Where each sample lies.
+    """
+
+    def __init__(self, rule: ConstantThreshold | EnvelopeThreshold, scales: Any,
+                 cells: ThresholdCells) -> None:
+        rows = [[float(v) for v in row] for row in scales]
+        if len(rows) != cells.n:
+            raise ValueError(f"scales: expected {cells.n} joints, got {len(rows)}")
+        for j, row in enumerate(rows):
+            if len(row) != cells.count(j):
+                raise ValueError(f"scales[{j}]: expected {cells.count(j)} cells, got {len(row)}")
+            if not all(math.isfinite(v) and v > 0 for v in row):
+                raise ValueError(f"scales[{j}]: expected finite scales > 0")
+        self.rule = rule
+        self.cells = cells
+        self.scales = rows
+        self.FIELDS = tuple(f for f in SAMPLE_FIELDS if f in {"q", "qdot", *rule.FIELDS})
+        self._value = np.zeros(cells.n)
+        self._reader = SampleReader(self.FIELDS, cells.n)
+        self.reset()
+
+    def reset(self) -> None:
+        """Reset the rule's state; the limits restart at the rule's, scaled by each
+        joint's first cell."""
+        self.rule.reset()
+        self._value[:] = np.array([row[0] for row in self.scales]) * _initial(self.rule)
+        self._values = self._value.tolist()
+
+    def limits(
+        self, sample: ControllerSample, load_gain: FloatArray, observable: BoolArray
+    ) -> FloatArray:
+        """The thresholds for this sample (call once per sample)."""
+        try:
+            gain, obs = load_gain.tolist(), observable.tolist()
+        except AttributeError:  # array-likes other than numpy arrays
+            gain, obs = floats(load_gain), flags(observable)
+        return self.advance(sample, gain, obs)[0]
+
+    def advance(
+        self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
+    ) -> tuple[FloatArray, list[float]]:
+        """:meth:`limits` on Python values; a bad sample leaves every limit as it was."""
+        values, fault = self._reader.read_checked(sample)
+        if fault or values_fault(load_gain):
+            return self._value, self._values[:]
+        return self.update(*values, load_gain, observable)
+
+    def update(self, q: list[float], qdot: list[float], *rest: Any) -> tuple[FloatArray, list[float]]:
+        """One step on values already checked: ``q``, ``qdot``, then the rule's fields,
+        ``load_gain`` and ``observable`` (as the rule's ``update`` takes them).
+
+        A product that would not be finite holds that joint's last limit.
+        """
+        _, base = self.rule.update(*rest)
+        cells = self.cells.locate(q, qdot)
+        values = self._values
+        for i, (row, c) in enumerate(zip(self.scales, cells, strict=True)):
+            v = row[c] * base[i]
+            if v - v == 0.0:  # finite
+                values[i] = v
+        self._value[:] = values
+        return self._value, values[:]
+
+
+def _initial(rule: ConstantThreshold | EnvelopeThreshold) -> FloatArray:
+    """The rule's limits before any sample: the constant, or the envelope's floor."""
+    return rule.value if isinstance(rule, ConstantThreshold) else rule.floor
 
 
 class OverloadDetector:
@@ -454,4 +613,5 @@ def _joint_statuses(alarms: tuple[bool, ...] | None, observable: Any) -> list[in
 _S_NORMAL, _S_OVERLOAD, _S_UNOBSERVABLE, _S_INVALID = (int(s) for s in JointStatus)
 _FAULT_NONE, _NON_FINITE = SampleFault.NONE, int(SampleFault.NON_FINITE)
 _isfinite = math.isfinite
+_TWO_PI = 2.0 * math.pi
 _I_NONE, _I_OVERLOAD, _I_COLLISION = Incident.NONE, Incident.OVERLOAD, Incident.COLLISION

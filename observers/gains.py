@@ -41,6 +41,7 @@ import numpy as np
 
 __all__ = [
     "GAINS_SCHEMA_VERSION",
+    "MONITOR_NAMES",
     "ArtifactError",
     "GainsCell",
     "VerifiedGains",
@@ -50,8 +51,10 @@ __all__ = [
     "verify_gains",
 ]
 
-GAINS_SCHEMA_VERSION = 5  # 3: a workspace design's position box, the momentum observer; 4: the Kalman
-# table; 5: cells of the empty pattern (every joint in the band)
+GAINS_SCHEMA_VERSION = 6  # 3: a workspace design's position box, the momentum observer; 4: the Kalman
+# table; 5: cells of the empty pattern (every joint in the band); 6: learned threshold scales
+MONITOR_NAMES = ("dob", "pi", "momentum", "kalman")  # the monitors a file configures, in order
+MIN_LEARNED_SCALE, MAX_LEARNED_SCALE = 1e-3, 1e3  # a learned threshold scale's range
 MAX_JOINTS = 12
 MAX_BREAKPOINTS = 257  # per axis: 256 intervals
 MAX_CELLS = 32767  # observer.c indexes cells with a short
@@ -139,6 +142,12 @@ class VerifiedGains:
     # The scheduled Kalman filter (the baseline), over the same partition.
     kalman_cells: tuple[GainsCell, ...] = ()
     kalman_uncertified: tuple[tuple[Any, ...], ...] = ()
+    # Learned threshold scales (design.validation.learning): per monitor name,
+    # per joint, one scale per threshold cell (observers.detector.ThresholdCells);
+    # None when the file has none (the spec's rule runs as it is).
+    learned_scales: dict[str, tuple[tuple[float, ...], ...]] | None = None
+    # How they were learned (runs, seed, target, confidence, method): what a report shows.
+    learned_training: dict[str, Any] | None = None
 
     def kalman_table(self) -> VerifiedGains:
         """The same file with the Kalman filter's cells in the PI observer's place.
@@ -371,7 +380,9 @@ def verify_gains(data: Any) -> VerifiedGains:
     kalman_cells, kalman_uncertified = _cell_table(r, kalman, "kalman.", n, ts, workspace,
                                                    config_counts, speed_counts, expected_cells,
                                                    baseline=True)
+    learned_scales, learned_training = _learned_thresholds(r, data, n, config_bp, speed_bp)
     return VerifiedGains(
+        learned_scales=learned_scales, learned_training=learned_training,
         spec_name=name, spec_sha256=digest, sample_time_s=ts, n=n, F_CL=F_CL, F_SCL=F_SCL,
         qs_rad_s=qs, schedule_floor_rad_s=floor, dob_kd_rad_s=kd, momentum_ko_rad_s=ko,
         band_enter_rad_s=enter,
@@ -382,6 +393,49 @@ def verify_gains(data: Any) -> VerifiedGains:
         envelope_filter_rate_rad_s=rate, cells=cells, uncertified=uncertified,
         kalman_cells=kalman_cells, kalman_uncertified=kalman_uncertified,
     )
+
+
+def _learned_thresholds(r: _Reader, data: dict[str, Any], n: int, config_bp: list[Any],
+                        speed_bp: list[Any]) -> tuple[Any, Any]:
+    """The file's ``learned_thresholds``: ``null``, or training facts and scales per monitor.
+
+    Every monitor the file configures has, per joint, one scale per threshold
+    cell of :class:`observers.detector.ThresholdCells` over the file's
+    partition, each finite in [MIN_LEARNED_SCALE, MAX_LEARNED_SCALE].
+    """
+    section = r.get(data, "", "learned_thresholds")
+    if section is None:
+        return None, None
+    training = r.get(section, "learned_thresholds", "training")
+    if not isinstance(training, dict):
+        raise r.fail("learned_thresholds.training", training, "an object")
+    facts = {
+        "runs": r.integer(r.get(training, "learned_thresholds.training", "runs"),
+                          "learned_thresholds.training.runs", 1, 10**6),
+        "seed": r.integer(r.get(training, "learned_thresholds.training", "seed"),
+                          "learned_thresholds.training.seed", 0, 2**63 - 1),
+        "false_alarm_target": r.number(
+            r.get(training, "learned_thresholds.training", "false_alarm_target"),
+            "learned_thresholds.training.false_alarm_target", 0.0, 1.0, hi_open=True),
+        "confidence": r.number(r.get(training, "learned_thresholds.training", "confidence"),
+                               "learned_thresholds.training.confidence", 0.5, 1.0, hi_open=True),
+    }
+    scales = r.get(section, "learned_thresholds", "scales")
+    if not isinstance(scales, dict) or sorted(scales) != sorted(MONITOR_NAMES):
+        raise r.fail("learned_thresholds.scales", sorted(scales) if isinstance(scales, dict)
+                     else scales, f"an object with the monitors {list(MONITOR_NAMES)}")
+    config_cells = math.prod(len(bp) - 1 for bp in config_bp)
+    out: dict[str, tuple[tuple[float, ...], ...]] = {}
+    for name in MONITOR_NAMES:
+        path = f"learned_thresholds.scales.{name}"
+        rows = scales[name]
+        if not isinstance(rows, list) or len(rows) != n:
+            raise r.fail(path, rows, f"a list of {n} joints' scales")
+        out[name] = tuple(
+            r.vector(row, f"{path}[{j}]", config_cells * 2 * (len(speed_bp[j]) - 1),
+                     MIN_LEARNED_SCALE, MAX_LEARNED_SCALE)
+            for j, row in enumerate(rows))
+    return out, facts
 
 
 def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: float,

@@ -18,13 +18,22 @@ from observers.core import (
     SampleFault,
     SampleReader,
 )
-from observers.detector import ConstantThreshold, EnvelopeThreshold, OverloadDetector
+from observers.detector import (
+    CellScaledThreshold,
+    ConstantThreshold,
+    EnvelopeThreshold,
+    OverloadDetector,
+    ThresholdCells,
+)
 from observers.dob import DisturbanceObserver
 from observers.gains import VerifiedGains, load_gains, verify_gains
 from observers.momentum import MomentumObserver
 from observers.pi import PIObserver
 
 __all__ = ["LoadEstimator", "LoadMonitor", "monitors_from_gains"]
+
+#: The threshold rules a monitor runs (eq 10).
+Threshold = ConstantThreshold | EnvelopeThreshold | CellScaledThreshold
 
 _FAULT_NONE = SampleFault.NONE  # bound once: enum attribute access is slow per sample
 
@@ -91,7 +100,7 @@ class LoadMonitor:
         self,
         name: str,
         estimator: LoadEstimator,
-        threshold: ConstantThreshold | EnvelopeThreshold,
+        threshold: Threshold,
         detector: OverloadDetector,
     ) -> None:
         if detector.n != estimator.n:
@@ -148,12 +157,12 @@ class LoadMonitor:
         self._bind()
 
     @property
-    def threshold(self) -> ConstantThreshold | EnvelopeThreshold:
+    def threshold(self) -> Threshold:
         """The ``tau_Lmax`` rule."""
         return self._threshold
 
     @threshold.setter
-    def threshold(self, value: ConstantThreshold | EnvelopeThreshold) -> None:
+    def threshold(self, value: Threshold) -> None:
         self._threshold = value
         self._bind()
 
@@ -230,7 +239,7 @@ def _getter(positions: list[int]) -> Any:
 # The parts whose values a step hands over as lists (exact types: a subclass
 # may override the public methods).
 _LIST_ESTIMATORS = (DisturbanceObserver, PIObserver, MomentumObserver)
-_LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold)
+_LIST_THRESHOLDS = (ConstantThreshold, EnvelopeThreshold, CellScaledThreshold)
 
 
 def monitors_from_gains(
@@ -249,7 +258,9 @@ def monitors_from_gains(
     on the file's Kalman table, :meth:`~observers.VerifiedGains.kalman_table`),
     each with the file's threshold rule (eq 10) and detector.  The envelope
     thresholds of the PI and Kalman monitors filter at
-    ``envelope_filter_rate_rad_s``, the others at their own bandwidths.
+    ``envelope_filter_rate_rad_s``, the others at their own bandwidths.  A
+    file with learned scales (``learned_thresholds``) scales each monitor's
+    rule by its own table (:class:`~observers.CellScaledThreshold`).
 
     ``expected_spec_sha256`` and ``sample_time_s`` are checked as
     :class:`~observers.PIObserver` checks them.
@@ -270,11 +281,18 @@ def monitors_from_gains(
         return LowVelocityBand.from_seconds(table.band_enter_rad_s, table.band_exit_rad_s,
                                             table.band_exit_dwell_s, ts)
 
-    def threshold(alpha: object) -> ConstantThreshold | EnvelopeThreshold:
+    cells = ThresholdCells(table.config_breakpoints, table.speed_breakpoints)
+
+    def threshold(name: str, alpha: object) -> Threshold:
         thr = table.threshold
+        rule: ConstantThreshold | EnvelopeThreshold
         if thr["kind"] == "constant":
-            return ConstantThreshold(thr["tau_Lmax_Nm"])
-        return EnvelopeThreshold(thr["base_Nm"], filter_alpha=alpha, **thr["bounds"])
+            rule = ConstantThreshold(thr["tau_Lmax_Nm"])
+        else:
+            rule = EnvelopeThreshold(thr["base_Nm"], filter_alpha=alpha, **thr["bounds"])
+        if table.learned_scales is None:
+            return rule
+        return CellScaledThreshold(rule, table.learned_scales[name], cells)
 
     def detector() -> OverloadDetector:
         return OverloadDetector(table.n, release_ratio=table.release_ratio,
@@ -288,7 +306,7 @@ def monitors_from_gains(
     momentum = MomentumObserver(table.momentum_ko_rad_s, ts, load_gain, band())
     kalman = PIObserver(table.kalman_table(), expected_spec_sha256=expected_spec_sha256,
                         sample_time_s=sample_time_s)
-    return [LoadMonitor("dob", dob, threshold(dob.alpha), detector()),
-            LoadMonitor("pi", pi, threshold(pi_alpha), detector()),
-            LoadMonitor("momentum", momentum, threshold(momentum.alpha), detector()),
-            LoadMonitor("kalman", kalman, threshold(pi_alpha), detector())]
+    return [LoadMonitor("dob", dob, threshold("dob", dob.alpha), detector()),
+            LoadMonitor("pi", pi, threshold("pi", pi_alpha), detector()),
+            LoadMonitor("momentum", momentum, threshold("momentum", momentum.alpha), detector()),
+            LoadMonitor("kalman", kalman, threshold("kalman", pi_alpha), detector())]

@@ -1,11 +1,12 @@
 """Compiled observers from Python: the C export of ``loadwatch export-c`` through ctypes.
 
 A library built from ``observer.c`` runs the same monitors as the numpy
-runtime (DOB of eq 14, PI observer of eq 11, thresholds, detector of eq 10)
-at a fraction of the cost per step: :class:`NativeMonitor` keeps the C state in
-a ctypes structure, exposes its arrays as numpy views (no copies) and passes a
-prebuilt pointer structure to the controller's sample, so a step from Python
-is one foreign call.  Standard library and numpy only.
+runtime (DOB of eq 14, PI observer of eq 11, thresholds with their learned
+scales if any, detector of eq 10) at a fraction of the cost per step:
+:class:`NativeMonitor` keeps the C state in a ctypes structure, exposes its
+arrays as numpy views (no copies) and passes a prebuilt pointer structure to
+the controller's sample, so a step from Python is one foreign call.  Standard
+library and numpy only.
 """
 
 from __future__ import annotations
@@ -133,6 +134,13 @@ class NativeMonitor:
                 "momentum": ("qdot", "inertia", "u", "coriolis", "coriolis_transposed")}[kind]
         if uses_envelope():
             read += ("qdd_d", "inertia", "coriolis", "gravity", "static_friction")
+        # Learned threshold scales look up each joint's cell from q and q'.  A
+        # library exported before they existed has none.
+        uses_learned = getattr(self._lib, "lw_uses_learned_thresholds", None)
+        if uses_learned is not None:
+            uses_learned.restype = ctypes.c_int
+            if uses_learned():
+                read += ("q", "qdot")
         #: The sample fields the compiled monitor checks (those it reads), in sample order.
         self.fields = tuple(f for f in SAMPLE_FIELDS if f in read)
         self._init = getattr(self._lib, f"lw_{kind}_monitor_init")

@@ -3,7 +3,8 @@
 ``loadwatch export-c DIR --out OUTDIR`` turns ``DIR/gains.json`` into a
 dependency-free observer for a robot controller: the PI observer's gain table
 and cell lookup with hysteresis, the low-velocity band, the disturbance
-observer, the threshold rule and the overload detector.  Numbers are written
+observer, the threshold rule (scaled per threshold cell when the file has
+learned scales) and the overload detector.  Numbers are written
 with ``repr`` (shortest round trip), so the C tables hold exactly the doubles
 of the gains file, and the code mirrors the numpy runtime operation for
 operation.
@@ -23,7 +24,7 @@ from design.errors import UsageError
 from design.records import SAFE_NAME_TEXT, atomic_write_bytes, check_gains_pair, is_safe_name
 from observers import LowVelocityBand
 from observers.core import INERTIA_FLOOR, PIVOT_RATIO, SAMPLE_LIMIT, SYMMETRY_TOLERANCE
-from observers.gains import VerifiedGains
+from observers.gains import MONITOR_NAMES, VerifiedGains
 from observers.pi import ArtifactError, PIObserver, load_gains
 
 __all__ = ["closed_loop_source", "export_c", "observer_sources", "replay_source"]
@@ -71,7 +72,9 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         its spec name or hash is not of the alphabet that may appear in C
         source.
     """
-    PIObserver(verified if verified is not None else gains)  # the runtime's verification
+    # The runtime's verification; the learned scales are read from its table,
+    # the doubles numpy's monitors run.
+    table = PIObserver(verified if verified is not None else gains).table
     spec_name, spec_sha256 = _text_for_c(gains)
     n = int(gains["n_joints"])
     ts = float(gains["sample_time_s"])
@@ -178,6 +181,7 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
         "position_span": _list([hi - lo for lo, hi in part["positions_rad"]] if workspace else [0.0] * n),
         "pi_table": pi_table,
         "kalman_table": kalman_table,
+        "learned": _learned_tables(table),
         "exp_cut": ", ".join(exp_cut),
         "floor_level": _list(floor_level),
         # The runtime's sample checks, so that C rejects exactly what numpy does.
@@ -190,6 +194,35 @@ def observer_sources(gains: dict[str, Any], verified: VerifiedGains | None = Non
     return {
         "observer.h": env.get_template("observer.h.j2").render(**ctx),
         "observer.c": env.get_template("observer.c.j2").render(**ctx),
+    }
+
+
+def _learned_tables(table: VerifiedGains) -> dict[str, Any] | None:
+    """The learned threshold scales' C text (None without them).
+
+    The scales are the verified table's doubles, the very ones
+    :func:`observers.monitors_from_gains` hands to
+    :class:`~observers.CellScaledThreshold`: per monitor, joint after joint,
+    each joint's cells in :class:`~observers.ThresholdCells` order, so that
+    joint ``j``'s cell ``c`` is entry ``offset[j] + c``.
+    """
+    if table.learned_scales is None:
+        return None
+    offsets, start = [], 0
+    for row in table.learned_scales[MONITOR_NAMES[0]]:
+        offsets.append(start)
+        start += len(row)
+    return {
+        "size": start,
+        "offsets": ", ".join(str(o) for o in offsets),
+        "speed_counts": ", ".join(str(len(bp) - 1) for bp in table.speed_breakpoints),
+        # Per configuration axis: its number of intervals (the mixed radix).
+        "config_counts": [len(bp) - 1 for bp in table.config_breakpoints],
+        # Six to a line, each joint's row starting a line.
+        "scales": {name: ",\n".join("  " + _list(row[i : i + 6])
+                                     for row in table.learned_scales[name]
+                                     for i in range(0, len(row), 6))
+                   for name in MONITOR_NAMES},
     }
 
 

@@ -277,6 +277,37 @@ def delay_figure(campaign: dict[str, Any]) -> bytes | None:
     return _fig_bytes(fig)
 
 
+def learned_scales_figure(design: dict[str, Any]) -> bytes | None:
+    """The learned threshold scale of every visited cell, per joint and observer."""
+    learned = design.get("learned_thresholds")
+    if not learned:
+        return None
+    names = list(learned["scales"])
+    n = len(learned["scales"][names[0]])
+    fig, axes = plt.subplots(n, 1, figsize=(8, 2.3 * n), squeeze=False)
+    for j in range(n):
+        ax = axes[j, 0]
+        for k, name in enumerate(names):
+            color, label = observer_style(name)
+            fit = learned["fits"][name][j]
+            visits = np.asarray(fit["visits_per_cell"])
+            cells = np.flatnonzero(visits > 0)
+            scales = np.asarray(learned["scales"][name][j])[cells]
+            x = np.arange(cells.size) + (k - (len(names) - 1) / 2) * 0.12
+            ax.plot(x, scales, "o", ms=3, color=color, label=label)
+            ax.axhline(fit["pooled_scale"], color=color, ls="--", lw=0.8)
+        ax.set_ylabel(f"joint {j + 1}\nscale (x rule)")
+        ax.grid(alpha=0.3)
+        if j == 0:
+            ax.legend(fontsize=7, ncol=2)
+    axes[-1, 0].set_xlabel("visited threshold cell (configuration, sign and speed of the joint; "
+                           "in index order)")
+    fig.suptitle("Learned threshold scales per cell (dashed: the constant scale the same fit sets)",
+                 fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
 def estimate_error_figure(sim: dict[str, Any]) -> bytes | None:
     """Noise and bias of each observer's load estimate, per joint, side by side."""
     comp = sim.get("observer_comparison") or []
@@ -510,6 +541,10 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "responses only if the signal they filter were the load itself (for the DOB, eq 12's "
             "q'' = q''_d), which the closed loop's error dynamics make slower; computed by "
             "python-control from the exported step matrices.", response_figure(design))
+        add("learned-scales", "Learned thresholds: per joint, the scale on the spec's threshold "
+            "rule in every threshold cell the training runs visited, per observer; dashed: the "
+            "one constant scale the same extreme-value fit sets on the runs' whole maxima.",
+            learned_scales_figure(design))
     if sim is not None:
         add("estimate-error", "Load-estimate error split in two, per joint and observer (medians "
             "over the runs): noise, the residual about a centred moving average; bias, that "

@@ -688,7 +688,24 @@ class ThresholdGrid(_Rules):
             out.add("max", self.max, f"a scale > min = {self.min:g}")
 
 
-class CampaignSpec(Section):
+class LearnedThresholdsSpec(Section):
+    """Threshold scales learned per joint and threshold cell from healthy runs (eq 10).
+
+    Before the campaign, ``training_runs`` healthy runs are drawn as the
+    campaign draws its healthy ones (plant error, loads, noise) but from
+    ``seed``; each monitor's threshold is then scaled, per joint, cell of the
+    schedule and sign of the joint's velocity, for the campaign's
+    ``false_alarm_target`` (design.validation.learning).  The campaign's own
+    runs, from its own seed, score the result: never the training runs.
+    """
+
+    training_runs: Integer(ge=20, le=10**5)
+    seed: Integer(ge=0, le=2**63 - 1)
+    confidence: Number(ge=0.5, lt=1, doc="of the bootstrap upper bound on the extreme-value "
+                                          "quantile that sets the scales") = 0.9
+
+
+class CampaignSpec(_Rules):
     """Monte Carlo validation: plants, loads, noise and faults drawn per run.
 
     The controller and observers keep the design model; each run draws a true
@@ -707,6 +724,17 @@ class CampaignSpec(Section):
     faults: CampaignFaults
     false_alarm_target: Number(ge=0, lt=1, doc="per healthy run and joint")
     threshold_scales: ThresholdGrid
+    learned_thresholds: LearnedThresholdsSpec | None = None
+
+    def rules(self, out: _Found) -> None:
+        """Learned thresholds train on other draws than the campaign scores them on."""
+        if self.learned_thresholds is not None and self.learned_thresholds.seed == self.seed:
+            out.add("learned_thresholds.seed", self.learned_thresholds.seed,
+                    f"a seed other than the campaign's ({self.seed}): the training runs must "
+                    "not be the runs that score them")
+        if self.learned_thresholds is not None and not self.false_alarm_target > 0:
+            out.add("false_alarm_target", self.false_alarm_target,
+                    "a target > 0 (learned thresholds are set for it)")
 
 
 # -------------------------------------------------------------------------- checks

@@ -132,6 +132,8 @@ def gains_record(result: SynthesisResult) -> dict[str, Any]:
                if _workspace(result) else {}),
         },
         "detector": settings["detector"],
+        # Threshold scales learned from healthy runs (design.validation.learning), if any.
+        "learned_thresholds": None,
         "solver": _solver_versions(),
         "cells": cells,
         "uncertified": uncertified,

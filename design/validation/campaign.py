@@ -62,19 +62,20 @@ from design.model.arm import model_parameters, parameter_vector, plant_parameter
 from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
 from design.workers import dask_client, exit_with_parent
-from observers import VerifiedGains, verify_gains
+from observers import ThresholdCells, VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
 from sim.metrics import estimate_accuracy, event_window
 
-__all__ = ["CAMPAIGN_SCHEMA_VERSION", "CampaignOutcome", "aggregate", "healthy_peaks", "run_campaign",
-           "simulate_run"]
+__all__ = ["CAMPAIGN_SCHEMA_VERSION", "TRAINING_RUNS_FILE", "CampaignOutcome", "aggregate",
+           "healthy_peaks", "run_campaign", "run_training", "simulate_run"]
 
 #: How the healthy runs' estimate is split into noise and bias (sim.metrics.estimate_accuracy).
 _SETTLE_S, _NOISE_WINDOW_S = 0.3, 0.2
 
 RUNS_FILE = "campaign-runs.jsonl"
+TRAINING_RUNS_FILE = "training-runs.jsonl"
 # Parameters each drawn error scales: a planar arm's per-link values, or a
 # URDF robot's scale factors on all link masses and rotational inertias.
 _GROUPS = {"inertia": ("inertia_kg_m2", "inertia_scale"), "mass": ("mass_kg", "mass_scale"),
@@ -87,14 +88,32 @@ def _campaign(spec: DesignSpec) -> CampaignSpec:
     return spec.campaign
 
 
+def _draws(spec: DesignSpec, training: bool = False) -> CampaignSpec:
+    """What the runs draw from: the campaign, or its learned thresholds' training runs.
+
+    Training runs are drawn as the campaign's healthy runs are, from the
+    training seed (:class:`~design.spec.LearnedThresholdsSpec`).
+    """
+    camp = _campaign(spec)
+    if not training:
+        return camp
+    learned = camp.learned_thresholds
+    if learned is None:
+        raise UsageError(f"{spec.name}: the spec's campaign has no 'learned_thresholds' section")
+    return camp.model_copy(update={"seed": learned.seed, "runs": learned.training_runs,
+                                   "healthy_fraction": 1.0})
+
+
 def scales(camp: CampaignSpec) -> np.ndarray:
     """The threshold-scale grid."""
     g = camp.threshold_scales
     return np.linspace(g.min, g.max, g.count)
 
 
-def campaign_id(spec: DesignSpec, gains: dict[str, Any] | None) -> str:
-    """Identity of a campaign: spec (campaign section included) and the gains' numbers.
+def campaign_id(spec: DesignSpec, gains: dict[str, Any] | None,
+                constant_scales: dict[str, list[float]] | None = None) -> str:
+    """Identity of a campaign: spec (campaign section included), the gains' numbers and
+    the constant scales scored beside learned ones.
 
     What a run's result depends on: the solver's timings and versions in the
     gains file do not (a repeated synthesis writes other timings and the same
@@ -106,6 +125,8 @@ def campaign_id(spec: DesignSpec, gains: dict[str, Any] | None) -> str:
         operative["cells"] = [{k: v for k, v in c.items() if k != "solver"}
                               for c in gains.get("cells", [])]
         h.update(json.dumps(operative, sort_keys=True).encode())
+    if constant_scales is not None:
+        h.update(json.dumps(constant_scales, sort_keys=True).encode())
     return h.hexdigest()[:20]
 
 
@@ -123,9 +144,12 @@ class RunDraw:
     fault: dict[str, Any] | None
 
 
-def draw_run(spec: DesignSpec, index: int) -> RunDraw:
-    """The draws of run ``index`` (deterministic in the campaign seed and the index)."""
-    camp = _campaign(spec)
+def draw_run(spec: DesignSpec, index: int, training: bool = False) -> RunDraw:
+    """The draws of run ``index`` (deterministic in the campaign seed and the index).
+
+    ``training``: of the learned thresholds' training runs (:func:`_draws`).
+    """
+    camp = _draws(spec, training)
     rng = np.random.default_rng(np.random.SeedSequence(camp.seed, spawn_key=(index,)))
     b = camp.plant_error_bounds
     errors = {g: float(rng.uniform(-getattr(b, g), getattr(b, g))) for g in _GROUPS}
@@ -205,10 +229,11 @@ def _sustained(ratio: np.ndarray, p: int, observable: np.ndarray) -> np.ndarray:
 
 def simulate_closed_loop(spec: DesignSpec, models: NumericModels,
                          gains: dict[str, Any] | VerifiedGains | None, index: int,
-                         loop: CompiledLoop | None = None) -> tuple[RunDraw, SimResult]:
+                         loop: CompiledLoop | None = None,
+                         training: bool = False) -> tuple[RunDraw, SimResult]:
     """Run ``index``'s draws and its closed-loop simulation (the whole log)."""
-    camp = _campaign(spec)
-    draw = draw_run(spec, index)
+    camp = _draws(spec, training)
+    draw = draw_run(spec, index, training)
     sim = spec.simulation
     duration = camp.duration_s if camp.duration_s is not None else sim.duration_s
     ts = spec.controller.sample_time_s
@@ -241,32 +266,51 @@ def simulate_closed_loop(spec: DesignSpec, models: NumericModels,
 def simulate_run(spec: DesignSpec, models: NumericModels,
                  gains: dict[str, Any] | VerifiedGains | None, index: int,
                  loop: CompiledLoop | None = None,
-                 contact_load: ApparentLoad | None = None) -> dict[str, Any]:
+                 contact_load: ApparentLoad | None = None,
+                 training: bool = False,
+                 constant_scales: dict[str, list[float]] | None = None) -> dict[str, Any]:
     """Simulate run ``index`` and keep its threshold-curve statistics.
 
     ``loop`` is the compiled closed loop (same results as the Python loop,
     at compiled speed); without it the Python loop runs.  ``contact_load``
     is :func:`~design.assembly.contact.apparent_contact_load` of the spec
-    (built here when not given).
+    (built here when not given).  ``training``: run ``index`` of the learned
+    thresholds' training runs instead of the campaign's.
+
+    With gains, a healthy run also keeps ``cell_peaks`` (the block maxima
+    the learned thresholds are fitted to); with learned scales in the gains,
+    every run is also scored at them (``learned``), while its other scores
+    stay those of the spec's rule; ``constant_scales`` (per monitor and joint)
+    are then scored too, as the detector would run the spec's rule at those
+    scales (``constant_same_fit``).
     """
-    camp = _campaign(spec)
+    camp = _draws(spec, training)
     t0 = time.perf_counter()
-    draw, result = simulate_closed_loop(spec, models, gains, index, loop)
+    draw, result = simulate_closed_loop(spec, models, gains, index, loop, training)
     scenario = result.scenario
     grid = scales(camp)
     persistence = build_detector(spec).persistence
     t = result.t
+    table = gains if isinstance(gains, VerifiedGains) or gains is None else verify_gains(gains)
+    # Each joint's threshold cell at every sample, from the measurements the
+    # monitors read (observers.ThresholdCells, as the runtime locates them).
+    cells = (None if table is None else
+             ThresholdCells(table.config_breakpoints, table.speed_breakpoints).locate_all(
+                 result.q + result.signals["q_noise"], result.qd + result.signals["qd_noise"]))
     observers: dict[str, Any] = {}
     for name, log in result.monitors.items():
-        ratio = np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0)
-        # Friction cannot make the apparent load negative: below -limit is an
-        # external force (the detector's collision rule).
-        negative = np.where(log.observable, np.maximum(-log.estimate / log.limit, 0.0), 0.0)
-        r_p = _sustained(ratio, persistence, log.observable)
-        n_p = _sustained(negative, persistence, log.observable)
+        learned = None if table is None or table.learned_scales is None else \
+            _per_sample_scales(table.learned_scales[name], cells)
+        # The scores are the spec's rule's (x the grid's scales); a learned
+        # table is scored apart, at its own limits (what the detector ran on).
+        rule_log = log if learned is None else replace(log, limit=log.limit / learned)
+        ratio, negative, r_p, n_p = _ratios(rule_log, persistence)
         rec: dict[str, Any] = {}
+        contact = None
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
+            if cells is not None:
+                rec["cell_peaks"] = _cell_peaks(r_p, log.observable, cells)
             rec["healthy_peaks"] = healthy_peaks(result, log, persistence, r_p)
             # Noise and bias of the estimate where nothing happens but the motion.
             accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
@@ -275,12 +319,17 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
                                                  "rmse_load_Nm")})
         else:
             fault = scenario.faults[0]
-            contact = None
             if isinstance(fault, CollisionFault):
                 contact_load = contact_load or apparent_contact_load(spec)
                 contact = contact_load(result.q, result.qd, result.signals["force"])
-            rec.update(_faulty_run_scores(spec, fault, t, r_p, n_p, ratio, log,
+            rec.update(_faulty_run_scores(spec, fault, t, r_p, n_p, ratio, rule_log,
                                           result.signals["tau_L_clean"], grid, contact))
+        if learned is not None:
+            rec["learned"] = _learned_scores(spec, result, log, persistence, contact)
+            if constant_scales is not None:
+                at_constant = replace(log, limit=rule_log.limit * np.asarray(constant_scales[name]))
+                rec["constant_same_fit"] = _learned_scores(spec, result, at_constant, persistence,
+                                                           contact)
         if log.certified is not None:
             rec["uncertified_fraction"] = float(1.0 - log.certified.mean())
         observers[name] = rec
@@ -295,6 +344,51 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         "observers": observers,
         "wall_time_s": time.perf_counter() - t0,
     }
+
+
+def _ratios(log: Any, persistence: int) -> tuple[np.ndarray, ...]:
+    """``|estimate| / limit`` and its negative part, raw and sustained over the persistence window."""
+    ratio = np.where(log.observable, np.abs(log.estimate) / log.limit, 0.0)
+    # Friction cannot make the apparent load negative: below -limit is an
+    # external force (the detector's collision rule).
+    negative = np.where(log.observable, np.maximum(-log.estimate / log.limit, 0.0), 0.0)
+    return (ratio, negative, _sustained(ratio, persistence, log.observable),
+            _sustained(negative, persistence, log.observable))
+
+
+def _per_sample_scales(scales: tuple[tuple[float, ...], ...], cells: np.ndarray) -> np.ndarray:
+    """The learned scale of each joint at every sample, ``(samples, n)``."""
+    return np.column_stack([np.asarray(row)[cells[:, j]] for j, row in enumerate(scales)])
+
+
+def _cell_peaks(r_p: np.ndarray, observable: np.ndarray, cells: np.ndarray) -> list[list[list[float]]]:
+    """Per joint, ``[cell, peak]`` of the sustained ratio over the observable samples in each cell.
+
+    The block maxima the learned thresholds are fitted to
+    (:mod:`design.validation.learning`); cells the run never visited
+    observably are absent.
+    """
+    out = []
+    for j in range(r_p.shape[1]):
+        seen = observable[:, j]
+        c, v = cells[seen, j], r_p[seen, j]
+        peaks = np.full(int(c.max()) + 1 if c.size else 0, -np.inf)
+        np.maximum.at(peaks, c, v)
+        out.append([[int(k), float(peaks[k])] for k in np.flatnonzero(np.isfinite(peaks))])
+    return out
+
+
+def _learned_scores(spec: DesignSpec, result: SimResult, log: Any, persistence: int,
+                    contact: np.ndarray | None) -> dict[str, Any]:
+    """The run scored at the learned thresholds the detector ran on (scale 1 only).
+
+    ``contact``: a collision's apparent load, as the faulty run's scores take it.
+    """
+    ratio, _, r_p, n_p = _ratios(log, persistence)
+    if not result.scenario.faults:
+        return {"fa_peak": [float(v) for v in r_p.max(axis=0)]}
+    return _faulty_run_scores(spec, result.scenario.faults[0], result.t, r_p, n_p, ratio, log,
+                              result.signals["tau_L_clean"], np.array([1.0]), contact)
 
 
 def healthy_peaks(result: SimResult, log: Any, persistence: int, r_p: np.ndarray) -> dict[str, list[Any]]:
@@ -493,7 +587,9 @@ def _limit_threads() -> None:
         pass
 
 
-def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
+def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None,
+                 training: bool = False,
+                 constant_scales: dict[str, list[float]] | None = None) -> None:
     _limit_threads()
     spec = spec_from_mapping(spec_mapping)
     models = build_numeric_models(spec)
@@ -501,30 +597,34 @@ def _init_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> 
     # Verified once per worker; every run builds its monitors from the table.
     table = verify_gains(gains) if gains is not None else None
     _WORKER.update(spec=spec, gains=table, models=models, loop=loop,
-                   contact=apparent_contact_load(spec))
+                   contact=apparent_contact_load(spec), training=training,
+                   constant_scales=constant_scales)
 
 
-def _pool_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None) -> None:
+def _pool_worker(spec_mapping: dict[str, Any], gains: dict[str, Any] | None,
+                 training: bool = False,
+                 constant_scales: dict[str, list[float]] | None = None) -> None:
     exit_with_parent()  # a killed campaign leaves no simulation running
-    _init_worker(spec_mapping, gains)
+    _init_worker(spec_mapping, gains, training, constant_scales)
 
 
 def _worker_run(index: int) -> dict[str, Any]:
     return simulate_run(_WORKER["spec"], _WORKER["models"], _WORKER["gains"], index, _WORKER["loop"],
-                        _WORKER["contact"])
+                        _WORKER["contact"], _WORKER["training"], _WORKER["constant_scales"])
 
 
 def dask_run(spec_mapping: dict[str, Any], gains: dict[str, Any] | None, index: int,
-             ident: str) -> dict[str, Any]:
+             ident: str, training: bool = False,
+             constant_scales: dict[str, list[float]] | None = None) -> dict[str, Any]:
     """One run on a Dask worker (models built once per worker process and campaign).
 
     ``ident`` is the campaign's :func:`campaign_id` (spec and gains): a
     long-lived worker that ran another campaign -- another spec, or the same
     spec without gains -- rebuilds its models and monitors.
     """
-    key = ident
+    key = (ident, training)
     if _WORKER.get("key") != key:
-        _init_worker(spec_mapping, gains)
+        _init_worker(spec_mapping, gains, training, constant_scales)
         _WORKER["key"] = key
     return _worker_run(index)
 
@@ -621,6 +721,7 @@ def run_campaign(
     resume: bool = False,
     progress: Callable[[int, int], None] | None = None,
     limit: int | None = None,
+    constant_scales: dict[str, list[float]] | None = None,
 ) -> CampaignOutcome:
     """Run (or complete) the spec's campaign; write runs, aggregate and CSV.
 
@@ -642,22 +743,57 @@ def run_campaign(
         Called as ``progress(done, total)``.
     limit:
         Stop after this many new runs (the campaign stays resumable).
+    constant_scales:
+        With learned scales in ``gains``: per monitor and joint, the one
+        constant scale the same fit sets on the training runs' whole maxima
+        (``design.json``'s ``learned_thresholds.fits``), scored beside them
+        (:func:`aggregate`).
     """
     _campaign(spec)  # refuses a spec without a campaign section
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    ident = campaign_id(spec, gains)
+    ident = campaign_id(spec, gains, constant_scales)
     path = out_dir / RUNS_FILE
     with _exclusive(out_dir / ".campaign.lock"):
         return _run_locked(spec, out_dir, path, ident, gains, workers, dask_scheduler, resume,
-                           progress, limit)
+                           progress, limit, constant_scales=constant_scales)
+
+
+def run_training(
+    spec: DesignSpec,
+    out_dir: Path,
+    *,
+    gains: dict[str, Any],
+    workers: int = 0,
+    dask_scheduler: str | None = None,
+    resume: bool = False,
+    progress: Callable[[int, int], None] | None = None,
+) -> list[dict[str, Any]]:
+    """Run (or complete) the learned thresholds' healthy training runs; return their records.
+
+    As :func:`run_campaign`, with the draws of
+    ``campaign.learned_thresholds`` (its seed, healthy runs only), into
+    ``TRAINING_RUNS_FILE``; nothing is aggregated.  ``gains`` are the
+    synthesised ones: any learned scales in them are not what the runs
+    measure (their cell peaks are the spec's rule's).
+    """
+    camp = _draws(spec, training=True)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    ident = "training-" + campaign_id(spec, gains)
+    with _exclusive(out_dir / ".campaign.lock"):
+        outcome = _run_locked(spec, out_dir, out_dir / TRAINING_RUNS_FILE, ident, gains, workers,
+                              dask_scheduler, resume, progress, None, training=True)
+    assert outcome.completed == camp.runs
+    return outcome.record["runs"]
 
 
 def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
                 gains: dict[str, Any] | None, workers: int, dask_scheduler: str | None,
                 resume: bool, progress: Callable[[int, int], None] | None,
-                limit: int | None) -> CampaignOutcome:
-    camp = _campaign(spec)
+                limit: int | None, training: bool = False,
+                constant_scales: dict[str, list[float]] | None = None) -> CampaignOutcome:
+    camp = _draws(spec, training)
     done, dropped = _read_runs(path, ident, camp.runs) if resume else ({}, 0)
     if dropped:
         print(f"campaign: {dropped} run line(s) in {path.name} were damaged, of another "
@@ -676,7 +812,7 @@ def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
     total = camp.runs
     count = len(done)
     with path.open("a") as fh:
-        for rec in _execute(spec, gains, todo, workers, dask_scheduler):
+        for rec in _execute(spec, gains, todo, workers, dask_scheduler, training, constant_scales):
             rec = {**rec, "campaign_id": ident}  # each line says whose run it is
             fh.write(json.dumps(rec, sort_keys=True) + "\n")
             fh.flush()
@@ -685,7 +821,9 @@ def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
             if progress:
                 progress(count, total)
     runs = [done[i] for i in sorted(done)]
-    record = aggregate(spec, runs, gains is not None)
+    if training:  # the runs themselves are the result
+        return CampaignOutcome({"runs": runs}, [path], len(runs), total)
+    record = aggregate(spec, runs, gains is not None, constant_scales)
     record["footer"] = {"wall_time_s": time.perf_counter() - start, "new_runs": len(todo),
                         "workers": "dask" if dask_scheduler else (workers or os.cpu_count())}
     files = [path]
@@ -697,7 +835,8 @@ def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
 
 
 def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], workers: int,
-             dask_scheduler: str | None) -> Iterable[dict[str, Any]]:
+             dask_scheduler: str | None, training: bool = False,
+             constant_scales: dict[str, list[float]] | None = None) -> Iterable[dict[str, Any]]:
     if not todo:
         return
     mapping = spec.to_mapping()
@@ -705,15 +844,16 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
         with dask_client(dask_scheduler) as client:
             from distributed import as_completed
 
-            ident = campaign_id(spec, gains)
+            ident = campaign_id(spec, gains, constant_scales)
             futures = client.map(dask_run, [mapping] * len(todo), [gains] * len(todo), todo,
-                                 [ident] * len(todo), pure=False)
+                                 [ident] * len(todo), [training] * len(todo),
+                                 [constant_scales] * len(todo), pure=False)
             for fut in as_completed(futures):
                 yield fut.result()
         return
     n_workers = workers or (os.cpu_count() or 1)
     if n_workers == 1:
-        _init_worker(mapping, gains)
+        _init_worker(mapping, gains, training, constant_scales)
         for i in todo:
             yield _worker_run(i)
         return
@@ -721,15 +861,22 @@ def _execute(spec: DesignSpec, gains: dict[str, Any] | None, todo: list[int], wo
     from concurrent.futures import as_completed as done_first
 
     with ProcessPoolExecutor(max_workers=n_workers, initializer=_pool_worker,
-                             initargs=(mapping, gains)) as pool:
+                             initargs=(mapping, gains, training, constant_scales)) as pool:
         futures = [pool.submit(_worker_run, i) for i in todo]
         for fut in done_first(futures):
             yield fut.result()
 
 
 # ---------------------------------------------------------------- aggregation
-def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dict[str, Any]:
-    """ROC curves, delay distributions, isolation, and the designed thresholds."""
+def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
+              constant_scales: dict[str, list[float]] | None = None) -> dict[str, Any]:
+    """ROC curves, delay distributions, isolation, and the designed thresholds.
+
+    Runs scored at learned scales also give each observer's ``learned``
+    performance, and, with ``constant_scales`` (per observer and joint, the
+    constant scale the learning's fit sets), the performance of those
+    constants on the same runs (``learned.constant_same_fit``).
+    """
     camp = _campaign(spec)
     grid = scales(camp)
     n = spec.n_joints
@@ -795,6 +942,14 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
                 "mean": float(np.mean(off)), "max": float(np.max(off)),
                 "runs_with_any": int(sum(v > 0 for v in off))},
         }
+        if runs and all("learned" in r["observers"][name] for r in runs):
+            learned = out["observers"][name]["learned"] = _learned_performance(spec, healthy, faulty,
+                                                                               name)
+            if all("constant_same_fit" in r["observers"][name] for r in runs):
+                learned["constant_same_fit"] = _learned_performance(spec, healthy, faulty, name,
+                                                                    "constant_same_fit")
+                if constant_scales and name in constant_scales:
+                    learned["constant_same_fit"]["scale_per_joint"] = constant_scales[name]
     if has_pi and "pi" in names:
         # Where the PI observer wins or loses against each of the others.
         # Operating points worth comparing: up to ten times the false-alarm target.
@@ -804,6 +959,41 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool) -> dic
                                               operating)
                             for other in names if other != "pi"}
     return out
+
+
+def _learned_performance(spec: DesignSpec, healthy: list[dict[str, Any]],
+                         faulty: list[dict[str, Any]], name: str,
+                         key: str = "learned") -> dict[str, Any]:
+    """False alarms, detection, delay and isolation at the learned thresholds the monitor ran.
+
+    The learned scales were fitted on training runs from another seed
+    (:mod:`design.validation.learning`), so every number here is out of
+    sample; they are the detector's own alarms (scale 1 of the learned rule).
+    ``key`` ``"constant_same_fit"``: the same at the constant scales the
+    learning's fit set (the detector's rule at those scales).
+    """
+    n = spec.n_joints
+    one = np.array([1.0])
+    peaks = np.array([r["observers"][name][key]["fa_peak"] for r in healthy]).reshape(-1, n)
+    over = peaks > 1.0
+    views = [{**r, "observers": {name: r["observers"][name][key]}} for r in faulty]
+    kinds = np.array([r["fault"]["kind"] for r in faulty])
+    mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
+
+    def column(key: str) -> np.ndarray:
+        return np.array([np.nan if v["observers"][name][key][0] is None
+                         else v["observers"][name][key][0] for v in views], dtype=float)
+
+    from_onset = column("delay_from_onset_s") if views else np.zeros(0)
+    delays = (np.where(kinds == "ramp", column("delay_from_detectable_s"), from_onset)
+              if views else np.zeros(0))
+    isolated = np.array([v["observers"][name]["isolated"][0] for v in views], dtype=bool)
+    performance = _performance_at(spec, views, name, one, [1.0] * n, delays.reshape(-1, 1),
+                                  isolated.reshape(-1, 1), kinds, mags)
+    return {"healthy_runs": len(healthy), "runs_with_a_false_alarm": int(over.any(axis=1).sum()),
+            "false_alarms_per_joint": over.sum(axis=0).tolist(),
+            "peak_ratio_max": peaks.max(axis=0).tolist() if len(healthy) else None,
+            **performance}
 
 
 def _false_alarm_rates(peaks: np.ndarray, grid: np.ndarray) -> np.ndarray:

@@ -10,6 +10,7 @@ independent of the code under test.
 from __future__ import annotations
 
 import json
+import math
 import shutil
 import subprocess
 from dataclasses import replace
@@ -24,7 +25,8 @@ from design.cli import main
 from design.codegen.c_export import observer_sources
 from design.model.native import compile_library
 from design.spec import load_spec
-from observers import load_gains
+from observers import ThresholdCells, load_gains, verify_gains
+from observers.gains import MONITOR_NAMES
 from observers.native import NativeMonitor
 from sim.closed_loop import run_closed_loop
 from sim.metrics import evaluate_monitor
@@ -157,6 +159,94 @@ def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
         # The run exercises what is being compared: alarms rise, the band
         # holds, and at times every joint is in it (the empty pattern's cells).
         assert ref.alarm.any() and (~ref.observable).any() and (~ref.observable.any(axis=1)).any()
+
+
+def _with_learned_scales(gains, seed):
+    """The gains file with a ``learned_thresholds`` section of scales drawn in [0.5, 2].
+
+    Joint ``j`` has one scale per threshold cell: the configuration cells
+    times two signs times its speed intervals.
+    """
+    part = gains["partition"]
+    config = math.prod(len(a["breakpoints_rad"]) - 1 for a in part["configuration"])
+    counts = [config * 2 * (len(a["breakpoints_rad_s"]) - 1) for a in part["speed"]]
+    rng = np.random.default_rng(seed)
+    training = {"runs": 12, "seed": seed, "false_alarm_target": 0.01, "confidence": 0.95}
+    learned = {"training": training,
+               "scales": {name: [rng.uniform(0.5, 2.0, c).tolist() for c in counts]
+                          for name in MONITOR_NAMES}}
+    return {**gains, "learned_thresholds": learned}
+
+
+@needs_cc
+@pytest.mark.slow
+@pytest.mark.parametrize(("example", "controller"), [("paper-2dof", "pd"),
+                                                     ("paper-2dof-vertical-mass", "pid")])
+def test_learned_threshold_scales_run_alike_in_c_numpy_and_the_compiled_loop(cli_runs, tmp_path,
+                                                                             example, controller):
+    """A gains file with learned scales: the C monitors and the compiled loop reproduce numpy.
+
+    The numpy monitors of the same file without the scales run beside them:
+    the estimates are theirs, and every limit is theirs times the scale of
+    the cell :class:`observers.ThresholdCells` puts the measured sample in
+    (exactly: the same product).  The run crosses cells of every joint, so
+    the limits differ from the rule's.
+    """
+    spec = load_spec(example=example)
+    plain = _gains(cli_runs, example)
+    gains = _with_learned_scales(plain, seed=29)
+    table = verify_gains(gains)
+    sources = observer_sources(gains)
+    assert "#define LW_LEARNED 1" in sources["observer.c"]
+    assert "#define LW_LEARNED 0" in observer_sources(plain)["observer.c"]
+    for name, text in sources.items():
+        (tmp_path / name).write_text(text)
+    proc = subprocess.run(["cc", "-std=c99", "-Wall", "-Wextra", "-pedantic", "-Werror", "-c",
+                           str(tmp_path / "observer.c"), "-o", str(tmp_path / "observer.o")],
+                          capture_output=True, text=True, check=False)
+    assert proc.returncode == 0, proc.stderr
+    lib = compile_library(sources, "lw_observer_learned_test")
+    models = build_numeric_models(spec)
+    ctrl = build_controller(spec, controller, models.terms)
+    scen = _scenario(spec, "paper-overloads")
+    rule = build_monitors(spec, plain)
+    for m in rule:
+        m.name = f"rule-{m.name}"
+    native = [NativeMonitor(str(lib), kind, spec.n_joints, name=f"c-{kind}")
+              for kind in MONITOR_NAMES]
+    assert all("q" in m.fields for m in native)
+    ref = run_closed_loop(models.plant, ctrl, [*build_monitors(spec, gains), *native, *rule], scen)
+    cells = ThresholdCells(table.config_breakpoints, table.speed_breakpoints).locate_all(
+        ref.q + ref.signals["q_noise"], ref.qd + ref.signals["qd_noise"])
+    for j in range(spec.n_joints):
+        assert len(np.unique(cells[:, j])) > 1, j
+    for name in MONITOR_NAMES:
+        mine, got = ref.monitors[name], ref.monitors[f"c-{name}"]
+        base = ref.monitors[f"rule-{name}"]
+        scale = max(1.0, float(np.abs(mine.estimate).max()))
+        assert np.abs(got.estimate - mine.estimate).max() <= 1e-12 * scale
+        assert np.abs(got.limit - mine.limit).max() <= 1e-12 * max(1.0, float(mine.limit.max()))
+        assert np.array_equal(got.alarm, mine.alarm)
+        assert np.array_equal(got.observable, mine.observable)
+        assert np.array_equal(got.incident, mine.incident)
+        assert np.array_equal(mine.estimate, base.estimate)
+        factors = np.array(table.learned_scales[name])  # (joints, cells)
+        expected = np.take_along_axis(factors.T, cells, axis=0) * base.limit
+        assert np.array_equal(mine.limit, expected)
+        assert np.mean(mine.limit != base.limit) > 0.99
+        assert mine.alarm.any()
+    # The compiled closed loop, against the Python loop on the same file.
+    loop = build_compiled_loop(spec, gains)
+    assert loop is not None
+    run = loop.run(scen, (ctrl.kp, ctrl.kd, ctrl.ki if controller == "pid" else None))
+    assert np.abs(run.q - ref.q).max() <= 1e-10
+    for name in MONITOR_NAMES:
+        r, g = ref.monitors[name], run.monitors[name]
+        assert np.abs(g.estimate - r.estimate).max() <= 1e-8
+        assert np.abs(g.limit - r.limit).max() <= 1e-8 * max(1.0, float(r.limit.max()))
+        assert np.array_equal(g.alarm, r.alarm)
+        assert np.array_equal(g.incident, r.incident)
+        assert np.array_equal(g.observable, r.observable)
 
 
 @needs_cc

@@ -46,6 +46,7 @@ from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 PAPER = "paper-2dof"
 VERTICAL = "paper-2dof-vertical-mass"
 ENVELOPE = "paper-2dof-envelope"
+LEARNED = "paper-2dof-learned"
 THREE_LINK = "planar-3dof"
 PANDA, UR5 = "panda", "ur5"  # URDF robots (the [robots] extra)
 
@@ -127,7 +128,7 @@ def _first_replaced(old: str, new: str, name: str = PAPER) -> str:
 
 # --------------------------------------------------------------- 1. examples, round trip
 def test_example_names_lists_the_builtins():
-    assert example_names() == [PANDA, PAPER, ENVELOPE, VERTICAL, THREE_LINK, UR5]
+    assert example_names() == [PANDA, PAPER, ENVELOPE, LEARNED, VERTICAL, THREE_LINK, UR5]
 
 
 @pytest.mark.parametrize("name", [PAPER, ENVELOPE, VERTICAL])
@@ -573,7 +574,7 @@ def test_directory_is_not_a_spec_file(tmp_path):
 
 
 def test_unknown_example_name():
-    expected = "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-envelope, paper-2dof-vertical-mass"
+    expected = "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-envelope, paper-2dof-learned, paper-2dof-vertical-mass"
     with pytest.raises(SpecError, match=re.escape(expected)):
         load_spec(example="nope")
 
@@ -936,7 +937,7 @@ def test_cli_check_missing_file(tmp_path, capsys):
 def test_cli_check_unknown_example(capsys):
     assert main(["check", "--example", "nope"]) == 2
     out, err = capsys.readouterr()
-    assert "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-envelope, paper-2dof-vertical-mass" in err
+    assert "  - example: got 'nope'; expected one of panda, paper-2dof, paper-2dof-envelope, paper-2dof-learned, paper-2dof-vertical-mass" in err
     assert out == ""
     assert "Traceback" not in out + err
 

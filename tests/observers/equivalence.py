@@ -104,8 +104,9 @@ def synthetic_gains(
     speed_breakpoints: list[float],
     drop_fraction: float = 0.1,
     threshold: dict[str, Any] | None = None,
+    learned_scale_seed: int | None = None,
 ) -> dict[str, Any]:
-    """A schema-1 gains file with a stable gain in (almost) every cell.
+    """A gains file with a stable gain in (almost) every cell.
 
     ``drop_fraction`` of the cells are left out (listed as ``uncertified``):
     the runtime then holds the loads there (``has_gain`` false), as it does
@@ -116,6 +117,9 @@ def synthetic_gains(
     Its Kalman table holds other stable gains for every cell, a fifth of
     them marked ``failed_verification`` (a baseline's uncertified gain: the
     runtime runs it, ``gain_certified`` false).
+
+    With ``learned_scale_seed``, every monitor's threshold is scaled per
+    threshold cell by factors drawn uniformly in [0.5, 2] from that seed.
     """
     rng = np.random.default_rng(seed)
     ts = 1e-3
@@ -180,10 +184,23 @@ def synthetic_gains(
             "collision_window_samples": 20,
             "envelope_filter_rate_rad_s": 200.0,
         },
+        "learned_thresholds": None if learned_scale_seed is None else _learned_scales(
+            n, len(config_breakpoints) - 1, len(speed_breakpoints) - 1, learned_scale_seed),
         "cells": cells,
         "uncertified": uncertified,
         "kalman": {"cells": kalman_cells, "uncertified": []},
     }
+
+
+def _learned_scales(n: int, config_intervals: int, speed_intervals: int,
+                    seed: int) -> dict[str, Any]:
+    """A ``learned_thresholds`` section with random scales in [0.5, 2] for every cell."""
+    rng = np.random.default_rng(seed)
+    count = config_intervals ** (n - 1) * 2 * speed_intervals
+    return {"training": {"runs": 10, "seed": seed, "false_alarm_target": 0.01,
+                         "confidence": 0.9},
+            "scales": {name: rng.uniform(0.5, 2.0, (n, count)).tolist()
+                       for name in observers.gains.MONITOR_NAMES}}
 
 
 _TIME_SCALE, _RATE_BOUND = 30.0, 0.5

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from observers import (
+    CellScaledThreshold,
     ConstantThreshold,
     ControllerSample,
     DisturbanceObserver,
@@ -16,6 +17,8 @@ from observers import (
     LoadMonitor,
     LowVelocityBand,
     OverloadDetector,
+    SampleFault,
+    ThresholdCells,
 )
 
 TS = 1e-3
@@ -187,6 +190,65 @@ def test_envelope_threshold_inertial_and_friction_terms():
     inertial = np.array([4 * 1 + 1 * 2 + 0.5, 1 * 1 + 2 * 2 + 0.25])
     numer = eps_h * inertial + 0.02 * np.array([3.0, 1.0]) + 0.1 * np.array([2.0, 1.0])
     np.testing.assert_allclose(lim, 1.0 + numer / np.array([0.1, 0.2]), rtol=1e-12)
+
+
+def _scaled_envelope() -> tuple[CellScaledThreshold, EnvelopeThreshold, list[list[float]]]:
+    """An envelope rule on two joints, scaled per cell, and an unscaled copy of the rule."""
+    cells = ThresholdCells([[-np.pi, 0.0, np.pi]], [[0.1, 0.5, 2.0], [0.1, 1.0]])
+    rng = np.random.default_rng(6)
+    scales = [rng.uniform(0.5, 2.0, cells.count(j)).tolist() for j in range(2)]
+
+    def rule() -> EnvelopeThreshold:
+        return EnvelopeThreshold([10.0, 5.0], inertia=0.05, mass=0.05, friction=0.05,
+                                 load_friction=0.05, filter_alpha=[0.1, 0.1])
+
+    return CellScaledThreshold(rule(), scales, cells), rule(), scales
+
+
+def test_learned_scales_multiply_the_rule_in_the_cell_of_each_sample():
+    """limit_i = scale_i[cell] * rule_i, the cell found by hand from q2, the sign and |q'_i|."""
+    scaled, rule, scales = _scaled_envelope()
+    rng = np.random.default_rng(7)
+    s = ControllerSample(2)
+    s.inertia[:] = [[2.0, 0.3], [0.3, 1.0]]
+    gain, observable = np.array([0.15, -0.12]), np.array([True, True])
+    seen = set()
+    for _ in range(300):
+        s.q[:] = rng.uniform(-4.0, 4.0, 2)
+        s.qdot[:] = rng.uniform(-2.5, 2.5, 2)
+        s.qdd_d[:] = rng.normal(0.0, 3.0, 2)
+        s.gravity[:] = rng.normal(0.0, 5.0, 2)
+        got = scaled.limits(s, gain, observable).copy()
+        base = rule.limits(s, gain, observable)
+        wrapped = (s.q[1] + np.pi) % (2 * np.pi) - np.pi
+        config = 0 if wrapped < 0.0 else 1
+        for j, (edges, m) in enumerate([([0.5], 2), ([], 1)]):
+            interval = int(np.searchsorted(edges, abs(s.qdot[j]), side="right"))
+            cell = (config * 2 + (0 if s.qdot[j] > 0 else 1)) * m + interval
+            seen.add((j, cell))
+            assert got[j] == pytest.approx(scales[j][cell] * base[j], rel=1e-15)
+    assert len(seen) == 8 + 4  # every cell of both joints was visited
+
+
+def test_a_hostile_position_is_rejected_when_learned_scales_read_it():
+    """q is read by the learned scales only: a NaN there is flagged, held, never a verdict."""
+    scaled, _, _ = _scaled_envelope()
+    mon = LoadMonitor("dob", DisturbanceObserver([25.0, 25.0], TS, LoadGain([0.14, 0.14], [0.05, 0.05],
+                                                                            [0.02, 0.02]),
+                                                 _band(2, dwell=1)),
+                      scaled, OverloadDetector(2))
+    assert "q" in mon.fields
+    s = ControllerSample(2)
+    s.inertia[:] = [[2.0, 0.0], [0.0, 1.0]]
+    s.qdot[:] = [1.0, 1.0]
+    for _ in range(5):
+        mon.step(s)
+    limits = mon.limits.copy()
+    s.q[:] = [0.0, np.nan]
+    mon.step(s)
+    assert mon.sample_fault == SampleFault.NON_FINITE
+    assert (mon.detector.status == JointStatus.INVALID).all()
+    np.testing.assert_array_equal(mon.limits, limits)
 
 
 # -------------------------------------------------------------- detector
