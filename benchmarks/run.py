@@ -569,14 +569,21 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
     kinds = ("dob", "pi", "momentum", "kalman")
     numpy_monitors = dict(zip(kinds, build_monitors(spec, gains), strict=True))
     native = {k: NativeMonitor(str(lib), k, n) for k in kinds}
+    # The PI monitor again with learned threshold scales (1.1 in every cell):
+    # what the per-sample cell lookup and product cost, side by side.
+    learned_gains = _with_learned_scales(gains, 1.1)
+    learned_sources = observer_sources(learned_gains)
+    learned_lib = compile_library(learned_sources, "lw_observer_learned")
+    numpy_monitors["learned"] = build_monitors(spec, learned_gains)[1]
+    native["learned"] = NativeMonitor(str(learned_lib), "pi", n)
     sample = ControllerSample(n)
-    times: dict[str, list[float]] = {f"{w}-{k}": [] for w in ("numpy", "c") for k in kinds}
+    times: dict[str, list[float]] = {f"{w}-{k}": [] for w in ("numpy", "c") for k in (*kinds, "learned")}
     fixed = _FixedNumpyStep(gains["cells"][0]["step_matrix"], n)
     times["fixed"] = []
     estimates: dict[str, np.ndarray] = {}
     for _ in range(repeats):
         times["fixed"].append(_python_step_times(fixed, rec, sample)[0] * 1e6)
-        for kind in kinds:
+        for kind in (*kinds, "learned"):
             for key, mon in ((f"numpy-{kind}", numpy_monitors[kind]), (f"c-{kind}", native[kind])):
                 t, est = _python_step_times(mon, rec, sample)
                 times[key].append(t * 1e6)
@@ -599,25 +606,61 @@ def bench_runtime(quick: bool) -> list[dict[str, Any]]:
                              f"faster than numpy; estimates agree to {agree[obs]:.1e} Nm; includes "
                              f"{overhead * 1e9:.0f} ns of timer"))
 
+    learned_us = statistics.median(times["numpy-learned"])
+    rows.append(row(g, "PI observer step from Python, numpy runtime, learned threshold scales", "us",
+                    times["numpy-learned"],
+                    note=f"{learned_us / statistics.median(times['numpy-pi']):.2f}x the step without "
+                         "them, same run"))
+    rows.append(row(g, "PI observer step from Python, compiled export (ctypes), learned threshold "
+                    "scales", "us", times["c-learned"],
+                    note=f"{statistics.median(times['c-learned']) / statistics.median(times['c-pi']):.2f}x "
+                         "the step without them, same run"))
+
     # The C loop: observer.c with the step driver, same flags as the export.
     driver = (HERE / "observer_step.c").read_text()
-    bench_lib = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver}, "lw_bench_step")))
-    fn = bench_lib.lw_bench_steps
-    fn.restype = ctypes.c_int
     arrays = [np.ascontiguousarray(data[f]) for f in SAMPLE_FIELDS]
     reps = 11 if quick else 41
-    for kind, obs, label in ((1, "pi", "PI observer"), (0, "dob", "DOB"), (2, "momentum", "momentum observer"),
-                             (3, "kalman", "Kalman filter")):
-        ns = np.zeros(reps)
-        checksum = np.zeros(reps)
-        ptr = ctypes.POINTER(ctypes.c_double)
-        fn(ctypes.c_int(kind), ctypes.c_long(N), ctypes.c_int(reps),
-           *[a.ctypes.data_as(ptr) for a in arrays], ns.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
-        ref_sum = float(estimates[f"numpy-{obs}"].sum())
-        rows.append(row(g, f"{label} step in a C loop", "ns", list(ns), target=50.0,
+    ptr = ctypes.POINTER(ctypes.c_double)
+    c_loop: dict[str, np.ndarray] = {}
+    for variant, variant_sources in (("", sources), ("-learned", learned_sources)):
+        bench_lib = ctypes.CDLL(str(compile_library({**variant_sources, "observer_step.c": driver},
+                                                    f"lw_bench_step{variant.replace('-', '_')}")))
+        fn = bench_lib.lw_bench_steps
+        fn.restype = ctypes.c_int
+        for kind, obs in ((1, "pi"), (0, "dob"), (2, "momentum"), (3, "kalman")):
+            if variant and obs != "pi":
+                continue
+            ns = np.zeros(reps)
+            checksum = np.zeros(reps)
+            fn(ctypes.c_int(kind), ctypes.c_long(N), ctypes.c_int(reps),
+               *[a.ctypes.data_as(ptr) for a in arrays], ns.ctypes.data_as(ptr),
+               checksum.ctypes.data_as(ptr))
+            c_loop[obs + variant] = ns
+            ref_sum = float(estimates[f"numpy-{'learned' if variant else obs}"].sum())
+            c_loop[f"{obs}{variant}-checksum"] = np.array([abs(checksum[0] - ref_sum)
+                                                          / max(1.0, abs(ref_sum))])
+    for obs, label in labels:
+        rows.append(row(g, f"{label} step in a C loop", "ns", list(c_loop[obs]), target=50.0,
                         note=f"{N} recorded samples per repeat; checksum vs numpy "
-                             f"{abs(checksum[0] - ref_sum) / max(1.0, abs(ref_sum)):.1e} (relative)"))
+                             f"{c_loop[obs + '-checksum'][0]:.1e} (relative)"))
+    rows.append(row(g, "PI observer step in a C loop, learned threshold scales", "ns",
+                    list(c_loop["pi-learned"]),
+                    note=f"{np.median(c_loop['pi-learned']) / np.median(c_loop['pi']):.2f}x the step "
+                         f"without them, same run; checksum vs numpy "
+                         f"{c_loop['pi-learned-checksum'][0]:.1e} (relative)"))
     return rows
+
+
+def _with_learned_scales(gains: dict[str, Any], scale: float) -> dict[str, Any]:
+    """``gains`` with one learned threshold scale in every cell of every monitor."""
+    from observers import ThresholdCells, verify_gains
+
+    table = verify_gains(gains)
+    cells = ThresholdCells(table.config_breakpoints, table.speed_breakpoints)
+    rows = [[scale] * cells.count(j) for j in range(table.n)]
+    return {**gains, "learned_thresholds": {
+        "training": {"runs": 20, "seed": 0, "false_alarm_target": 0.01, "confidence": 0.9},
+        "scales": {name: rows for name in ("dob", "pi", "momentum", "kalman")}}}
 
 
 # ---------------------------------------------------------------- robots

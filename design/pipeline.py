@@ -41,7 +41,7 @@ from design.synthesis.cells import SynthesisResult
 from design.synthesis.export import design_record, write_design
 from design.synthesis.solve import synthesize
 from design.validation.campaign import CampaignOutcome, run_campaign, run_training
-from design.validation.learning import MIN_VISITS, learn_scales, same_scales
+from design.validation.learning import MIN_VISITS, learn_scales, same_scales, scales_digest
 from design.validation.recording import simulate_to_log
 from design.validation.replay import ReplayOutcome, replay_log
 from design.validation.validate import ValidationOutcome, validate
@@ -146,6 +146,10 @@ def campaign_stage(
     the constant scales the same fit sets are scored beside them.
     """
     assert spec.campaign is not None
+    if spec.campaign.learned_thresholds is not None and not (gains or {}).get("learned_thresholds"):
+        print(f"{spec.name}: campaign.learned_thresholds is set but the gains hold no learned "
+              "scales (run loadwatch learn); the campaign scores the spec's rule only",
+              file=sys.stderr)
     with _bar("campaign", "run", show_progress) as bar:
         return run_campaign(
             spec, out_dir, gains=gains, workers=workers, dask_scheduler=dask_scheduler,
@@ -198,8 +202,12 @@ def learn_thresholds(
     with _bar("training runs", "run", show_progress) as bar:
         runs = run_training(spec, out_dir, gains=base, workers=workers,
                             dask_scheduler=dask_scheduler, resume=resume, progress=_follow(bar))
-    fitted = learn_scales(runs, verify_gains(base), false_alarm_target=camp.false_alarm_target,
-                          confidence=learned.confidence, seed=learned.seed)
+    try:
+        fitted = learn_scales(runs, verify_gains(base), false_alarm_target=camp.false_alarm_target,
+                              confidence=learned.confidence, seed=learned.seed)
+    except ValueError as exc:  # too few observable training runs: the spec's to change
+        raise UsageError(f"campaign.learned_thresholds.training_runs = {learned.training_runs}: "
+                         f"{exc} (more training runs, or a trajectory that leaves the band)") from exc
     training = {"runs": learned.training_runs, "seed": learned.seed,
                 "false_alarm_target": camp.false_alarm_target, "confidence": learned.confidence}
     new_gains = {**gains, "learned_thresholds": {"training": training, "scales": fitted["scales"]}}
@@ -213,7 +221,8 @@ def learn_thresholds(
         record = read_record(design_path, "loadwatch.design")
         record["gains_sha256"] = hashlib.sha256(gains_bytes).hexdigest()
         record["learned_thresholds"] = {"training": training, "fits": fitted["fits"],
-                                        "scales": fitted["scales"], "min_visits": MIN_VISITS}
+                                        "scales": fitted["scales"], "min_visits": MIN_VISITS,
+                                        "scales_sha256": scales_digest(fitted["scales"])}
         atomic_write_bytes(design_path, json_bytes(record, digits=8))
         files.append(design_path)
     return new_gains, files, fitted["fits"]
@@ -367,7 +376,11 @@ def run_all(
                                                     show_progress=show_progress)
             files += learned_files
             stages["learn"] = f"{spec.campaign.learned_thresholds.training_runs} training runs"
+        elif spec.campaign is not None and spec.campaign.learned_thresholds:
+            stages["learn"] = "skipped (no verified PI gains to scale): the spec's rule runs unscaled"
     else:
+        if spec.campaign is not None and spec.campaign.learned_thresholds:
+            stages["learn"] = "skipped (no scheduling/lmi sections: no gains to scale)"
         stages["synthesize"] = "skipped (no scheduling/lmi sections)"
     val = validate(spec, out_dir, gains=gains, show_progress=show_progress, command=command)
     files += val.files

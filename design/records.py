@@ -167,8 +167,10 @@ def read_json(path: Path) -> Any:
 #: estimate's noise and bias in every healthy run, delay quantiles per
 #: overload magnitude.  Campaign 5: where each healthy run's estimate peaks
 #: (steady motion or transients), and the levels a threshold must clear.
+#: Campaign 6: runs scored at learned threshold scales, and the constant
+#: scales of the same fit, beside the spec's rule.
 SIM_SCHEMA_VERSION = 3
-CAMPAIGN_SCHEMA_VERSION = 5
+CAMPAIGN_SCHEMA_VERSION = 6
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

@@ -411,12 +411,13 @@ def _learned_thresholds(r: _Reader, data: dict[str, Any], n: int, config_bp: lis
         raise r.fail("learned_thresholds.training", training, "an object")
     facts = {
         "runs": r.integer(r.get(training, "learned_thresholds.training", "runs"),
-                          "learned_thresholds.training.runs", 1, 10**6),
+                          "learned_thresholds.training.runs", 20, 10**5),
         "seed": r.integer(r.get(training, "learned_thresholds.training", "seed"),
                           "learned_thresholds.training.seed", 0, 2**63 - 1),
         "false_alarm_target": r.number(
             r.get(training, "learned_thresholds.training", "false_alarm_target"),
-            "learned_thresholds.training.false_alarm_target", 0.0, 1.0, hi_open=True),
+            "learned_thresholds.training.false_alarm_target", 0.0, 1.0, lo_open=True,
+            hi_open=True),
         "confidence": r.number(r.get(training, "learned_thresholds.training", "confidence"),
                                "learned_thresholds.training.confidence", 0.5, 1.0, hi_open=True),
     }

@@ -287,13 +287,17 @@ def learned_scales_figure(design: dict[str, Any]) -> bytes | None:
     fig, axes = plt.subplots(n, 1, figsize=(8, 2.3 * n), squeeze=False)
     for j in range(n):
         ax = axes[j, 0]
+        # One position per cell any observer's training runs visited: the same
+        # cell at the same place in every observer's series.
+        visited = np.flatnonzero(np.any([np.asarray(learned["fits"][name][j]["visits_per_cell"]) > 0
+                                         for name in names], axis=0))
+        where = {int(c): i for i, c in enumerate(visited)}
         for k, name in enumerate(names):
             color, label = observer_style(name)
             fit = learned["fits"][name][j]
-            visits = np.asarray(fit["visits_per_cell"])
-            cells = np.flatnonzero(visits > 0)
+            cells = np.flatnonzero(np.asarray(fit["visits_per_cell"]) > 0)
             scales = np.asarray(learned["scales"][name][j])[cells]
-            x = np.arange(cells.size) + (k - (len(names) - 1) / 2) * 0.12
+            x = np.array([where[int(c)] for c in cells]) + (k - (len(names) - 1) / 2) * 0.12
             ax.plot(x, scales, "o", ms=3, color=color, label=label)
             ax.axhline(fit["pooled_scale"], color=color, ls="--", lw=0.8)
         ax.set_ylabel(f"joint {j + 1}\nscale (x rule)")
@@ -301,8 +305,55 @@ def learned_scales_figure(design: dict[str, Any]) -> bytes | None:
         if j == 0:
             ax.legend(fontsize=7, ncol=2)
     axes[-1, 0].set_xlabel("visited threshold cell (configuration, sign and speed of the joint; "
-                           "in index order)")
+                           "in index order, the same cell at the same place for every observer)")
     fig.suptitle("Learned threshold scales per cell (dashed: the constant scale the same fit sets)",
+                 fontsize=10)
+    fig.tight_layout()
+    return _fig_bytes(fig)
+
+
+def learned_roc_figure(campaign: dict[str, Any], band: tuple[float, float] = (0.5, 1.0)) -> bytes | None:
+    """Learned per-cell thresholds against the same fit's constants, as a multiplier varies.
+
+    Per observer, the false-alarm share of the healthy runs against the share
+    of step overloads in ``band`` detected, both rules scaled by the same
+    multipliers; circles at multiplier 1 (what the detector ran).
+    """
+    # The two observers of the method; the baselines' curves would crowd the figure.
+    curves = [(name, o["learned"]) for name, o in campaign["observers"].items()
+              if name in ("dob", "pi") and "learned" in o and "constant_same_fit" in o["learned"]]
+    if not curves:
+        return None
+
+    def points(perf: dict[str, Any]) -> tuple[np.ndarray, np.ndarray, int]:
+        fa, dr, one = [], [], 0
+        for k, c in enumerate(perf["curve"]):
+            rates = [b["detection_rate"] for b in c["step_detection_by_magnitude"]
+                     if abs(b["magnitude"][0] - band[0]) < 1e-9 and abs(b["magnitude"][1] - band[1]) < 1e-9]
+            if not rates:
+                return np.zeros(0), np.zeros(0), 0
+            fa.append(c["runs_with_a_false_alarm"] / max(perf["healthy_runs"], 1))
+            dr.append(rates[0])
+            if abs(c["multiplier"] - 1.0) < 1e-9:
+                one = k
+        return np.array(fa), np.array(dr), one
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.2))
+    for name, learned in curves:
+        color, label = observer_style(name)
+        for perf, ls, what in ((learned, "-", "learned per cell"),
+                               (learned["constant_same_fit"], "--", "constant, same fit")):
+            fa, dr, one = points(perf)
+            if fa.size:
+                ax.plot(100 * fa, dr, ls, marker=".", ms=4, color=color, label=f"{label}, {what}")
+                ax.plot(100 * fa[one], dr[one], "o", ms=7, mfc="none", color=color)
+    ax.set_xlabel("healthy runs with a false alarm (%)")
+    ax.set_ylabel(f"steps of +{100 * band[0]:.0f}–{100 * band[1]:.0f} % detected")
+    ax.set_xscale("symlog", linthresh=0.1)
+    ax.set_ylim(-0.02, 1.02)
+    ax.grid(alpha=0.3, which="both")
+    ax.legend(fontsize=6.5, loc="lower right")
+    ax.set_title("Learned thresholds against one constant per joint (circles: as trained)",
                  fontsize=10)
     fig.tight_layout()
     return _fig_bytes(fig)
@@ -575,6 +626,11 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
             "scale varies; stars: the designed thresholds.", roc_figure(campaign))
         add("delays", "Distribution of detection delays at the designed thresholds, per observer "
             "and fault kind.", delay_figure(campaign))
+        add("learned-roc", "Learned per-cell thresholds (solid) against the constant scale per "
+            "joint the same fit sets (dashed), both multiplied by 0.7 to 1.5 on this campaign's "
+            "runs, for the DOB and the PI observer: healthy runs with a false alarm against step "
+            "overloads of +50–100 % detected; circles: multiplier 1, the thresholds as trained "
+            "(all multipliers in campaign.json).", learned_roc_figure(campaign))
     if replay is not None:
         for name in ("dob", "pi"):  # the figure names are the report's own, not the record's
             path = run_dir / "figures" / f"replay-{name}.png"

@@ -693,8 +693,9 @@ class LearnedThresholdsSpec(Section):
 
     Before the campaign, ``training_runs`` healthy runs are drawn as the
     campaign draws its healthy ones (plant error, loads, noise) but from
-    ``seed``; each monitor's threshold is then scaled, per joint, cell of the
-    schedule and sign of the joint's velocity, for the campaign's
+    ``seed``; each monitor's threshold is then scaled, per joint and
+    threshold cell (the schedule's configuration cell, the sign of the
+    joint's velocity and the interval of its speed), for the campaign's
     ``false_alarm_target`` (design.validation.learning).  The campaign's own
     runs, from its own seed, score the result: never the training runs.
     """

@@ -61,6 +61,7 @@ from design.errors import UsageError
 from design.model.arm import model_parameters, parameter_vector, plant_parameter_names
 from design.records import CAMPAIGN_SCHEMA_VERSION, atomic_write_bytes, atomic_write_json
 from design.spec import CampaignSpec, DesignSpec, spec_from_mapping
+from design.validation.learning import scales_digest
 from design.workers import dask_client, exit_with_parent
 from observers import ThresholdCells, VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
@@ -277,8 +278,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
     (built here when not given).  ``training``: run ``index`` of the learned
     thresholds' training runs instead of the campaign's.
 
-    With gains, a healthy run also keeps ``cell_peaks`` (the block maxima
-    the learned thresholds are fitted to); with learned scales in the gains,
+    A training run keeps ``cell_peaks`` (the block maxima the learned
+    thresholds are fitted to, :func:`_cell_peaks`); with learned scales in the gains,
     every run is also scored at them (``learned``), while its other scores
     stay those of the spec's rule; ``constant_scales`` (per monitor and joint)
     are then scored too, as the detector would run the spec's rule at those
@@ -309,8 +310,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         contact = None
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
-            if cells is not None:
-                rec["cell_peaks"] = _cell_peaks(r_p, log.observable, cells)
+            if training and cells is not None:
+                rec["cell_peaks"] = _cell_peaks(ratio, log.observable, cells, persistence)
             rec["healthy_peaks"] = healthy_peaks(result, log, persistence, r_p)
             # Noise and bias of the estimate where nothing happens but the motion.
             accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
@@ -361,34 +362,54 @@ def _per_sample_scales(scales: tuple[tuple[float, ...], ...], cells: np.ndarray)
     return np.column_stack([np.asarray(row)[cells[:, j]] for j, row in enumerate(scales)])
 
 
-def _cell_peaks(r_p: np.ndarray, observable: np.ndarray, cells: np.ndarray) -> list[list[list[float]]]:
-    """Per joint, ``[cell, peak]`` of the sustained ratio over the observable samples in each cell.
+def _cell_peaks(ratio: np.ndarray, observable: np.ndarray, cells: np.ndarray,
+                p: int) -> list[list[list[float]]]:
+    """Per joint, ``[cell, peak]``: the block maxima the learned thresholds are fitted to.
 
-    The block maxima the learned thresholds are fitted to
-    (:mod:`design.validation.learning`); cells the run never visited
-    observably are absent.
+    The detector alarms at an observable sample when the ratio exceeded the
+    limit at each of the last ``p`` observable samples, and a window may
+    span cells (a velocity reversal, a speed or configuration border).  Each
+    window's minimum ratio is credited to every cell the window touches:
+    then scales at or above every cell's peak raise no alarm on this run
+    (in the window, the sample holding the minimum is at or below its own
+    cell's scale).  Cells the run never visited observably are absent.
     """
     out = []
-    for j in range(r_p.shape[1]):
-        seen = observable[:, j]
-        c, v = cells[seen, j], r_p[seen, j]
-        peaks = np.full(int(c.max()) + 1 if c.size else 0, -np.inf)
-        np.maximum.at(peaks, c, v)
+    for j in range(ratio.shape[1]):
+        seen = np.flatnonzero(observable[:, j])
+        seq, cseq = ratio[seen, j], cells[seen, j]
+        low = seq.copy()
+        for lag in range(1, p):
+            low[lag:] = np.minimum(low[lag:], seq[:-lag])
+            low[:lag] = np.minimum(low[:lag], 0.0)
+        peaks = np.full(int(cseq.max()) + 1 if cseq.size else 0, -np.inf)
+        for lag in range(p):
+            # Windows ending at k touch the cell of sample k - lag.
+            np.maximum.at(peaks, cseq[: cseq.size - lag], low[lag:])
         out.append([[int(k), float(peaks[k])] for k in np.flatnonzero(np.isfinite(peaks))])
     return out
 
 
+#: Multipliers on learned (and same-fit constant) thresholds the runs are also
+#: scored at: the two rules' ROC curves, compared at equal false-alarm rates.
+LEARNED_MULTIPLIERS = np.round(np.linspace(0.7, 1.5, 17), 6)
+
+
 def _learned_scores(spec: DesignSpec, result: SimResult, log: Any, persistence: int,
                     contact: np.ndarray | None) -> dict[str, Any]:
-    """The run scored at the learned thresholds the detector ran on (scale 1 only).
+    """The run scored at the thresholds of ``log`` times each of :data:`LEARNED_MULTIPLIERS`.
 
-    ``contact``: a collision's apparent load, as the faulty run's scores take it.
+    At multiplier 1 these are the learned thresholds the detector ran (or
+    the constants of the same fit); the estimate does not depend on the
+    threshold, so the other multipliers are what a detector at those limits
+    would have done.  ``contact``: a collision's apparent load, as the
+    faulty run's scores take it.
     """
     ratio, _, r_p, n_p = _ratios(log, persistence)
     if not result.scenario.faults:
         return {"fa_peak": [float(v) for v in r_p.max(axis=0)]}
     return _faulty_run_scores(spec, result.scenario.faults[0], result.t, r_p, n_p, ratio, log,
-                              result.signals["tau_L_clean"], np.array([1.0]), contact)
+                              result.signals["tau_L_clean"], LEARNED_MULTIPLIERS, contact)
 
 
 def healthy_peaks(result: SimResult, log: Any, persistence: int, r_p: np.ndarray) -> dict[str, list[Any]]:
@@ -824,6 +845,10 @@ def _run_locked(spec: DesignSpec, out_dir: Path, path: Path, ident: str,
     if training:  # the runs themselves are the result
         return CampaignOutcome({"runs": runs}, [path], len(runs), total)
     record = aggregate(spec, runs, gains is not None, constant_scales)
+    learned = (gains or {}).get("learned_thresholds")
+    # Which learned scales the runs were scored at (the report joins them to design.json's fit).
+    record["learned_thresholds"] = None if not learned else {
+        "training": learned["training"], "scales_sha256": scales_digest(learned["scales"])}
     record["footer"] = {"wall_time_s": time.perf_counter() - start, "new_runs": len(todo),
                         "workers": "dask" if dask_scheduler else (workers or os.cpu_count())}
     files = [path]
@@ -973,27 +998,37 @@ def _learned_performance(spec: DesignSpec, healthy: list[dict[str, Any]],
     learning's fit set (the detector's rule at those scales).
     """
     n = spec.n_joints
-    one = np.array([1.0])
+    grid = LEARNED_MULTIPLIERS
     peaks = np.array([r["observers"][name][key]["fa_peak"] for r in healthy]).reshape(-1, n)
     over = peaks > 1.0
     views = [{**r, "observers": {name: r["observers"][name][key]}} for r in faulty]
     kinds = np.array([r["fault"]["kind"] for r in faulty])
     mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
 
-    def column(key: str) -> np.ndarray:
-        return np.array([np.nan if v["observers"][name][key][0] is None
-                         else v["observers"][name][key][0] for v in views], dtype=float)
+    def table(field: str) -> np.ndarray:
+        return np.array([[np.nan if d is None else d for d in v["observers"][name][field]]
+                         for v in views], dtype=float).reshape(-1, grid.size)
 
-    from_onset = column("delay_from_onset_s") if views else np.zeros(0)
-    delays = (np.where(kinds == "ramp", column("delay_from_detectable_s"), from_onset)
-              if views else np.zeros(0))
-    isolated = np.array([v["observers"][name]["isolated"][0] for v in views], dtype=bool)
-    performance = _performance_at(spec, views, name, one, [1.0] * n, delays.reshape(-1, 1),
-                                  isolated.reshape(-1, 1), kinds, mags)
+    from_onset = table("delay_from_onset_s")
+    delays = np.where((kinds == "ramp")[:, None], table("delay_from_detectable_s"), from_onset)
+    isolated = np.array([v["observers"][name]["isolated"] for v in views],
+                        dtype=bool).reshape(-1, grid.size)
+    performance = _performance_at(spec, views, name, grid, [1.0] * n, delays, isolated, kinds, mags)
+    # The rule's ROC over the multipliers: false alarms of the healthy runs and
+    # step detection by magnitude, at every multiplier.
+    curve = []
+    for m in grid:
+        at = _performance_at(spec, views, name, grid, [float(m)] * n, delays, isolated, kinds, mags)
+        curve.append({"multiplier": float(m),
+                      "runs_with_a_false_alarm": int((peaks > m).any(axis=1).sum()),
+                      "step_detection_by_magnitude": [
+                          {"magnitude": b["magnitude"], "runs": b["runs"],
+                           "detection_rate": b["detection_rate"]} for b in at["by_magnitude"]]})
     return {"healthy_runs": len(healthy), "runs_with_a_false_alarm": int(over.any(axis=1).sum()),
             "false_alarms_per_joint": over.sum(axis=0).tolist(),
+            # How near the healthy runs came to an alarm (1 = at the threshold), per joint.
             "peak_ratio_max": peaks.max(axis=0).tolist() if len(healthy) else None,
-            **performance}
+            **performance, "curve": curve}
 
 
 def _false_alarm_rates(peaks: np.ndarray, grid: np.ndarray) -> np.ndarray:

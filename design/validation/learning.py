@@ -28,19 +28,25 @@ bootstrap over the runs at the spec's ``confidence``, and
 
     s_i[c] = \\mu_c + \\beta_c z^*,
 
-so that every cell sits at the same standardised level and the run-level
-false-alarm rate is the target's.  A cell visited by fewer than
-:data:`MIN_VISITS` runs takes the joint's whole-run maxima in place of its
-own (a run's maximum bounds its maximum in any cell: the pooled fit is the
-cautious one); a cell no run visited takes the pooled scale.
+so that every cell sits at the same standardised level.  The fits' own
+error is in ``Z``: each run is standardised by the fits on the other half of
+the runs (cross-fitting), whose error exceeds that of the final fits on all
+runs.  A cell visited by fewer than :data:`MIN_VISITS` runs is judged on the
+runs' whole maxima (a run's maximum bounds its maximum in any cell: the
+cautious choice), and its scale is the whole maxima's location and scale at
+the same level ``z*``, as is that of a cell no run visited.
 
-The uncertainty of ``mu_c`` and ``beta_c`` is not in the bound (only that of
-``z*``); the campaign's own runs, from another seed, are what score the
-learned thresholds -- never these.
+What is approximated: the Gumbel law is the limit for the maximum of many
+weakly dependent samples within a run, while across runs the maxima also
+move with the run's draws (load scale, plant error), which two moments
+only summarise; the campaign's own runs, from another seed, are what score
+the learned thresholds -- never these.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 from typing import Any
 
@@ -49,13 +55,18 @@ import numpy as np
 from observers import ThresholdCells, VerifiedGains
 from observers.gains import MAX_LEARNED_SCALE, MIN_LEARNED_SCALE, MONITOR_NAMES
 
-__all__ = ["BOOTSTRAP_RESAMPLES", "MIN_VISITS", "learn_scales", "same_scales"]
+__all__ = ["BOOTSTRAP_RESAMPLES", "MIN_VISITS", "learn_scales", "same_scales", "scales_digest"]
 
 #: Runs that must visit a cell for it to be fitted on its own maxima.
 MIN_VISITS = 20
 #: Bootstrap resamples of the runs for the upper bound on ``z*``.
 BOOTSTRAP_RESAMPLES = 2000
 _EULER_GAMMA = 0.5772156649015329
+
+
+def scales_digest(scales: dict[str, list[list[float]]]) -> str:
+    """SHA-256 of learned scales as a gains file holds them (exact floats)."""
+    return hashlib.sha256(json.dumps(scales, sort_keys=True).encode()).hexdigest()
 
 
 def same_scales(recorded: Any, scales: dict[str, list[list[float]]]) -> bool:
@@ -68,8 +79,8 @@ def same_scales(recorded: Any, scales: dict[str, list[list[float]]]) -> bool:
 
 
 def _gumbel_moments(values: np.ndarray, axis: int = -1) -> tuple[np.ndarray, np.ndarray]:
-    """Gumbel location and scale by the method of moments along ``axis``."""
-    beta = np.sqrt(6.0) * values.std(axis=axis) / math.pi
+    """Gumbel location and scale by the method of moments along ``axis`` (sample std, ddof 1)."""
+    beta = np.sqrt(6.0) * values.std(axis=axis, ddof=1) / math.pi
     return values.mean(axis=axis) - _EULER_GAMMA * beta, beta
 
 
@@ -119,60 +130,105 @@ def learn_scales(runs: list[dict[str, Any]], table: VerifiedGains, *, false_alar
         scales[name], fits[name] = [], []
         for j in range(table.n):
             rng = np.random.default_rng([seed, m, j])  # one stream per monitor and joint
-            rows, fit = _learn_joint(records, j, cells.count(j), level, confidence, rng)
+            rows, fit = _learn_joint(records, j, cells.count(j), level, confidence, rng,
+                                     f"monitor {name}")
             scales[name].append(rows)
             fits[name].append(fit)
     return {"scales": scales, "fits": fits}
 
 
-def _learn_joint(records: list[dict[str, Any]], j: int, count: int, level: float,
-                 confidence: float, rng: np.random.Generator) -> tuple[list[float], dict[str, Any]]:
-    """One joint's scales per cell and the facts of its fit."""
-    R = len(records)
-    maxima = np.full((R, count), np.nan)  # (runs, cells): NaN where the run never was
-    for r, rec in enumerate(records):
-        for cell, peak in rec["cell_peaks"][j]:
-            maxima[r, int(cell)] = peak
-    whole = np.array([rec["fa_peak"][j] for rec in records])  # the run's maximum over all cells
+def _fits(maxima: np.ndarray, whole: np.ndarray, own: np.ndarray
+          ) -> tuple[np.ndarray, np.ndarray, float, float]:
+    """Per cell Gumbel location and scale (cells not ``own``: the whole maxima's), on these runs."""
     mu0, beta0 = (float(v) for v in _gumbel_moments(whole))
     beta0 = max(beta0, 1e-9 * max(abs(mu0), 1.0))
-    visits = np.isfinite(maxima).sum(axis=0)
-    own = visits >= MIN_VISITS
-    mu = np.full(count, mu0)
-    beta = np.full(count, beta0)
+    mu = np.full(maxima.shape[1], mu0)
+    beta = np.full(maxima.shape[1], beta0)
     for c in np.flatnonzero(own):
-        m, b = _gumbel_moments(maxima[np.isfinite(maxima[:, c]), c])
-        mu[c], beta[c] = float(m), max(float(b), 1e-9 * max(abs(float(m)), 1.0))
-    # A cell without a fit of its own is judged on the run's whole maximum.
+        values = maxima[np.isfinite(maxima[:, c]), c]
+        if values.size >= 2:  # else, in this part of the runs, the whole maxima stand in
+            m, b = _gumbel_moments(values)
+            mu[c], beta[c] = float(m), max(float(b), 1e-9 * max(abs(float(m)), 1.0))
+    return mu, beta, mu0, beta0
+
+
+def _standardised(maxima: np.ndarray, whole: np.ndarray, own: np.ndarray, mu: np.ndarray,
+                  beta: np.ndarray, mu0: float, beta0: float) -> np.ndarray:
+    """Each run's largest standardised maximum over the cells it visited.
+
+    A cell without a fit of its own is judged on the run's whole maximum.
+    """
     standard = np.where(own, (maxima - mu) / beta, np.nan)
     pooled_cells = np.isfinite(maxima) & ~own
     if pooled_cells.any():
         standard = np.where(pooled_cells, ((whole - mu0) / beta0)[:, None], standard)
-    z = np.nanmax(np.where(np.isfinite(standard), standard, -np.inf), axis=1)
-    z = np.where(np.isfinite(z), z, -np.inf)
-    seen = np.isfinite(z)  # runs that were observable in some cell
-    if seen.sum() < MIN_VISITS:
-        raise ValueError(f"joint {j + 1}: only {int(seen.sum())} training runs were observable")
-    z_seen = z[seen]
-    mu_z, beta_z = _gumbel_moments(z_seen)
-    z_point = float(_gumbel_quantile(mu_z, beta_z, level))
-    boot = z_seen[rng.integers(0, z_seen.size, size=(BOOTSTRAP_RESAMPLES, z_seen.size))]
+    return np.max(np.where(np.isfinite(standard), standard, -np.inf), axis=1)
+
+
+def _cross_fitted(maxima: np.ndarray, whole: np.ndarray, own: np.ndarray) -> np.ndarray:
+    """The runs' standardised maxima, each run standardised by fits on the other half.
+
+    Alternate runs form two halves; a run's maxima are standardised by the
+    location and scale fitted without it, so the estimation error of the
+    fits is in the spread of ``Z`` (half the runs make the fits noisier than
+    the final ones on all runs: the bound errs on the cautious side).
+    """
+    z = np.empty(maxima.shape[0])
+    half = np.arange(maxima.shape[0]) % 2
+    for fold in (0, 1):
+        out = half == fold
+        mu, beta, mu0, beta0 = _fits(maxima[~out], whole[~out], own)
+        z[out] = _standardised(maxima[out], whole[out], own, mu, beta, mu0, beta0)
+    return z
+
+
+def _level(z: np.ndarray, level: float, confidence: float, rng: np.random.Generator
+           ) -> tuple[float, float]:
+    """The Gumbel quantile of ``z`` at ``level``: point estimate and bootstrap bound."""
+    mu_z, beta_z = _gumbel_moments(z)
+    point = float(_gumbel_quantile(mu_z, beta_z, level))
+    boot = z[rng.integers(0, z.size, size=(BOOTSTRAP_RESAMPLES, z.size))]
     mu_b, beta_b = _gumbel_moments(boot, axis=1)
-    z_star = float(np.quantile(_gumbel_quantile(mu_b, beta_b, level), confidence))
-    rows = np.clip(mu + beta * z_star, MIN_LEARNED_SCALE, MAX_LEARNED_SCALE)
-    # The same method on the whole-run maxima: the constant scale it would set.
-    boot_whole = whole[rng.integers(0, R, size=(BOOTSTRAP_RESAMPLES, R))]
-    mu_w, beta_w = _gumbel_moments(boot_whole, axis=1)
-    pooled = float(np.quantile(_gumbel_quantile(mu_w, beta_w, level), confidence))
+    return point, float(np.quantile(_gumbel_quantile(mu_b, beta_b, level), confidence))
+
+
+def _learn_joint(records: list[dict[str, Any]], j: int, count: int, level: float,
+                 confidence: float, rng: np.random.Generator,
+                 label: str) -> tuple[list[float], dict[str, Any]]:
+    """One joint's scales per cell and the facts of its fit."""
+    maxima = np.full((len(records), count), np.nan)  # (runs, cells): NaN where the run never was
+    for r, rec in enumerate(records):
+        for cell, peak in rec["cell_peaks"][j]:
+            maxima[r, int(cell)] = peak
+    seen = np.isfinite(maxima).any(axis=1)  # runs observable on this joint at all
+    if seen.sum() < MIN_VISITS:
+        raise ValueError(f"{label}, joint {j + 1}: {int(seen.sum())} training runs were observable "
+                         f"on the joint; expected at least {MIN_VISITS}")
+    maxima = maxima[seen]
+    # The run's maximum over all its cells.
+    whole = np.array([rec["fa_peak"][j] for rec, s in zip(records, seen, strict=True) if s])
+    R = int(seen.sum())
+    visits = np.isfinite(maxima).sum(axis=0)
+    own = visits >= MIN_VISITS
+    z_point, z_star = _level(_cross_fitted(maxima, whole, own), level, confidence, rng)
+    mu, beta, mu0, beta0 = _fits(maxima, whole, own)
+    raw = mu + beta * z_star
+    rows = np.clip(raw, MIN_LEARNED_SCALE, MAX_LEARNED_SCALE)
+    # The same method on the whole-run maxima alone: the one constant scale it would set.
+    one = np.zeros(1, dtype=bool)
+    _, z_whole = _level(_cross_fitted(whole[:, None], whole, one), level, confidence, rng)
+    pooled = float(mu0 + beta0 * z_whole)
+    # In sample: training runs some cell's maximum of which is over the cell's scale.
     over = np.where(np.isfinite(maxima), maxima > rows[None, :], False).any(axis=1)
     visited = visits > 0
     return rows.tolist(), {
         "z_star": z_star, "z_point": z_point, "pooled_scale": pooled,
         "cells": count, "cells_fitted": int(own.sum()), "cells_visited": int(visited.sum()),
+        "cells_clipped": int(np.sum(raw != rows)),
         "scale_min": float(rows[visited].min()) if visited.any() else None,
         "scale_max": float(rows[visited].max()) if visited.any() else None,
-        # Visit-weighted mean: the level a run meets on average.
+        # Mean over the visited cells, each weighted by the runs that visited it.
         "scale_mean_visited": float((rows * visits).sum() / visits.sum()) if visited.any() else None,
-        "training_runs_over": int(over.sum()), "training_runs": R,
+        "training_runs_over_in_sample": int(over.sum()), "training_runs": R,
         "visits_per_cell": visits.tolist(),  # training runs observable in each cell
     }

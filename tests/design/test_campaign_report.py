@@ -421,8 +421,8 @@ def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run,
     _, _, out = small_run
     lines = (out / "campaign-runs.jsonl").read_text().splitlines()
     head = json.loads(lines[0])
-    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 5
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 6
     head["schema_version"] = 1
     (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
-    with pytest.raises(UsageError, match="campaign schema 1, not 5"):
+    with pytest.raises(UsageError, match="campaign schema 1, not 6"):
         run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)

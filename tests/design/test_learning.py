@@ -87,13 +87,34 @@ def test_cells_of_known_baselines_meet_the_run_level_target_on_fresh_draws():
     assert np.all(np.diff(scales) > 0)
     fresh = draw(np.random.default_rng(99), 40_000)
     alarmed = np.nanmax(np.where(np.isfinite(fresh), fresh - scales, -np.inf), axis=1) > 0
-    assert 0.01 <= alarmed.mean() <= 0.07
+    assert 0.01 <= alarmed.mean() <= 0.06
     pooled = out["fits"]["dob"][0]["pooled_scale"]
     assert scales[0] < 0.75 * pooled
     assert scales[-1] == pytest.approx(pooled, rel=0.1)
 
 
-def test_a_rarely_visited_cell_takes_the_pooled_fit():
+def test_over_repeated_training_sets_the_rate_is_the_target_on_average():
+    """Eight independent Gumbel cells, 600 runs, 5 % target, ten training sets.
+
+    What the bound does and does not promise: averaged over training sets
+    the fresh-run rate is at or below the target; a single set's rate may
+    exceed it (the final fits' own error is not bounded per set), here by
+    at most 60 %.
+    """
+    rates = []
+    for seed in range(10):
+        rng = np.random.default_rng(seed)
+        base = np.linspace(0.6, 1.0, 8)
+        train = base + rng.gumbel(0.0, 0.02, size=(600, 8))
+        out = learn_scales(_runs(train), _Table(8), false_alarm_target=0.05, confidence=0.9,
+                           seed=seed)
+        fresh = base + np.random.default_rng(1000 + seed).gumbel(0.0, 0.02, size=(20_000, 8))
+        rates.append(float((fresh > np.array(out["scales"]["pi"][0])).any(axis=1).mean()))
+    assert np.mean(rates) <= 0.05
+    assert max(rates) <= 0.08
+
+
+def test_a_rarely_visited_cell_is_set_by_the_whole_maxima_at_the_common_level():
     rng = np.random.default_rng(5)
     maxima = rng.gumbel(1.0, 0.05, size=(200, 4))
     maxima[MIN_VISITS - 1:, 3] = np.nan  # cell 3: one visit short of a fit of its own
@@ -102,16 +123,16 @@ def test_a_rarely_visited_cell_takes_the_pooled_fit():
     fit = out["fits"]["pi"][0]
     assert (fit["cells_fitted"], fit["cells_visited"]) == (2, 3)
     assert fit["visits_per_cell"] == [200, 200, 0, MIN_VISITS - 1]
-    # Method of moments on the runs' whole maxima, recomputed here.
+    # Method of moments (sample standard deviation) on the runs' whole maxima, recomputed here.
     whole = np.nanmax(maxima, axis=1)
-    beta0 = math.sqrt(6.0) * whole.std() / math.pi
+    beta0 = math.sqrt(6.0) * whole.std(ddof=1) / math.pi
     mu0 = whole.mean() - GAMMA * beta0
     scales = out["scales"]["pi"][0]
     z_star = fit["z_star"]
     assert scales[2] == pytest.approx(mu0 + beta0 * z_star, rel=1e-12)
     assert scales[3] == pytest.approx(mu0 + beta0 * z_star, rel=1e-12)
     for c in (0, 1):
-        beta = math.sqrt(6.0) * maxima[:, c].std() / math.pi
+        beta = math.sqrt(6.0) * maxima[:, c].std(ddof=1) / math.pi
         assert scales[c] == pytest.approx(maxima[:, c].mean() - GAMMA * beta + beta * z_star,
                                           rel=1e-12)
 
@@ -119,6 +140,10 @@ def test_a_rarely_visited_cell_takes_the_pooled_fit():
 def test_too_few_training_runs_is_an_error_not_a_guess():
     maxima = np.random.default_rng(0).gumbel(1.0, 0.1, size=(MIN_VISITS - 1, 2))
     with pytest.raises(ValueError, match="at least 20 healthy training runs"):
+        learn_scales(_runs(maxima), _Table(2), false_alarm_target=0.01, confidence=0.9, seed=0)
+    maxima = np.random.default_rng(0).gumbel(1.0, 0.1, size=(40, 2))
+    maxima[MIN_VISITS - 1:] = np.nan  # the rest never observable on the joint
+    with pytest.raises(ValueError, match="joint 1: 19 training runs were observable"):
         learn_scales(_runs(maxima), _Table(2), false_alarm_target=0.01, confidence=0.9, seed=0)
 
 
@@ -224,7 +249,47 @@ def test_a_run_at_learned_scales_scores_the_detectors_own_alarms(cli_runs):
         # At constant scales 0.6 the sustained ratio is the rule's over 0.6.
         np.testing.assert_allclose(rec["observers"][name]["constant_same_fit"]["fa_peak"],
                                    np.array(plain["observers"][name]["fa_peak"]) / 0.6, rtol=1e-12)
-        # The cell peaks are the spec rule's: none above the run's own peak.
-        for j in range(2):
-            top = max(p for _, p in rec["observers"][name]["cell_peaks"][j])
-            assert top == pytest.approx(plain["observers"][name]["fa_peak"][j], rel=1e-12)
+        # At multiplier 1 the learned rule's step scores are those at the thresholds the
+        # detector ran; a campaign run keeps no cell peaks (only training runs need them).
+        assert "cell_peaks" not in rec["observers"][name]
+
+
+def test_cell_peaks_credit_each_persistence_window_to_every_cell_it_touches():
+    """Brute force over every window of 3 observable samples, and the no-alarm property.
+
+    With every cell's scale at its peak, the detector's rule (an alarm when
+    the ratio exceeds the sample's own cell scale at each of the last 3
+    observable samples) never fires, though windows span cell changes.
+    """
+    from design.validation.campaign import _cell_peaks
+
+    rng = np.random.default_rng(21)
+    N, p = 4000, 3
+    ratio = rng.uniform(0.0, 1.0, size=(N, 1))
+    cells = (np.arange(N) // 7 % 5).reshape(-1, 1)  # a cell change every 7 samples
+    cells[rng.uniform(size=N) < 0.1] = 5  # and single-sample visits of cell 5
+    observable = (rng.uniform(size=(N, 1)) > 0.2)
+    got = dict(map(tuple, _cell_peaks(np.where(observable, ratio, 0.0), observable, cells, p)[0]))
+    seen = np.flatnonzero(observable[:, 0])
+    expected: dict[int, float] = {}
+    for k in range(p - 1, seen.size):
+        window = seen[k - p + 1 : k + 1]
+        low = float(ratio[window, 0].min())
+        for c in set(cells[window, 0].tolist()):
+            expected[c] = max(expected.get(c, -np.inf), low)
+    for k in range(min(p - 1, seen.size)):  # the first windows are not full: nothing rises there
+        expected[int(cells[seen[k], 0])] = max(expected.get(int(cells[seen[k], 0]), -np.inf), 0.0)
+    assert got.keys() == expected.keys()
+    for c in got:
+        assert got[c] == expected[c]
+    scale = np.array([got[c] for c in range(6)])
+    over = ratio[seen, 0] > scale[cells[seen, 0]]
+    runs = np.convolve(over, np.ones(p), mode="valid")
+    assert not (runs >= p).any()
+    # The window's minimum alone (credited to its last sample's cell) would not be enough.
+    last_only = np.full(6, -np.inf)
+    for k in range(p - 1, seen.size):
+        c = int(cells[seen[k], 0])
+        last_only[c] = max(last_only[c], float(ratio[seen[k - p + 1 : k + 1], 0].min()))
+    over = ratio[seen, 0] > last_only[cells[seen, 0]]
+    assert (np.convolve(over, np.ones(p), mode="valid") >= p).any()

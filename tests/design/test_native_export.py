@@ -171,7 +171,7 @@ def _with_learned_scales(gains, seed):
     config = math.prod(len(a["breakpoints_rad"]) - 1 for a in part["configuration"])
     counts = [config * 2 * (len(a["breakpoints_rad_s"]) - 1) for a in part["speed"]]
     rng = np.random.default_rng(seed)
-    training = {"runs": 12, "seed": seed, "false_alarm_target": 0.01, "confidence": 0.95}
+    training = {"runs": 50, "seed": seed, "false_alarm_target": 0.01, "confidence": 0.95}
     learned = {"training": training,
                "scales": {name: [rng.uniform(0.5, 2.0, c).tolist() for c in counts]
                           for name in MONITOR_NAMES}}

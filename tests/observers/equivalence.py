@@ -197,7 +197,7 @@ def _learned_scales(n: int, config_intervals: int, speed_intervals: int,
     """A ``learned_thresholds`` section with random scales in [0.5, 2] for every cell."""
     rng = np.random.default_rng(seed)
     count = config_intervals ** (n - 1) * 2 * speed_intervals
-    return {"training": {"runs": 10, "seed": seed, "false_alarm_target": 0.01,
+    return {"training": {"runs": 50, "seed": seed, "false_alarm_target": 0.01,
                          "confidence": 0.9},
             "scales": {name: rng.uniform(0.5, 2.0, (n, count)).tolist()
                        for name in observers.gains.MONITOR_NAMES}}
