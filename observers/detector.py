@@ -262,6 +262,9 @@ class ThresholdCells:
         if min(self.config_counts + self.speed_counts, default=1) < 1:
             raise ValueError("ThresholdCells: every axis needs two breakpoints or more")
         self.config_cells = math.prod(self.config_counts)
+        # Per axis and per joint, what the per-sample lookup reads.
+        self._config = list(zip(self.config_bp, self.config_counts, strict=True))
+        self._speed = [(bp, m) for bp, m in zip(self.speed_bp, self.speed_counts, strict=True)]
 
     def count(self, joint: int) -> int:
         """Number of threshold cells of ``joint`` (0-based)."""
@@ -269,19 +272,22 @@ class ThresholdCells:
 
     def locate(self, q: list[float], qdot: list[float]) -> list[int]:
         """Per joint, the cell index of a sample (Python floats in, ints out)."""
-        config = 0
-        for a, bp in enumerate(self.config_bp):
-            # The angle wrapped to [-pi, pi) (Python's % takes the divisor's sign).
-            value = (q[a + 1] + math.pi) % _TWO_PI - math.pi
-            i = min(max(bisect_right(bp, value) - 1, 0), self.config_counts[a] - 1)
-            config = config * self.config_counts[a] + i
+        config = self.config_code(q)
         cells = []
-        for j, bp in enumerate(self.speed_bp):
-            v = qdot[j]
-            m = self.speed_counts[j]
-            i = min(max(bisect_right(bp, abs(v)) - 1, 0), m - 1)
+        for v, (bp, m) in zip(qdot, self._speed, strict=True):
+            i = bisect_right(bp, v if v >= 0.0 else -v) - 1
+            i = 0 if i < 0 else (m - 1 if i >= m else i)
             cells.append((config * 2 + (0 if v > 0 else 1)) * m + i)
         return cells
+
+    def config_code(self, q: list[float]) -> int:
+        """The configuration cell of ``q`` (mixed radix over joints 2..n)."""
+        config = 0
+        for a, (bp, count) in enumerate(self._config):
+            # The angle wrapped to [-pi, pi) (Python's % takes the divisor's sign).
+            i = bisect_right(bp, (q[a + 1] + math.pi) % _TWO_PI - math.pi) - 1
+            config = config * count + (0 if i < 0 else (count - 1 if i >= count else i))
+        return config
 
     def locate_all(self, q: np.ndarray, qdot: np.ndarray) -> np.ndarray:
         """:meth:`locate` on ``(samples, n)`` arrays: ``(samples, n)`` cell indices."""
@@ -335,6 +341,8 @@ class CellScaledThreshold:
         self.FIELDS = tuple(f for f in SAMPLE_FIELDS if f in {"q", "qdot", *rule.FIELDS})
         self._value = np.zeros(cells.n)
         self._reader = SampleReader(self.FIELDS, cells.n)
+        # Per axis and per joint, the lookup's data (as ThresholdCells reads it).
+        self._config, self._speed = cells._config, cells._speed
         self.reset()
 
     def reset(self) -> None:
@@ -370,12 +378,19 @@ class CellScaledThreshold:
         A product that would not be finite holds that joint's last limit.
         """
         _, base = self.rule.update(*rest)
-        cells = self.cells.locate(q, qdot)
+        # ThresholdCells.locate and the product in one pass: this runs every sample.
+        config = 0
+        for a, (bp, count) in enumerate(self._config):
+            i = bisect_right(bp, (q[a + 1] + math.pi) % _TWO_PI - math.pi) - 1
+            config = config * count + (0 if i < 0 else (count - 1 if i >= count else i))
+        config2 = 2 * config
         values = self._values
-        for i, (row, c) in enumerate(zip(self.scales, cells, strict=True)):
-            v = row[c] * base[i]
-            if v - v == 0.0:  # finite
-                values[i] = v
+        for j, (v, (bp, m), row) in enumerate(zip(qdot, self._speed, self.scales, strict=True)):
+            i = bisect_right(bp, v if v >= 0.0 else -v) - 1
+            i = 0 if i < 0 else (m - 1 if i >= m else i)
+            x = row[(config2 + (0 if v > 0 else 1)) * m + i] * base[j]
+            if x - x == 0.0:  # finite
+                values[j] = x
         self._value[:] = values
         return self._value, values[:]
 

@@ -10,7 +10,8 @@ description: >
   seed of their own, set one scale per joint, cell of the schedule and sign
   of the joint's velocity on the spec's constant thresholds, for a
   false-alarm target of 0.05 % per run and joint.  The campaign's 2000 runs
-  (half of them healthy) score them beside the constant thresholds at their
+  (half of them healthy) score them beside one constant scale per joint set
+  by the same fit, and beside the spec's constants at the campaign's
   designed scales.
 
 campaign:
