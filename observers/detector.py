@@ -177,11 +177,7 @@ class EnvelopeThreshold:
 
         The same array every sample, updated in place.
         """
-        try:
-            gain, observable = load_gain.tolist(), observable.tolist()
-        except AttributeError:  # array-likes other than numpy arrays
-            gain, observable = floats(load_gain), flags(observable)
-        return self.advance(sample, gain, observable)[0]
+        return _limits_by_advance(self, sample, load_gain, observable)
 
     def advance(
         self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
@@ -356,11 +352,7 @@ class CellScaledThreshold:
         self, sample: ControllerSample, load_gain: FloatArray, observable: BoolArray
     ) -> FloatArray:
         """The thresholds for this sample (call once per sample)."""
-        try:
-            gain, obs = load_gain.tolist(), observable.tolist()
-        except AttributeError:  # array-likes other than numpy arrays
-            gain, obs = floats(load_gain), flags(observable)
-        return self.advance(sample, gain, obs)[0]
+        return _limits_by_advance(self, sample, load_gain, observable)
 
     def advance(
         self, sample: ControllerSample, load_gain: list[float], observable: list[bool]
@@ -393,6 +385,16 @@ class CellScaledThreshold:
                 values[j] = x
         self._value[:] = values
         return self._value, values[:]
+
+
+def _limits_by_advance(threshold: EnvelopeThreshold | CellScaledThreshold, sample: ControllerSample,
+                       load_gain: Any, observable: Any) -> FloatArray:
+    """A threshold's public ``limits``: its ``advance`` on the arrays' Python values."""
+    try:
+        gain, obs = load_gain.tolist(), observable.tolist()
+    except AttributeError:  # array-likes other than numpy arrays
+        gain, obs = floats(load_gain), flags(observable)
+    return threshold.advance(sample, gain, obs)[0]
 
 
 def _initial(rule: ConstantThreshold | EnvelopeThreshold) -> FloatArray:

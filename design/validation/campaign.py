@@ -928,17 +928,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
         peaks = np.array([r["observers"][name]["fa_peak"] for r in healthy]).reshape(-1, n)
         fa_joint = _false_alarm_rates(peaks, grid) if len(healthy) else np.zeros((n, grid.size))
         fa_any = (peaks.max(axis=1)[:, None] > grid[None, :]).mean(axis=0) if len(healthy) else np.zeros(grid.size)
-        kinds = np.array([r["fault"]["kind"] for r in faulty])
-        mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
-
-        def table(key: str) -> np.ndarray:
-            return np.array([[np.nan if d is None else d for d in r["observers"][name][key]]
-                             for r in faulty], dtype=float).reshape(-1, grid.size)
-
-        from_onset = table("delay_from_onset_s")
-        # The delay each kind is judged by: from the onset, a ramp's from detectability.
-        delays = np.where((kinds == "ramp")[:, None], table("delay_from_detectable_s"), from_onset)
-        isolated = np.array([r["observers"][name]["isolated"] for r in faulty], dtype=bool).reshape(-1, grid.size)
+        kinds, mags, from_onset, delays, isolated = _fault_tables(faulty, name, grid.size)
         masked = np.array([r["observers"][name]["masked"] for r in faulty], dtype=bool).reshape(-1, grid.size)
         detected = ~np.isnan(from_onset)
         steps = kinds == "step"
@@ -986,6 +976,23 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
     return out
 
 
+def _fault_tables(faulty: list[dict[str, Any]], name: str, scales: int) -> tuple[np.ndarray, ...]:
+    """Per faulty run: kind, magnitude, and at each of ``scales`` scales the delay from
+    onset, the delay each kind is judged by (a ramp's from detectability) and isolation."""
+    kinds = np.array([r["fault"]["kind"] for r in faulty])
+    mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
+
+    def table(key: str) -> np.ndarray:
+        return np.array([[np.nan if d is None else d for d in r["observers"][name][key]]
+                         for r in faulty], dtype=float).reshape(-1, scales)
+
+    from_onset = table("delay_from_onset_s")
+    delays = np.where((kinds == "ramp")[:, None], table("delay_from_detectable_s"), from_onset)
+    isolated = np.array([r["observers"][name]["isolated"] for r in faulty],
+                        dtype=bool).reshape(-1, scales)
+    return kinds, mags, from_onset, delays, isolated
+
+
 def _learned_performance(spec: DesignSpec, healthy: list[dict[str, Any]],
                          faulty: list[dict[str, Any]], name: str,
                          key: str = "learned") -> dict[str, Any]:
@@ -1002,17 +1009,7 @@ def _learned_performance(spec: DesignSpec, healthy: list[dict[str, Any]],
     peaks = np.array([r["observers"][name][key]["fa_peak"] for r in healthy]).reshape(-1, n)
     over = peaks > 1.0
     views = [{**r, "observers": {name: r["observers"][name][key]}} for r in faulty]
-    kinds = np.array([r["fault"]["kind"] for r in faulty])
-    mags = np.array([r["fault"].get("magnitude", np.nan) for r in faulty])
-
-    def table(field: str) -> np.ndarray:
-        return np.array([[np.nan if d is None else d for d in v["observers"][name][field]]
-                         for v in views], dtype=float).reshape(-1, grid.size)
-
-    from_onset = table("delay_from_onset_s")
-    delays = np.where((kinds == "ramp")[:, None], table("delay_from_detectable_s"), from_onset)
-    isolated = np.array([v["observers"][name]["isolated"] for v in views],
-                        dtype=bool).reshape(-1, grid.size)
+    kinds, mags, _, delays, isolated = _fault_tables(views, name, grid.size)
     performance = _performance_at(spec, views, name, grid, [1.0] * n, delays, isolated, kinds, mags)
     # The rule's ROC over the multipliers: false alarms of the healthy runs and
     # step detection by magnitude, at every multiplier.
