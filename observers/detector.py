@@ -4,10 +4,11 @@ Eq 10 raises ``f_OL,i = 1`` when ``|tauhat_L,i| > tau_Lmax,i(q, q', tau)``.
 The threshold may be constant (:class:`ConstantThreshold`) or depend on the
 state (:class:`EnvelopeThreshold`, which bounds the load bias that the model
 error leaves in the estimate); either may be scaled per threshold cell by
-factors learned from healthy runs (:class:`CellScaledThreshold`).  :class:`OverloadDetector` adds what a robot
-needs around the comparison: persistence before an alarm, hysteresis before
-it clears, a held decision while the joint cannot be observed, and a
-classification of each incident as a single-joint overload or a collision.
+factors learned from healthy runs (:class:`CellScaledThreshold`).
+:class:`OverloadDetector` adds what a robot needs around the comparison:
+persistence before an alarm, hysteresis before it clears, a held decision
+while the joint cannot be observed, and a classification of each incident
+as a single-joint overload or a collision.
 """
 
 from __future__ import annotations

@@ -295,7 +295,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
     table = gains if isinstance(gains, VerifiedGains) or gains is None else verify_gains(gains)
     # Each joint's threshold cell at every sample, from the measurements the
     # monitors read (observers.ThresholdCells, as the runtime locates them).
-    cells = (None if table is None else
+    needed = table is not None and (training or table.learned_scales is not None)
+    cells = (None if not needed else
              ThresholdCells(table.config_breakpoints, table.speed_breakpoints).locate_all(
                  result.q + result.signals["q_noise"], result.qd + result.signals["qd_noise"]))
     observers: dict[str, Any] = {}
