@@ -340,6 +340,8 @@ class CellScaledThreshold:
         self._reader = SampleReader(self.FIELDS, cells.n)
         # Per axis and per joint, the lookup's data (as ThresholdCells reads it).
         self._config, self._speed = cells._config, cells._speed
+        # A constant rule's values (read-only, finite and positive, as it checked them).
+        self._constant = rule._values if type(rule) is ConstantThreshold else None
         self.reset()
 
     def reset(self) -> None:
@@ -370,7 +372,8 @@ class CellScaledThreshold:
 
         A product that would not be finite holds that joint's last limit.
         """
-        _, base = self.rule.update(*rest)
+        # A constant rule has nothing to do per sample: its values are read as they are.
+        base = self._constant if self._constant is not None else self.rule.update(*rest)[1]
         # ThresholdCells.locate and the product in one pass: this runs every sample.
         config = 0
         for a, (bp, count) in enumerate(self._config):
