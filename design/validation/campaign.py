@@ -312,7 +312,7 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         if draw.fault is None:
             rec["fa_peak"] = [float(v) for v in r_p.max(axis=0)]
             if training and cells is not None:
-                rec["cell_peaks"] = _cell_peaks(ratio, log.observable, cells, persistence)
+                rec["cell_peaks"] = _cell_peaks(r_p, log.observable, cells, persistence)
             rec["healthy_peaks"] = healthy_peaks(result, log, persistence, r_p)
             # Noise and bias of the estimate where nothing happens but the motion.
             accuracy = estimate_accuracy(result, name, recovery_s=0.0, settle_s=_SETTLE_S,
@@ -363,26 +363,24 @@ def _per_sample_scales(scales: tuple[tuple[float, ...], ...], cells: np.ndarray)
     return np.column_stack([np.asarray(row)[cells[:, j]] for j, row in enumerate(scales)])
 
 
-def _cell_peaks(ratio: np.ndarray, observable: np.ndarray, cells: np.ndarray,
+def _cell_peaks(r_p: np.ndarray, observable: np.ndarray, cells: np.ndarray,
                 p: int) -> list[list[list[float]]]:
     """Per joint, ``[cell, peak]``: the block maxima the learned thresholds are fitted to.
 
-    The detector alarms at an observable sample when the ratio exceeded the
-    limit at each of the last ``p`` observable samples, and a window may
-    span cells (a velocity reversal, a speed or configuration border).  Each
-    window's minimum ratio is credited to every cell the window touches:
-    then scales at or above every cell's peak raise no alarm on this run
-    (in the window, the sample holding the minimum is at or below its own
-    cell's scale).  Cells the run never visited observably are absent.
+    ``r_p`` is the sustained ratio of :func:`_sustained` (each observable
+    sample's minimum over the last ``p`` observable samples).  The detector
+    alarms at an observable sample when the ratio exceeded the limit at each
+    of those ``p`` samples, and a window may span cells (a velocity
+    reversal, a speed or configuration border).  Each window's minimum is
+    credited to every cell the window touches: then scales at or above every
+    cell's peak raise no alarm on this run (in the window, the sample holding
+    the minimum is at or below its own cell's scale).  Cells the run never
+    visited observably are absent.
     """
     out = []
-    for j in range(ratio.shape[1]):
+    for j in range(r_p.shape[1]):
         seen = np.flatnonzero(observable[:, j])
-        seq, cseq = ratio[seen, j], cells[seen, j]
-        low = seq.copy()
-        for lag in range(1, p):
-            low[lag:] = np.minimum(low[lag:], seq[:-lag])
-            low[:lag] = np.minimum(low[:lag], 0.0)
+        low, cseq = r_p[seen, j], cells[seen, j]
         peaks = np.full(int(cseq.max()) + 1 if cseq.size else 0, -np.inf)
         for lag in range(p):
             # Windows ending at k touch the cell of sample k - lag.

@@ -16,6 +16,7 @@ import math
 
 import numpy as np
 import pytest
+from equivalence import learned_section  # tests/observers, on the test path (pyproject)
 
 from design.errors import SpecError, UsageError
 from design.spec import load_spec, spec_from_mapping
@@ -68,8 +69,9 @@ def test_cells_of_known_baselines_meet_the_run_level_target_on_fresh_draws():
     """Eight cells, baselines 0.6..1.0, a run-wide factor U(0.9, 1.1) and Gumbel noise.
 
     On 40 000 fresh runs of the same law the share of runs over their learned
-    scale in some cell is at the 5 % target (between 1 % and 7 %, the
-    bootstrap bound at 90 % makes it cautious), the scales follow the
+    scale in some cell is near the 5 % target: 1 % to 6 % (a single training
+    set may miss the target, see the next test; the 90 % bootstrap bound and
+    the cross-fitting make it cautious), the scales follow the
     baselines, and the low cells sit below the one constant scale a pooled
     fit needs.
     """
@@ -89,6 +91,10 @@ def test_cells_of_known_baselines_meet_the_run_level_target_on_fresh_draws():
     alarmed = np.nanmax(np.where(np.isfinite(fresh), fresh - scales, -np.inf), axis=1) > 0
     assert 0.01 <= alarmed.mean() <= 0.06
     pooled = out["fits"]["dob"][0]["pooled_scale"]
+    # The constant must clear the highest cell (baseline 1.0); the lowest cell's
+    # baseline is 0.6, so even at the run factor's extremes its scale is below
+    # 0.6 * 1.1 / (1.0 * 0.9) = 0.73 of the constant; the highest cell needs what
+    # the constant needs, to the run factor's +-10 %.
     assert scales[0] < 0.75 * pooled
     assert scales[-1] == pytest.approx(pooled, rel=0.1)
 
@@ -184,8 +190,7 @@ def test_gains_files_with_bad_learned_scales_are_refused(cli_runs):
     table = verify_gains(gains)
     counts = [ThresholdCells(table.config_breakpoints, table.speed_breakpoints).count(j)
               for j in range(table.n)]
-    good = {"training": {"runs": 50, "seed": 1, "false_alarm_target": 0.01, "confidence": 0.9},
-            "scales": {name: [[1.0] * c for c in counts] for name in ("dob", "pi", "momentum", "kalman")}}
+    good = learned_section(counts, lambda c: [1.0] * c)
     assert verify_gains({**gains, "learned_thresholds": good}).learned_scales["pi"][1] == (1.0,) * counts[1]
     short = json.loads(json.dumps(good))
     short["scales"]["pi"][0].pop()
@@ -228,10 +233,10 @@ def test_a_run_at_learned_scales_scores_the_detectors_own_alarms(cli_runs):
     gains = json.loads((cli_runs["paper-2dof"][2] / "gains.json").read_text())
     table = verify_gains(gains)
     cells = ThresholdCells(table.config_breakpoints, table.speed_breakpoints)
-    scales = [[0.5] * cells.count(0), [3.0] * cells.count(1)]
-    learned = {**gains, "learned_thresholds": {
-        "training": {"runs": 50, "seed": 1, "false_alarm_target": 0.01, "confidence": 0.9},
-        "scales": {name: scales for name in ("dob", "pi", "momentum", "kalman")}}}
+    # Joint 1's cells all at 0.5, joint 2's at 3 (the draw is called joint by joint).
+    level = iter([0.5, 3.0] * 4)
+    learned = {**gains, "learned_thresholds": learned_section(
+        [cells.count(0), cells.count(1)], lambda c: [next(level)] * c)}
     index = next(i for i in range(50) if draw_run(spec, i).healthy)
     models = build_numeric_models(spec)
     constants = {name: [0.6, 0.6] for name in ("dob", "pi", "momentum", "kalman")}
@@ -261,7 +266,7 @@ def test_cell_peaks_credit_each_persistence_window_to_every_cell_it_touches():
     the ratio exceeds the sample's own cell scale at each of the last 3
     observable samples) never fires, though windows span cell changes.
     """
-    from design.validation.campaign import _cell_peaks
+    from design.validation.campaign import _cell_peaks, _sustained
 
     rng = np.random.default_rng(21)
     N, p = 4000, 3
@@ -269,7 +274,8 @@ def test_cell_peaks_credit_each_persistence_window_to_every_cell_it_touches():
     cells = (np.arange(N) // 7 % 5).reshape(-1, 1)  # a cell change every 7 samples
     cells[rng.uniform(size=N) < 0.1] = 5  # and single-sample visits of cell 5
     observable = (rng.uniform(size=(N, 1)) > 0.2)
-    got = dict(map(tuple, _cell_peaks(np.where(observable, ratio, 0.0), observable, cells, p)[0]))
+    r_p = _sustained(np.where(observable, ratio, 0.0), p, observable)
+    got = dict(map(tuple, _cell_peaks(r_p, observable, cells, p)[0]))
     seen = np.flatnonzero(observable[:, 0])
     expected: dict[int, float] = {}
     for k in range(p - 1, seen.size):

@@ -10,11 +10,11 @@ independent of the code under test.
 from __future__ import annotations
 
 import json
-import math
 import shutil
 import subprocess
 from dataclasses import replace
 
+import equivalence as eq  # tests/observers, on the test path (pyproject)
 import numpy as np
 import pytest
 
@@ -149,33 +149,32 @@ def test_c_observer_reproduces_the_numpy_runtime(cli_runs, example):
     res = run_closed_loop(models.plant, build_controller(spec, "pid", models.terms), monitors,
                           _scenario(spec, "paper-overloads"))
     for name in kinds:
-        ref, got = res.monitors[name], res.monitors[f"c-{name}"]
-        scale = max(1.0, float(np.abs(ref.estimate).max()))
-        assert np.abs(got.estimate - ref.estimate).max() <= 1e-12 * scale
-        assert np.abs(got.limit - ref.limit).max() <= 1e-12 * max(1.0, float(ref.limit.max()))
-        assert np.array_equal(got.alarm, ref.alarm)
-        assert np.array_equal(got.observable, ref.observable)
-        assert np.array_equal(got.incident, ref.incident)
+        ref = res.monitors[name]
+        _assert_same_monitor(ref, res.monitors[f"c-{name}"])
         # The run exercises what is being compared: alarms rise, the band
         # holds, and at times every joint is in it (the empty pattern's cells).
         assert ref.alarm.any() and (~ref.observable).any() and (~ref.observable.any(axis=1)).any()
 
 
 def _with_learned_scales(gains, seed):
-    """The gains file with a ``learned_thresholds`` section of scales drawn in [0.5, 2].
-
-    Joint ``j`` has one scale per threshold cell: the configuration cells
-    times two signs times its speed intervals.
-    """
-    part = gains["partition"]
-    config = math.prod(len(a["breakpoints_rad"]) - 1 for a in part["configuration"])
-    counts = [config * 2 * (len(a["breakpoints_rad_s"]) - 1) for a in part["speed"]]
+    """The gains file with learned scales drawn in [0.5, 2], one per threshold cell."""
+    table = verify_gains(gains)
+    cells = ThresholdCells(table.config_breakpoints, table.speed_breakpoints)
     rng = np.random.default_rng(seed)
-    training = {"runs": 50, "seed": seed, "false_alarm_target": 0.01, "confidence": 0.95}
-    learned = {"training": training,
-               "scales": {name: [rng.uniform(0.5, 2.0, c).tolist() for c in counts]
-                          for name in MONITOR_NAMES}}
-    return {**gains, "learned_thresholds": learned}
+    section = eq.learned_section([cells.count(j) for j in range(table.n)],
+                                 lambda c: rng.uniform(0.5, 2.0, c).tolist())
+    return {**gains, "learned_thresholds": section}
+
+
+def _assert_same_monitor(ref, got):
+    """A compiled monitor's log against numpy's: estimates and limits to 1e-12 of their
+    scale, alarms, observability and incidents identical."""
+    scale = max(1.0, float(np.abs(ref.estimate).max()))
+    assert np.abs(got.estimate - ref.estimate).max() <= 1e-12 * scale
+    assert np.abs(got.limit - ref.limit).max() <= 1e-12 * max(1.0, float(ref.limit.max()))
+    assert np.array_equal(got.alarm, ref.alarm)
+    assert np.array_equal(got.observable, ref.observable)
+    assert np.array_equal(got.incident, ref.incident)
 
 
 @needs_cc
@@ -221,14 +220,8 @@ def test_learned_threshold_scales_run_alike_in_c_numpy_and_the_compiled_loop(cli
     for j in range(spec.n_joints):
         assert len(np.unique(cells[:, j])) > 1, j
     for name in MONITOR_NAMES:
-        mine, got = ref.monitors[name], ref.monitors[f"c-{name}"]
-        base = ref.monitors[f"rule-{name}"]
-        scale = max(1.0, float(np.abs(mine.estimate).max()))
-        assert np.abs(got.estimate - mine.estimate).max() <= 1e-12 * scale
-        assert np.abs(got.limit - mine.limit).max() <= 1e-12 * max(1.0, float(mine.limit.max()))
-        assert np.array_equal(got.alarm, mine.alarm)
-        assert np.array_equal(got.observable, mine.observable)
-        assert np.array_equal(got.incident, mine.incident)
+        mine, base = ref.monitors[name], ref.monitors[f"rule-{name}"]
+        _assert_same_monitor(mine, ref.monitors[f"c-{name}"])
         assert np.array_equal(mine.estimate, base.estimate)
         factors = np.array(table.learned_scales[name])  # (joints, cells)
         expected = np.take_along_axis(factors.T, cells, axis=0) * base.limit

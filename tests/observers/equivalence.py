@@ -192,15 +192,20 @@ def synthetic_gains(
     }
 
 
+def learned_section(counts: list[int], draw: Any) -> dict[str, Any]:
+    """A gains file's ``learned_thresholds``: per monitor, joint ``j`` gets ``draw(counts[j])``
+    scales (a list), with training facts the gains reader accepts."""
+    return {"training": {"runs": 50, "seed": 1, "false_alarm_target": 0.01, "confidence": 0.9},
+            "scales": {name: [list(draw(c)) for c in counts]
+                       for name in observers.gains.MONITOR_NAMES}}
+
+
 def _learned_scales(n: int, config_intervals: int, speed_intervals: int,
                     seed: int) -> dict[str, Any]:
     """A ``learned_thresholds`` section with random scales in [0.5, 2] for every cell."""
     rng = np.random.default_rng(seed)
     count = config_intervals ** (n - 1) * 2 * speed_intervals
-    return {"training": {"runs": 50, "seed": seed, "false_alarm_target": 0.01,
-                         "confidence": 0.9},
-            "scales": {name: rng.uniform(0.5, 2.0, (n, count)).tolist()
-                       for name in observers.gains.MONITOR_NAMES}}
+    return learned_section([count] * n, lambda c: rng.uniform(0.5, 2.0, c).tolist())
 
 
 _TIME_SCALE, _RATE_BOUND = 30.0, 0.5
