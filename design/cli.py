@@ -350,7 +350,7 @@ def _cmd_learn(args: argparse.Namespace) -> int:
     _check_workers(args)
     if spec.campaign is None or spec.campaign.learned_thresholds is None:
         raise UsageError(f"{spec.name}: the spec has no campaign.learned_thresholds section")
-    gains = find_gains(out, None)
+    gains = find_gains(out, None, relearning=True)
     if gains is None:
         raise UsageError(f"{out}: no gains.json; run loadwatch synthesize first")
     _, _, fits = learn_thresholds(spec, out, gains=gains, workers=args.workers or 0,

@@ -120,13 +120,19 @@ def synthesize_design(
     return SynthesisOutcome(result, record, files)
 
 
-def find_gains(out_dir: Path, gains: Path | None) -> dict[str, Any] | None:
-    """The gains to validate: ``gains`` if given, else ``out_dir/gains.json`` if present."""
+def find_gains(out_dir: Path, gains: Path | None, *, relearning: bool = False
+               ) -> dict[str, Any] | None:
+    """The gains to validate: ``gains`` if given, else ``out_dir/gains.json`` if present.
+
+    ``relearning``: for :func:`learn_thresholds`, which starts from the
+    synthesis's gains, so a pair torn by an interrupted learning is accepted
+    (:func:`design.records.check_gains_pair`).
+    """
     path = gains if gains is not None else Path(out_dir) / "gains.json"
     if gains is None and not path.is_file():
         return None
     if gains is None:
-        check_gains_pair(Path(out_dir))
+        check_gains_pair(Path(out_dir), relearning=relearning)
     return load_gains(path)
 
 

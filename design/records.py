@@ -193,20 +193,54 @@ def read_record(path: Path, kind: str) -> dict[str, Any]:
     return data
 
 
-def check_gains_pair(folder: Path) -> None:
+def check_gains_pair(folder: Path, *, relearning: bool = False) -> None:
     """Refuse a ``gains.json`` that is not the one its ``design.json`` was written with.
 
     Synthesis writes both, the gains file first; ``design.json`` names the
-    gains file's SHA-256.  A write interrupted between the two, or a gains
-    file copied in from another run, leaves a pair that disagrees.
+    gains file's SHA-256 (``gains_sha256``) and, unchanged by learning, that
+    of the file as synthesis wrote it, without learned scales
+    (``synthesized_gains_sha256``).  A write interrupted between the two, or a
+    gains file copied in from another run, leaves a pair that disagrees.
+
+    ``loadwatch learn`` writes the pair again, gains first.  A kill between
+    its two writes leaves the synthesis's gains with scales ``design.json``
+    does not record: recognised by the second hash, and accepted when
+    ``relearning`` (learning starts again from the synthesis's gains and
+    rewrites both); every other reader is told to re-run the learning.
     """
     folder = Path(folder)
     gains, design = folder / "gains.json", folder / "design.json"
     if not (gains.is_file() and design.is_file()):
         return
-    expected = read_record(design, "loadwatch.design").get("gains_sha256")
-    if expected is not None and file_sha256(gains) != expected:
+    record = read_record(design, "loadwatch.design")
+    expected = record.get("gains_sha256")
+    if expected is None or file_sha256(gains) == expected:
+        return
+    synthesized = record.get("synthesized_gains_sha256")
+    if synthesized is not None and _synthesized_sha256(gains) == synthesized:
+        if relearning:
+            return
         raise RecordError(
-            f"{folder}: gains.json is not the gains file design.json was written with "
-            "(an interrupted synthesis, or a file from another run): re-run loadwatch synthesize"
+            f"{folder}: gains.json holds learned threshold scales design.json does not record "
+            "(an interrupted loadwatch learn): re-run loadwatch learn"
         )
+    raise RecordError(
+        f"{folder}: gains.json is not the gains file design.json was written with "
+        "(an interrupted synthesis, or a file from another run): re-run loadwatch synthesize"
+    )
+
+
+def _synthesized_sha256(gains: Path) -> str | None:
+    """SHA-256 of ``gains`` with its learned scales taken out, as synthesis
+    writes it (None if the file is not a JSON object)."""
+    try:
+        data = json.loads(gains.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError, RecursionError):
+        return None
+    if not isinstance(data, dict) or "learned_thresholds" not in data:
+        return None
+    try:
+        text = json_bytes({**data, "learned_thresholds": None}, digits=None)
+    except (TypeError, ValueError, RecursionError):  # json.loads reads NaN, which json_bytes refuses
+        return None
+    return hashlib.sha256(text).hexdigest()

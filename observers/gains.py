@@ -33,6 +33,7 @@ from __future__ import annotations
 import json
 import math
 import re
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -41,6 +42,7 @@ import numpy as np
 
 __all__ = [
     "GAINS_SCHEMA_VERSION",
+    "MIN_LOAD_GAIN",
     "MONITOR_NAMES",
     "ArtifactError",
     "GainsCell",
@@ -63,6 +65,10 @@ MAX_GAIN = 1e12  # magnitude of a step-matrix entry
 MAX_SAMPLES = 10**7  # persistence and collision window, samples
 RADIUS_LIMIT = 1.0 - 1e-9  # as the synthesis verifies
 CLAIM_TOLERANCE = 1e-6  # recomputed radius and contraction against the claim
+# |F_L| at a cell's top speed at or below which the load has no effect on the
+# motion there (eq 8): the synthesis gives such a cell no gain, and a file
+# that does would divide the estimate by it.
+MIN_LOAD_GAIN = 1e-12
 _SHA256 = re.compile(r"[0-9a-f]{64}")
 
 
@@ -372,14 +378,21 @@ def verify_gains(data: Any) -> VerifiedGains:
     rate = r.number(r.get(det, "detector", "envelope_filter_rate_rad_s"),
                     "detector.envelope_filter_rate_rad_s", 0.0, 1e7, lo_open=True)
 
+    def load_gain_at_top(j: int, interval: int) -> float:
+        """|F_L,j| (eq 8) at the top speed of joint ``j``'s speed interval: its
+        smallest over the interval, since it falls with the speed."""
+        top = speed_bp[j][interval + 1]
+        return F_CL[j] + F_SCL[j] * math.exp(-top / qs[j])
+
     cells, uncertified = _cell_table(r, data, "", n, ts, workspace, config_counts,
-                                     speed_counts, expected_cells, baseline=False)
+                                     speed_counts, expected_cells, load_gain_at_top,
+                                     baseline=False)
     kalman = r.get(data, "", "kalman")
     if not isinstance(kalman, dict):
         raise r.fail("kalman", type(kalman).__name__, "an object (the scheduled Kalman filter)")
     kalman_cells, kalman_uncertified = _cell_table(r, kalman, "kalman.", n, ts, workspace,
                                                    config_counts, speed_counts, expected_cells,
-                                                   baseline=True)
+                                                   load_gain_at_top, baseline=True)
     learned_scales, learned_training = _learned_thresholds(r, data, n, config_bp, speed_bp)
     return VerifiedGains(
         learned_scales=learned_scales, learned_training=learned_training,
@@ -441,9 +454,15 @@ def _learned_thresholds(r: _Reader, data: dict[str, Any], n: int, config_bp: lis
 
 def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: float,
                 workspace: bool, config_counts: list[int], speed_counts: list[int],
-                expected_cells: int, *, baseline: bool
+                expected_cells: int, load_gain_at_top: Callable[[int, int], float], *,
+                baseline: bool
                 ) -> tuple[tuple[GainsCell, ...], tuple[tuple[Any, ...], ...]]:
     """A table's ``cells`` (with gains) and ``uncertified`` cells, each checked.
+
+    A cell with a gain must let every observable joint's load act on the
+    motion: ``|F_L|`` at the cell's top speed above :data:`MIN_LOAD_GAIN`
+    (eq 8), as the synthesis requires before it solves a cell.  Without that
+    the estimate is a torque divided by almost nothing.
 
     In the PI observer's table (``baseline`` False) every gain is certified:
     its status is ``verified`` and one sample of turning coordinates
@@ -476,6 +495,13 @@ def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: floa
         if index in indices:
             raise r.fail(f"{path}.index", index, "an index no other cell has")
         indices.add(index)
+        for k, (j, (_, interval)) in enumerate(zip(key[0], key[2], strict=True)):
+            gain = load_gain_at_top(j, interval)
+            if not gain > MIN_LOAD_GAIN:
+                raise r.fail(f"{path}.speed[{k}]", _key_text(key),
+                             f"a cell where joint {j + 1}'s load acts on its motion: |F_L| at "
+                             f"the cell's top speed above {MIN_LOAD_GAIN:g} (eq 8), not "
+                             f"{gain:.3g} (observer.load_gain)")
         status = r.get(rec, path, "status")
         certified = status == "verified"
         if not certified and not (baseline and status == "failed_verification"):

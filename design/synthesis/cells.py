@@ -22,6 +22,7 @@ from design.spec import DesignSpec
 from design.synthesis.lmi import LMIData, LMISolution, chain_matrices, problem_for
 from design.synthesis.lpv import CellPolytope, LPVData
 from design.synthesis.partition import Cell, Partition
+from observers.gains import MIN_LOAD_GAIN
 
 __all__ = [
     "CellDesign",
@@ -178,7 +179,7 @@ def unobservable_diagnosis(poly: CellPolytope) -> str:
     """
     reasons = []
     for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):
-        if not f_lo > 1e-12:
+        if not f_lo > MIN_LOAD_GAIN:
             reasons.append(
                 f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed -- its load has no "
                 "effect on the motion there (eq 8), so (A, C) is not observable"

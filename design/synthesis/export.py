@@ -473,6 +473,9 @@ def write_design(result: SynthesisResult, out_dir: Path, command: str = "",
     holds the gains file's SHA-256 (``gains_sha256``), so a pair torn by a
     kill between the two renames -- a new gains file beside an old design
     record -- is recognised and refused (:func:`design.records.check_gains_pair`).
+    The same hash is kept as ``synthesized_gains_sha256``, which learning
+    leaves as it is: a pair torn by an interrupted ``loadwatch learn`` is
+    told apart from one torn by synthesis.
     """
     out_dir = Path(out_dir)
     gains_path = out_dir / "gains.json"
@@ -480,6 +483,7 @@ def write_design(result: SynthesisResult, out_dir: Path, command: str = "",
     gains_bytes = json_bytes(gains_record(result), digits=None)
     record = design_record(result, command) if record is None else record
     record["gains_sha256"] = hashlib.sha256(gains_bytes).hexdigest()
+    record["synthesized_gains_sha256"] = record["gains_sha256"]
     design_bytes = json_bytes(record, digits=8)
     atomic_write_bytes(gains_path, gains_bytes)
     atomic_write_bytes(design_path, design_bytes)

@@ -119,6 +119,62 @@ def test_a_kill_between_gains_and_design_record_is_refused_later(synthesized, tm
     assert not (tmp_path / "c").exists() and not (work / "report.html").exists()
 
 
+def test_a_kill_inside_learn_is_mended_by_learning_again(synthesized, tmp_path, capsys):
+    """Killed after learn's new gains.json and before its design.json: readers
+    refuse the pair and say to re-run the learning (not the synthesis, whose
+    gains are intact under the new scales); ``loadwatch learn`` accepts it
+    and writes the pair an uninterrupted learning writes, byte for byte."""
+    spec, _ = synthesized
+    doc = yaml.safe_load(spec.read_text())
+    doc["campaign"] = {**doc["campaign"], "seed": 7,
+                       "learned_thresholds": {"training_runs": 20, "seed": 8}}
+    learned_spec = tmp_path / "learned.yaml"
+    learned_spec.write_text(yaml.safe_dump(doc))
+    clean, work = tmp_path / "clean", tmp_path / "killed"
+    assert main(["synthesize", str(learned_spec), "--out", str(clean), "--quiet",
+                 "--workers", "1"]) == 0
+    work.mkdir()
+    for file in ("gains.json", "design.json"):
+        (work / file).write_bytes((clean / file).read_bytes())
+    assert main(["learn", str(learned_spec), "--out", str(clean), "--quiet", "--workers", "1"]) == 0
+    old_design = (work / "design.json").read_bytes()
+    proc = _killed(f"""
+        import os, signal
+        import design.pipeline as pipeline
+        write = pipeline.atomic_write_bytes
+        def write_then_die(path, data):
+            write(path, data)
+            if path.name == "gains.json":
+                os.kill(os.getpid(), signal.SIGKILL)
+        pipeline.atomic_write_bytes = write_then_die
+        from design.cli import main
+        main(["learn", {str(learned_spec)!r}, "--out", {str(work)!r}, "--quiet", "--workers", "1"])
+    """, tmp_path)
+    assert proc.returncode == -signal.SIGKILL, proc.stderr
+    assert (work / "design.json").read_bytes() == old_design
+    assert (work / "gains.json").read_bytes() == (clean / "gains.json").read_bytes()
+    with pytest.raises(RecordError, match="interrupted loadwatch learn"):
+        check_gains_pair(work)
+    check_gains_pair(work, relearning=True)
+    capsys.readouterr()
+    assert main(["report", str(work)]) == 2
+    assert main(["export-c", str(work), "--out", str(tmp_path / "c")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("re-run loadwatch learn") == 2 and "Traceback" not in err
+    assert main(["learn", str(learned_spec), "--out", str(work), "--quiet", "--workers", "1",
+                 "--resume"]) == 0
+    check_gains_pair(work)
+    for file in ("gains.json", "design.json"):
+        assert (work / file).read_bytes() == (clean / file).read_bytes(), file
+    # Gains of another synthesis under the same learned section are still the
+    # synthesis's to mend.
+    gains = json.loads((work / "gains.json").read_text())
+    gains["cells"][0]["time_scale_rad_s"] *= 2.0
+    (work / "gains.json").write_text(json.dumps(gains))
+    with pytest.raises(RecordError, match="re-run loadwatch synthesize"):
+        check_gains_pair(work, relearning=True)
+
+
 def test_a_kill_before_a_rename_leaves_a_part_file_the_next_write_removes(synthesized, tmp_path):
     _, out = synthesized
     work = tmp_path / "out"

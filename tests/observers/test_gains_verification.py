@@ -184,6 +184,50 @@ def test_tampered_gains_files_are_refused_with_the_field_named(case):
         monitors_from_gains(gains)
 
 
+def _stribeck_only(g, joint: int, qs: float) -> float:
+    """Joint ``joint``'s load acting through its Stribeck excess alone (F_CL = 0,
+    the Stribeck velocity ``qs``); returns |F_L| at the partition's top speed,
+    F_SCL exp(-v_top / qs) (eq 8)."""
+    lg = g["observer"]["load_gain"]
+    lg["F_CL"][joint], lg["qs_rad_s"][joint] = 0.0, qs
+    top = g["partition"]["speed"][joint]["breakpoints_rad_s"][-1]
+    return lg["F_SCL"][joint] * math.exp(-top / qs)
+
+
+@pytest.mark.parametrize("table", ["cells", "kalman.cells"])
+def test_a_gain_where_the_load_has_no_effect_on_the_motion_is_refused(table):
+    """A cell whose joint's |F_L| at its top speed is at most MIN_LOAD_GAIN
+    divides the estimate by almost nothing; the synthesis gives such a cell no
+    gain, and the reader refuses a file that does, in either table.  Just
+    above the floor the same file is read."""
+    top_speed = 1.5  # the partition's last breakpoint
+    gains = _gains()
+    # F_SCL exp(-1.5 / qs) = 2e-12, then 0.5e-12: just above and below 1e-12.
+    F_SCL = gains["observer"]["load_gain"]["F_SCL"][0]
+    above = _stribeck_only(gains, 0, top_speed / math.log(F_SCL / 2e-12))
+    assert above == pytest.approx(2e-12, rel=1e-9)
+    verify_gains(gains)
+    below = _stribeck_only(gains, 0, top_speed / math.log(F_SCL / 0.5e-12))
+    assert below == pytest.approx(0.5e-12, rel=1e-9) and below <= observers.gains.MIN_LOAD_GAIN
+    if table == "kalman.cells":
+        # The PI table's cells of joint 1's top interval become uncertified:
+        # only the Kalman table still has a gain there.
+        top = len(gains["partition"]["speed"][0]["breakpoints_rad_s"]) - 2
+        kept = []
+        for cell in gains["cells"]:
+            if any(sp["joint"] == 1 and sp["index"] == top for sp in cell["speed"]):
+                gains["uncertified"].append({k: cell[k] for k in (
+                    "index", "observable", "config_index", "speed")} | {"status": "infeasible"})
+            else:
+                kept.append(cell)
+        gains["cells"] = kept
+    with pytest.raises(ArtifactError) as info:
+        verify_gains(gains)
+    message = str(info.value)
+    assert message.startswith(f"gains file {table}[") and "joint 1's load acts on" in message
+    assert f"{below:.3g}" in message, message
+
+
 def test_a_partition_too_large_for_the_c_lookup_is_refused():
     gains = _gains(3, config_breakpoints=[-math.pi, 0.0, math.pi], speed_breakpoints=[0.05, 1.5])
     for axis in gains["partition"]["configuration"]:
