@@ -439,12 +439,56 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
                 flags.append(f"{who} ran without a certified gain in {len(off)} run(s), at most "
                              f"{100 * worst[2]:.3g} % of the samples ({worst[0]} / {worst[1]}): its "
                              "estimates there carry no certificate.")
+        flags.extend(_early_ramp_alarm_flags(spec, sim))
         masked = sum(e["status"] == "masked" for r in sim["runs"] if not r["baseline"]
                      for e in r["events"])
         if masked:
             flags.append(f"{masked} event(s) were masked: their joint was already in alarm when they "
                          "began (or, for a ramp, before its load reached the threshold), so they were "
                          "not detected by an alarm of their own (see Closed loop, false alarms).")
+    return flags
+
+
+def _early_ramp_alarm_flags(spec: dict[str, Any], sim: dict[str, Any]) -> list[str]:
+    """Per monitor of the verdict and joint: ramp alarms that rose before the
+    true load reached the threshold, beside the estimate's bias and noise there.
+
+    Such an alarm is a false alarm by the score's rule; when the bias is what
+    put the estimate over the threshold (three times the noise or more), the
+    flag says so: it is model error, and raising the threshold moves the
+    ramp's detectable instant with it.
+    """
+    threshold = spec["detector"]["threshold"]
+    constant = threshold["kind"] == "constant" and not (
+        (spec.get("campaign") or {}).get("learned_thresholds"))
+    flags = []
+    for observer in sorted({r["observer"] for r in sim["runs"] if not r["baseline"]}):
+        early: dict[int, list[tuple[float, dict[str, Any]]]] = {}
+        for run in sim["runs"]:
+            if run["observer"] != observer:
+                continue
+            for fa in run["false_alarm_list"]:
+                if fa["during"] == "ramp_below_threshold":
+                    early.setdefault(fa["joint"] - 1, []).append((fa["true_load_to_threshold"], run))
+        for j, alarms in sorted(early.items()):
+            ratios = [ratio for ratio, _ in alarms]
+            runs = list({id(run): run for _, run in alarms}.values())
+            bias = float(np.median([run["estimate_bias_rms_Nm"][j] for run in runs]))
+            noise = float(np.median([run["estimate_noise_std_Nm"][j] for run in runs]))
+            share = (f" ({100 * bias / threshold['tau_Lmax_Nm'][j]:.2g} % of its "
+                     f"{threshold['tau_Lmax_Nm'][j]:g} Nm threshold)" if constant else "")
+            lo, hi = f"{min(ratios):.3g}", f"{max(ratios):.3g}"
+            text = (f"{observer}: {len(ratios)} ramp alarm(s) on joint {j + 1} rose while the true "
+                    f"load was {lo if lo == hi else f'{lo}-{hi}'} of the threshold, and count as "
+                    f"false alarms. In those runs the estimate's bias on joint {j + 1} is "
+                    f"{bias:.3g} Nm{share} and its noise {noise:.3g} Nm (medians)")
+            if bias >= 3 * noise:
+                text += ("; the alarm came early by the bias, which is model error (see the "
+                         "estimate-error figure): no threshold removes it, since the ramp's "
+                         "detectable instant moves with the threshold.")
+            else:
+                text += "."
+            flags.append(text)
     return flags
 
 

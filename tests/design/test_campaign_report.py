@@ -153,6 +153,46 @@ def test_the_report_lists_each_runs_first_false_alarms_and_counts_the_rest(small
     assert "15 more (sim.json)" in report.html
 
 
+def test_early_ramp_alarms_are_flagged_with_the_estimates_bias(small_run):
+    """Two ramp alarms on joint 2 of one monitor, at 0.88 and 0.9 of the
+    threshold, in runs whose bias there is 1.5 Nm against a noise of 0.1 Nm
+    (medians 1.5 and 0.1): the flag gives the range, the medians, the bias as
+    a share of the constant threshold, and that the bias made the alarm early.
+    With the bias at the noise's level that last clause goes; a baseline's
+    alarms and alarms of other kinds raise no flag."""
+    from design.report.render import sanity_flags
+
+    _, _, out = small_run
+    rec = json.loads((out / "sim.json").read_text())
+    spec = rec["spec"]
+    tau = spec["detector"]["threshold"]["tau_Lmax_Nm"][1]
+    for run in rec["runs"]:
+        run["false_alarm_list"] = []
+    pi = [r for r in rec["runs"] if r["observer"] == "pi"][:2]
+    baseline = next(r for r in rec["runs"] if r["baseline"])
+    for run, ratio, bias in zip(pi, (0.88, 0.9), (1.4, 1.6), strict=True):
+        run["false_alarm_list"] = [
+            {"joint": 2, "t_s": 6.0, "during": "ramp_below_threshold", "true_load_rel": 0.5,
+             "true_load_to_threshold": ratio},
+            {"joint": 1, "t_s": 3.0, "during": "no_fault", "true_load_rel": 0.0,
+             "true_load_to_threshold": 0.6}]
+        run["estimate_bias_rms_Nm"][1] = bias
+        run["estimate_noise_std_Nm"][1] = 0.1
+    baseline["false_alarm_list"] = [{"joint": 1, "t_s": 6.0, "during": "ramp_below_threshold",
+                                     "true_load_rel": 0.5, "true_load_to_threshold": 0.8}]
+    flags = [f for f in sanity_flags(spec, None, rec) if "ramp alarm" in f]
+    assert flags == [
+        f"pi: 2 ramp alarm(s) on joint 2 rose while the true load was 0.88-0.9 of the threshold, "
+        f"and count as false alarms. In those runs the estimate's bias on joint 2 is 1.5 Nm "
+        f"({100 * 1.5 / tau:.2g} % of its {tau:g} Nm threshold) and its noise 0.1 Nm (medians); "
+        "the alarm came early by the bias, which is model error (see the estimate-error figure): "
+        "no threshold removes it, since the ramp's detectable instant moves with the threshold."]
+    for run in pi:
+        run["estimate_bias_rms_Nm"][1] = 0.2
+    flags = [f for f in sanity_flags(spec, None, rec) if "ramp alarm" in f]
+    assert len(flags) == 1 and flags[0].endswith("and its noise 0.1 Nm (medians).")
+
+
 def test_report_command_rerenders_from_records(small_run):
     _, _, out = small_run
     before = (out / "report.md").read_text()
