@@ -8,9 +8,16 @@ centre:
 
 * process noise: the normalised model error ``w`` (one unit RMS per sample,
   so density ``T``) entering the velocities through ``B_w = [0;
-  c_w H(q_c)^-1 diag(nu); 0]``, ``c_w`` the spec's ``process_noise_weight``,
-  ``nu`` the cell's model-error level, ``q_c`` the centre of the cell's
-  configuration box (of the position box, for a workspace design);
+  c_w ||H(q_c)^-1 diag(nu)||_2 I; 0]``, ``c_w`` the spec's
+  ``process_noise_weight``, ``nu`` the cell's model-error level, ``q_c`` the
+  centre of the cell's configuration box (of the position box, for a
+  workspace design).  The coupled input ``H^-1 diag(nu)`` is bounded in every
+  direction by its largest singular value, so that the gain is the same on
+  every joint (``l kron I``) and a torque change on one joint moves no other
+  joint's load estimate -- isolation, which the PI gains have by their
+  structure.  With the coupled input the gain's cross terms put a joint's
+  friction reversal into another joint's estimate (on planar-3dof, 4.8 Nm on
+  joint 1 per Nm on joint 3, and false alarms);
 * measurement noise: the simulated per-sample RMS of positions and
   velocities, ``R = diag(sigma_q^2, sigma_v^2)``;
 * the design's decay rate ``alpha``: the chain is shifted by ``alpha`` (the
@@ -180,7 +187,15 @@ def kalman_cells(spec: DesignSpec, designs: list[CellDesign], lpv: Any) -> list[
             out.append(KalmanCell(d, "not_designed"))
             continue
         config, H = cell_centre_inertia(d, lpv)
-        noise_input = weight * np.linalg.solve(H, np.diag(d.polytope.nu))
+        # The model error's input H^-1 diag(nu) bounded in every direction by
+        # its largest singular value: the chain is then the same on every
+        # joint, and so is the gain (l kron I), as the PI design's is by its
+        # structure.  The coupled input gives cross terms that move one
+        # joint's load estimate for a torque change on another (a friction
+        # reversal): no isolation.  A filter designed for more noise than
+        # there is stays consistent: its covariance bounds the error's.
+        noise_input = weight * np.linalg.norm(
+            np.linalg.solve(H, np.diag(d.polytope.nu)), 2) * np.eye(n)
         key = np.round(noise_input, 12).tobytes()
         if key not in solved:
             solved[key] = kalman_gain(n, ts, noise_input, noise.position_std_rad,

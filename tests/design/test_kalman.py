@@ -101,3 +101,39 @@ def test_the_stationary_covariance_matches_a_monte_carlo_run():
     # Correlated samples: the load error's pole 0.92 leaves ~N/13 independent ones.
     sigma = math.sqrt(2 * 13 / steps)
     assert np.all(np.abs(var / expected - 1.0) <= 4 * sigma), (var, expected)
+
+
+def test_a_torque_step_on_one_joint_moves_no_other_joints_load_estimate(cli_runs):
+    """Isolation, on every Kalman cell of paper-2dof's design.
+
+    A true load change on joint k jumps the chain's ``xi_tau = H^-1 tau`` by
+    ``H^-1 e_k`` (H any inertia: a seeded positive definite one here) and the
+    error then follows the cell's transition ``A_d - L_d C``; the load error
+    ``H e_xi`` of the other joint stays at zero to rounding over 200 samples
+    while joint k's is of order one.  A gain with cross terms between joints
+    (the Kalman filter of the coupled noise input ``H(q_c)^-1 diag(nu)``) fails
+    this by orders of magnitude.
+    """
+    import json
+
+    gains = json.loads((cli_runs["paper-2dof"][2] / "gains.json").read_text())
+    n = gains["n_joints"]
+    rng = np.random.default_rng(3)
+    M = rng.normal(size=(n, n))
+    H = M @ M.T + n * np.eye(n)
+    C = np.hstack([np.eye(2 * n), np.zeros((2 * n, n))])
+    cells = gains["kalman"]["cells"]
+    assert len(cells) > 100
+    for cell in cells:
+        G = np.array(cell["step_matrix"])
+        Phi = G[:, : 3 * n] - G[:, 4 * n :] @ C
+        for k in range(n):
+            e = np.zeros(3 * n)
+            e[2 * n :] = np.linalg.solve(H, np.eye(n)[k])
+            own, other = 0.0, 0.0
+            for _ in range(200):
+                e = Phi @ e
+                load_error = H @ e[2 * n :]
+                own = max(own, abs(load_error[k]))
+                other = max(other, float(np.abs(np.delete(load_error, k)).max()))
+            assert own > 0.5 and other <= 1e-12 * own, (cell["index"], k, own, other)
