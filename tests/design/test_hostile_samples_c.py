@@ -20,6 +20,7 @@ import pytest
 from design.codegen.c_export import observer_sources
 from design.model.native import compile_library
 from observers import (
+    SAMPLE_LIMIT,
     ControllerSample,
     JointStatus,
     SampleFault,
@@ -58,11 +59,13 @@ def _stream(gains, N, seed, load_scale=1.0):
                             F_SCL=lg["F_SCL"], qs=lg["qs_rad_s"])
 
 
-def _step_both(numpy_monitors, native, data, N, n, limits=None):
+def _step_both(numpy_monitors, native, data, N, n, limits=None, estimate_rtol=1e-11):
     """Step both runtimes in lockstep, asserting agreement at every sample.
 
     Returns per sample and monitor (fault, alarms, C statuses); with
     ``limits`` (a list), appends each sample's C limits per monitor to it.
+    ``estimate_rtol``: the estimates' relative agreement (a load gain F_L far
+    below 1 divides the rounding of both sums by it).
     """
     s_py, s_c = ControllerSample(n), ControllerSample(n)
     rows = []
@@ -80,7 +83,8 @@ def _step_both(numpy_monitors, native, data, N, n, limits=None):
             assert int(mon_py.sample_fault) == int(mon_c.sample_fault), (k, mon_py.name)
             assert mon_py.rejected_samples == mon_c.rejected_samples, k
             scale = max(1.0, float(np.abs(mon_py.estimator.estimate).max()))
-            assert np.abs(mon_c.estimator.estimate - mon_py.estimator.estimate).max() <= 1e-11 * scale
+            assert np.abs(mon_c.estimator.estimate - mon_py.estimator.estimate).max() <= (
+                estimate_rtol * scale)
             assert np.abs(mon_c.limits - mon_py.limits).max() <= 1e-11 * max(1.0, float(
                 np.abs(mon_py.limits).max()))
             if hasattr(mon_py.estimator, "certified"):  # the PI step on either table
@@ -236,16 +240,20 @@ def test_compiled_threshold_cells_at_the_partition_edges_are_numpy_cells(n):
 
 @needs_cc
 def test_compiled_limit_holds_where_the_scaled_limit_would_overflow():
-    """Joint 2 without a Coulomb level, its F_L(0.3 rad/s) about 1e-303: the
-    envelope's bias bound grows to some 4e306, finite, and the scale of 1e3
-    learned for positive speeds would make the limit infinite.  Both runtimes
-    then hold joint 2's last limit (the sample is still used, nothing is
-    rejected); while the joint runs backwards, where the scales are the
-    seed's, its limit moves again."""
+    """Joint 2 without a Coulomb level: its F_L is 1e-11 at the partition's top
+    speed (1.5 rad/s; a file with less is refused) and about 1e-303 at a
+    measured speed far beyond it.  There the envelope's bias bound grows to
+    some 4e306, finite, and the scale of 1e3 learned for positive speeds
+    (the last interval's, as every faster sample) would make the limit
+    infinite.  Both runtimes then hold joint 2's last limit (the sample is
+    still used, nothing is rejected); while the joint runs backwards, where
+    the scales are the seed's, its limit moves again."""
     gains = _gains(2, True, learned_scale_seed=5)
     lg = gains["observer"]["load_gain"]
     lg["F_CL"][1] = 0.0
-    lg["qs_rad_s"][1] = 0.3 / (math.log(lg["F_SCL"][1]) + 303.0 * math.log(10.0))
+    lg["qs_rad_s"][1] = 1.5 / math.log(lg["F_SCL"][1] / 1e-11)
+    fast = lg["qs_rad_s"][1] * (math.log(lg["F_SCL"][1]) + 303.0 * math.log(10.0))
+    assert 30.0 < fast < SAMPLE_LIMIT
     intervals = 2  # joint 2's speed intervals: cell c has the sign (c // intervals) % 2
     for rows in gains["learned_thresholds"]["scales"].values():
         rows[1] = [1e3 if (c // intervals) % 2 == 0 else v for c, v in enumerate(rows[1])]
@@ -255,13 +263,15 @@ def test_compiled_limit_holds_where_the_scaled_limit_would_overflow():
     data["qdot"][:, 0] = 0.8
     data["qdot"][:, 1] = 0.02  # in the band until sample 200
     forward = (np.arange(N) // 100) % 2 == 0
-    data["qdot"][200:, 1] = np.where(forward[200:], 0.3, -0.3)
+    data["qdot"][200:, 1] = np.where(forward[200:], fast, -fast)
     data["qdd_d"][:, 1] = 1e5
     data["tau_pid"][...] = 0.0
     numpy_monitors = monitors_from_gains(gains)
     native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum", "kalman")]
     limits = []
-    rows = _step_both(numpy_monitors, native, data, N, 2, limits)
+    # Beyond the partition the PI and Kalman monitors run their last cell's
+    # gain, uncertified: their estimates divide by F_L ~ 1e-303 there.
+    rows = _step_both(numpy_monitors, native, data, N, 2, limits, estimate_rtol=1e-9)
     assert all(row[m][0] == int(SampleFault.NONE) for row in rows for m in range(4))
     joint2 = np.array(limits)[:, :, 1]
     assert np.all(np.isfinite(joint2))
@@ -282,16 +292,19 @@ def test_compiled_monitor_restarts_on_an_overflow_as_numpy_does():
     both runtimes drop the sample (``NUMERIC``), restart the estimator and
     carry on when the joint leaves that speed."""
     gains = _gains(2, False)
-    # Joint 2 without a Coulomb level and with a tiny Stribeck speed: F_L(0.3 rad/s)
-    # = F_SCL exp(-714), about 5e-312.
-    gains["observer"]["load_gain"]["F_CL"][1] = 0.0
-    gains["observer"]["load_gain"]["qs_rad_s"][1] = 0.3 / 714.0
+    # Joint 2 without a Coulomb level: F_L is 1e-11 at the partition's top
+    # speed (1.5 rad/s; a file with less is refused) and F_SCL exp(-714),
+    # about 5e-312, at a measured speed far beyond it, where the PI and Kalman
+    # monitors run their last cell's gain uncertified.
+    lg = gains["observer"]["load_gain"]
+    lg["F_CL"][1] = 0.0
+    lg["qs_rad_s"][1] = 1.5 / math.log(lg["F_SCL"][1] / 1e-11)
     lib = compile_library(observer_sources(gains), "lw_hostile_numeric")
     N = 600
     data = _stream(gains, N, seed=3)
     data["qdot"][:, 0] = 0.8
     data["qdot"][:, 1] = 0.02  # in the band: not observable, nothing divides by F_L
-    data["qdot"][200:260, 1] = 0.3
+    data["qdot"][200:260, 1] = 714.0 * lg["qs_rad_s"][1]
     numpy_monitors = monitors_from_gains(gains)
     native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum", "kalman")]
     rows = _step_both(numpy_monitors, native, data, N, 2)
