@@ -168,9 +168,10 @@ def read_json(path: Path) -> Any:
 #: overload magnitude.  Campaign 5: where each healthy run's estimate peaks
 #: (steady motion or transients), and the levels a threshold must clear.
 #: Campaign 6: runs scored at learned threshold scales, and the constant
-#: scales of the same fit, beside the spec's rule.
+#: scales of the same fit, beside the spec's rule.  Campaign 7: each run's
+#: true-load peaks, and what a perfect estimator detects without a false alarm.
 SIM_SCHEMA_VERSION = 3
-CAMPAIGN_SCHEMA_VERSION = 6
+CAMPAIGN_SCHEMA_VERSION = 7
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

@@ -193,6 +193,24 @@ def test_early_ramp_alarms_are_flagged_with_the_estimates_bias(small_run):
     assert len(flags) == 1 and flags[0].endswith("and its noise 0.1 Nm (medians).")
 
 
+def test_the_report_shows_what_a_perfect_estimator_would_detect(small_run):
+    """campaign.json's true_load_bound, in the step table of the report: one
+    row, its counts those of the record, after every observer's."""
+    _, _, out = small_run
+    rec = json.loads((out / "campaign.json").read_text())
+    bound = rec["true_load_bound"]
+    healthy = [json.loads(line) for line in (out / "campaign-runs.jsonl").read_text().splitlines()[1:]]
+    peaks = np.array([r["true_load"]["peak"] for r in healthy if r["fault"] is None])
+    np.testing.assert_allclose(bound["scale_per_joint"], peaks.max(axis=0), rtol=1e-5)  # 6 digits
+    md = (out / "report.md").read_text()
+    if bound["by_magnitude"]:
+        row = next(line for line in md.splitlines() if line.startswith("| true load (bound) |"))
+        cells = [c.strip() for c in row.strip("|").split("|")][1:]
+        assert cells == [f"{b['detection_rate']:.4g} ({b['detected']} of {b['runs']})"
+                         for b in bound["by_magnitude"]]
+    assert "True load (bound): a perfect estimator" in md
+
+
 def test_report_command_rerenders_from_records(small_run):
     _, _, out = small_run
     before = (out / "report.md").read_text()
@@ -461,8 +479,8 @@ def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run,
     _, _, out = small_run
     lines = (out / "campaign-runs.jsonl").read_text().splitlines()
     head = json.loads(lines[0])
-    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 6
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 7
     head["schema_version"] = 1
     (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
-    with pytest.raises(UsageError, match="campaign schema 1, not 6"):
+    with pytest.raises(UsageError, match="campaign schema 1, not 7"):
         run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)
