@@ -218,30 +218,32 @@ def check_gains_pair(folder: Path, *, relearning: bool = False) -> None:
     if expected is None or file_sha256(gains) == expected:
         return
     synthesized = record.get("synthesized_gains_sha256")
-    if synthesized is not None and _synthesized_sha256(gains) == synthesized:
+    digest, learned = _synthesized_sha256(gains)
+    if synthesized is not None and digest == synthesized:
         if relearning:
             return
-        raise RecordError(
-            f"{folder}: gains.json holds learned threshold scales design.json does not record "
-            "(an interrupted loadwatch learn): re-run loadwatch learn"
-        )
+        what = ("holds learned threshold scales design.json does not record (an interrupted "
+                "loadwatch learn)" if learned else "is the synthesis's, without the learned "
+                "threshold scales design.json records")
+        raise RecordError(f"{folder}: gains.json {what}: re-run loadwatch learn")
     raise RecordError(
         f"{folder}: gains.json is not the gains file design.json was written with "
         "(an interrupted synthesis, or a file from another run): re-run loadwatch synthesize"
     )
 
 
-def _synthesized_sha256(gains: Path) -> str | None:
+def _synthesized_sha256(gains: Path) -> tuple[str | None, bool]:
     """SHA-256 of ``gains`` with its learned scales taken out, as synthesis
-    writes it (None if the file is not a JSON object)."""
+    writes it (None if the file is not a JSON object), and whether it holds
+    learned scales."""
     try:
         data = json.loads(gains.read_text(encoding="utf-8"))
     except (OSError, UnicodeDecodeError, ValueError, RecursionError):
-        return None
+        return None, False
     if not isinstance(data, dict) or "learned_thresholds" not in data:
-        return None
+        return None, False
     try:
         text = json_bytes({**data, "learned_thresholds": None}, digits=None)
     except (TypeError, ValueError, RecursionError):  # json.loads reads NaN, which json_bytes refuses
-        return None
-    return hashlib.sha256(text).hexdigest()
+        return None, False
+    return hashlib.sha256(text).hexdigest(), data["learned_thresholds"] is not None

@@ -50,6 +50,7 @@ __all__ = [
     "cell_keys",
     "contraction_with_rate",
     "load_gains",
+    "lookup_top_speed",
     "verify_gains",
 ]
 
@@ -379,9 +380,10 @@ def verify_gains(data: Any) -> VerifiedGains:
                     "detector.envelope_filter_rate_rad_s", 0.0, 1e7, lo_open=True)
 
     def load_gain_at_top(j: int, interval: int) -> float:
-        """|F_L,j| (eq 8) at the top speed of joint ``j``'s speed interval: its
-        smallest over the interval, since it falls with the speed."""
-        top = speed_bp[j][interval + 1]
+        """|F_L,j| (eq 8) at the highest speed the runtime keeps joint ``j``'s
+        speed interval for: its smallest there, since it falls with the speed."""
+        lo, hi = speed_bp[j][interval], speed_bp[j][interval + 1]
+        top = lookup_top_speed(lo, hi, 0.0 if workspace else hysteresis)
         return F_CL[j] + F_SCL[j] * math.exp(-top / qs[j])
 
     cells, uncertified = _cell_table(r, data, "", n, ts, workspace, config_counts,
@@ -452,6 +454,13 @@ def _learned_thresholds(r: _Reader, data: dict[str, Any], n: int, config_bp: lis
     return out, facts
 
 
+def lookup_top_speed(lo: float, hi: float, hysteresis: float) -> float:
+    """The highest speed the runtime's interval lookup keeps the interval
+    ``[lo, hi]`` for: ``hi`` widened by the hysteresis, a share of its width
+    (``observers.pi``; a workspace design's one interval ends at ``hi``)."""
+    return hi + hysteresis * (hi - lo)
+
+
 def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: float,
                 workspace: bool, config_counts: list[int], speed_counts: list[int],
                 expected_cells: int, load_gain_at_top: Callable[[int, int], float], *,
@@ -460,8 +469,9 @@ def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: floa
     """A table's ``cells`` (with gains) and ``uncertified`` cells, each checked.
 
     A cell with a gain must let every observable joint's load act on the
-    motion: ``|F_L|`` at the cell's top speed above :data:`MIN_LOAD_GAIN`
-    (eq 8), as the synthesis requires before it solves a cell.  Without that
+    motion: ``|F_L|`` above :data:`MIN_LOAD_GAIN` (eq 8) at the highest speed
+    the runtime keeps the cell for (:func:`lookup_top_speed`), as the
+    synthesis requires before it solves a cell.  Without that
     the estimate is a torque divided by almost nothing.
 
     In the PI observer's table (``baseline`` False) every gain is certified:
@@ -500,8 +510,8 @@ def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: floa
             if not gain > MIN_LOAD_GAIN:
                 raise r.fail(f"{path}.speed[{k}]", _key_text(key),
                              f"a cell where joint {j + 1}'s load acts on its motion: |F_L| at "
-                             f"the cell's top speed above {MIN_LOAD_GAIN:g} (eq 8), not "
-                             f"{gain:.3g} (observer.load_gain)")
+                             f"the cell's top speed (with the lookup hysteresis) above "
+                             f"{MIN_LOAD_GAIN:g} (eq 8), not {gain:.3g} (observer.load_gain)")
         status = r.get(rec, path, "status")
         certified = status == "verified"
         if not certified and not (baseline and status == "failed_verification"):

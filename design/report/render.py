@@ -471,23 +471,30 @@ def _early_ramp_alarm_flags(spec: dict[str, Any], sim: dict[str, Any]) -> list[s
                 if fa["during"] == "ramp_below_threshold":
                     early.setdefault(fa["joint"] - 1, []).append((fa["true_load_to_threshold"], run))
         for j, alarms in sorted(early.items()):
-            ratios = [ratio for ratio, _ in alarms]
+            ratios = [ratio for ratio, _ in alarms if ratio is not None]
             runs = list({id(run): run for _, run in alarms}.values())
-            bias = float(np.median([run["estimate_bias_rms_Nm"][j] for run in runs]))
-            noise = float(np.median([run["estimate_noise_std_Nm"][j] for run in runs]))
-            share = (f" ({100 * bias / threshold['tau_Lmax_Nm'][j]:.2g} % of its "
-                     f"{threshold['tau_Lmax_Nm'][j]:g} Nm threshold)" if constant else "")
-            lo, hi = f"{min(ratios):.3g}", f"{max(ratios):.3g}"
-            text = (f"{observer}: {len(ratios)} ramp alarm(s) on joint {j + 1} rose while the true "
-                    f"load was {lo if lo == hi else f'{lo}-{hi}'} of the threshold, and count as "
-                    f"false alarms. In those runs the estimate's bias on joint {j + 1} is "
-                    f"{bias:.3g} Nm{share} and its noise {noise:.3g} Nm (medians)")
-            if bias >= 3 * noise:
-                text += ("; the alarm came early by the bias, which is model error (see the "
-                         "estimate-error figure): no threshold removes it, since the ramp's "
-                         "detectable instant moves with the threshold.")
-            else:
-                text += "."
+            # A joint without settled samples in a run has no bias or noise figure there.
+            biases = [b for run in runs if (b := run["estimate_bias_rms_Nm"][j]) is not None]
+            noises = [v for run in runs if (v := run["estimate_noise_std_Nm"][j]) is not None]
+            where = ""
+            if ratios:
+                lo, hi = f"{min(ratios):.3g}", f"{max(ratios):.3g}"
+                where = f" while the true load was {lo if lo == hi else f'{lo}-{hi}'} of the threshold"
+            text = (f"{observer}: {len(alarms)} ramp alarm(s) on joint {j + 1} rose{where}, before "
+                    "it reached the threshold, and count as false alarms.")
+            if biases and noises:
+                bias, noise = float(np.median(biases)), float(np.median(noises))
+                share = (f" ({100 * bias / threshold['tau_Lmax_Nm'][j]:.2g} % of its "
+                         f"{threshold['tau_Lmax_Nm'][j]:g} Nm threshold)" if constant else "")
+                text += (f" In those runs the estimate's bias on joint {j + 1} (RMS of its "
+                         f"smoothed error) is {bias:.3g} Nm{share} and its noise {noise:.3g} Nm "
+                         "(medians)")
+                if bias >= 3 * noise:
+                    text += ("; an alarm this early is consistent with that bias, model error "
+                             "(see the estimate-error figure), which no threshold removes: the "
+                             "ramp's detectable instant moves with the threshold.")
+                else:
+                    text += "."
             flags.append(text)
     return flags
 

@@ -29,9 +29,11 @@ centre:
   process noise, would get no gain at all: it is what makes them estimated.
 
 It is the LMI design of :mod:`design.synthesis.lmi` without the pole disk,
-the robustness to the coordinates turning and the cell's polytope (the
-mean-square LMIs at one point without the disk are the Kalman-Bucy filter of
-the shifted chain: the tests check it against ``control.lqe``).  The gain is
+the robustness to the coordinates turning and the cell's polytope, for the
+isotropic noise input (the mean-square LMIs at one point without the disk
+are the Kalman-Bucy filter of the shifted chain: the tests check it against
+``control.lqe``).  Its stationary error (``KalmanCell.load_rms_Nm``) is
+computed under the coupled input, the cell's own model error.  The gain is
 exported in the table the PI runtime executes (``[A_d, B_d, L_d]``) and put
 through the discrete checks every PI gain passes (:func:`discrete_checks`:
 a stable error transition, and contraction over one sample of the
@@ -83,8 +85,9 @@ class KalmanCell:
         ``A_d``, ``B_d``, ``L_d`` and ``transition = A_d - L_d C``.
     load_rms_Nm:
         The filter's stationary RMS load-estimate error per joint at the
-        centre's configuration and the cell's smallest load gain (from the
-        Riccati solution; a value at one state, not a bound over the cell).
+        centre's configuration and the cell's smallest load gain, under the
+        cell's coupled model error (a Lyapunov solution with the gain; a
+        value at one state, not a bound over the cell).
     """
 
     design: CellDesign
@@ -108,7 +111,8 @@ def _van_loan(A: np.ndarray, Q: np.ndarray, ts: float) -> tuple[np.ndarray, np.n
 
 
 def kalman_gain(n: int, sample_time_s: float, noise_input: np.ndarray, position_std_rad: float,
-                velocity_std_rad_s: float, decay_rate_rad_s: float
+                velocity_std_rad_s: float, decay_rate_rad_s: float,
+                true_noise_input: np.ndarray | None = None
                 ) -> tuple[np.ndarray, np.ndarray]:
     """The runtime gain ``L_d`` and the stationary prediction covariance of one frozen chain.
 
@@ -119,12 +123,18 @@ def kalman_gain(n: int, sample_time_s: float, noise_input: np.ndarray, position_
     sample_time_s:
         The controller's sample time ``T``.
     noise_input:
-        ``c_w H^-1 diag(nu)`` (``n x n``): how one unit of normalised model
-        error per sample drives the velocities (eq 11 with eq 9's error).
+        The filter's model of how one unit of normalised model error per
+        sample drives the velocities (``n x n``; eq 11 with eq 9's error):
+        :func:`kalman_cells` gives ``c_w ||H^-1 diag(nu)||_2 I``.
     position_std_rad, velocity_std_rad_s:
         Per-sample RMS of the measurement noise.
     decay_rate_rad_s:
         The prescribed degree of stability ``alpha``.
+    true_noise_input:
+        The input the covariance ``S`` is computed under (default
+        ``noise_input``): :func:`kalman_cells` gives the coupled
+        ``c_w H^-1 diag(nu)``, so that ``S`` is the error the gain leaves
+        under the cell's own model error, not under the bound it was designed for.
 
     Returns
     -------
@@ -132,7 +142,7 @@ def kalman_gain(n: int, sample_time_s: float, noise_input: np.ndarray, position_
         The predictor gain of ``xi+ = A_d xi + B_d u + L_d (y - C xi)``.
     S : (3n, 3n) array
         The stationary covariance of the prediction error of the (unshifted)
-        chain with that gain.
+        chain with that gain, driven through ``true_noise_input``.
     """
     A, _, C, _ = chain_matrices(n)
     nx = 3 * n
@@ -145,7 +155,10 @@ def kalman_gain(n: int, sample_time_s: float, noise_input: np.ndarray, position_
     R = np.diag(np.concatenate([np.full(n, position_std_rad**2), np.full(n, velocity_std_rad_s**2)]))
     L_alpha, _, _ = control.dlqe(A_alpha, np.eye(nx), C, Q_d, R)
     L_d = math.exp(-decay_rate_rad_s * sample_time_s) * np.asarray(L_alpha)
-    A_d, Q_true = _van_loan(A, sample_time_s * (Bw @ Bw.T), sample_time_s)
+    Bw_true = Bw.copy()
+    if true_noise_input is not None:
+        Bw_true[n : 2 * n] = true_noise_input
+    A_d, Q_true = _van_loan(A, sample_time_s * (Bw_true @ Bw_true.T), sample_time_s)
     Phi = A_d - L_d @ C
     # The Kronecker ('direct') method is ill-conditioned here (loads without
     # process noise, poles near 1); the bilinear transformation is not.
@@ -194,12 +207,13 @@ def kalman_cells(spec: DesignSpec, designs: list[CellDesign], lpv: Any) -> list[
         # joint's load estimate for a torque change on another (a friction
         # reversal): no isolation.  A filter designed for more noise than
         # there is stays consistent: its covariance bounds the error's.
-        noise_input = weight * np.linalg.norm(
-            np.linalg.solve(H, np.diag(d.polytope.nu)), 2) * np.eye(n)
-        key = np.round(noise_input, 12).tobytes()
+        coupled = weight * np.linalg.solve(H, np.diag(d.polytope.nu))
+        noise_input = np.linalg.norm(coupled, 2) * np.eye(n)
+        key = np.round(coupled, 12).tobytes()
         if key not in solved:
             solved[key] = kalman_gain(n, ts, noise_input, noise.position_std_rad,
-                                      noise.velocity_std_rad_s, spec.lmi.decay_rate_rad_s)
+                                      noise.velocity_std_rad_s, spec.lmi.decay_rate_rad_s,
+                                      true_noise_input=coupled)
         L_d, S = solved[key]
         disc = {"A_d": base["A_d"], "B_d": base["B_d"], "L_d": L_d,
                 "transition": base["A_d"] - L_d @ C}

@@ -300,14 +300,12 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
              ThresholdCells(table.config_breakpoints, table.speed_breakpoints).locate_all(
                  result.q + result.signals["q_noise"], result.qd + result.signals["qd_noise"]))
     observers: dict[str, Any] = {}
-    rule_logs = {}
     for name, log in result.monitors.items():
         learned = None if table is None or table.learned_scales is None else \
             _per_sample_scales(table.learned_scales[name], cells)
         # The scores are the spec's rule's (x the grid's scales); a learned
         # table is scored apart, at its own limits (what the detector ran on).
         rule_log = log if learned is None else replace(log, limit=log.limit / learned)
-        rule_logs[name] = rule_log
         ratio, negative, r_p, n_p = _ratios(rule_log, persistence)
         rec: dict[str, Any] = {}
         contact = None
@@ -337,12 +335,12 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         if log.certified is not None:
             rec["uncertified_fraction"] = float(1.0 - log.certified.mean())
         observers[name] = rec
-    bound_log = rule_logs.get("pi", rule_logs.get("dob"))
+    # Every monitor shares the low-velocity band: its observability is the load's.
+    band = next(iter(result.monitors.values())).observable if result.monitors else None
     return {
         "index": index,
         "healthy": draw.healthy,
-        "true_load": None if bound_log is None else true_load_peaks(
-            spec, result, bound_log, persistence),
+        "true_load": None if band is None else true_load_peaks(spec, result, band, persistence),
         "plant_error": draw.plant_error,
         "load_scale": draw.load_scale,
         "load_noise_scale": draw.load_noise_scale,
@@ -416,32 +414,28 @@ def _learned_scores(spec: DesignSpec, result: SimResult, log: Any, persistence: 
                               result.signals["tau_L_clean"], LEARNED_MULTIPLIERS, contact)
 
 
-def true_load_peaks(spec: DesignSpec, result: SimResult, log: Any,
+def true_load_peaks(spec: DesignSpec, result: SimResult, observable: np.ndarray,
                     persistence: int) -> dict[str, list[float]] | None:
-    """The true load's sustained ratio to the spec's rule, peaked per joint: a perfect estimator.
+    """The true load's sustained peaks per joint (Nm): what a perfect estimator would read.
 
     ``|tau_L|`` (the load level, without its white noise: what the scores
-    call the true load) over the rule's limit ``log.limit`` at multiplier 1,
-    where ``log`` says the joint is observable, sustained over the
+    call the true load) where ``observable`` (the monitors' low-velocity
+    band) says the joint's load acts on the motion, sustained over the
     persistence window as the detector sees a ratio (:func:`_sustained`).
     A healthy run gives ``peak``; a step or ramp run ``peak_before_onset``
     and ``peak_after_onset`` (over the event's window, as sim.json counts
-    it); a collision, whose load is no joint load, gives None.  The campaign
-    sets this estimator's thresholds just above every healthy run's peak
-    (:func:`true_load_bound`).
+    it); a collision, whose load is no joint load, gives None.
     """
-    clean = result.signals["tau_L_clean"]
-    ratio = np.where(log.observable, np.abs(clean) / log.limit, 0.0)
-    r_p = _sustained(ratio, persistence, log.observable)
+    held = _sustained(np.abs(result.signals["tau_L_clean"]), persistence, observable)
     if not result.scenario.faults:
-        return {"peak": [float(v) for v in r_p.max(axis=0)]}
+        return {"peak": [float(v) for v in held.max(axis=0)]}
     fault = result.scenario.faults[0]
     if isinstance(fault, CollisionFault):
         return None
     onset, stop = event_window(fault, result.t, spec.controller.sample_time_s, spec.checks.recovery_s)
-    zero = np.zeros(r_p.shape[1])
-    before = r_p[:onset].max(axis=0) if onset > 0 else zero
-    after = r_p[onset:stop].max(axis=0) if stop > onset else zero
+    zero = np.zeros(held.shape[1])
+    before = held[:onset].max(axis=0) if onset > 0 else zero
+    after = held[onset:stop].max(axis=0) if stop > onset else zero
     return {"peak_before_onset": [float(v) for v in before],
             "peak_after_onset": [float(v) for v in after]}
 
@@ -999,7 +993,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
                                                                     "constant_same_fit")
                 if constant_scales and name in constant_scales:
                     learned["constant_same_fit"]["scale_per_joint"] = constant_scales[name]
-    out["true_load_bound"] = true_load_bound(healthy, faulty)
+    out["true_load_reference"] = true_load_reference(healthy, faulty)
     if has_pi and "pi" in names:
         # Where the PI observer wins or loses against each of the others.
         # Operating points worth comparing: up to ten times the false-alarm target.
@@ -1174,31 +1168,35 @@ def _median(values: np.ndarray) -> float | None:
 _STEP_EDGES = (0.1, 0.25, 0.5, 1.0, 1.5, 2.0 + 1e-9)
 
 
-def true_load_bound(healthy: list[dict[str, Any]],
-                    faulty: list[dict[str, Any]]) -> dict[str, Any] | None:
-    """What a perfect estimator detects without a false alarm: a bound on every level detector.
+def true_load_reference(healthy: list[dict[str, Any]],
+                        faulty: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """What the true load itself tells apart at one threshold per joint, without a false alarm.
 
-    The estimator reads the true load itself (:func:`true_load_peaks`); its
-    threshold per joint is the highest healthy run's peak, so no healthy run
-    alarms -- in sample, which makes the bound generous (a threshold set for
-    a false-alarm target on fresh runs sits higher).  A step or ramp run is
-    detected when its fault joint's peak after the onset exceeds that
-    threshold.  Every detector that compares a load estimate with a
-    threshold (eq 10) detects at most these runs without raising a false
-    alarm in one of the healthy runs: where the campaign's healthy loads
-    (``load_scale``) reach the faulty ones, no estimator tells them apart.
-    None without healthy runs that record it.
+    A perfect estimator reads the true load (:func:`true_load_peaks`); its
+    threshold per joint is the highest healthy run's sustained peak (Nm), so
+    no healthy run alarms -- chosen in sample, which is generous (a
+    threshold set for a false-alarm target on fresh runs sits higher).  A
+    step or ramp run is detected when its fault joint's peak after the onset
+    exceeds that threshold and its peak before did not (above it already:
+    masked, as the observers' scores count an alarm already up).  Where the
+    campaign's healthy loads (``load_scale``) reach a faulty run's, no
+    estimate of the load level tells them apart.  None without healthy runs
+    that record it.
     """
     peaks = [r["true_load"]["peak"] for r in healthy if r.get("true_load")]
     if not peaks:
         return None
-    scale = np.max(np.array(peaks, dtype=float), axis=0)
+    threshold = np.max(np.array(peaks, dtype=float), axis=0)
     runs = [r for r in faulty if r.get("true_load") and r["fault"]["kind"] in ("step", "ramp")]
     kinds = np.array([r["fault"]["kind"] for r in runs])
     mags = np.array([r["fault"]["magnitude"] for r in runs], dtype=float)
-    hit = np.array([r["true_load"]["peak_after_onset"][r["fault"]["joint"] - 1]
-                    > scale[r["fault"]["joint"] - 1] for r in runs], dtype=bool)
-    by_kind = {kind: {"runs": int((kinds == kind).sum()), "detected": int(hit[kinds == kind].sum())}
+    joint = [r["fault"]["joint"] - 1 for r in runs]
+    masked = np.array([r["true_load"]["peak_before_onset"][j] > threshold[j]
+                       for r, j in zip(runs, joint, strict=True)], dtype=bool)
+    hit = np.array([r["true_load"]["peak_after_onset"][j] > threshold[j]
+                    for r, j in zip(runs, joint, strict=True)], dtype=bool) & ~masked
+    by_kind = {kind: {"runs": int((kinds == kind).sum()), "detected": int(hit[kinds == kind].sum()),
+                      "masked": int(masked[kinds == kind].sum())}
                for kind in ("step", "ramp") if (kinds == kind).any()}
     by_mag = []
     for lo, hi in zip(_STEP_EDGES[:-1], _STEP_EDGES[1:], strict=True):
@@ -1206,7 +1204,7 @@ def true_load_bound(healthy: list[dict[str, Any]],
         if m.any():
             by_mag.append({"kind": "step", "magnitude": [lo, min(hi, 2.0)], "runs": int(m.sum()),
                            "detected": int(hit[m].sum()), "detection_rate": float(hit[m].mean())})
-    return {"healthy_runs": len(peaks), "scale_per_joint": scale.tolist(), "by_kind": by_kind,
+    return {"healthy_runs": len(peaks), "threshold_Nm": threshold.tolist(), "by_kind": by_kind,
             "by_magnitude": by_mag}
 
 

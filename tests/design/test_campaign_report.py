@@ -182,33 +182,44 @@ def test_early_ramp_alarms_are_flagged_with_the_estimates_bias(small_run):
                                      "true_load_rel": 0.5, "true_load_to_threshold": 0.8}]
     flags = [f for f in sanity_flags(spec, None, rec) if "ramp alarm" in f]
     assert flags == [
-        f"pi: 2 ramp alarm(s) on joint 2 rose while the true load was 0.88-0.9 of the threshold, "
-        f"and count as false alarms. In those runs the estimate's bias on joint 2 is 1.5 Nm "
+        "pi: 2 ramp alarm(s) on joint 2 rose while the true load was 0.88-0.9 of the threshold, "
+        "before it reached the threshold, and count as false alarms. In those runs the "
+        "estimate's bias on joint 2 (RMS of its smoothed error) is 1.5 Nm "
         f"({100 * 1.5 / tau:.2g} % of its {tau:g} Nm threshold) and its noise 0.1 Nm (medians); "
-        "the alarm came early by the bias, which is model error (see the estimate-error figure): "
-        "no threshold removes it, since the ramp's detectable instant moves with the threshold."]
+        "an alarm this early is consistent with that bias, model error (see the estimate-error "
+        "figure), which no threshold removes: the ramp's detectable instant moves with the "
+        "threshold."]
     for run in pi:
         run["estimate_bias_rms_Nm"][1] = 0.2
     flags = [f for f in sanity_flags(spec, None, rec) if "ramp alarm" in f]
     assert len(flags) == 1 and flags[0].endswith("and its noise 0.1 Nm (medians).")
+    # A joint without settled samples has no bias or noise figure: the flag says only what is known.
+    for run in pi:
+        run["estimate_bias_rms_Nm"][1] = run["estimate_noise_std_Nm"][1] = None
+        run["false_alarm_list"][0]["true_load_to_threshold"] = None
+    flags = [f for f in sanity_flags(spec, None, rec) if "ramp alarm" in f]
+    assert flags == ["pi: 2 ramp alarm(s) on joint 2 rose, before it reached the threshold, and "
+                     "count as false alarms."]
 
 
 def test_the_report_shows_what_a_perfect_estimator_would_detect(small_run):
-    """campaign.json's true_load_bound, in the step table of the report: one
-    row, its counts those of the record, after every observer's."""
+    """campaign.json's true_load_reference, in the step table of the report:
+    one row, its counts those of the record, after every observer's; its
+    thresholds the healthy runs' highest true-load peaks."""
     _, _, out = small_run
     rec = json.loads((out / "campaign.json").read_text())
-    bound = rec["true_load_bound"]
-    healthy = [json.loads(line) for line in (out / "campaign-runs.jsonl").read_text().splitlines()[1:]]
-    peaks = np.array([r["true_load"]["peak"] for r in healthy if r["fault"] is None])
-    np.testing.assert_allclose(bound["scale_per_joint"], peaks.max(axis=0), rtol=1e-5)  # 6 digits
+    ref = rec["true_load_reference"]
+    runs = [json.loads(line) for line in (out / "campaign-runs.jsonl").read_text().splitlines()[1:]]
+    peaks = np.array([r["true_load"]["peak"] for r in runs if r["fault"] is None])
+    np.testing.assert_allclose(ref["threshold_Nm"], peaks.max(axis=0), rtol=1e-5)  # 6 digits
     md = (out / "report.md").read_text()
-    if bound["by_magnitude"]:
-        row = next(line for line in md.splitlines() if line.startswith("| true load (bound) |"))
+    if ref["by_magnitude"]:
+        row = next(line for line in md.splitlines()
+                   if line.startswith("| true load, one threshold per joint |"))
         cells = [c.strip() for c in row.strip("|").split("|")][1:]
         assert cells == [f"{b['detection_rate']:.4g} ({b['detected']} of {b['runs']})"
-                         for b in bound["by_magnitude"]]
-    assert "True load (bound): a perfect estimator" in md
+                         for b in ref["by_magnitude"]]
+    assert "True load, one threshold per joint: a perfect estimator" in md
 
 
 def test_report_command_rerenders_from_records(small_run):

@@ -338,49 +338,50 @@ def test_out_of_sample_false_alarms_count_each_healthy_run_once_at_the_other_hal
     assert _out_of_sample_false_alarms(peaks[:1], grid, 0.0) is None
 
 
-def test_the_true_load_bound_counts_what_a_perfect_estimator_tells_from_every_healthy_run():
+def test_the_true_load_reference_counts_what_a_perfect_estimator_tells_from_every_healthy_run():
     """Thresholds at the healthy runs' highest true-load peaks, per joint; a
     step or ramp counted when its fault joint's peak after onset is above
-    its joint's threshold (strictly); collisions (no joint load) left out;
-    bins as the report's step columns.  Counted here by hand."""
-    from design.validation.campaign import true_load_bound
+    its joint's threshold (strictly) and its peak before was not (else
+    masked); collisions (no joint load) left out; bins as the report's step
+    columns.  Counted here by hand."""
+    from design.validation.campaign import true_load_reference
 
     healthy = [{"fault": None, "true_load": {"peak": p}}
-               for p in ([0.70, 0.50], [0.80, 0.45], [0.75, 0.60])]
+               for p in ([21.0, 7.5], [24.0, 7.0], [22.5, 9.0])]
     healthy.append({"fault": None, "true_load": None})  # a run that records none
 
-    def run(kind, joint, magnitude, after):
+    def run(kind, joint, magnitude, after, before=(20.0, 8.0)):
         return {"fault": {"kind": kind, "joint": joint, "magnitude": magnitude},
-                "true_load": {"peak_before_onset": [0.7, 0.5], "peak_after_onset": after}}
+                "true_load": {"peak_before_onset": list(before), "peak_after_onset": after}}
 
-    faulty = [run("step", 1, 0.3, [0.80, 0.1]),   # at the threshold: not above it
-              run("step", 1, 0.4, [0.81, 0.1]),
-              run("step", 2, 0.3, [0.1, 0.59]),
-              run("step", 2, 0.7, [0.1, 0.90]),
-              run("step", 1, 1.2, [1.20, 0.1]),
-              run("ramp", 2, 1.0, [0.1, 0.61]),
-              run("ramp", 1, 1.0, [0.79, 0.1]),
+    faulty = [run("step", 1, 0.3, [24.0, 1.0]),   # at the threshold: not above it
+              run("step", 1, 0.4, [24.3, 1.0]),
+              run("step", 2, 0.3, [1.0, 8.9]),
+              run("step", 2, 0.7, [1.0, 13.5]),
+              run("step", 2, 0.8, [1.0, 14.0], before=(20.0, 9.5)),  # over it before: masked
+              run("step", 1, 1.2, [36.0, 1.0]),
+              run("ramp", 2, 1.0, [1.0, 9.2]),
+              run("ramp", 1, 1.0, [23.7, 1.0]),
               {"fault": {"kind": "collision"}, "true_load": None}]
-    bound = true_load_bound(healthy, faulty)
-    assert bound["healthy_runs"] == 3 and bound["scale_per_joint"] == [0.80, 0.60]
-    assert bound["by_kind"] == {"step": {"runs": 5, "detected": 3}, "ramp": {"runs": 2, "detected": 1}}
-    assert [(b["magnitude"], b["runs"], b["detected"]) for b in bound["by_magnitude"]] == [
-        ([0.25, 0.5], 3, 1), ([0.5, 1.0], 1, 1), ([1.0, 1.5], 1, 1)]
-    assert true_load_bound([{"fault": None, "true_load": None}], faulty) is None
+    ref = true_load_reference(healthy, faulty)
+    assert ref["healthy_runs"] == 3 and ref["threshold_Nm"] == [24.0, 9.0]
+    assert ref["by_kind"] == {"step": {"runs": 6, "detected": 3, "masked": 1},
+                              "ramp": {"runs": 2, "detected": 1, "masked": 0}}
+    assert [(b["magnitude"], b["runs"], b["detected"]) for b in ref["by_magnitude"]] == [
+        ([0.25, 0.5], 3, 1), ([0.5, 1.0], 2, 1), ([1.0, 1.5], 1, 1)]
+    assert true_load_reference([{"fault": None, "true_load": None}], faulty) is None
 
 
-def test_a_runs_true_load_peaks_are_its_drawn_load_over_the_rule(campaign_small):
-    """On paper-2dof's constant rule, with the load level constant over a run:
-    a healthy run's peak on joint j is load_scale * nominal_j / tau_Lmax_j,
-    and a step run's after onset (1 + magnitude) times it on the fault joint
-    -- from the draws, not the simulation."""
+def test_a_runs_true_load_peaks_are_its_drawn_load(campaign_small):
+    """With the load level constant over a run: a healthy run's peak on
+    joint j is load_scale * nominal_j, and a step run's after onset
+    (1 + magnitude) times it on the fault joint -- from the draws, not the
+    simulation."""
     spec, runs = campaign_small
     nominal = spec.simulation.loads.nominal_Nm
-    tau = spec.detector.threshold.tau_Lmax_Nm
     steps = 0
     for rec in runs:
-        s = rec["load_scale"]
-        expected = [s * nominal[j] / tau[j] for j in range(2)]
+        expected = [rec["load_scale"] * nominal[j] for j in range(2)]
         if rec["fault"] is None:
             np.testing.assert_allclose(rec["true_load"]["peak"], expected, rtol=1e-12)
         elif rec["fault"]["kind"] == "step":

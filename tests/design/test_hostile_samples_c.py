@@ -59,13 +59,14 @@ def _stream(gains, N, seed, load_scale=1.0):
                             F_SCL=lg["F_SCL"], qs=lg["qs_rad_s"])
 
 
-def _step_both(numpy_monitors, native, data, N, n, limits=None, estimate_rtol=1e-11):
+def _step_both(numpy_monitors, native, data, N, n, limits=None, estimate_rtol=None):
     """Step both runtimes in lockstep, asserting agreement at every sample.
 
     Returns per sample and monitor (fault, alarms, C statuses); with
     ``limits`` (a list), appends each sample's C limits per monitor to it.
-    ``estimate_rtol``: the estimates' relative agreement (a load gain F_L far
-    below 1 divides the rounding of both sums by it).
+    ``estimate_rtol(k, name)``: the estimates' relative agreement at sample
+    ``k`` for monitor ``name`` (1e-11 without it; a load gain F_L far below 1
+    divides the rounding of both sums by it).
     """
     s_py, s_c = ControllerSample(n), ControllerSample(n)
     rows = []
@@ -83,8 +84,9 @@ def _step_both(numpy_monitors, native, data, N, n, limits=None, estimate_rtol=1e
             assert int(mon_py.sample_fault) == int(mon_c.sample_fault), (k, mon_py.name)
             assert mon_py.rejected_samples == mon_c.rejected_samples, k
             scale = max(1.0, float(np.abs(mon_py.estimator.estimate).max()))
+            rtol = 1e-11 if estimate_rtol is None else estimate_rtol(k, mon_py.name)
             assert np.abs(mon_c.estimator.estimate - mon_py.estimator.estimate).max() <= (
-                estimate_rtol * scale)
+                rtol * scale), (k, mon_py.name)
             assert np.abs(mon_c.limits - mon_py.limits).max() <= 1e-11 * max(1.0, float(
                 np.abs(mon_py.limits).max()))
             if hasattr(mon_py.estimator, "certified"):  # the PI step on either table
@@ -269,9 +271,13 @@ def test_compiled_limit_holds_where_the_scaled_limit_would_overflow():
     numpy_monitors = monitors_from_gains(gains)
     native = [NativeMonitor(str(lib), kind, 2) for kind in ("dob", "pi", "momentum", "kalman")]
     limits = []
-    # Beyond the partition the PI and Kalman monitors run their last cell's
-    # gain, uncertified: their estimates divide by F_L ~ 1e-303 there.
-    rows = _step_both(numpy_monitors, native, data, N, 2, limits, estimate_rtol=1e-9)
+    # Beyond the partition (joint 2 from sample 200) the PI and Kalman
+    # monitors run their last cell's gain, uncertified: their estimates
+    # divide by F_L ~ 1e-303 there.
+    def rtol(k, name):
+        return 1e-9 if k >= 200 and name in ("pi", "kalman") else 1e-11
+
+    rows = _step_both(numpy_monitors, native, data, N, 2, limits, estimate_rtol=rtol)
     assert all(row[m][0] == int(SampleFault.NONE) for row in rows for m in range(4))
     joint2 = np.array(limits)[:, :, 1]
     assert np.all(np.isfinite(joint2))

@@ -78,13 +78,20 @@ def test_every_pole_is_inside_the_prescribed_radius_and_the_loads_are_mirrored(n
         assert mirrored.max() <= 1e-6
 
 
-def test_the_stationary_covariance_matches_a_monte_carlo_run():
+@pytest.mark.parametrize("designed_for", ["the same input", "its isotropic bound"])
+def test_the_stationary_covariance_matches_a_monte_carlo_run(designed_for):
     """The error recursion e+ = (A_d - L_d C) e + w - L_d v driven by seeded
-    noise of the design's covariances: its sample covariance of the load
-    states is kalman_gain's to within its sampling error (4 sigma)."""
+    noise of the true covariances: its sample covariance of the load states
+    is kalman_gain's to within its sampling error (4 sigma) -- also when the
+    gain was designed for the isotropic bound ||B||_2 I of the true input B,
+    as kalman_cells designs it.  The model error is ten times the other
+    tests' so that it, not the sensor noise, sets the load error: the
+    covariance of the bound instead of the true input would then read joint
+    2's variance 1.75 times too high."""
     n, ts, sq, sv, alpha = 2, 1e-3, 2e-5, 2e-3, 40.0
-    B = _noise_input(n, 4)
-    L_d, S = kalman_gain(n, ts, B, sq, sv, alpha)
+    B = 10.0 * _noise_input(n, 4)
+    design = B if designed_for == "the same input" else np.linalg.norm(B, 2) * np.eye(n)
+    L_d, S = kalman_gain(n, ts, design, sq, sv, alpha, true_noise_input=B)
     A_d, Q, C = _discretised(n, ts, B, 0.0)
     Phi = A_d - L_d @ C
     rng = np.random.default_rng(7)

@@ -59,6 +59,22 @@ def _killed(code: str, cwd: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=600, check=False)
 
 
+def _killed_after_gains_write(module: str, argv: list[str], cwd: Path) -> subprocess.CompletedProcess:
+    """``loadwatch argv`` killed (SIGKILL) right after ``module`` writes gains.json."""
+    return _killed(f"""
+        import os, signal
+        import {module} as writer
+        write = writer.atomic_write_bytes
+        def write_then_die(path, data):
+            write(path, data)
+            if path.name == "gains.json":
+                os.kill(os.getpid(), signal.SIGKILL)
+        writer.atomic_write_bytes = write_then_die
+        from design.cli import main
+        main({argv!r})
+    """, cwd)
+
+
 @pytest.fixture(scope="module")
 def synthesized(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("records")
@@ -93,18 +109,8 @@ def test_a_kill_between_gains_and_design_record_is_refused_later(synthesized, tm
     doc["lmi"] = {**load_spec(example="paper-2dof").to_mapping()["lmi"], "decay_rate_rad_s": 8.0}
     other = tmp_path / "other.yaml"
     other.write_text(yaml.safe_dump(doc))
-    proc = _killed(f"""
-        import os, signal
-        import design.synthesis.export as export
-        write = export.atomic_write_bytes
-        def write_then_die(path, data):
-            write(path, data)
-            if path.name == "gains.json":
-                os.kill(os.getpid(), signal.SIGKILL)
-        export.atomic_write_bytes = write_then_die
-        from design.cli import main
-        main(["synthesize", {str(other)!r}, "--out", {str(work)!r}, "--quiet", "--workers", "1"])
-    """, tmp_path)
+    proc = _killed_after_gains_write("design.synthesis.export", [
+        "synthesize", str(other), "--out", str(work), "--quiet", "--workers", "1"], tmp_path)
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     assert (work / "design.json").read_bytes() == old_design
     assert (work / "gains.json").read_bytes() != (out / "gains.json").read_bytes()
@@ -138,18 +144,9 @@ def test_a_kill_inside_learn_is_mended_by_learning_again(synthesized, tmp_path, 
         (work / file).write_bytes((clean / file).read_bytes())
     assert main(["learn", str(learned_spec), "--out", str(clean), "--quiet", "--workers", "1"]) == 0
     old_design = (work / "design.json").read_bytes()
-    proc = _killed(f"""
-        import os, signal
-        import design.pipeline as pipeline
-        write = pipeline.atomic_write_bytes
-        def write_then_die(path, data):
-            write(path, data)
-            if path.name == "gains.json":
-                os.kill(os.getpid(), signal.SIGKILL)
-        pipeline.atomic_write_bytes = write_then_die
-        from design.cli import main
-        main(["learn", {str(learned_spec)!r}, "--out", {str(work)!r}, "--quiet", "--workers", "1"])
-    """, tmp_path)
+    synthesized_gains = (work / "gains.json").read_bytes()
+    proc = _killed_after_gains_write("design.pipeline", [
+        "learn", str(learned_spec), "--out", str(work), "--quiet", "--workers", "1"], tmp_path)
     assert proc.returncode == -signal.SIGKILL, proc.stderr
     assert (work / "design.json").read_bytes() == old_design
     assert (work / "gains.json").read_bytes() == (clean / "gains.json").read_bytes()
@@ -166,6 +163,11 @@ def test_a_kill_inside_learn_is_mended_by_learning_again(synthesized, tmp_path, 
     check_gains_pair(work)
     for file in ("gains.json", "design.json"):
         assert (work / file).read_bytes() == (clean / file).read_bytes(), file
+    # The synthesis's own gains beside a learned record: learning again mends it.
+    (work / "gains.json").write_bytes(synthesized_gains)
+    with pytest.raises(RecordError, match="the synthesis's, without the learned threshold scales"):
+        check_gains_pair(work)
+    check_gains_pair(work, relearning=True)
     # Gains of another synthesis under the same learned section are still the
     # synthesis's to mend.
     gains = json.loads((work / "gains.json").read_text())

@@ -105,6 +105,42 @@ def test_joint_without_load_dependence_is_diagnosed_unobservable(tmp_path):
     assert len(gains["cells"]) == len(without)  # infeasible cells are never exported
 
 
+def test_the_synthesis_refuses_what_the_reader_would_refuse_at_the_widened_top_speed():
+    """Joint 2's load through its Stribeck excess alone, with |F_L| 1.1e-12 at
+    its top breakpoint (1.5 rad/s) and below 1e-12 at the highest speed the
+    lookup keeps that interval for (1.5 + hysteresis x width): the synthesis
+    diagnoses the top interval's cells unobservable (and gives the lower
+    interval's a gain), so it never writes a file the gains reader refuses."""
+    from design.synthesis.cells import unobservable_diagnosis
+    from observers.gains import MIN_LOAD_GAIN, lookup_top_speed
+
+    base = load_spec(example="paper-2dof")
+    h = base.scheduling.hysteresis
+    top = lookup_top_speed(0.5, 1.5, h)
+    F_SCL = base.friction.joints[1].F_SCL
+    qs = 1.5 / math.log(F_SCL / 1.1e-12)
+    assert F_SCL * math.exp(-top / qs) <= MIN_LOAD_GAIN < F_SCL * math.exp(-1.5 / qs)
+
+    def stribeck_only(m):
+        m["friction"]["joints"][1].update({"F_CL": 0.0, "qs_rad_s": qs})
+
+    spec = _spec_with(stribeck_only)
+    lpv = build_lpv_data(spec)
+    partition = build_partition(spec)
+    seen = set()
+    for cell in partition.cells:
+        speeds = dict(zip(cell.observable, cell.speed, strict=True))
+        if 1 not in speeds:
+            continue
+        poly = cell_polytope(spec, lpv, cell)
+        reason = unobservable_diagnosis(poly, lpv, h)
+        hi = speeds[1][2]
+        seen.add(hi)
+        assert ("joint 2" in reason) == (hi == 1.5), (cell, reason)
+        assert "joint 2" not in unobservable_diagnosis(poly)  # at 1.5 itself it is 1.1e-12
+    assert seen == {0.5, 1.5}
+
+
 # ------------------------------------------------------------ polytopes
 def test_polytopes_contain_every_state_of_their_cell():
     """Dense sampling: the coupling H^-1 F_L (eq 11), the noise input and the

@@ -184,25 +184,33 @@ def test_tampered_gains_files_are_refused_with_the_field_named(case):
         monitors_from_gains(gains)
 
 
+def _top_speed(g, joint: int) -> float:
+    """The highest speed the runtime keeps joint ``joint``'s last interval for:
+    its top breakpoint plus the lookup hysteresis times the interval's width."""
+    bp = g["partition"]["speed"][joint]["breakpoints_rad_s"]
+    return bp[-1] + g["partition"]["hysteresis"] * (bp[-1] - bp[-2])
+
+
 def _stribeck_only(g, joint: int, qs: float) -> float:
     """Joint ``joint``'s load acting through its Stribeck excess alone (F_CL = 0,
-    the Stribeck velocity ``qs``); returns |F_L| at the partition's top speed,
+    the Stribeck velocity ``qs``); returns |F_L| at :func:`_top_speed`,
     F_SCL exp(-v_top / qs) (eq 8)."""
     lg = g["observer"]["load_gain"]
     lg["F_CL"][joint], lg["qs_rad_s"][joint] = 0.0, qs
-    top = g["partition"]["speed"][joint]["breakpoints_rad_s"][-1]
-    return lg["F_SCL"][joint] * math.exp(-top / qs)
+    return lg["F_SCL"][joint] * math.exp(-_top_speed(g, joint) / qs)
 
 
 @pytest.mark.parametrize("table", ["cells", "kalman.cells"])
 def test_a_gain_where_the_load_has_no_effect_on_the_motion_is_refused(table):
-    """A cell whose joint's |F_L| at its top speed is at most MIN_LOAD_GAIN
-    divides the estimate by almost nothing; the synthesis gives such a cell no
+    """A cell whose joint's |F_L| at the highest speed the runtime keeps it
+    for (its top speed widened by the lookup hysteresis) is at most
+    MIN_LOAD_GAIN divides the estimate by almost nothing; the synthesis gives such a cell no
     gain, and the reader refuses a file that does, in either table.  Just
     above the floor the same file is read."""
-    top_speed = 1.5  # the partition's last breakpoint
     gains = _gains()
-    # F_SCL exp(-1.5 / qs) = 2e-12, then 0.5e-12: just above and below 1e-12.
+    top_speed = _top_speed(gains, 0)  # 1.5 rad/s and the hysteresis: 1.52
+    assert top_speed == pytest.approx(1.52)
+    # F_SCL exp(-1.52 / qs) = 2e-12, then 0.5e-12: just above and below 1e-12.
     F_SCL = gains["observer"]["load_gain"]["F_SCL"][0]
     above = _stribeck_only(gains, 0, top_speed / math.log(F_SCL / 2e-12))
     assert above == pytest.approx(2e-12, rel=1e-9)
