@@ -22,7 +22,7 @@ from design.spec import DesignSpec
 from design.synthesis.lmi import LMIData, LMISolution, chain_matrices, problem_for
 from design.synthesis.lpv import CellPolytope, LPVData
 from design.synthesis.partition import Cell, Partition
-from observers.gains import MIN_LOAD_GAIN, lookup_top_speed
+from observers.gains import MIN_LOAD_GAIN
 
 __all__ = [
     "CellDesign",
@@ -170,24 +170,18 @@ def discretise_chain(n: int, L: np.ndarray, ts: float) -> dict[str, np.ndarray]:
     return {"transition": A_d - L_d @ C, "A_d": A_d, "B_d": Gamma @ B, "L_d": L_d}
 
 
-def unobservable_diagnosis(poly: CellPolytope, lpv: LPVData | None = None,
-                           hysteresis: float = 0.0) -> str:
+def unobservable_diagnosis(poly: CellPolytope) -> str:
     """Why a cell cannot be observed at all, or ``""``.
 
     Outside the band ``|F_L,i| >= F_CL,i``; if ``F_CL`` and the Stribeck
     excess both vanish over the cell, joint i's load has no effect on the
-    motion (eq 8) and no observer can estimate it.  With ``lpv``, ``F_L`` is
-    taken at the highest speed the runtime keeps the cell for (its top speed
-    widened by the lookup ``hysteresis``, :func:`observers.gains.lookup_top_speed`),
-    the rule the gains reader applies; else at the polytope's top speed.
+    motion (eq 8) and no observer can estimate it.  ``F_L`` is taken at the
+    cell's top speed, which the partition widens by the lookup hysteresis
+    (the highest speed the runtime keeps the cell for): the rule the gains
+    reader applies (:func:`observers.gains.lookup_top_speed`).
     """
     reasons = []
-    for i, (j, (_, lo, hi)) in enumerate(zip(poly.cell.observable, poly.cell.speed, strict=True)):
-        if lpv is None:
-            f_lo = poly.load_gain[i][0]
-        else:
-            top = lookup_top_speed(lo, hi, hysteresis)
-            f_lo = float(lpv.F_CL[j] + lpv.F_SCL[j] * math.exp(-top / lpv.qs[j]))
+    for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):
         if not f_lo > MIN_LOAD_GAIN:
             reasons.append(
                 f"joint {j + 1}: F_L = {f_lo:.3g} at the cell's top speed (with the lookup "

@@ -202,7 +202,9 @@ def _switching_certificates(result: SynthesisResult) -> list[dict[str, Any]]:
     common = result.spec.lmi.lyapunov == "common"
     out = [
         {
-            "cells": "each cell",
+            "cells": "each cell: its intervals widened on both sides by the lookup hysteresis "
+            f"({100 * result.partition.hysteresis:g} % of each interval's width), every state "
+            "the runtime keeps its gain at (config_rad, range_rad_s)",
             "certificate": "robust exponential stability in torque coordinates: one Lyapunov "
             "matrix for every state in the cell, with the decay rate kept while the "
             "coordinates turn at up to the cell's rate bound (||M' M^-1|| <= delta)",

@@ -472,10 +472,23 @@ def _adjugate_vertices(lpv: LPVData, cell: Cell, cos_box: list[tuple[float, floa
     n = lpv.n
     obs = list(cell.observable)
     c_lo, c_hi = cos_box[0]
-    cs = np.linspace(c_lo, c_hi, 41)
-    dets = np.array([np.linalg.det(lpv.inertia_from_cosines([c])) for c in cs])
-    # det(H0 + c H1) is quadratic in c: its extremes are at the ends or the vertex.
-    theta = (1.0 / dets.max(), 1.0 / dets.min())
+
+    def det(c: float) -> float:
+        return float(np.linalg.det(lpv.inertia_from_cosines([c])))
+
+    # det(H0 + c H1) is quadratic in c: its extremes are at the ends or at its
+    # vertex, found from three values (a grid would miss a vertex inside).
+    c_mid = 0.5 * (c_lo + c_hi)
+    d_lo, d_mid, d_hi = det(c_lo), det(c_mid), det(c_hi)
+    dets = [det(c) for c in np.linspace(c_lo, c_hi, 41)]
+    if c_hi > c_lo:
+        width = c_hi - c_lo
+        second = 4.0 * (d_hi - 2.0 * d_mid + d_lo) / width**2  # d''
+        if second != 0.0:
+            vertex = c_mid - (d_hi - d_lo) / width / second  # where d' = 0
+            if c_lo < vertex < c_hi:
+                dets.append(det(vertex))
+    theta = (1.0 / max(dets), 1.0 / min(dets))
     vparams, oparams, couplings, inputs, outputs = [], [], [], [], []
     axes = [theta, (c_lo, c_hi), *f_ranges]
     corners = itertools.product(*[(a, b) for a, b in axes])

@@ -33,11 +33,16 @@ class Cell:
         band, their loads held and their disturbances estimated (none: every
         joint in the band).
     config:
-        Per configuration joint (2..n): ``(lo, hi)`` of the wrapped angle, rad.
+        Per configuration joint (2..n): ``(lo, hi)`` of the wrapped angle, rad:
+        its interval widened on both sides by the lookup hysteresis (a share
+        of the interval's width), since the runtime keeps a cell's gain while
+        the state stays inside those widened bounds.
     config_index:
         Interval index per configuration joint.
     speed:
-        Per observable joint: ``(sign, lo, hi)`` of the velocity, rad/s.
+        Per observable joint: ``(sign, lo, hi)`` of the velocity, rad/s,
+        widened alike, but not below the band's enter speed (a joint is
+        observable only above it).
     speed_index:
         Interval index (of the magnitude) per observable joint.
     """
@@ -82,6 +87,7 @@ def build_partition(spec: DesignSpec) -> Partition:
     n = spec.n_joints
     config_bp = tuple(tuple(a.breakpoints_rad) for a in sch.configuration)
     speed_bp = tuple(tuple(a.breakpoints_rad_s) for a in sch.speed)
+    enter = spec.observers.band.enter_rad_s
     config_cells = list(
         itertools.product(*[range(len(bp) - 1) for bp in config_bp])
     ) or [()]
@@ -101,14 +107,30 @@ def build_partition(spec: DesignSpec) -> Partition:
                             index=len(cells),
                             observable=observable,
                             config=tuple(
-                                (config_bp[a][i], config_bp[a][i + 1]) for a, i in enumerate(ci)
+                                widened(config_bp[a][i], config_bp[a][i + 1], sch.hysteresis)
+                                for a, i in enumerate(ci)
                             ),
                             config_index=tuple(ci),
                             speed=tuple(
-                                (s, speed_bp[j][i], speed_bp[j][i + 1])
+                                (s, *_speed_box(speed_bp[j][i], speed_bp[j][i + 1],
+                                                sch.hysteresis, enter[j]))
                                 for j, (s, i) in zip(observable, sc, strict=True)
                             ),
                             speed_index=tuple(i for _, i in sc),
                         )
                     )
     return Partition(n, config_bp, speed_bp, sch.hysteresis, tuple(cells))
+
+
+def _speed_box(lo: float, hi: float, hysteresis: float, enter: float) -> tuple[float, float]:
+    """A speed interval widened by the hysteresis, not below the band's enter
+    speed: a joint is observable only at or above it (observers.core)."""
+    low, high = widened(lo, hi, hysteresis)
+    return max(low, enter), high
+
+
+def widened(lo: float, hi: float, hysteresis: float) -> tuple[float, float]:
+    """``[lo, hi]`` widened on both sides by ``hysteresis`` times its width: every
+    value at which the runtime's lookup can use the interval (observers.pi)."""
+    margin = hysteresis * (hi - lo)
+    return lo - margin, hi + margin

@@ -296,7 +296,7 @@ def synthesize(
 
 def _cell_design(spec: DesignSpec, lpv: LPVData, cell: Cell) -> CellDesign:
     poly = cell_polytope(spec, lpv, cell)
-    reason = unobservable_diagnosis(poly, lpv, spec.scheduling.hysteresis)
+    reason = unobservable_diagnosis(poly)
     if reason:
         return CellDesign(cell, poly, "infeasible", None, {}, diagnosis=reason)
     data, scales = cell_lmi_data(spec, poly)

@@ -108,9 +108,10 @@ def test_joint_without_load_dependence_is_diagnosed_unobservable(tmp_path):
 def test_the_synthesis_refuses_what_the_reader_would_refuse_at_the_widened_top_speed():
     """Joint 2's load through its Stribeck excess alone, with |F_L| 1.1e-12 at
     its top breakpoint (1.5 rad/s) and below 1e-12 at the highest speed the
-    lookup keeps that interval for (1.5 + hysteresis x width): the synthesis
-    diagnoses the top interval's cells unobservable (and gives the lower
-    interval's a gain), so it never writes a file the gains reader refuses."""
+    lookup keeps that interval for (1.5 + hysteresis x width): the cells
+    reach that speed, the synthesis diagnoses the top interval's cells
+    unobservable (and gives the lower interval's a gain), so it never writes
+    a file the gains reader refuses."""
     from design.synthesis.cells import unobservable_diagnosis
     from observers.gains import MIN_LOAD_GAIN, lookup_top_speed
 
@@ -132,13 +133,66 @@ def test_the_synthesis_refuses_what_the_reader_would_refuse_at_the_widened_top_s
         speeds = dict(zip(cell.observable, cell.speed, strict=True))
         if 1 not in speeds:
             continue
-        poly = cell_polytope(spec, lpv, cell)
-        reason = unobservable_diagnosis(poly, lpv, h)
         hi = speeds[1][2]
         seen.add(hi)
-        assert ("joint 2" in reason) == (hi == 1.5), (cell, reason)
-        assert "joint 2" not in unobservable_diagnosis(poly)  # at 1.5 itself it is 1.1e-12
-    assert seen == {0.5, 1.5}
+        reason = unobservable_diagnosis(cell_polytope(spec, lpv, cell))
+        assert ("joint 2" in reason) == (hi == top), (cell, reason)
+    assert seen == {lookup_top_speed(0.05, 0.5, h), top}
+
+
+def test_the_inverse_determinant_range_holds_its_extreme_inside_the_cell():
+    """A cell whose cos q2 range holds 0 inside (q2 = -pi/2 within its widened
+    box): det H is largest there, so theta = 1/det H is smallest there -- the
+    polytope's theta range must reach 1/det(H(q2 = -pi/2)), to 1e-12, which a
+    grid of cosines misses."""
+    spec = load_spec(example="paper-2dof")
+    lpv = build_lpv_data(spec)
+    partition = build_partition(spec)
+    inside = [c for c in partition.cells if c.observable == (0, 1)
+              and c.config[0][0] < -math.pi / 2 < c.config[0][1]]
+    assert inside
+    at_vertex = 1.0 / np.linalg.det(lpv.inertia_at(np.array([-math.pi / 2])))
+    for cell in inside[:4]:
+        poly = cell_polytope(spec, lpv, cell)
+        assert poly.theta[0] == pytest.approx(at_vertex, rel=1e-12)
+        samples = np.linspace(*cell.config[0], 2001)
+        thetas = [1.0 / np.linalg.det(lpv.inertia_at(np.array([q]))) for q in samples]
+        assert poly.theta[0] <= min(thetas) * (1 + 1e-12) and max(thetas) <= poly.theta[1] * (1 + 1e-12)
+
+
+def test_cells_cover_every_state_the_lookup_keeps_them_for():
+    """Each cell's box is its interval widened by the hysteresis on both sides:
+    the runtime's lookup (observers.pi) keeps a cell anywhere inside it, and
+    never outside it."""
+    from observers.pi import _Axis
+
+    spec = load_spec(example="paper-2dof")
+    partition = build_partition(spec)
+    h = spec.scheduling.hysteresis
+    config_axis = _Axis(list(partition.config_breakpoints[0]), h, periodic=True)
+    speed_axis = _Axis(list(partition.speed_breakpoints[0]), h, periodic=False)
+    rng = np.random.default_rng(5)
+
+    def keeps(axis, angle, i):
+        """Whether the PI runtime's lookup keeps interval ``i`` at ``angle``
+        (wrapped to [-pi, pi) as PIObserver._find_cell wraps it)."""
+        value = (angle + math.pi) % (2 * math.pi) - math.pi
+        lo, hi = axis.bounds[i]
+        return lo <= value <= hi or axis.locate(value, i) == (i, True)
+
+    for cell in rng.choice(np.array(partition.cells, dtype=object), 40, replace=False):
+        for (lo, hi), i in zip(cell.config, cell.config_index, strict=True):
+            assert all(keeps(config_axis, float(v), i) for v in rng.uniform(lo, hi, 50))
+            assert keeps(config_axis, lo + 1e-9, i) and keeps(config_axis, hi - 1e-9, i)
+            for v in (lo - 1e-9, hi + 1e-9):  # just outside: the lookup moves on
+                assert not keeps(config_axis, v, i)
+        for j, ((_, lo, hi), i) in zip(cell.observable, zip(cell.speed, cell.speed_index,
+                                                             strict=True), strict=True):
+            if j != 0:
+                continue
+            assert all(speed_axis.locate(float(v), i) == (i, True)
+                       for v in rng.uniform(lo, hi, 50))
+            assert speed_axis.locate(hi + 1e-9, i)[0] != i or not speed_axis.locate(hi + 1e-9, i)[1]
 
 
 # ------------------------------------------------------------ polytopes
