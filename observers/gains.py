@@ -50,7 +50,7 @@ __all__ = [
     "cell_keys",
     "contraction_with_rate",
     "load_gains",
-    "lookup_top_speed",
+    "widened_interval",
     "verify_gains",
 ]
 
@@ -382,8 +382,8 @@ def verify_gains(data: Any) -> VerifiedGains:
     def load_gain_at_top(j: int, interval: int) -> float:
         """|F_L,j| (eq 8) at the highest speed the runtime keeps joint ``j``'s
         speed interval for: its smallest there, since it falls with the speed."""
-        lo, hi = speed_bp[j][interval], speed_bp[j][interval + 1]
-        top = lookup_top_speed(lo, hi, 0.0 if workspace else hysteresis)
+        _, top = widened_interval(speed_bp[j][interval], speed_bp[j][interval + 1],
+                                  0.0 if workspace else hysteresis)
         return F_CL[j] + F_SCL[j] * math.exp(-top / qs[j])
 
     cells, uncertified = _cell_table(r, data, "", n, ts, workspace, config_counts,
@@ -454,11 +454,12 @@ def _learned_thresholds(r: _Reader, data: dict[str, Any], n: int, config_bp: lis
     return out, facts
 
 
-def lookup_top_speed(lo: float, hi: float, hysteresis: float) -> float:
-    """The highest speed the runtime's interval lookup keeps the interval
-    ``[lo, hi]`` for: ``hi`` widened by the hysteresis, a share of its width
-    (``observers.pi``; a workspace design's one interval ends at ``hi``)."""
-    return hi + hysteresis * (hi - lo)
+def widened_interval(lo: float, hi: float, hysteresis: float) -> tuple[float, float]:
+    """``[lo, hi]`` widened on both sides by ``hysteresis`` times its width: the
+    bounds within which the runtime's lookup keeps an interval once in it
+    (``observers.pi``), and so the box a cell's certificate must cover."""
+    margin = hysteresis * (hi - lo)
+    return lo - margin, hi + margin
 
 
 def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: float,
@@ -470,7 +471,7 @@ def _cell_table(r: _Reader, table: dict[str, Any], prefix: str, n: int, ts: floa
 
     A cell with a gain must let every observable joint's load act on the
     motion: ``|F_L|`` above :data:`MIN_LOAD_GAIN` (eq 8) at the highest speed
-    the runtime keeps the cell for (:func:`lookup_top_speed`), as the
+    the runtime keeps the cell for (:func:`widened_interval`), as the
     synthesis requires before it solves a cell.  Without that
     the estimate is a torque divided by almost nothing.
 

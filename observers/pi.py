@@ -65,6 +65,7 @@ from observers.gains import (
     VerifiedGains,
     load_gains,
     verify_gains,
+    widened_interval,
 )
 
 __all__ = ["GAINS_SCHEMA_VERSION", "ArtifactError", "PIObserver", "load_gains"]
@@ -77,15 +78,14 @@ class _Axis:
 
     def __init__(self, breakpoints: list[float], hysteresis: float, periodic: bool) -> None:
         self.bp = np.asarray(breakpoints, dtype=float)
-        self.width = np.diff(self.bp)
         self.h = hysteresis
         self.periodic = periodic
         self.last = len(self.bp) - 2
         self.count = self.last + 1  # intervals
         # The widened bounds of every interval, once, as Python floats (the
         # same expressions locate() used to evaluate every sample).
-        edges = zip(self.bp[:-1].tolist(), self.bp[1:].tolist(), self.width.tolist(), strict=True)
-        self.bounds = [(lo - self.h * w, hi + self.h * w) for lo, hi, w in edges]
+        edges = zip(self.bp[:-1].tolist(), self.bp[1:].tolist(), strict=True)
+        self.bounds = [widened_interval(lo, hi, self.h) for lo, hi in edges]
         self._bp = self.bp.tolist()
 
     def locate(self, value: float, current: int) -> tuple[int, bool]:

@@ -178,7 +178,7 @@ def unobservable_diagnosis(poly: CellPolytope) -> str:
     motion (eq 8) and no observer can estimate it.  ``F_L`` is taken at the
     cell's top speed, which the partition widens by the lookup hysteresis
     (the highest speed the runtime keeps the cell for): the rule the gains
-    reader applies (:func:`observers.gains.lookup_top_speed`).
+    reader applies (:func:`observers.gains.widened_interval`).
     """
     reasons = []
     for j, (f_lo, _) in zip(poly.cell.observable, poly.load_gain, strict=True):

@@ -480,7 +480,7 @@ def _adjugate_vertices(lpv: LPVData, cell: Cell, cos_box: list[tuple[float, floa
     # vertex, found from three values (a grid would miss a vertex inside).
     c_mid = 0.5 * (c_lo + c_hi)
     d_lo, d_mid, d_hi = det(c_lo), det(c_mid), det(c_hi)
-    dets = [det(c) for c in np.linspace(c_lo, c_hi, 41)]
+    dets = [d_lo, d_hi]
     if c_hi > c_lo:
         width = c_hi - c_lo
         second = 4.0 * (d_hi - 2.0 * d_mid + d_lo) / width**2  # d''

@@ -16,6 +16,7 @@ import itertools
 from dataclasses import dataclass
 
 from design.spec import DesignSpec
+from observers.gains import widened_interval
 
 __all__ = ["Cell", "Partition", "build_partition"]
 
@@ -107,7 +108,7 @@ def build_partition(spec: DesignSpec) -> Partition:
                             index=len(cells),
                             observable=observable,
                             config=tuple(
-                                widened(config_bp[a][i], config_bp[a][i + 1], sch.hysteresis)
+                                widened_interval(config_bp[a][i], config_bp[a][i + 1], sch.hysteresis)
                                 for a, i in enumerate(ci)
                             ),
                             config_index=tuple(ci),
@@ -125,12 +126,6 @@ def build_partition(spec: DesignSpec) -> Partition:
 def _speed_box(lo: float, hi: float, hysteresis: float, enter: float) -> tuple[float, float]:
     """A speed interval widened by the hysteresis, not below the band's enter
     speed: a joint is observable only at or above it (observers.core)."""
-    low, high = widened(lo, hi, hysteresis)
+    low, high = widened_interval(lo, hi, hysteresis)
     return max(low, enter), high
 
-
-def widened(lo: float, hi: float, hysteresis: float) -> tuple[float, float]:
-    """``[lo, hi]`` widened on both sides by ``hysteresis`` times its width: every
-    value at which the runtime's lookup can use the interval (observers.pi)."""
-    margin = hysteresis * (hi - lo)
-    return lo - margin, hi + margin

@@ -143,4 +143,6 @@ def test_a_torque_step_on_one_joint_moves_no_other_joints_load_estimate(cli_runs
                 load_error = H @ e[2 * n :]
                 own = max(own, abs(load_error[k]))
                 other = max(other, float(np.abs(np.delete(load_error, k)).max()))
+            # The error starts at 1 Nm on joint k and decays over tens of
+            # samples (poles inside e^-alpha T, not at 0): its peak is near 1.
             assert own > 0.5 and other <= 1e-12 * own, (cell["index"], k, own, other)

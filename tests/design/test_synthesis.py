@@ -113,11 +113,11 @@ def test_the_synthesis_refuses_what_the_reader_would_refuse_at_the_widened_top_s
     unobservable (and gives the lower interval's a gain), so it never writes
     a file the gains reader refuses."""
     from design.synthesis.cells import unobservable_diagnosis
-    from observers.gains import MIN_LOAD_GAIN, lookup_top_speed
+    from observers.gains import MIN_LOAD_GAIN, widened_interval
 
     base = load_spec(example="paper-2dof")
     h = base.scheduling.hysteresis
-    top = lookup_top_speed(0.5, 1.5, h)
+    _, top = widened_interval(0.5, 1.5, h)
     F_SCL = base.friction.joints[1].F_SCL
     qs = 1.5 / math.log(F_SCL / 1.1e-12)
     assert F_SCL * math.exp(-top / qs) <= MIN_LOAD_GAIN < F_SCL * math.exp(-1.5 / qs)
@@ -137,7 +137,7 @@ def test_the_synthesis_refuses_what_the_reader_would_refuse_at_the_widened_top_s
         seen.add(hi)
         reason = unobservable_diagnosis(cell_polytope(spec, lpv, cell))
         assert ("joint 2" in reason) == (hi == top), (cell, reason)
-    assert seen == {lookup_top_speed(0.05, 0.5, h), top}
+    assert seen == {widened_interval(0.05, 0.5, h)[1], top}
 
 
 def test_the_inverse_determinant_range_holds_its_extreme_inside_the_cell():
