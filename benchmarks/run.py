@@ -34,7 +34,9 @@ robots
     URDF robots (``panda``, ``ur5``; needs the ``[robots]`` extra): the
     workspace design's wall time against the number of joints (planar 2, 3,
     4, 6 links, UR5, Panda; log-log slope), the Panda's compiled closed loop
-    and its 7-joint PI step from Python and in a C loop.
+    and its 7-joint PI step from Python and in a C loop; beside the latter,
+    the same step cut to the estimator of eqs 8 and 11 (no sample checks, no
+    detector, the same estimates bit for bit), interleaved with it.
 
 logs
     Replay of a robot log (``paper-2dof``'s overload run, written by
@@ -707,6 +709,28 @@ def _planar_workspace_spec(links: int):
     return spec_from_mapping(m)
 
 
+# The monitor's step less what the estimator does not need: the value and
+# symmetry checks of a sample (issue 10's hardening) and the detector of eq 10.
+# What remains is the estimator of eqs 8 and 11 -- the band, F_L's exp, H's
+# LDL^T with its pivot checks, the solve, the gain product and H xi -- on the
+# same samples.  Each edit must apply: a changed template fails here loudly.
+_ESTIMATOR_ONLY_EDITS = (
+    ("if (!(total <= 0.5 * LW_SAMPLE_LIMIT)) {", "if (0) {"),
+    ("if (!symmetric) return LW_SAMPLE_INERTIA;", "(void)symmetric;"),
+    ("fault = lw_detector_step(&m->detector, m->obs.estimate, m->threshold.value, "
+     "m->obs.band.observable);", "fault = 0;"),
+)
+
+
+def _estimator_only(observer_c: str) -> str:
+    """``observer.c`` with its PI step cut to the estimator (not a monitor: a measurement)."""
+    for old, new in _ESTIMATOR_ONLY_EDITS:
+        if old not in observer_c:
+            raise RuntimeError(f"the estimator-only build no longer applies: {old!r} is not in observer.c")
+        observer_c = observer_c.replace(old, new)
+    return observer_c
+
+
 def bench_robots(quick: bool) -> list[dict[str, Any]]:
     """URDF robots: workspace design time against n, the Panda's compiled loop and PI step."""
     from design.assembly.monitors import build_monitors
@@ -798,23 +822,28 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
     ptr = ctypes.POINTER(ctypes.c_double)
     # The portable build (every library's flags) and the same code for this
     # machine's instruction set, interleaved repeat by repeat.
+    # Beside them, the estimator alone (portable build): what of the step the
+    # sample checks and the detector leave to the rest of the target.
     native_flags = ("-O3", "-march=native")
+    builds = {(): sources, native_flags: sources,
+              "estimator": {**sources, "observer.c": _estimator_only(sources["observer.c"])}}
     steppers = {}
-    for flags in ((), native_flags):
-        fn = ctypes.CDLL(str(compile_library({**sources, "observer_step.c": driver},
+    for key, build in builds.items():
+        flags = () if key == "estimator" else key
+        fn = ctypes.CDLL(str(compile_library({**build, "observer_step.c": driver},
                                              "lw_bench_panda_step", flags))).lw_bench_steps
         fn.restype = ctypes.c_int
-        steppers[flags] = fn
+        steppers[key] = fn
     pointers = [a.ctypes.data_as(ptr) for a in arrays]
-    ns = {flags: [] for flags in steppers}
+    ns = {key: [] for key in steppers}
     checksums = {}
     for _ in range(reps):
-        for flags, fn in steppers.items():
+        for key, fn in steppers.items():
             out, checksum = np.zeros(1), np.zeros(1)
             fn(ctypes.c_int(1), ctypes.c_long(steps), ctypes.c_int(1), *pointers,
                out.ctypes.data_as(ptr), checksum.ctypes.data_as(ptr))
-            ns[flags].append(float(out[0]))
-            checksums[flags] = float(checksum[0])
+            ns[key].append(float(out[0]))
+            checksums[key] = float(checksum[0])
     ref_sum = checksums[()]
     rows.append(row(g, "Panda PI step in a C loop", "ns", ns[()], target=150.0,
                     note=f"{steps} samples of the run per repeat; 7 joints (sample checks, H^-1 by "
@@ -824,6 +853,17 @@ def bench_robots(quick: bool) -> list[dict[str, Any]]:
                          f"portable build: {statistics.median(ns[()]) / statistics.median(ns[native_flags]):.2f}x;"
                          f" checksums differ by {abs(checksums[native_flags] - ref_sum) / max(1.0, abs(ref_sum)):.1e}"
                          " (relative)"))
+    # No sample of the run is rejected and the detector feeds nothing back, so
+    # the estimator alone must give the monitor's estimates, bit for bit.
+    if checksums["estimator"] != ref_sum:
+        raise RuntimeError(f"the estimator-only build's checksum {checksums['estimator']!r} differs "
+                           f"from the monitor's {ref_sum!r}: it does not do the same work")
+    rows.append(row(g, "Panda PI step in a C loop, the estimator alone (no sample checks, no detector)",
+                    "ns", ns["estimator"],
+                    note="not a monitor: eqs 8 and 11 only (band, F_L, LDL^T with its pivot checks, "
+                         "solve, gain, H xi), interleaved with the monitor's step: "
+                         f"{statistics.median(ns['estimator']) / statistics.median(ns[()]):.2f}x of it; "
+                         "same estimates bit for bit"))
     return rows
 
 
