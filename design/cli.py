@@ -209,9 +209,10 @@ def _print_validation(record: dict[str, Any]) -> None:
                 (f"{det['value']}/{det['limit']}" + (f" ({det['masked']} masked)" if det.get("masked") else ""))
                 if det else "-",
                 f"{_fmt(delay['value'], 'ms')} from {delay['measured_from']}" if delay else "-",
-                str(r["false_alarms"]),
+                "-" if r.get("diverged_at_s") is not None else str(r["false_alarms"]),
                 f"{iso['value']}/{iso['limit']}" if iso else "-",
-                "PASS" if r["passed"] else "FAIL",
+                ("PASS" if r["passed"] else "FAIL")
+                + (f" (diverged at {r['diverged_at_s']:.3f} s)" if r.get("diverged_at_s") is not None else ""),
             )
         )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]
@@ -221,6 +222,11 @@ def _print_validation(record: dict[str, Any]) -> None:
             print("  ".join("-" * w for w in widths))
     print()
     for c in record["checks"]:
+        if c["name"] == "closed_loop_finite":
+            state = ("finite in every run" if c["passed"] else
+                     f"diverged in {c['failed_runs']} of {c['runs']} runs, first at {c['worst']:.3f} s")
+            print(f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: {state} ({c['source']})")
+            continue
         worst = _fmt(c["worst"], "ms" if c["name"] == "detection_delay_s" else "")
         print(f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: worst {worst}, limit {_fmt(c['limit'], 'ms' if c['name'] == 'detection_delay_s' else '')} ({c['source']})")
     if record.get("baselines"):
@@ -306,6 +312,10 @@ def _check_workers(args: argparse.Namespace) -> None:
 def _print_campaign(record: dict[str, Any]) -> None:
     print(f"\ncampaign: {record['runs']} runs ({record['healthy_runs']} healthy), "
           f"false-alarm target {record['false_alarm_target']:g}")
+    if record["diverged"]["runs"]:
+        print(f"  FAIL: the closed loop diverged in {record['diverged']['runs']} runs (first at "
+              f"{record['diverged']['first_s']:.3f} s; runs {record['diverged']['indices']}); "
+              "they are scored nowhere")
     for name, o in sorted(record["observers"].items()):
         td = o["threshold_design"]
         scales = ", ".join("-" if s is None else f"{s:.3g}" for s in td["scale_per_joint"])

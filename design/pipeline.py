@@ -208,6 +208,12 @@ def learn_thresholds(
     with _bar("training runs", "run", show_progress) as bar:
         runs = run_training(spec, out_dir, gains=base, workers=workers,
                             dask_scheduler=dask_scheduler, resume=resume, progress=_follow(bar))
+    diverged = sorted((r["diverged_at_s"], r["index"]) for r in runs if r.get("diverged_at_s") is not None)
+    if diverged:  # no threshold is learned from monitors that were handed unusable samples
+        first_s, first = diverged[0]
+        raise UsageError(f"campaign.learned_thresholds: the closed loop diverged in {len(diverged)} of "
+                         f"{len(runs)} training runs (run {first} at {first_s:.3f} s); make the "
+                         "controller stable over the campaign's draws before learning thresholds")
     try:
         fitted = learn_scales(runs, verify_gains(base), false_alarm_target=camp.false_alarm_target,
                               confidence=learned.confidence, seed=learned.seed)
@@ -401,8 +407,10 @@ def run_all(
             s is not None for o in camp.record["observers"].values()
             if not o["baseline"] for s in o["threshold_design"]["scale_per_joint"]
         )
-        campaign_ok = designed
-        stages["campaign"] = f"{camp.completed} runs" + ("" if designed else ", no threshold meets the target")
+        diverged = camp.record["diverged"]["runs"]
+        campaign_ok = designed and not diverged
+        stages["campaign"] = (f"{camp.completed} runs" + ("" if designed else ", no threshold meets the target")
+                              + (f", {diverged} diverged (scored nowhere)" if diverged else ""))
     else:
         stages["campaign"] = "skipped (no campaign section)"
     _, report_files = write_report(out_dir, command=command)

@@ -170,8 +170,10 @@ def read_json(path: Path) -> Any:
 #: Campaign 6: runs scored at learned threshold scales, and the constant
 #: scales of the same fit, beside the spec's rule.  Campaign 7: each run's
 #: true-load peaks, and what a perfect estimator detects without a false alarm.
-SIM_SCHEMA_VERSION = 3
-CAMPAIGN_SCHEMA_VERSION = 7
+#: Sim 4 and campaign 8: a run whose closed loop diverged fails
+#: (``closed_loop_finite``) and is not scored in a campaign.
+SIM_SCHEMA_VERSION = 4
+CAMPAIGN_SCHEMA_VERSION = 8
 RECORD_SCHEMA = {"loadwatch.sim": SIM_SCHEMA_VERSION, "loadwatch.campaign": CAMPAIGN_SCHEMA_VERSION}
 
 

@@ -50,6 +50,10 @@ detector's eq 10 decision with persistence and hysteresis):
   :func:`evaluate_monitor`): noise is the residual about a centred moving
   average of ``noise_window_s``; bias is that moving average minus the true
   load.
+* A run has *diverged* from the first sample at which the simulated plant's
+  state (q, q') is not finite or exceeds :data:`observers.SAMPLE_LIMIT`
+  (:func:`diverged_at`): from there every monitor rejects the samples it is
+  handed, so none of the run's scores says anything about a detector.
 """
 
 from __future__ import annotations
@@ -59,12 +63,12 @@ from typing import Any
 
 import numpy as np
 
-from observers import Incident
+from observers import SAMPLE_LIMIT, Incident
 from sim.closed_loop import SimResult
 from sim.faults import CollisionFault, Fault, RampFault, affected_joints
 
-__all__ = ["EventRecord", "EventStatus", "estimate_accuracy", "evaluate_monitor", "event_window",
-           "moving_average_split"]
+__all__ = ["EventRecord", "EventStatus", "diverged_at", "estimate_accuracy", "evaluate_monitor",
+           "event_window", "moving_average_split"]
 
 
 class EventStatus:
@@ -106,6 +110,21 @@ class EventRecord:
     def as_dict(self) -> dict[str, Any]:
         """JSON-ready form."""
         return dict(self.__dict__)
+
+
+def diverged_at(result: SimResult) -> float | None:
+    """The instant (s) the simulated closed loop diverged, ``None`` if it never did.
+
+    Diverged: the plant's state (the true ``q`` and ``q'`` of eq 1) is not
+    finite, or a magnitude exceeds :data:`observers.SAMPLE_LIMIT`, the largest
+    value a monitor accepts -- from that sample on the monitors are handed
+    samples they must reject, and a run that raised no alarm says nothing.
+    """
+    state = np.concatenate([result.q, result.qd], axis=1)
+    with np.errstate(invalid="ignore"):
+        bad = ~(np.abs(state) <= SAMPLE_LIMIT).all(axis=1)  # NaN compares False: bad
+    k = np.flatnonzero(bad)
+    return float(result.t[k[0]]) if k.size else None
 
 
 def _first(mask: np.ndarray, start: int, stop: int) -> int | None:

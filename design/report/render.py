@@ -571,7 +571,11 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
                      "source": "design.json (synthesis, verification)"})
     if sim is not None:
         for c in sim["checks"]:
-            if c["name"] == "detection_delay_s":
+            if c["name"] == "closed_loop_finite":
+                value = ("every run" if c["passed"] else
+                         f"diverged in {c['failed_runs']} of {c['runs']} runs, first at {num(c['worst'])} s")
+                limit = "every run"
+            elif c["name"] == "detection_delay_s":
                 value, limit = ms(c["worst"]), ms(c["limit"])
             elif c["name"] in ("events_detected", "isolation"):
                 # Worst fraction over the runs.
@@ -581,6 +585,13 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
             rows.append({"name": c["name"], "value": value, "limit": limit,
                          "passed": c["passed"], "source": f"sim.json ({c['source']})"})
     if campaign is not None:
+        div = campaign["diverged"]
+        rows.append({"name": "campaign: closed loop finite",
+                     "value": ("every run" if not div["runs"] else
+                               f"diverged in {div['runs']} of {campaign['runs']} runs, first at "
+                               f"{num(div['first_s'])} s"),
+                     "limit": "every run", "passed": not div["runs"],
+                     "source": "campaign.json (each run's plant state; a diverged run is scored nowhere)"})
         for name, obs in sorted(campaign["observers"].items()):
             chosen = obs["threshold_design"]["scale_per_joint"]
             ok = all(c is not None for c in chosen)
@@ -672,7 +683,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
                 add(f"tracking-{name}", f"{name}: position tracking errors, PD beside PID "
                     "(paper Figures 4, 6).",
                     _png(lambda b, bc=by_ctrl, nm=name: tracking_figure(bc, b, f"{spec['name']} / {nm}")))
-    if campaign is not None:
+    if campaign is not None and campaign["observers"]:  # none: every run diverged, nothing scored
         add("roc", "Detection rate against false-alarm rate over the campaign, as the threshold "
             "scale varies; stars: the designed thresholds.", roc_figure(campaign))
         add("delays", "Distribution of detection delays at the designed thresholds, per observer "
@@ -744,13 +755,16 @@ _TAG_START = re.compile(r"<(?=[A-Za-z/!?])")
 
 
 def _markdown_text(value: Any) -> Any:
-    """Record text in Markdown: a ``<`` that would open an HTML tag is written ``&lt;``.
+    """Record text in Markdown: a ``<`` that would open an HTML tag is written
+    ``&lt;``, and a ``|`` is escaped.
 
     Markdown passes raw HTML through to the page; ``<=`` or ``< 1`` stay as
-    they are.
+    they are.  A bare ``|`` in a table cell (a norm, ``||M' M^-1||``) would
+    split the cell; ``\\|`` is a literal pipe in CommonMark text and in GFM table
+    cells (code spans outside tables show the backslash).
     """
     if isinstance(value, str) and not isinstance(value, Markup):
-        return _TAG_START.sub("&lt;", value)
+        return _TAG_START.sub("&lt;", value).replace("|", "\\|")
     return value
 
 

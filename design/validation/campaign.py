@@ -67,7 +67,7 @@ from observers import ThresholdCells, VerifiedGains, verify_gains
 from sim.closed_loop import Scenario, SimResult, run_closed_loop
 from sim.fast import CompiledLoop
 from sim.faults import CollisionFault, Fault, RampFault, StepFault, affected_joints
-from sim.metrics import estimate_accuracy, event_window
+from sim.metrics import diverged_at, estimate_accuracy, event_window
 
 __all__ = ["CAMPAIGN_SCHEMA_VERSION", "TRAINING_RUNS_FILE", "CampaignOutcome", "aggregate",
            "healthy_peaks", "run_campaign", "run_training", "simulate_run"]
@@ -346,6 +346,8 @@ def simulate_run(spec: DesignSpec, models: NumericModels,
         "load_noise_scale": draw.load_noise_scale,
         "measurement_noise_scale": draw.measurement_noise_scale,
         "fault": draw.fault,
+        # Not None: the closed loop diverged there, and the run is not scored (aggregate).
+        "diverged_at_s": diverged_at(result),
         "observers": observers,
         "wall_time_s": time.perf_counter() - t0,
     }
@@ -925,14 +927,19 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
               constant_scales: dict[str, list[float]] | None = None) -> dict[str, Any]:
     """ROC curves, delay distributions, isolation, and the designed thresholds.
 
-    Runs scored at learned scales also give each observer's ``learned``
-    performance, and, with ``constant_scales`` (per observer and joint, the
+    A run whose closed loop diverged (``diverged_at_s``) is counted
+    (``diverged``) and scored nowhere: its monitors were handed samples they
+    had to reject, so its quiet detectors mean nothing.  Runs scored at
+    learned scales also give each observer's ``learned`` performance, and, with ``constant_scales`` (per observer and joint, the
     constant scale the learning's fit sets), the performance of those
     constants on the same runs (``learned.constant_same_fit``).
     """
     camp = _campaign(spec)
     grid = scales(camp)
     n = spec.n_joints
+    diverged = sorted((r for r in runs if r.get("diverged_at_s") is not None), key=lambda r: r["index"])
+    total = len(runs)
+    runs = [r for r in runs if r.get("diverged_at_s") is None]  # the scored runs
     healthy = [r for r in runs if r["fault"] is None]
     faulty = [r for r in runs if r["fault"] is not None]
     names = sorted({name for r in runs for name in r["observers"]})
@@ -943,9 +950,12 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
         "spec_name": spec.name,
         "spec_sha256": spec.sha256,
         "spec": spec.to_mapping(),
-        "runs": len(runs),
+        "runs": total,
         "healthy_runs": len(healthy),
         "faulty_runs": len(faulty),
+        "diverged": {"runs": len(diverged),
+                     "first_s": min((r["diverged_at_s"] for r in diverged), default=None),
+                     "indices": [r["index"] for r in diverged[:20]]},
         "controller": camp.controller,
         "threshold_scales": grid.tolist(),
         "false_alarm_target": camp.false_alarm_target,

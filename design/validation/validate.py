@@ -27,10 +27,10 @@ from design.assembly.scenarios import build_scenario
 from design.records import SIM_SCHEMA_VERSION, atomic_write_json
 from design.report.figures import loads_figure, tracking_figure, trajectory_figure
 from design.spec import ChecksSpec, DesignSpec
-from observers import verify_gains
+from observers import SAMPLE_LIMIT, verify_gains
 from sim.closed_loop import SimResult, run_closed_loop
 from sim.faults import CollisionFault
-from sim.metrics import evaluate_monitor
+from sim.metrics import diverged_at, evaluate_monitor
 
 __all__ = ["SIM_SCHEMA_VERSION", "ValidationOutcome", "evaluate_checks", "validate"]
 
@@ -59,14 +59,27 @@ def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[st
     ``events_detected`` counts detected events against every event that was
     neither masked (its joint already in alarm: counted apart, as ``masked``;
     the alarm that masked it is scored where it belongs) nor below the
-    threshold (its true load never reached it: ``below_threshold``).  ``detection_delay_s`` is the worst delay over step and
+    threshold (its true load never reached it: ``below_threshold``).
+    ``closed_loop_finite`` fails a run whose simulation diverged
+    (``metrics["diverged_at_s"]``, :func:`sim.metrics.diverged_at`), its value
+    that instant, and is then the run's only check: its alarms, or their
+    absence, say nothing of a detector.  ``detection_delay_s`` is the worst delay over step and
     collision events, measured from what ``checks.delay_measured_from`` names
     (an undetected event fails it); ramps are incipient faults whose detection
     time is set by how fast they grow, so they count in ``events_detected``
     but not in the delay.
     """
     events = metrics["events"]
-    out: list[dict[str, Any]] = []
+    # First: a diverged simulation fails, whatever its alarms say (its
+    # monitors were handed samples they had to reject).
+    diverged = metrics.get("diverged_at_s")
+    out: list[dict[str, Any]] = [
+        {"name": "closed_loop_finite", "value": diverged, "limit": None, "passed": diverged is None,
+         "source": f"the simulated plant's state finite, q and q' within {SAMPLE_LIMIT:g} rad and "
+                   "rad/s in magnitude"}
+    ]
+    if diverged is not None:  # no other check can be judged: none is scored, none passes
+        return out
     if events:
         detected = sum(e["status"] == "detected" for e in events)
         masked = sum(e["status"] == "masked" for e in events)
@@ -114,7 +127,10 @@ def _summarise(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
     out = []
     for name, cs in by_name.items():
         limit = cs[0]["limit"]
-        if name in ("events_detected", "isolation"):
+        if name == "closed_loop_finite":  # the earliest divergence; None: every run finite
+            diverged = [c["value"] for c in cs if c["value"] is not None]
+            worst = min(diverged) if diverged else None
+        elif name in ("events_detected", "isolation"):
             worst: float | None = min((c["value"] / c["limit"] if c["limit"] else 1.0) for c in cs)
             limit = 1.0
         elif name == "detection_delay_s":
@@ -159,12 +175,13 @@ def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     """Per observer: delays of detected step events, estimate noise and bias, alarms, events.
 
     Delays are medians and maxima over the detected *step* events of every
-    run, from the onset and from observability side by side; noise and bias
-    are medians over runs, per joint.
+    run whose closed loop stayed finite, from the onset and from
+    observability side by side; noise and bias are medians over those runs,
+    per joint.
     """
     out = []
     for name in sorted({r["observer"] for r in runs}):
-        mine = [r for r in runs if r["observer"] == name]
+        mine = [r for r in runs if r["observer"] == name and r.get("diverged_at_s") is None]
         events = [e for r in mine for e in r["events"]]
         steps = [e for e in events if e["kind"] == "step" and e["status"] == "detected"]
         out.append(
@@ -251,6 +268,7 @@ def validate(
                        "loop": "compiled" if fast is not None else "python"})
         contact = (contact_load(result.q, result.qd, result.signals["force"])
                    if any(isinstance(f, CollisionFault) for f in scenario.faults) else None)
+        diverged = diverged_at(result)
         for name in names:
             metrics = evaluate_monitor(
                 result,
@@ -259,6 +277,7 @@ def validate(
                 noise_window_s=NOISE_WINDOW_S,
                 contact_load=contact,
             )
+            metrics["diverged_at_s"] = diverged
             checks = evaluate_checks(metrics, spec.checks)
             runs.append(
                 {"scenario": scen_spec.name, "controller": variant, "observer": name,

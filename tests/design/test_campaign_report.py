@@ -94,6 +94,36 @@ def test_run_produces_every_record_and_the_report(small_run):
         assert (out / link).is_file()
 
 
+def _markdown_tables(md: str) -> list[list[str]]:
+    """The report's tables, each as its lines, after checking every row has the header's
+    number of cells (a ``|`` inside a cell's text would split it; escaped pipes apart)."""
+    import re
+
+    tables, current = [], []
+    for line in [*md.splitlines(), ""]:
+        if line.startswith("|"):
+            current.append(line)
+        elif current:
+            tables.append(current)
+            current = []
+
+    def cells(row: str) -> int:
+        return len(re.findall(r"(?<!\\)\|", row)) - 1
+
+    for table in tables:
+        assert set(table[1].replace("|", "").replace(" ", "")) <= set("-:"), table[1]
+        for row in table[1:]:
+            assert cells(row) == cells(table[0]), row
+    return tables
+
+
+def test_every_markdown_table_row_has_its_headers_cells(small_run):
+    _, _, out = small_run
+    md = (out / "report.md").read_text()
+    assert "\\|\\|M' M^-1\\|\\|" in md  # the certificate's norm, inside a table cell
+    assert len(_markdown_tables(md)) >= 8
+
+
 def test_report_is_deterministic(small_run, tmp_path):
     _, _, out = small_run
     first = render_report(out, command="a")
@@ -288,7 +318,7 @@ def _hostile_copy(out: Path, dest: Path) -> Path:
                 {"kind": "collision", "start_s": 1.0, "end_s": 1.1, "force_N": [1.0, 2.0],
                  "link": "link" + _SCRIPT, "point_m": [0.1, 0.0, 0.0]})
         for cell in rec.get("cells", [])[:3]:
-            cell["diagnosis"] = _SCRIPT
+            cell["diagnosis"] = _SCRIPT + " | a pipe"
             cell["status"] = "infeasible"
         (dest / name).write_text(json.dumps(rec))
     return dest
@@ -305,6 +335,8 @@ def test_record_text_never_becomes_markup(small_run, tmp_path):
     assert "N on link&lt;script&gt;" in report.html  # the contact site, as text
     assert "at (0.1, 0, 0) m in its frame" in report.html
     assert "small&lt;script>document" in report.markdown  # shown as text, not as a tag
+    assert "\\| a pipe" in report.markdown
+    _markdown_tables(report.markdown)  # nor splits a table's cell
     assert report.html.count("<script>") == 1  # the page's own script only
     # The page allows exactly its own style and script, and fetches nothing.
     csp = report.html.split('http-equiv="Content-Security-Policy" content="')[1].split('"')[0]
@@ -369,6 +401,30 @@ def test_campaign_is_independent_of_the_number_of_workers(campaign_setup, tmp_pa
     serial = run_campaign(spec, tmp_path, gains=gains, workers=1)
     assert serial.completed == spec.campaign.runs
     assert _runs(tmp_path / "campaign-runs.jsonl") == parallel
+
+
+def test_a_diverged_run_is_counted_apart_and_scored_nowhere(campaign_setup):
+    """A run whose closed loop diverged moves no rate: aggregated beside the finite runs it
+    leaves every score theirs, and is counted apart -- though its quiet, blinded detectors
+    would otherwise read as healthy runs (here: peaks that alarm at every scale)."""
+    import copy
+
+    from design.validation.campaign import aggregate
+
+    spec, _, runs = campaign_setup
+    finite = [runs[i] for i in sorted(runs)]
+    assert all(r["diverged_at_s"] is None for r in finite)  # the small campaign's loops hold
+    broken = copy.deepcopy(next(r for r in finite if r["fault"] is None))
+    broken.update(index=len(finite), diverged_at_s=0.004)
+    for obs in broken["observers"].values():
+        obs["fa_peak"] = [1e9] * spec.n_joints
+    scored = aggregate(spec, [*finite, broken], True)
+    alone = aggregate(spec, finite, True)
+    assert scored["diverged"] == {"runs": 1, "first_s": 0.004, "indices": [len(finite)]}
+    assert alone["diverged"] == {"runs": 0, "first_s": None, "indices": []}
+    assert scored["runs"] == len(finite) + 1 and alone["runs"] == len(finite)
+    for key in ("healthy_runs", "faulty_runs", "observers", "true_load_reference", "dominance"):
+        assert scored[key] == alone[key], key
 
 
 def test_campaign_records_roc_and_threshold_design(small_run):
@@ -490,8 +546,8 @@ def test_resume_refuses_runs_scored_by_another_schema(campaign_setup, small_run,
     _, _, out = small_run
     lines = (out / "campaign-runs.jsonl").read_text().splitlines()
     head = json.loads(lines[0])
-    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 7
+    assert head["schema_version"] == CAMPAIGN_SCHEMA_VERSION == 8
     head["schema_version"] = 1
     (tmp_path / "campaign-runs.jsonl").write_text("\n".join([json.dumps(head), *lines[1:]]) + "\n")
-    with pytest.raises(UsageError, match="campaign schema 1, not 7"):
+    with pytest.raises(UsageError, match="campaign schema 1, not 8"):
         run_campaign(spec, tmp_path, gains=gains, workers=1, resume=True)

@@ -77,7 +77,12 @@ def test_validate_passes_the_paper_acceptance(cli_runs, example):
     assert syn_code == 0
     assert rec["observers"] == ["dob", "pi", "momentum", "kalman"]
     assert rec["baselines"] == ["momentum", "kalman"]
-    assert rec["schema_version"] == 3 and len(rec["spec_sha256"]) == 64
+    assert rec["schema_version"] == 4 and len(rec["spec_sha256"]) == 64
+    # Every simulated plant stayed finite: the scores below are of monitors that saw it.
+    for r in rec["runs"]:
+        assert r["diverged_at_s"] is None
+        assert r["checks"][0] == {"name": "closed_loop_finite", "value": None, "limit": None,
+                                  "passed": True, "source": r["checks"][0]["source"]}
     # The baselines' runs are scored by the same checks, outside the verdict.
     baseline = [r for r in rec["runs"] if r["baseline"]]
     assert {r["observer"] for r in baseline} == {"momentum", "kalman"}

@@ -335,13 +335,13 @@ def test_a_sim_record_scored_by_the_old_rules_is_refused(validated, tmp_path, ca
     for f in ("gains.json", "design.json", "sim.json", "traces.json"):
         (work / f).write_bytes((out / f).read_bytes())
     record = json.loads((work / "sim.json").read_text())
-    assert record["schema_version"] == 3
+    assert record["schema_version"] == 4
     record["schema_version"] = 1
     (work / "sim.json").write_text(json.dumps(record))
     capsys.readouterr()
     assert main(["report", str(work)]) == 2
     err = capsys.readouterr().err
-    assert "sim.json: schema_version 1, expected 3" in err and "Traceback" not in err
+    assert "sim.json: schema_version 1, expected 4" in err and "Traceback" not in err
     assert not (work / "report.html").exists()
 
 

@@ -11,10 +11,16 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from observers import Incident
+from observers import SAMPLE_LIMIT, Incident
 from sim.closed_loop import MonitorLog, Scenario, SimResult
 from sim.faults import CollisionFault, RampFault, StepFault
-from sim.metrics import EventStatus, estimate_accuracy, evaluate_monitor, moving_average_split
+from sim.metrics import (
+    EventStatus,
+    diverged_at,
+    estimate_accuracy,
+    evaluate_monitor,
+    moving_average_split,
+)
 from sim.trajectory import JointProfile, Phase, PhaseTrajectory
 
 TS = 0.001
@@ -289,3 +295,20 @@ def test_another_joints_rise_does_not_detect_a_masked_overload():
     incident[1300:2000] = Incident.OVERLOAD
     ev = _score(_result([StepFault(1, 1.0, 1.5, 1.0)], alarm=alarm, incident=incident))["events"][0]
     assert ev["status"] == EventStatus.MASKED
+
+
+def test_a_run_diverges_where_its_state_first_leaves_what_a_monitor_accepts():
+    """Not finite, or a magnitude over SAMPLE_LIMIT (the monitors accept up to it): the first
+    such sample, on q or q', on any joint."""
+    from dataclasses import replace
+
+    base = _result([])
+    assert diverged_at(base) is None
+    q, qd = np.zeros((N, 2)), np.zeros((N, 2))
+    q[:, 0] = SAMPLE_LIMIT  # at the limit: accepted, not diverged
+    qd[:, 1] = -SAMPLE_LIMIT
+    assert diverged_at(replace(base, q=q, qd=qd)) is None
+    for k, array, joint, value in [(2500, qd, 1, np.nan), (1800, q, 1, -np.inf),
+                                   (1200, q, 0, np.nextafter(SAMPLE_LIMIT, np.inf))]:
+        array[k:, joint] = value
+        assert diverged_at(replace(base, q=q, qd=qd)) == pytest.approx(k * TS, abs=1e-12)
