@@ -224,7 +224,8 @@ def _print_validation(record: dict[str, Any]) -> None:
     for c in record["checks"]:
         if c["name"] == "closed_loop_finite":
             state = ("finite in every run" if c["passed"] else
-                     f"diverged in {c['failed_runs']} of {c['runs']} runs, first at {c['worst']:.3f} s")
+                     f"diverged in {c['failed_runs']} of {c['runs']} judged runs, first at "
+                     f"{c['worst']:.3f} s")
             print(f"{'PASS' if c['passed'] else 'FAIL'}  {c['name']}: {state} ({c['source']})")
             continue
         worst = _fmt(c["worst"], "ms" if c["name"] == "detection_delay_s" else "")
@@ -297,11 +298,15 @@ def _print_comparison(record: dict[str, Any]) -> None:
         return ", ".join("-" if v is None else f"{v:.3g}" for v in values)
 
     for c in comp:
+        if not c["runs"]:
+            print(f"{c['observer']:<8}  - (every run diverged: nothing scored)")
+            continue
         print(f"{c['observer']:<8}  "
               f"{pair(c['median_delay_from_onset_s'], c['max_delay_from_onset_s']):<21}  "
               f"{pair(c['median_delay_from_observable_s'], c['max_delay_from_observable_s']):<15}  "
               f"{joints(c['estimate_noise_std_Nm']):<12}  {joints(c['estimate_bias_rms_Nm']):<12}  "
-              f"{c['false_alarms']:<12}  {c['masked']}")
+              f"{c['false_alarms']:<12}  {c['masked']}"
+              + (f"  ({c['diverged_runs']} diverged runs left out)" if c["diverged_runs"] else ""))
 
 
 def _check_workers(args: argparse.Namespace) -> None:
@@ -342,14 +347,16 @@ def _cmd_validate(args: argparse.Namespace, argv: Sequence[str]) -> int:
     )
     _print_validation(outcome.record)
     _print_comparison(outcome.record)
+    campaign_diverged = False
     if args.campaign:
         camp = campaign_stage(spec, out, gains=gains, workers=args.workers or 0,
                               dask_scheduler=args.dask_scheduler, resume=args.resume,
                               show_progress=not args.quiet)
         if camp.completed == camp.total:
             _print_campaign(camp.record)
+            campaign_diverged = bool(camp.record["diverged"]["runs"])
     print(f"records and figures in {out}")
-    return EXIT_OK if outcome.passed else EXIT_FAILED
+    return EXIT_OK if outcome.passed and not campaign_diverged else EXIT_FAILED
 
 
 def _cmd_learn(args: argparse.Namespace) -> int:

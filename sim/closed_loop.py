@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from observers import LoadMonitor
+from observers import LoadMonitor, SampleFault
 from sim.controller import ComputedTorqueController
 from sim.faults import Fault, end_effector_force, load_multiplier
 from sim.native import FloatArray
@@ -169,7 +169,8 @@ class MonitorLog:
     #: Per sample: the estimator ran on a certified gain (with every joint
     #: in the band, the empty pattern's).  ``None`` for a monitor without cells.
     certified: np.ndarray | None = None
-    #: Per sample: the monitor dropped it (a hostile sample); kept by a replay.
+    #: Per sample: the monitor dropped it (a hostile sample, or in a simulation
+    #: a value out of range: the loop diverged); kept by a replay and by both loops.
     rejected: np.ndarray | None = None
 
     @classmethod
@@ -244,7 +245,8 @@ def run_closed_loop(
     controller.reset()
     for m in monitors:
         m.reset()
-    logs = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"))
+    logs = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"),
+                                        rejected=True)
             for m in monitors}
     pairs = [(m, logs[m.name]) for m in monitors]
     q_log = np.empty((N, n))
@@ -273,6 +275,7 @@ def run_closed_loop(
             log.incident[k] = m.detector.incident
             if log.certified is not None:
                 log.certified[k] = m.estimator.certified
+            log.rejected[k] = m.sample_fault != SampleFault.NONE
         tau_log[k] = tau
         pid_log[k] = sample.tau_pid
         x_next, tau_F = plant.advance(x, tau, tau_L[k], force[k])

@@ -41,6 +41,7 @@ class _Loop(ctypes.Structure):
         *[(f, _PD) for f in ("kalman_estimate", "kalman_limit")],
         *[(f, _PI) for f in ("kalman_alarm", "kalman_observable", "kalman_incident",
                              "kalman_certified")],
+        *[(f, _PI) for f in ("dob_rejected", "pi_rejected", "momentum_rejected", "kalman_rejected")],
     ]
 
 
@@ -99,7 +100,8 @@ class CompiledLoop:
                                                               "momentum_alarm", "momentum_observable",
                                                               "kalman_alarm", "kalman_observable")}
         for k in ("dob_incident", "pi_incident", "pi_certified", "momentum_incident",
-                  "kalman_incident", "kalman_certified"):
+                  "kalman_incident", "kalman_certified", "dob_rejected", "pi_rejected",
+                  "momentum_rejected", "kalman_rejected"):
             flags[k] = np.zeros(N, dtype=np.intc)
         loop = _Loop(n_samples=N, sample_time_s=self.sample_time_s, use_dob=1,
                      use_pi=int(self.with_pi), use_momentum=1, use_kalman=int(self.with_pi))
@@ -123,6 +125,7 @@ class CompiledLoop:
                 incident=flags[f"{name}_incident"].astype(np.int8),
                 certified=(flags[f"{name}_certified"].astype(bool) if name in ("pi", "kalman")
                            else None),
+                rejected=flags[f"{name}_rejected"].astype(bool),
             )
         return SimResult(scenario=scenario, controller=controller_name, signals=sig, q=out["q"],
                          qd=out["qd"], tau=out["tau"], tau_pid=out["tau_pid"], tau_F=out["tau_F"],

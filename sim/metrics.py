@@ -51,9 +51,11 @@ detector's eq 10 decision with persistence and hysteresis):
   average of ``noise_window_s``; bias is that moving average minus the true
   load.
 * A run has *diverged* from the first sample at which the simulated plant's
-  state (q, q') is not finite or exceeds :data:`observers.SAMPLE_LIMIT`
-  (:func:`diverged_at`): from there every monitor rejects the samples it is
-  handed, so none of the run's scores says anything about a detector.
+  state (q, q') is not finite or exceeds :data:`observers.SAMPLE_LIMIT`, or a
+  monitor rejected the sample it was handed (a torque or a model term the
+  loop produced out of range; :func:`diverged_at`): from there the monitors
+  drop their samples and hold their last decisions, so none of the run's
+  scores says anything about a detector.
 """
 
 from __future__ import annotations
@@ -116,13 +118,20 @@ def diverged_at(result: SimResult) -> float | None:
     """The instant (s) the simulated closed loop diverged, ``None`` if it never did.
 
     Diverged: the plant's state (the true ``q`` and ``q'`` of eq 1) is not
-    finite, or a magnitude exceeds :data:`observers.SAMPLE_LIMIT`, the largest
-    value a monitor accepts -- from that sample on the monitors are handed
-    samples they must reject, and a run that raised no alarm says nothing.
+    finite or a magnitude exceeds :data:`observers.SAMPLE_LIMIT`, the largest
+    value a monitor accepts; or a monitor rejected its sample (the loop's
+    torques or model terms, which the monitors also read, usually leave the
+    range first).  A simulated sample comes from the model, so a rejected
+    one means the loop broke, not a hostile input.  From there the monitors
+    hold their last decisions, and what the run raised or did not says
+    nothing of a detector.
     """
     state = np.concatenate([result.q, result.qd], axis=1)
     with np.errstate(invalid="ignore"):
         bad = ~(np.abs(state) <= SAMPLE_LIMIT).all(axis=1)  # NaN compares False: bad
+    for log in result.monitors.values():
+        if log.rejected is not None:
+            bad = bad | log.rejected
     k = np.flatnonzero(bad)
     return float(result.t[k[0]]) if k.size else None
 

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from observers.core import SAMPLE_FIELDS
+from observers.core import SAMPLE_FIELDS, SampleFault
 
 __all__ = ["SAMPLE_FIELDS", "SampleRecorder"]
 
@@ -22,8 +22,8 @@ __all__ = ["SAMPLE_FIELDS", "SampleRecorder"]
 class SampleRecorder:
     """A stand-in monitor that keeps every controller sample of a run of ``N`` samples.
 
-    It never alarms; the attributes the closed loop logs (``estimator``,
-    ``limits``, ``detector``) are zeros.  ``data[field]`` holds one row per
+    It never alarms and rejects nothing; the attributes the closed loop logs
+    (``estimator``, ``limits``, ``detector``, ``sample_fault``) are zeros.  ``data[field]`` holds one row per
     sample (``inertia``: an ``n x n`` matrix per sample).
     """
 
@@ -34,6 +34,7 @@ class SampleRecorder:
         self.limits = np.zeros(n)
         self.detector = SimpleNamespace(incident=0)
         self._alarm = np.zeros(n, dtype=bool)
+        self.sample_fault = SampleFault.NONE
         self.k = 0
 
     def reset(self) -> None:

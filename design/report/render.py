@@ -429,6 +429,15 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
             flags.append(f"{bad} of {design['summary']['cells']} cells have no verified gain: the PI "
                          "observer holds its estimate there (see Synthesis).")
     if sim is not None:
+        diverged = [r for r in sim["runs"] if r.get("diverged_at_s") is not None]
+        if diverged:
+            first = min(diverged, key=lambda r: r["diverged_at_s"])
+            flags.append(f"the closed loop diverged in {len({(r['scenario'], r['controller']) for r in diverged})} "
+                         f"simulation(s), first at {first['diverged_at_s']:.3g} s ({first['scenario']} / "
+                         f"{first['controller']}): from there the monitors dropped every sample and held "
+                         "their last decisions, so those runs' events, false alarms, noise and bias are "
+                         "not shown (sim.json keeps them).")
+        sim = {**sim, "runs": [r for r in sim["runs"] if r.get("diverged_at_s") is None]}
         for observer in sorted({r["observer"] for r in sim["runs"]}):
             off = [(r["scenario"], r["controller"], r["uncertified_fraction"]) for r in sim["runs"]
                    if r["observer"] == observer and r.get("uncertified_fraction")]
@@ -573,7 +582,8 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
         for c in sim["checks"]:
             if c["name"] == "closed_loop_finite":
                 value = ("every run" if c["passed"] else
-                         f"diverged in {c['failed_runs']} of {c['runs']} runs, first at {num(c['worst'])} s")
+                         f"diverged in {c['failed_runs']} of {c['runs']} judged runs, first at "
+                         f"{num(c['worst'])} s")
                 limit = "every run"
             elif c["name"] == "detection_delay_s":
                 value, limit = ms(c["worst"]), ms(c["limit"])
@@ -612,9 +622,12 @@ FALSE_ALARM_ROWS_PER_RUN = 10
 
 def _false_alarm_rows(sim: dict[str, Any] | None) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
     """``(run, alarm)`` for each run's first :data:`FALSE_ALARM_ROWS_PER_RUN` false alarms,
-    then ``(run, None)`` where the run has more (the report counts them)."""
+    then ``(run, None)`` where the run has more (the report counts them); runs
+    whose closed loop diverged apart."""
     rows: list[tuple[dict[str, Any], dict[str, Any] | None]] = []
     for run in (sim or {}).get("runs", []):
+        if run.get("diverged_at_s") is not None:  # a diverged run's alarms score nothing
+            continue
         alarms = run["false_alarm_list"]
         rows += [(run, a) for a in alarms[:FALSE_ALARM_ROWS_PER_RUN]]
         if len(alarms) > FALSE_ALARM_ROWS_PER_RUN:
@@ -748,7 +761,25 @@ def _environment(*, autoescape: bool) -> jinja2.Environment:
     )
     env.filters["num"] = num
     env.filters["ms"] = ms
+    env.filters["code"] = _markdown_code_span
     return env
+
+
+def _markdown_code_span(value: Any) -> Markup:
+    """Record text as a Markdown code span outside a table.
+
+    Inside a code span CommonMark reads no backslash escapes, so a ``|`` is
+    left as it is (:func:`_markdown_text`'s ``\\|`` would show its backslash);
+    a ``<`` that would open a tag is still written ``&lt;``, for renderers
+    laxer than CommonMark.  The fence is longer than any run of backticks in
+    the text, with a space inside it where the text starts or ends with one,
+    and the text has no line break (a blank line would end the span's
+    paragraph).
+    """
+    text = _TAG_START.sub("&lt;", " ".join(str(value).splitlines()))
+    fence = "`" * (max((len(run) for run in re.findall(r"`+", text)), default=0) + 1)
+    pad = " " if text.startswith("`") or text.endswith("`") else ""
+    return Markup(f"{fence}{pad}{text}{pad}{fence}")
 
 
 _TAG_START = re.compile(r"<(?=[A-Za-z/!?])")
@@ -756,15 +787,16 @@ _TAG_START = re.compile(r"<(?=[A-Za-z/!?])")
 
 def _markdown_text(value: Any) -> Any:
     """Record text in Markdown: a ``<`` that would open an HTML tag is written
-    ``&lt;``, and a ``|`` is escaped.
+    ``&lt;``, and ``\\`` and ``|`` are escaped.
 
     Markdown passes raw HTML through to the page; ``<=`` or ``< 1`` stay as
     they are.  A bare ``|`` in a table cell (a norm, ``||M' M^-1||``) would
-    split the cell; ``\\|`` is a literal pipe in CommonMark text and in GFM table
-    cells (code spans outside tables show the backslash).
+    split the cell: ``\\|`` is a literal pipe in CommonMark text and in GFM
+    table cells, and ``\\\\`` a literal backslash, so text that holds ``\\|``
+    itself keeps it.  Code spans outside tables take :func:`_markdown_code_span`.
     """
     if isinstance(value, str) and not isinstance(value, Markup):
-        return _TAG_START.sub("&lt;", value).replace("|", "\\|")
+        return _TAG_START.sub("&lt;", value).replace("\\", "\\\\").replace("|", "\\|")
     return value
 
 

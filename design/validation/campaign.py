@@ -1004,7 +1004,7 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
                 if constant_scales and name in constant_scales:
                     learned["constant_same_fit"]["scale_per_joint"] = constant_scales[name]
     out["true_load_reference"] = true_load_reference(healthy, faulty)
-    if has_pi and "pi" in names:
+    if has_pi and "pi" in names and healthy and faulty:  # an ROC needs both kinds of run
         # Where the PI observer wins or loses against each of the others.
         # Operating points worth comparing: up to ten times the false-alarm target.
         operating = max(10.0 * camp.false_alarm_target, 0.05)
@@ -1418,14 +1418,15 @@ def _dominance(pi: dict[str, Any], rival: dict[str, Any], runs: list[dict[str, A
 
 
 def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
-    """One row per run and observer; delays and isolation at the spec's thresholds."""
+    """One row per run and observer; delays and isolation at the spec's thresholds; where
+    the closed loop diverged, when (such a run is scored nowhere)."""
     k = int(np.argmin(np.abs(grid - 1.0)))  # the grid point nearest to scale 1
     buf = io.StringIO()
     fields = ["index", "healthy", "fault_kind", "fault_joint", "fault_magnitude", "fault_start_s",
               "load_scale", "load_noise_scale", "measurement_noise_scale",
               "err_inertia", "err_mass", "err_friction", "err_load_friction", "observer",
               "fa_peak_max", "delay_from_onset_at_scale_1_s", "masked_at_scale_1",
-              "isolated_at_scale_1"]
+              "isolated_at_scale_1", "diverged_at_s"]
     w = csv.writer(buf, lineterminator="\n")
     w.writerow(fields)
     for r in runs:
@@ -1447,5 +1448,6 @@ def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
                 "" if delay == "" else ("" if delay[k] is None else f"{delay[k]:.6g}"),
                 "" if masked == "" else masked[k],
                 "" if iso == "" else iso[k],
+                "" if r.get("diverged_at_s") is None else f"{r['diverged_at_s']:.6g}",
             ])
     return buf.getvalue()

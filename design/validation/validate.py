@@ -181,12 +181,15 @@ def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     """
     out = []
     for name in sorted({r["observer"] for r in runs}):
-        mine = [r for r in runs if r["observer"] == name and r.get("diverged_at_s") is None]
+        theirs = [r for r in runs if r["observer"] == name]
+        mine = [r for r in theirs if r.get("diverged_at_s") is None]
         events = [e for r in mine for e in r["events"]]
         steps = [e for e in events if e["kind"] == "step" and e["status"] == "detected"]
         out.append(
             {
                 "observer": name,
+                "runs": len(mine),  # scored: the closed loop stayed finite
+                "diverged_runs": len(theirs) - len(mine),
                 "delay_events": "detected step events",
                 "median_delay_from_onset_s": _statistic(steps, "delay_from_onset_s", np.median),
                 "max_delay_from_onset_s": _statistic(steps, "delay_from_onset_s", np.max),

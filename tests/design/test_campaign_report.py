@@ -405,8 +405,9 @@ def test_campaign_is_independent_of_the_number_of_workers(campaign_setup, tmp_pa
 
 def test_a_diverged_run_is_counted_apart_and_scored_nowhere(campaign_setup):
     """A run whose closed loop diverged moves no rate: aggregated beside the finite runs it
-    leaves every score theirs, and is counted apart -- though its quiet, blinded detectors
-    would otherwise read as healthy runs (here: peaks that alarm at every scale)."""
+    leaves every score theirs and is counted apart (its peaks here alarm at every scale, so
+    scoring it would show).  With every faulty or every healthy run diverged there is no ROC
+    to compare, and the record says so by leaving the comparison out."""
     import copy
 
     from design.validation.campaign import aggregate
@@ -425,6 +426,13 @@ def test_a_diverged_run_is_counted_apart_and_scored_nowhere(campaign_setup):
     assert scored["runs"] == len(finite) + 1 and alone["runs"] == len(finite)
     for key in ("healthy_runs", "faulty_runs", "observers", "true_load_reference", "dominance"):
         assert scored[key] == alone[key], key
+    for lost in ("healthy", "faulty"):
+        runs_left = [dict(r, diverged_at_s=0.5) if (r["fault"] is None) == (lost == "healthy") else r
+                     for r in finite]
+        rec = aggregate(spec, runs_left, True)
+        assert rec[f"{lost}_runs"] == 0 and rec["diverged"]["runs"] == sum(
+            (r["fault"] is None) == (lost == "healthy") for r in finite)
+        assert "dominance" not in rec
 
 
 def test_campaign_records_roc_and_threshold_design(small_run):

@@ -30,6 +30,7 @@ simulation:
     - name: jam
       faults: [{kind: step, joint: 1, start_s: 2.0, end_s: 3.0, magnitude: 1.0}]
 campaign:
+  runs: 4
   faults: {onset_s: {lo: 0.2, hi: 0.5}}
 """
 
@@ -76,7 +77,7 @@ def test_a_diverged_run_fails_with_its_instant_and_no_other_score(diverging, cap
     # Delays and noise of the comparison come from the finite runs alone.
     dob = next(c for c in rec["observer_comparison"] if c["observer"] == "dob")
     assert dob["events"] == 1 and dob["detected"] == 1
-    assert "diverged in 2 of 4 runs" in printed.out and "FAIL (diverged at" in printed.out
+    assert "diverged in 2 of 4 judged runs" in printed.out and "FAIL (diverged at" in printed.out
 
 
 def test_the_report_says_where_the_loop_diverged(diverging, capsys):
@@ -87,7 +88,7 @@ def test_the_report_says_where_the_loop_diverged(diverging, capsys):
     assert main(["report", str(out)]) == 0
     md = (out / "report.md").read_text()
     row = next(line for line in md.splitlines() if line.startswith("| closed_loop_finite |"))
-    assert "diverged in 2 of 4 runs, first at" in row and "| FAIL |" in row
+    assert "diverged in 2 of 4 judged runs, first at" in row and "| FAIL |" in row
     assert md.count("FAIL (diverged at") == 4
     assert "**FAIL**" in md
 
@@ -102,3 +103,66 @@ def test_learning_refuses_training_runs_whose_loop_diverged(monkeypatch, tmp_pat
     monkeypatch.setattr(pipeline, "run_training", lambda *args, **kwargs: runs)
     with pytest.raises(UsageError, match=r"diverged in 1 of 5 training runs \(run 3 at 0\.500 s\)"):
         pipeline.learn_thresholds(spec, tmp_path, gains={}, show_progress=False)
+
+
+def test_a_campaign_of_diverged_runs_scores_nothing_and_fails(diverging, capsys):
+    """The campaign's controller is the diverging PD: every run is counted apart, nothing is
+    scored, ``validate --campaign`` fails (not only its printout), and the report still renders."""
+    import csv
+
+    spec, _ = diverging
+    out = spec.parent / "campaign"
+    code = main(["validate", str(spec), "--out", str(out), "--campaign", "--quiet", "--workers", "1"])
+    printed = capsys.readouterr().out
+    assert code == EXIT_FAILED
+    rec = json.loads((out / "campaign.json").read_text())
+    assert rec["runs"] == 4 and rec["healthy_runs"] == rec["faulty_runs"] == 0
+    assert rec["diverged"]["runs"] == 4 and rec["diverged"]["indices"] == [0, 1, 2, 3]
+    assert 0.001 <= rec["diverged"]["first_s"] <= 0.01
+    assert rec["observers"] == {} and "dominance" not in rec
+    with open(out / "campaign-runs.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(0.001 <= float(r["diverged_at_s"]) <= 0.01 for r in rows)
+    assert "the closed loop diverged in 4 runs" in printed
+    assert main(["report", str(out)]) == 0
+    md = (out / "report.md").read_text()
+    row = next(line for line in md.splitlines() if line.startswith("| campaign: closed loop finite |"))
+    assert "diverged in 4 of 4 runs" in row and "| FAIL |" in row
+    assert "4 whose closed loop diverged" in md
+
+
+def test_both_loops_reject_the_same_samples_of_a_diverging_run(tmp_path):
+    """The compiled loop records each monitor's rejected samples as the Python loop does, and
+    a diverged run is dated by the first of them or of the state leaving the limit."""
+    import numpy as np
+
+    from design.assembly.monitors import build_monitors
+    from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
+    from design.assembly.scenarios import build_scenario
+    from design.spec import load_spec
+    from sim.closed_loop import run_closed_loop
+    from sim.metrics import diverged_at
+
+    path = tmp_path / "diverging.yaml"
+    path.write_text(DIVERGING)
+    assert main(["synthesize", str(path), "--out", str(tmp_path / "out"), "--quiet"]) == 0
+    gains = json.loads((tmp_path / "out" / "gains.json").read_text())
+    spec = load_spec(path)
+    models = build_numeric_models(spec)
+    ctrl = build_controller(spec, "pd", models.terms)
+    scenario = build_scenario(spec, spec.simulation.scenarios[0])
+    ref = run_closed_loop(models.plant, ctrl, build_monitors(spec, gains), scenario)
+    loop = build_compiled_loop(spec, gains)
+    if loop is None:
+        pytest.skip("no C compiler")
+    got = loop.run(scenario, (ctrl.kp, ctrl.kd, None))
+    for name, log in ref.monitors.items():
+        assert log.rejected.any(), name
+        assert np.array_equal(got.monitors[name].rejected, log.rejected), name
+    # The state's own limit, independently: the first sample with a non-finite or too large value.
+    state = np.hstack([ref.q, ref.qd])
+    k_state = next(k for k in range(len(state))
+                   if not all(np.isfinite(v) and abs(v) <= 1e6 for v in state[k]))
+    k_rejected = min(int(np.argmax(log.rejected)) for log in ref.monitors.values())
+    assert k_rejected <= k_state  # the torques the monitors read leave the range first
+    assert diverged_at(ref) == diverged_at(got) == pytest.approx(min(k_state, k_rejected) * 1e-3)

@@ -280,6 +280,7 @@ def test_compiled_loop_equals_the_python_loop(cli_runs, example, scenario, contr
         assert np.array_equal(g.alarm, r.alarm)
         assert np.array_equal(g.incident, r.incident)
         assert np.array_equal(g.observable, r.observable)
+        assert np.array_equal(g.rejected, r.rejected) and not r.rejected.any()
     for name in ("pi", "kalman"):
         assert np.array_equal(got.monitors[name].certified, ref.monitors[name].certified)
     assert ref.monitors["dob"].certified is None and got.monitors["dob"].certified is None
