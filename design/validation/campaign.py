@@ -927,12 +927,14 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
               constant_scales: dict[str, list[float]] | None = None) -> dict[str, Any]:
     """ROC curves, delay distributions, isolation, and the designed thresholds.
 
-    A run whose closed loop diverged (``diverged_at_s``) is counted
-    (``diverged``) and scored nowhere: its monitors were handed samples they
-    had to reject, so its quiet detectors mean nothing.  Runs scored at
-    learned scales also give each observer's ``learned`` performance, and, with ``constant_scales`` (per observer and joint, the
-    constant scale the learning's fit sets), the performance of those
-    constants on the same runs (``learned.constant_same_fit``).
+    A run whose closed loop diverged (``diverged_at_s``,
+    :func:`sim.metrics.diverged_at`) is counted (``diverged``) and scored
+    nowhere: its monitors dropped their samples and held their decisions, so
+    what they raised or did not means nothing.  Runs scored at learned
+    scales also give each observer's ``learned`` performance, and, with
+    ``constant_scales`` (per observer and joint, the constant scale the
+    learning's fit sets), the performance of those constants on the same
+    runs (``learned.constant_same_fit``).
     """
     camp = _campaign(spec)
     grid = scales(camp)

@@ -63,20 +63,21 @@ def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[st
     ``closed_loop_finite`` fails a run whose simulation diverged
     (``metrics["diverged_at_s"]``, :func:`sim.metrics.diverged_at`), its value
     that instant, and is then the run's only check: its alarms, or their
-    absence, say nothing of a detector.  ``detection_delay_s`` is the worst delay over step and
-    collision events, measured from what ``checks.delay_measured_from`` names
+    absence, say nothing of a detector.  ``detection_delay_s`` is the worst
+    delay over step and collision events, measured from what
+    ``checks.delay_measured_from`` names
     (an undetected event fails it); ramps are incipient faults whose detection
     time is set by how fast they grow, so they count in ``events_detected``
     but not in the delay.
     """
     events = metrics["events"]
     # First: a diverged simulation fails, whatever its alarms say (its
-    # monitors were handed samples they had to reject).
+    # monitors dropped their samples and held their decisions).
     diverged = metrics.get("diverged_at_s")
     out: list[dict[str, Any]] = [
         {"name": "closed_loop_finite", "value": diverged, "limit": None, "passed": diverged is None,
          "source": f"the simulated plant's state finite, q and q' within {SAMPLE_LIMIT:g} rad and "
-                   "rad/s in magnitude"}
+                   "rad/s in magnitude, and every sample accepted by the monitors"}
     ]
     if diverged is not None:  # no other check can be judged: none is scored, none passes
         return out
