@@ -209,10 +209,10 @@ def _print_validation(record: dict[str, Any]) -> None:
                 (f"{det['value']}/{det['limit']}" + (f" ({det['masked']} masked)" if det.get("masked") else ""))
                 if det else "-",
                 f"{_fmt(delay['value'], 'ms')} from {delay['measured_from']}" if delay else "-",
-                "-" if r.get("diverged_at_s") is not None else str(r["false_alarms"]),
+                "-" if r["diverged_at_s"] is not None else str(r["false_alarms"]),
                 f"{iso['value']}/{iso['limit']}" if iso else "-",
                 ("PASS" if r["passed"] else "FAIL")
-                + (f" (diverged at {r['diverged_at_s']:.3f} s)" if r.get("diverged_at_s") is not None else ""),
+                + (f" (diverged at {r['diverged_at_s']:.3f} s)" if r["diverged_at_s"] is not None else ""),
             )
         )
     widths = [max(len(row[i]) for row in rows) for i in range(len(rows[0]))]

@@ -208,7 +208,7 @@ def learn_thresholds(
     with _bar("training runs", "run", show_progress) as bar:
         runs = run_training(spec, out_dir, gains=base, workers=workers,
                             dask_scheduler=dask_scheduler, resume=resume, progress=_follow(bar))
-    diverged = sorted((r["diverged_at_s"], r["index"]) for r in runs if r.get("diverged_at_s") is not None)
+    diverged = sorted((r["diverged_at_s"], r["index"]) for r in runs if r["diverged_at_s"] is not None)
     if diverged:  # no threshold is learned from monitors that were handed unusable samples
         first_s, first = diverged[0]
         raise UsageError(f"campaign.learned_thresholds: the closed loop diverged in {len(diverged)} of "

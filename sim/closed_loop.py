@@ -174,13 +174,13 @@ class MonitorLog:
     rejected: np.ndarray | None = None
 
     @classmethod
-    def allocate(cls, N: int, n: int, *, certified: bool, rejected: bool = False) -> MonitorLog:
+    def allocate(cls, N: int, n: int, *, certified: bool) -> MonitorLog:
         """Uninitialised arrays for ``N`` samples of ``n`` joints."""
         return cls(estimate=np.empty((N, n)), limit=np.empty((N, n)),
                    alarm=np.empty((N, n), dtype=bool), observable=np.empty((N, n), dtype=bool),
                    incident=np.empty(N, dtype=np.int8),
                    certified=np.empty(N, dtype=bool) if certified else None,
-                   rejected=np.empty(N, dtype=bool) if rejected else None)
+                   rejected=np.empty(N, dtype=bool))
 
 
 @dataclass
@@ -245,8 +245,7 @@ def run_closed_loop(
     controller.reset()
     for m in monitors:
         m.reset()
-    logs = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"),
-                                        rejected=True)
+    logs = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"))
             for m in monitors}
     pairs = [(m, logs[m.name]) for m in monitors]
     q_log = np.empty((N, n))

@@ -94,7 +94,7 @@ def replay_rows(samples: LoggedSamples, monitors: list[Any], q: np.ndarray, qd: 
     Exactly one of ``tau_pid`` and ``tau`` is given (see :class:`LoggedSamples`).
     """
     N, n = q.shape
-    traces = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"), rejected=True)
+    traces = {m.name: MonitorLog.allocate(N, n, certified=hasattr(m.estimator, "certified"))
               for m in monitors}
     pairs = [(m, traces[m.name]) for m in monitors]
     for k in range(N):

@@ -429,7 +429,7 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
             flags.append(f"{bad} of {design['summary']['cells']} cells have no verified gain: the PI "
                          "observer holds its estimate there (see Synthesis).")
     if sim is not None:
-        diverged = [r for r in sim["runs"] if r.get("diverged_at_s") is not None]
+        diverged = [r for r in sim["runs"] if r["diverged_at_s"] is not None]
         if diverged:
             first = min(diverged, key=lambda r: r["diverged_at_s"])
             flags.append(f"the closed loop diverged in {len({(r['scenario'], r['controller']) for r in diverged})} "
@@ -437,7 +437,7 @@ def sanity_flags(spec: dict[str, Any], design: dict[str, Any] | None,
                          f"{first['controller']}): from there the monitors dropped every sample and held "
                          "their last decisions, so those runs' events, false alarms, noise and bias are "
                          "not shown (sim.json keeps them).")
-        sim = {**sim, "runs": [r for r in sim["runs"] if r.get("diverged_at_s") is None]}
+        sim = {**sim, "runs": scored_runs(sim)}
         for observer in sorted({r["observer"] for r in sim["runs"]}):
             off = [(r["scenario"], r["controller"], r["uncertified_fraction"]) for r in sim["runs"]
                    if r["observer"] == observer and r.get("uncertified_fraction")]
@@ -620,14 +620,18 @@ def _summary_checks(design: dict[str, Any] | None, sim: dict[str, Any] | None,
 FALSE_ALARM_ROWS_PER_RUN = 10
 
 
+def scored_runs(sim: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The runs of ``sim.json`` whose closed loop stayed finite: the only ones
+    whose events, alarms, noise and bias the report shows (a diverged run's
+    monitors dropped their samples and held their decisions)."""
+    return [r for r in (sim or {}).get("runs", []) if r["diverged_at_s"] is None]
+
+
 def _false_alarm_rows(sim: dict[str, Any] | None) -> list[tuple[dict[str, Any], dict[str, Any] | None]]:
-    """``(run, alarm)`` for each run's first :data:`FALSE_ALARM_ROWS_PER_RUN` false alarms,
-    then ``(run, None)`` where the run has more (the report counts them); runs
-    whose closed loop diverged apart."""
+    """``(run, alarm)`` for each scored run's first :data:`FALSE_ALARM_ROWS_PER_RUN` false
+    alarms, then ``(run, None)`` where the run has more (the report counts them)."""
     rows: list[tuple[dict[str, Any], dict[str, Any] | None]] = []
-    for run in (sim or {}).get("runs", []):
-        if run.get("diverged_at_s") is not None:  # a diverged run's alarms score nothing
-            continue
+    for run in scored_runs(sim):
         alarms = run["false_alarm_list"]
         rows += [(run, a) for a in alarms[:FALSE_ALARM_ROWS_PER_RUN]]
         if len(alarms) > FALSE_ALARM_ROWS_PER_RUN:
@@ -732,6 +736,7 @@ def render_report(run_dir: Path, *, command: str = "") -> Report:
         "ms": ms,
         "fa_rows_per_run": FALSE_ALARM_ROWS_PER_RUN,
         "false_alarm_rows": _false_alarm_rows(sim),
+        "scored_runs": scored_runs(sim),
         "footer": {
             "version": __version__,
             "command": command,

@@ -939,9 +939,9 @@ def aggregate(spec: DesignSpec, runs: list[dict[str, Any]], has_pi: bool,
     camp = _campaign(spec)
     grid = scales(camp)
     n = spec.n_joints
-    diverged = sorted((r for r in runs if r.get("diverged_at_s") is not None), key=lambda r: r["index"])
+    diverged = sorted((r for r in runs if r["diverged_at_s"] is not None), key=lambda r: r["index"])
     total = len(runs)
-    runs = [r for r in runs if r.get("diverged_at_s") is None]  # the scored runs
+    runs = [r for r in runs if r["diverged_at_s"] is None]  # the scored runs
     healthy = [r for r in runs if r["fault"] is None]
     faulty = [r for r in runs if r["fault"] is not None]
     names = sorted({name for r in runs for name in r["observers"]})
@@ -1450,6 +1450,6 @@ def _csv(runs: list[dict[str, Any]], grid: np.ndarray) -> str:
                 "" if delay == "" else ("" if delay[k] is None else f"{delay[k]:.6g}"),
                 "" if masked == "" else masked[k],
                 "" if iso == "" else iso[k],
-                "" if r.get("diverged_at_s") is None else f"{r['diverged_at_s']:.6g}",
+                "" if r["diverged_at_s"] is None else f"{r['diverged_at_s']:.6g}",
             ])
     return buf.getvalue()

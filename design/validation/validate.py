@@ -53,7 +53,8 @@ class ValidationOutcome:
         return bool(self.record["passed"])
 
 
-def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[str, Any]]:
+def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec, *,
+                    diverged_at_s: float | None = None) -> list[dict[str, Any]]:
     """The spec's acceptance checks on one run's metrics.
 
     ``events_detected`` counts detected events against every event that was
@@ -61,7 +62,7 @@ def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[st
     the alarm that masked it is scored where it belongs) nor below the
     threshold (its true load never reached it: ``below_threshold``).
     ``closed_loop_finite`` fails a run whose simulation diverged
-    (``metrics["diverged_at_s"]``, :func:`sim.metrics.diverged_at`), its value
+    (``diverged_at_s``, :func:`sim.metrics.diverged_at`), its value
     that instant, and is then the run's only check: its alarms, or their
     absence, say nothing of a detector.  ``detection_delay_s`` is the worst
     delay over step and collision events, measured from what
@@ -73,13 +74,13 @@ def evaluate_checks(metrics: dict[str, Any], checks: ChecksSpec) -> list[dict[st
     events = metrics["events"]
     # First: a diverged simulation fails, whatever its alarms say (its
     # monitors dropped their samples and held their decisions).
-    diverged = metrics.get("diverged_at_s")
     out: list[dict[str, Any]] = [
-        {"name": "closed_loop_finite", "value": diverged, "limit": None, "passed": diverged is None,
+        {"name": "closed_loop_finite", "value": diverged_at_s, "limit": None,
+         "passed": diverged_at_s is None,
          "source": f"the simulated plant's state finite, q and q' within {SAMPLE_LIMIT:g} rad and "
                    "rad/s in magnitude, and every sample accepted by the monitors"}
     ]
-    if diverged is not None:  # no other check can be judged: none is scored, none passes
+    if diverged_at_s is not None:  # no other check can be judged: none is scored, none passes
         return out
     if events:
         detected = sum(e["status"] == "detected" for e in events)
@@ -183,7 +184,7 @@ def _observer_comparison(runs: Sequence[dict[str, Any]]) -> list[dict[str, Any]]
     out = []
     for name in sorted({r["observer"] for r in runs}):
         theirs = [r for r in runs if r["observer"] == name]
-        mine = [r for r in theirs if r.get("diverged_at_s") is None]
+        mine = [r for r in theirs if r["diverged_at_s"] is None]
         events = [e for r in mine for e in r["events"]]
         steps = [e for e in events if e["kind"] == "step" and e["status"] == "detected"]
         out.append(
@@ -281,11 +282,10 @@ def validate(
                 noise_window_s=NOISE_WINDOW_S,
                 contact_load=contact,
             )
-            metrics["diverged_at_s"] = diverged
-            checks = evaluate_checks(metrics, spec.checks)
+            checks = evaluate_checks(metrics, spec.checks, diverged_at_s=diverged)
             runs.append(
                 {"scenario": scen_spec.name, "controller": variant, "observer": name,
-                 "baseline": name in BASELINE_OBSERVERS,
+                 "baseline": name in BASELINE_OBSERVERS, "diverged_at_s": diverged,
                  **metrics, "checks": checks, "passed": all(c["passed"] for c in checks)}
             )
         traces[f"{scen_spec.name}/{variant}"] = _traces(result, stride)

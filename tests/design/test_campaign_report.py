@@ -120,8 +120,10 @@ def _markdown_tables(md: str) -> list[list[str]]:
 def test_every_markdown_table_row_has_its_headers_cells(small_run):
     _, _, out = small_run
     md = (out / "report.md").read_text()
-    assert "\\|\\|M' M^-1\\|\\|" in md  # the certificate's norm, inside a table cell
-    assert len(_markdown_tables(md)) >= 8
+    tables = _markdown_tables(md)
+    # Among them the certificate's, whose norm sits inside a cell.
+    assert any("\\|\\|M' M^-1\\|\\|" in row for table in tables for row in table)
+    assert any(table[0].startswith("| check | value | limit |") for table in tables)
 
 
 def test_report_is_deterministic(small_run, tmp_path):

@@ -140,6 +140,7 @@ def test_both_loops_reject_the_same_samples_of_a_diverging_run(tmp_path):
     from design.assembly.plant import build_compiled_loop, build_controller, build_numeric_models
     from design.assembly.scenarios import build_scenario
     from design.spec import load_spec
+    from observers import SAMPLE_LIMIT
     from sim.closed_loop import run_closed_loop
     from sim.metrics import diverged_at
 
@@ -162,7 +163,8 @@ def test_both_loops_reject_the_same_samples_of_a_diverging_run(tmp_path):
     # The state's own limit, independently: the first sample with a non-finite or too large value.
     state = np.hstack([ref.q, ref.qd])
     k_state = next(k for k in range(len(state))
-                   if not all(np.isfinite(v) and abs(v) <= 1e6 for v in state[k]))
+                   if not all(np.isfinite(v) and abs(v) <= SAMPLE_LIMIT for v in state[k]))
     k_rejected = min(int(np.argmax(log.rejected)) for log in ref.monitors.values())
     assert k_rejected <= k_state  # the torques the monitors read leave the range first
-    assert diverged_at(ref) == diverged_at(got) == pytest.approx(min(k_state, k_rejected) * 1e-3)
+    ts = spec.controller.sample_time_s
+    assert diverged_at(ref) == diverged_at(got) == pytest.approx(min(k_state, k_rejected) * ts)
